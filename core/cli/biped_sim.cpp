@@ -1,0 +1,274 @@
+// biped-sim: runs the paper's scenarios from the command line.
+//
+//   biped-sim scenarios
+//   biped-sim params
+//   biped-sim run SCENARIO [--set key=value]... [--duration S] [--model FILE]
+//                          [--csv FILE] [--summary FILE] [--quiet]
+//
+// Exit codes: 0 success, 2 bad usage or bad input (the message names the key), 1 I/O failure.
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "biped/io/model_json.hpp"
+#include "biped/io/run_record.hpp"
+#include "biped/scenario.hpp"
+#include "biped/simulation.hpp"
+
+namespace {
+
+constexpr int kExitOk = 0;
+constexpr int kExitIo = 1;
+constexpr int kExitUsage = 2;
+
+struct UsageError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+struct IoError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+const char* kUsage =
+    "usage: biped-sim scenarios\n"
+    "       biped-sim params\n"
+    "       biped-sim run SCENARIO [--set key=value]... [--duration S] [--model FILE]\n"
+    "                              [--csv FILE] [--summary FILE] [--quiet]\n"
+    "\n"
+    "  scenarios   list the scenarios (the paper's experiments)\n"
+    "  params      list every parameter key with its unit, range and default\n"
+    "  run         run a scenario and print a short summary\n"
+    "    --set key=value   override a parameter (repeatable); see 'biped-sim params'\n"
+    "    --duration S      simulated seconds (0: the scenario's own)\n"
+    "    --model FILE      model parameters from a JSON file (default: Table I)\n"
+    "    --csv FILE        trajectory at 1 kHz\n"
+    "    --summary FILE    outcome and per-step metrics as JSON\n"
+    "    --quiet           print nothing on success\n";
+
+struct RunOptions {
+  std::string scenario;
+  std::vector<std::pair<std::string, std::string>> sets;
+  double duration = -1.0;
+  std::string model_file, csv_file, summary_file;
+  bool quiet = false;
+};
+
+RunOptions parse_run(int argc, char** argv) {
+  RunOptions o;
+  for (int i = 2; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&](const char* flag) -> std::string {
+      if (i + 1 >= argc) throw UsageError(std::string(flag) + " needs a value");
+      return argv[++i];
+    };
+    if (a == "--set") {
+      const std::string kv = value("--set");
+      const auto eq = kv.find('=');
+      if (eq == std::string::npos || eq == 0) {
+        throw UsageError("--set expects key=value, got '" + kv + "'");
+      }
+      o.sets.emplace_back(kv.substr(0, eq), kv.substr(eq + 1));
+    } else if (a == "--duration") {
+      const std::string v = value("--duration");
+      char* end = nullptr;
+      o.duration = std::strtod(v.c_str(), &end);
+      if (v.empty() || *end != '\0' || !std::isfinite(o.duration) || o.duration < 0.0) {
+        throw biped::InvalidParameter("duration", "must be a finite number of seconds >= 0, got '" +
+                                                      v + "'");
+      }
+    } else if (a == "--model") {
+      o.model_file = value("--model");
+    } else if (a == "--csv") {
+      o.csv_file = value("--csv");
+    } else if (a == "--summary") {
+      o.summary_file = value("--summary");
+    } else if (a == "--quiet") {
+      o.quiet = true;
+    } else if (a == "--help" || a == "-h") {
+      std::cout << kUsage;
+      std::exit(kExitOk);
+    } else if (!a.empty() && a[0] == '-') {
+      throw UsageError("unknown option '" + a + "'");
+    } else if (o.scenario.empty()) {
+      o.scenario = a;
+    } else {
+      throw UsageError("unexpected argument '" + a + "'");
+    }
+  }
+  if (o.scenario.empty()) throw UsageError("run needs a SCENARIO (see 'biped-sim scenarios')");
+  return o;
+}
+
+struct Stats {
+  double mean = 0.0, sd = 0.0;
+  int n = 0;
+};
+
+Stats eri_stats(const std::vector<biped::StepMetrics>& steps, size_t skip) {
+  Stats s;
+  double sum = 0.0, sum2 = 0.0;
+  for (size_t i = skip; i < steps.size(); ++i) {
+    if (!std::isfinite(steps[i].eri)) continue;
+    sum += steps[i].eri;
+    sum2 += steps[i].eri * steps[i].eri;
+    ++s.n;
+  }
+  if (s.n > 0) {
+    s.mean = sum / s.n;
+    s.sd = std::sqrt(std::max(0.0, sum2 / s.n - s.mean * s.mean));
+  }
+  return s;
+}
+
+struct RunResult {
+  nlohmann::json summary;
+  std::string line;
+};
+
+RunResult run_one(const std::shared_ptr<const biped::Model>& model, const biped::Scenario& sc,
+                  biped::RunConfig config, std::ostream* csv) {
+  biped::Simulation sim(model, config, biped::scenario_schedule(sc, config));
+  biped::io::StepLog log;
+  if (csv != nullptr) *csv << biped::io::csv_header() << '\n';
+  // 1 kHz output grid
+  long tick = 0;
+  while (!sim.done()) {
+    if (csv != nullptr) *csv << biped::io::csv_row(sim.frame(), sim.state().memory.lead_leg) << '\n';
+    ++tick;
+    sim.advance_to(static_cast<double>(tick) * 1e-3);
+    log.collect(sim);
+    if (config.duration == 0.0 && tick > 100000000) break;
+  }
+  if (csv != nullptr) *csv << biped::io::csv_row(sim.frame(), sim.state().memory.lead_leg) << '\n';
+  RunResult r;
+  r.summary = biped::io::summary_json(sim, log.steps(), sc.name);
+  const Stats eri = eri_stats(log.steps(), 5);
+  double max_angle = 0.0;
+  for (size_t i = 5; i < log.steps().size(); ++i) {
+    max_angle = std::max(max_angle, log.steps()[i].max_grf_leg_angle);
+  }
+  char buf[512];
+  std::snprintf(buf, sizeof buf,
+                "%s: %s%s%s at t=%.3f s, %zu steps, mean vx over last 10 s %.3f m/s, ERI %.3f +- "
+                "%.3f (after 5 steps), max GRF-leg angle %.2f deg",
+                sc.name.c_str(), sim.state().fallen ? "fell (" : "running",
+                sim.state().fallen ? biped::to_string(sim.state().fall_reason) : "",
+                sim.state().fallen ? ")" : "", sim.state().t, log.steps().size(),
+                sim.mean_speed(10.0), eri.mean, eri.sd, max_angle * 180.0 / M_PI);
+  r.line = buf;
+  return r;
+}
+
+void write_file(const std::string& path, const std::string& text) {
+  std::ofstream out(path);
+  if (!out) throw IoError("cannot write '" + path + "'");
+  out << text;
+  if (!out) throw IoError("failed writing '" + path + "'");
+}
+
+int cmd_run(int argc, char** argv) {
+  const RunOptions o = parse_run(argc, argv);
+  const biped::Scenario& sc = biped::find_scenario(o.scenario);
+  auto model = std::make_shared<const biped::Model>(
+      o.model_file.empty() ? biped::Model() : biped::io::load_model_file(o.model_file));
+  biped::RunConfig config = sc.config;
+  for (const auto& [k, v] : o.sets) biped::set_param(config, *model, k, v);
+  if (o.duration > 0.0) config.duration = o.duration;
+  if (config.duration == 0.0 && o.csv_file.empty() && o.summary_file.empty()) {
+    throw biped::InvalidParameter("duration", "an open-ended run (0) needs --duration > 0 here");
+  }
+  if (config.duration == 0.0) {
+    throw biped::InvalidParameter("duration", "biped-sim needs a duration > 0 s");
+  }
+  biped::validate(config, *model);
+
+  std::vector<double> values = sc.study_values;
+  if (values.empty()) values.push_back(biped::get_param(config, sc.study_key.empty() ? "eta" : sc.study_key));
+  if (!sc.study_key.empty() && !o.csv_file.empty()) {
+    throw UsageError("--csv writes one trajectory; for the '" + sc.name +
+                     "' study run 'steady' with --set " + sc.study_key + "=VALUE");
+  }
+  std::ofstream csv;
+  if (!o.csv_file.empty()) {
+    csv.open(o.csv_file);
+    if (!csv) throw IoError("cannot write '" + o.csv_file + "'");
+  }
+  nlohmann::json study = nlohmann::json::array();
+  RunResult last;
+  for (double v : values) {
+    biped::RunConfig c = config;
+    if (!sc.study_key.empty()) biped::set_param(c, *model, sc.study_key, v);
+    last = run_one(model, sc, c, o.csv_file.empty() ? nullptr : &csv);
+    if (!o.quiet) {
+      if (!sc.study_key.empty()) std::cout << sc.study_key << "=" << v << "  ";
+      std::cout << last.line << '\n';
+    }
+    if (!sc.study_key.empty()) study.push_back({{"value", v}, {"summary", last.summary}});
+  }
+  if (!o.csv_file.empty()) {
+    csv.flush();
+    if (!csv) throw IoError("failed writing '" + o.csv_file + "'");
+  }
+  if (!o.summary_file.empty()) {
+    nlohmann::json out = last.summary;
+    if (!sc.study_key.empty()) {
+      out = {{"scenario", sc.name}, {"study_key", sc.study_key}, {"runs", study}};
+    }
+    write_file(o.summary_file, out.dump(2) + "\n");
+  }
+  return kExitOk;
+}
+
+int cmd_scenarios() {
+  for (const biped::Scenario& s : biped::scenarios()) {
+    std::printf("%-14s %s\n", s.name.c_str(), s.description.c_str());
+  }
+  return kExitOk;
+}
+
+int cmd_params() {
+  for (const biped::ParamSpec& s : biped::param_specs()) {
+    std::string range;
+    if (s.kind == biped::ParamKind::kChoice) {
+      for (const auto& c : s.choices) range += (range.empty() ? "" : "|") + c;
+    } else {
+      char buf[96];
+      std::snprintf(buf, sizeof buf, "%s%g, %g]", s.min_exclusive ? "(" : "[", s.min, s.max);
+      range = buf;
+    }
+    std::printf("%-18s %-10s %-22s default %-10s %s%s\n", s.key.c_str(), s.unit.c_str(),
+                range.c_str(), s.default_text.c_str(), s.description.c_str(),
+                s.live ? "" : " (fixed at start)");
+  }
+  return kExitOk;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    if (argc < 2) throw UsageError("missing command");
+    const std::string cmd = argv[1];
+    if (cmd == "--help" || cmd == "-h" || cmd == "help") {
+      std::cout << kUsage;
+      return kExitOk;
+    }
+    if (cmd == "scenarios") return cmd_scenarios();
+    if (cmd == "params") return cmd_params();
+    if (cmd == "run") return cmd_run(argc, argv);
+    throw UsageError("unknown command '" + cmd + "'");
+  } catch (const biped::InvalidParameter& e) {
+    std::cerr << "biped-sim: invalid " << e.what() << '\n';
+    return kExitUsage;
+  } catch (const UsageError& e) {
+    std::cerr << "biped-sim: " << e.what() << "\n\n" << kUsage;
+    return kExitUsage;
+  } catch (const std::exception& e) {
+    std::cerr << "biped-sim: " << e.what() << '\n';
+    return kExitIo;
+  }
+}

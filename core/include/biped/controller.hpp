@@ -1,0 +1,67 @@
+#pragma once
+// The paper's three-rule controller (Sections V and VII), with the flight-phase choices the paper
+// leaves open made explicit (docs/controller.md), and an optional speed regulator.
+//
+// In every phase one leg is *driven* by a hip PD and the other leg carries the hip torque that
+// keeps the torso upright (rule 1): in stance the swing leg is driven into opposition of the
+// stance leg (rule 2) and the stance leg reacts; in flight the landing leg is driven to its
+// touchdown angle and the trailing leg reacts. The stance leg pushes with the constant force R
+// and is released at its touchdown length plus the extension delta-l (rule 3).
+//
+// The controller reads only what a robot could sense: joint angles and rates, the CM velocity
+// (from an IMU and kinematics), contact, and lengths it recorded itself at touchdown.
+
+#include "biped/dynamics.hpp"
+#include "biped/params.hpp"
+
+namespace biped {
+
+/// What the controller remembers between events. Changes only at events (touchdown, liftoff,
+/// apex), never inside an integration step, so the closed-loop vector field is smooth per step.
+struct ControllerMemory {
+  /// Leg in stance, or -1 in flight.
+  int stance_leg = -1;
+  /// In flight: the leg that will land next.
+  int lead_leg = 0;
+  /// In flight: past the apex, the landing leg is extended to its touchdown length.
+  bool lead_extending = false;
+  /// Touchdown angle commanded for the coming touchdown, rad.
+  double touchdown_angle = 0.3;
+  /// Leg length measured at the last touchdown (l_bi), m.
+  double touchdown_length = 0.8;
+  /// Stance release length l_bi + delta-l in effect, m.
+  double release_length = 0.81;
+  /// Leg extension delta-l in effect for this stance, m.
+  double leg_extension = 0.01;
+  /// The stance leg has passed its shortest length; release is armed.
+  bool compression_done = false;
+  /// Stance force in effect, N.
+  double stance_force = 1400.0;
+  /// Leg angle at the last liftoff, rad.
+  double last_liftoff_angle = 0.3;
+  /// Downward CM speed at the last touchdown, m/s (0 before the first).
+  double last_touchdown_vz = 0.0;
+  /// Regulator: integrated speed error, m.
+  double speed_error_integral = 0.0;
+  /// Time of the last regulator update, s.
+  double last_regulator_time = 0.0;
+};
+
+/// Joint efforts for the current state.
+Actuation control(const Model& model, const ControlParams& params, const ControllerMemory& memory,
+                  const VecQ& q, const VecQ& qd);
+
+/// Event hooks: each updates the memory at an event, given the state at that instant.
+void on_touchdown(const Model& model, const ControlParams& params, ControllerMemory& memory,
+                  const VecQ& q, const VecQ& qd, int leg, double vz_down);
+void on_liftoff(const Model& model, const ControlParams& params, ControllerMemory& memory,
+                const VecQ& q, const VecQ& qd, double t);
+void on_apex(ControllerMemory& memory);
+/// Memory for a run that starts in flight with leg 0 landing first.
+ControllerMemory initial_memory(const Model& model, const ControlParams& params, const VecQ& q,
+                                const VecQ& qd);
+/// The touchdown angle the controller commands for the next landing, given flight state.
+double plan_touchdown_angle(const Model& model, const ControlParams& params,
+                            ControllerMemory& memory, const VecQ& q, const VecQ& qd, double t);
+
+}  // namespace biped

@@ -1,0 +1,120 @@
+#pragma once
+// Run configuration: the controller's parameters (all changeable between steps of a running
+// simulation) and the run's set-up (integrator, initial condition; fixed once a run starts).
+// One registry names every key with its unit, range and default; the command-line runner, the
+// server and the viewer's forms are all built from it.
+
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "biped/model.hpp"
+
+namespace biped {
+
+/// `paper`: the three rules read literally; `regulated`: the three rules plus a speed regulator.
+enum class ControllerMode { kPaper = 0, kRegulated = 1 };
+/// How the paper-mode controller picks the touchdown angle.
+enum class TouchdownPolicy { kFixed = 0, kMirror = 1 };
+enum class IntegratorKind { kRk4 = 0, kDopri5 = 1 };
+
+/// Controller parameters. Every field may change between steps.
+struct ControlParams {
+  ControllerMode mode = ControllerMode::kPaper;
+  /// R: constant stance-leg force along the leg, N; must exceed m g.
+  double stance_force = 1400.0;
+  /// Delta l: release when the stance leg reaches touchdown length + this, m.
+  double leg_extension = 0.01;
+  /// eta of the ERI (eq. 11): mean horizontal speed in stance over touchdown speed.
+  double eta = 0.93;
+  /// Regulator's target forward speed, m/s (regulated mode).
+  double target_speed = 3.0;
+  TouchdownPolicy touchdown_policy = TouchdownPolicy::kFixed;
+  /// Touchdown angle of the landing leg from the vertical, rad (paper mode, fixed policy).
+  double touchdown_angle = 0.30;
+  /// Fraction of ground-speed matching in the landing leg's swing-back before touchdown (0: the
+  /// leg is held still, 1: the foot arrives with no horizontal speed).
+  double swing_back = 1.0;
+  /// Swing-leg length while it swings forward, m.
+  double retract_length = 0.5;
+  /// Landing-leg length after the flight apex, m.
+  double touchdown_length = 0.8;
+  /// Torso pitch PD, N m/rad and N m s/rad.
+  double torso_kp = 1500.0;
+  double torso_kd = 250.0;
+  /// Hip PD of the driven leg (swing leg in stance, landing leg in flight), N m/rad, N m s/rad.
+  double swing_kp = 600.0;
+  double swing_kd = 60.0;
+  /// Prismatic PD of legs not in stance, N/m and N s/m.
+  double length_kp = 4000.0;
+  double length_kd = 120.0;
+  /// Regulator: touchdown-angle gain on speed error, rad per m/s.
+  double speed_kp = 0.08;
+  /// Regulator: touchdown-angle gain on integrated speed error, rad per m.
+  double speed_ki = 0.05;
+  /// Regulator: leg-extension gain on speed error, m per m/s.
+  double extension_kp = 0.02;
+  /// Regulator: the swing foot keeps at least this height above the ground in stance, m.
+  double ground_clearance = 0.08;
+};
+
+/// Everything that defines a run.
+struct RunConfig {
+  ControlParams control;
+  IntegratorKind integrator = IntegratorKind::kRk4;
+  /// Fixed step of RK4, or largest step of Dormand-Prince, s.
+  double dt = 0.001;
+  /// Relative and absolute tolerance of Dormand-Prince.
+  double rtol = 1e-9;
+  double atol = 1e-11;
+  /// Simulated duration, s; 0 means open-ended.
+  double duration = 30.0;
+  /// Initial forward speed, m/s (start at a flight apex).
+  double initial_speed = 3.0;
+  /// Initial hip height, m.
+  double initial_height = 0.84;
+  /// The run ends as a fall beyond this torso pitch, rad.
+  double max_pitch = 0.8;
+  /// The run ends as a fall when the hip sinks below this height, m.
+  double min_hip_height = 0.35;
+};
+
+enum class ParamKind { kNumber, kChoice };
+
+/// One configurable key.
+struct ParamSpec {
+  std::string key;
+  std::string unit;
+  std::string description;
+  ParamKind kind = ParamKind::kNumber;
+  double min = 0.0;
+  double max = 0.0;
+  /// True when `min` itself is not allowed.
+  bool min_exclusive = false;
+  /// True when the key can change while a run is going.
+  bool live = true;
+  /// Allowed values of a choice key (index = stored value).
+  std::vector<std::string> choices;
+  /// Default value as text.
+  std::string default_text;
+};
+
+/// Every key, in a stable order.
+const std::vector<ParamSpec>& param_specs();
+/// The spec of `key`, or nullptr.
+const ParamSpec* find_param(std::string_view key);
+
+/// Sets `key` from its text form ("1400", "regulated"). Throws `InvalidParameter` naming the key
+/// and its range for an unknown key, text that does not parse, NaN/inf, or out-of-range values;
+/// the configuration is unchanged when it throws.
+void set_param(RunConfig& config, const Model& model, std::string_view key, std::string_view text);
+/// Sets a numeric (or choice index) value; same checks.
+void set_param(RunConfig& config, const Model& model, std::string_view key, double value);
+/// Current value of `key` as a number (choice keys give their index).
+double get_param(const RunConfig& config, std::string_view key);
+/// Current value of `key` as text.
+std::string get_param_text(const RunConfig& config, std::string_view key);
+/// Checks every key and the cross-field rules (R > m g, retract < touchdown length, ...).
+void validate(const RunConfig& config, const Model& model);
+
+}  // namespace biped

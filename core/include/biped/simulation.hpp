@@ -1,0 +1,214 @@
+#pragma once
+// One simulated run: Model (shared, immutable) + State (mutable) + controller + metrics.
+//
+// A call to `advance_to(t)` integrates in stages — sense, control, integrate, locate events,
+// apply events — and collects the events that happened into a fixed-capacity buffer the caller
+// pulls with `events()`. Nothing in the loop allocates, logs or waits. Touchdown, liftoff, the
+// flight apex and falls are located in time by root finding on event functions (each trial is a
+// real integrator step from the start of the step), never snapped to the step grid. A fixed-step
+// run keeps its grid: after an event the rest of the step is taken.
+//
+// Determinism: the result depends only on the Model, the RunConfig, the schedule and the times
+// and values of parameter changes; there is no global or random state.
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "biped/controller.hpp"
+#include "biped/dynamics.hpp"
+#include "biped/params.hpp"
+
+namespace biped {
+
+enum class Phase { kFlight = 0, kStance = 1 };
+enum class FallReason {
+  kNone = 0,
+  kTorsoPitch,        // |pitch| beyond max_pitch
+  kHipTooLow,         // hip below min_hip_height
+  kSwingFootGround,   // the swing foot struck the ground during stance
+  kLegLengthLimit,    // a leg left the prismatic joint's range
+  kNumerical,         // a NaN or infinity in the state
+};
+const char* to_string(FallReason reason);
+const char* to_string(Phase phase);
+
+/// Per-stance metrics (Section VI). vz_i is the downward CM speed at touchdown (positive).
+struct StepMetrics {
+  int index = 0;
+  int leg = 0;
+  double t_touchdown = 0.0;
+  /// CM velocity just before the touchdown impact, m/s.
+  double vx_i = 0.0;
+  double vz_i = 0.0;
+  /// Stance-leg angle from vertical (positive ahead of the hip) and length at touchdown.
+  double theta_o = 0.0;
+  double l_o = 0.0;
+  /// Stance force and leg extension in effect at touchdown.
+  double R = 0.0;
+  double leg_extension = 0.0;
+  double eta = 0.93;
+  /// Equilibrium running index, eq. (11).
+  double eri = 0.0;
+  /// Contact time and the flight time that followed, s (NaN until known).
+  double t_contact = 0.0;
+  double t_flight = 0.0;
+  double liftoff_angle = 0.0;
+  double liftoff_length = 0.0;
+  /// Largest angle between the GRF and the leg axis during the stance, rad.
+  double max_grf_leg_angle = 0.0;
+  /// Largest |F_x / F_z| the stance needed (friction it assumes).
+  double max_friction_ratio = 0.0;
+  /// Touchdown impulse on the foot, N s, and kinetic energy the impact lost, J.
+  double impulse_x = 0.0;
+  double impulse_z = 0.0;
+  double impact_loss = 0.0;
+  /// The stance ended because the ground force vanished, not on the controller's release.
+  bool unloaded = false;
+};
+
+enum class EventType {
+  kTouchdown = 0,  // stance began; `step` holds the touchdown metrics
+  kLiftoff,        // stance ended; `step` holds the completed contact metrics
+  kStepComplete,   // a stance and the flight after it are known; `step` is final
+  kApex,           // top of a flight
+  kScuff,          // a foot met the ground, the ground stopped its slide, and it left again
+  kFall,           // the run ended; `reason`
+  kParamChange,    // a scheduled or live parameter change took effect; `key`, `value`
+  kFinished,       // the requested duration was reached
+};
+const char* to_string(EventType type);
+
+struct Event {
+  EventType type = EventType::kApex;
+  double t = 0.0;
+  int leg = -1;
+  FallReason reason = FallReason::kNone;
+  StepMetrics step;
+  /// For kParamChange: the key (points into the static parameter registry) and new value.
+  const char* key = nullptr;
+  double value = 0.0;
+};
+
+/// A parameter change at a given simulated time.
+struct ScheduledChange {
+  double t = 0.0;
+  std::string key;
+  double value = 0.0;
+};
+
+/// The mutable part of a run.
+struct State {
+  double t = 0.0;
+  VecQ q = VecQ::Zero();
+  VecQ qd = VecQ::Zero();
+  Phase phase = Phase::kFlight;
+  /// Pinned stance foot position in W (valid in stance).
+  Vec2 anchor = Vec2::Zero();
+  ControllerMemory memory;
+  /// Work done by the actuators since the start, J.
+  double actuator_work = 0.0;
+  /// Kinetic energy lost in impacts since the start, J.
+  double impact_loss = 0.0;
+  /// Ground force on the stance foot at the current time, N.
+  Vec2 grf = Vec2::Zero();
+  bool fallen = false;
+  bool finished = false;
+  FallReason fall_reason = FallReason::kNone;
+  double fall_time = 0.0;
+};
+
+/// A snapshot for streaming and trajectories.
+struct Frame {
+  double t = 0.0;
+  Vec2 cm = Vec2::Zero();
+  Vec2 cm_velocity = Vec2::Zero();
+  Vec2 hip = Vec2::Zero();
+  double pitch = 0.0;
+  double leg_angle[2] = {0.0, 0.0};
+  double leg_length[2] = {0.0, 0.0};
+  Vec2 foot[2] = {Vec2::Zero(), Vec2::Zero()};
+  Phase phase = Phase::kFlight;
+  int stance_leg = -1;
+  Vec2 grf = Vec2::Zero();
+  /// ERI of the latest touchdown (0 before the first).
+  double eri = 0.0;
+  int steps = 0;
+};
+
+class Simulation {
+ public:
+  static constexpr int kMaxEventsPerAdvance = 64;
+
+  /// Validates `config` (throws `InvalidParameter`) and places the biped at a flight apex.
+  Simulation(std::shared_ptr<const Model> model, RunConfig config,
+             std::vector<ScheduledChange> schedule = {});
+
+  /// Integrates up to simulated time `t_target` (or until the run ends). Clears and refills the
+  /// event buffer. Allocates nothing.
+  void advance_to(double t_target);
+  /// Events of the last `advance_to` call, oldest first. If more than kMaxEventsPerAdvance
+  /// happened, the oldest are kept and `events_dropped()` counts the rest.
+  const Event* events_begin() const { return events_.data(); }
+  const Event* events_end() const { return events_.data() + event_count_; }
+  int event_count() const { return event_count_; }
+  int events_dropped() const { return events_dropped_; }
+
+  /// Changes a parameter now (between steps). Throws `InvalidParameter` and changes nothing on a
+  /// bad key or value, or for a key that cannot change during a run. Returns the time it took
+  /// effect.
+  double set_param(std::string_view key, double value);
+  double set_param(std::string_view key, std::string_view text);
+
+  bool done() const { return state_.fallen || state_.finished; }
+  const State& state() const { return state_; }
+  const RunConfig& config() const { return config_; }
+  const Model& model() const { return *model_; }
+  Frame frame() const;
+  /// Metrics of the most recent stance (index -1 before the first touchdown).
+  const StepMetrics& last_step() const { return current_step_; }
+  int step_count() const { return step_count_; }
+  /// Mean CM forward speed over the last `window` seconds (or the whole run if shorter), m/s.
+  double mean_speed(double window = 10.0) const;
+  /// Total mechanical energy (kinetic + potential), J.
+  double energy() const;
+  /// Number of dynamics evaluations so far.
+  std::uint64_t evaluations() const { return evaluations_; }
+
+ private:
+  struct Y;  // integration state: q, qd, actuator work
+  void take_step(double h);
+  void integrate(const Y& y0, double t0, double h, Y& y1, double* err) const;
+  void derivative(const Y& y, Y& dy, Vec2* grf) const;
+  void event_values(const Y& y, std::array<double, 8>& g) const;
+  void apply_event(int which);
+  void project_stance();
+  void emit(const Event& e);
+  void fall(FallReason reason);
+  void sample_speed();
+  void track_stance_forces();
+  void apply_schedule();
+
+  std::shared_ptr<const Model> model_;
+  RunConfig config_;
+  std::vector<ScheduledChange> schedule_;
+  size_t next_scheduled_ = 0;
+  State state_;
+  StepMetrics current_step_;
+  int step_count_ = 0;
+  double h_adaptive_;
+  mutable std::uint64_t evaluations_ = 0;
+  std::array<Event, kMaxEventsPerAdvance> events_{};
+  int event_count_ = 0;
+  int events_dropped_ = 0;
+  // CM x sampled every kSpeedSampleDt for mean_speed, as a ring
+  static constexpr int kSpeedSamples = 1100;
+  static constexpr double kSpeedSampleDt = 0.01;
+  std::array<double, kSpeedSamples> cm_x_ring_{};
+  long speed_sample_count_ = 0;
+  double start_cm_x_ = 0.0;
+};
+
+}  // namespace biped

@@ -1,0 +1,104 @@
+#include "biped/io/run_record.hpp"
+
+#include <cmath>
+#include <cstdio>
+
+namespace biped::io {
+
+const std::string& csv_header() {
+  static const std::string header =
+      "t,x,z,vx,vz,pitch,phase,stance_leg,leg_angle,leg_length,grf_x,grf_z,eri,"
+      "hip_x,hip_z,angle_0,angle_1,length_0,length_1";
+  return header;
+}
+
+std::string csv_row(const Frame& f, int landing_leg) {
+  const int leg = f.stance_leg >= 0 ? f.stance_leg : landing_leg;
+  char buf[512];
+  std::snprintf(buf, sizeof buf,
+                "%.6f,%.9g,%.9g,%.9g,%.9g,%.9g,%s,%d,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,"
+                "%.9g,%.9g,%.9g",
+                f.t, f.cm.x(), f.cm.y(), f.cm_velocity.x(), f.cm_velocity.y(), f.pitch,
+                to_string(f.phase), f.stance_leg, f.leg_angle[leg], f.leg_length[leg], f.grf.x(),
+                f.grf.y(), f.eri, f.hip.x(), f.hip.y(), f.leg_angle[0], f.leg_angle[1],
+                f.leg_length[0], f.leg_length[1]);
+  return buf;
+}
+
+void StepLog::collect(const Simulation& sim) {
+  for (const Event* e = sim.events_begin(); e != sim.events_end(); ++e) {
+    switch (e->type) {
+      case EventType::kTouchdown: steps_.push_back(e->step); break;
+      case EventType::kLiftoff:
+      case EventType::kStepComplete:
+        if (!steps_.empty() && steps_.back().index == e->step.index) steps_.back() = e->step;
+        break;
+      default: break;
+    }
+  }
+}
+
+namespace {
+nlohmann::json number(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
+}  // namespace
+
+nlohmann::json step_to_json(const StepMetrics& s) {
+  return {
+      {"index", s.index},
+      {"leg", s.leg},
+      {"t_touchdown", number(s.t_touchdown)},
+      {"vx_i", number(s.vx_i)},
+      {"vz_i", number(s.vz_i)},
+      {"theta_o", number(s.theta_o)},
+      {"l_o", number(s.l_o)},
+      {"R", number(s.R)},
+      {"leg_extension", number(s.leg_extension)},
+      {"eta", number(s.eta)},
+      {"eri", number(s.eri)},
+      {"t_contact", number(s.t_contact)},
+      {"t_flight", number(s.t_flight)},
+      {"liftoff_angle", number(s.liftoff_angle)},
+      {"liftoff_length", number(s.liftoff_length)},
+      {"max_grf_leg_angle", number(s.max_grf_leg_angle)},
+      {"max_friction_ratio", number(s.max_friction_ratio)},
+      {"impulse_x", number(s.impulse_x)},
+      {"impulse_z", number(s.impulse_z)},
+      {"impact_loss", number(s.impact_loss)},
+      {"unloaded", s.unloaded},
+  };
+}
+
+nlohmann::json config_json(const RunConfig& config) {
+  nlohmann::json j = nlohmann::json::object();
+  for (const ParamSpec& spec : param_specs()) {
+    if (spec.kind == ParamKind::kChoice) {
+      j[spec.key] = get_param_text(config, spec.key);
+    } else {
+      j[spec.key] = get_param(config, spec.key);
+    }
+  }
+  return j;
+}
+
+nlohmann::json summary_json(const Simulation& sim, const std::vector<StepMetrics>& steps,
+                            const std::string& scenario) {
+  const State& s = sim.state();
+  nlohmann::json j;
+  j["scenario"] = scenario;
+  j["outcome"] = s.fallen ? "fell" : "running";
+  j["fall_reason"] = s.fallen ? nlohmann::json(to_string(s.fall_reason)) : nlohmann::json();
+  j["fall_time"] = s.fallen ? nlohmann::json(s.fall_time) : nlohmann::json();
+  j["sim_time"] = s.t;
+  j["mean_vx_last_10s"] = number(sim.mean_speed(10.0));
+  j["step_count"] = steps.size();
+  j["energy"] = {{"mechanical", sim.energy()},
+                 {"actuator_work", s.actuator_work},
+                 {"impact_loss", s.impact_loss}};
+  j["config"] = config_json(sim.config());
+  nlohmann::json arr = nlohmann::json::array();
+  for (const StepMetrics& st : steps) arr.push_back(step_to_json(st));
+  j["steps"] = std::move(arr);
+  return j;
+}
+
+}  // namespace biped::io

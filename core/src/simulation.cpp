@@ -1,0 +1,517 @@
+#include "biped/simulation.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+
+namespace biped {
+
+const char* to_string(FallReason r) {
+  switch (r) {
+    case FallReason::kNone: return "none";
+    case FallReason::kTorsoPitch: return "torso_pitch";
+    case FallReason::kHipTooLow: return "hip_too_low";
+    case FallReason::kSwingFootGround: return "swing_foot_ground";
+    case FallReason::kLegLengthLimit: return "leg_length_limit";
+    case FallReason::kNumerical: return "numerical";
+  }
+  return "unknown";
+}
+
+const char* to_string(Phase p) { return p == Phase::kStance ? "stance" : "flight"; }
+
+const char* to_string(EventType t) {
+  switch (t) {
+    case EventType::kTouchdown: return "touchdown";
+    case EventType::kLiftoff: return "liftoff";
+    case EventType::kStepComplete: return "step";
+    case EventType::kApex: return "apex";
+    case EventType::kScuff: return "scuff";
+    case EventType::kFall: return "fall";
+    case EventType::kParamChange: return "param_change";
+    case EventType::kFinished: return "finished";
+  }
+  return "unknown";
+}
+
+struct Simulation::Y {
+  Eigen::Matrix<double, 2 * kDof + 1, 1> v;
+  auto q() const { return v.head<kDof>(); }
+  auto qd() const { return v.segment<kDof>(kDof); }
+};
+
+namespace {
+
+constexpr int kWork = 2 * kDof;
+// event slots (see event_values)
+constexpr int kSlots = 8;
+constexpr double kInactive = 1.0;
+
+double grf_leg_angle(const Vec2& grf, const VecQ& q, int leg) {
+  // angle between the ground force and the leg axis pointing from foot to hip
+  const double a = q[angle_index(leg)];
+  const Vec2 axis(-std::sin(a), std::cos(a));
+  const double cross = axis.x() * grf.y() - axis.y() * grf.x();
+  return std::abs(std::atan2(cross, axis.dot(grf)));
+}
+
+}  // namespace
+
+Simulation::Simulation(std::shared_ptr<const Model> model, RunConfig config,
+                       std::vector<ScheduledChange> schedule)
+    : model_(std::move(model)), config_(std::move(config)), schedule_(std::move(schedule)) {
+  validate(config_, *model_);
+  std::stable_sort(schedule_.begin(), schedule_.end(),
+                   [](const ScheduledChange& a, const ScheduledChange& b) { return a.t < b.t; });
+  for (const ScheduledChange& c : schedule_) {
+    const ParamSpec* spec = find_param(c.key);
+    if (spec == nullptr || !spec->live) {
+      throw InvalidParameter(c.key, "a schedule may only change live parameters");
+    }
+    if (!std::isfinite(c.t) || c.t < 0.0) {
+      throw InvalidParameter(c.key, "scheduled time must be a finite number >= 0 s");
+    }
+    RunConfig trial = config_;
+    biped::set_param(trial, *model_, c.key, c.value);
+  }
+  const ControlParams& p = config_.control;
+  State& s = state_;
+  s.q << 0.0, config_.initial_height, 0.0, p.touchdown_angle, -p.touchdown_angle,
+      p.touchdown_length, p.retract_length;
+  s.qd.setZero();
+  s.qd[kX] = config_.initial_speed;
+  s.memory = initial_memory(*model_, p, s.q, s.qd);
+  current_step_.index = -1;
+  h_adaptive_ = std::min(config_.dt, 1e-3);
+  start_cm_x_ = cm_position(*model_, s.q).x();
+  sample_speed();
+}
+
+void Simulation::derivative(const Y& y, Y& dy, Vec2* grf) const {
+  ++evaluations_;
+  const VecQ q = y.q();
+  const VecQ qd = y.qd();
+  const VecQ tau = control(*model_, config_.control, state_.memory, q, qd).generalized();
+  const Accel a = state_.phase == Phase::kStance
+                      ? stance_dynamics(*model_, q, qd, tau, state_.memory.stance_leg)
+                      : flight_dynamics(*model_, q, qd, tau);
+  dy.v.head<kDof>() = qd;
+  dy.v.segment<kDof>(kDof) = a.qdd;
+  dy.v[kWork] = tau.dot(qd);
+  if (grf != nullptr) *grf = a.grf;
+}
+
+void Simulation::integrate(const Y& y0, double /*t0*/, double h, Y& y1, double* err) const {
+  Y k1, k2, k3, k4, tmp;
+  if (config_.integrator == IntegratorKind::kRk4) {
+    derivative(y0, k1, nullptr);
+    tmp.v = y0.v + 0.5 * h * k1.v;
+    derivative(tmp, k2, nullptr);
+    tmp.v = y0.v + 0.5 * h * k2.v;
+    derivative(tmp, k3, nullptr);
+    tmp.v = y0.v + h * k3.v;
+    derivative(tmp, k4, nullptr);
+    y1.v = y0.v + (h / 6.0) * (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v);
+    if (err != nullptr) *err = 0.0;
+    return;
+  }
+  // Dormand-Prince 5(4)
+  Y k5, k6, k7;
+  derivative(y0, k1, nullptr);
+  tmp.v = y0.v + h * (1.0 / 5.0) * k1.v;
+  derivative(tmp, k2, nullptr);
+  tmp.v = y0.v + h * ((3.0 / 40.0) * k1.v + (9.0 / 40.0) * k2.v);
+  derivative(tmp, k3, nullptr);
+  tmp.v = y0.v + h * ((44.0 / 45.0) * k1.v - (56.0 / 15.0) * k2.v + (32.0 / 9.0) * k3.v);
+  derivative(tmp, k4, nullptr);
+  tmp.v = y0.v + h * ((19372.0 / 6561.0) * k1.v - (25360.0 / 2187.0) * k2.v +
+                      (64448.0 / 6561.0) * k3.v - (212.0 / 729.0) * k4.v);
+  derivative(tmp, k5, nullptr);
+  tmp.v = y0.v + h * ((9017.0 / 3168.0) * k1.v - (355.0 / 33.0) * k2.v +
+                      (46732.0 / 5247.0) * k3.v + (49.0 / 176.0) * k4.v -
+                      (5103.0 / 18656.0) * k5.v);
+  derivative(tmp, k6, nullptr);
+  y1.v = y0.v + h * ((35.0 / 384.0) * k1.v + (500.0 / 1113.0) * k3.v + (125.0 / 192.0) * k4.v -
+                     (2187.0 / 6784.0) * k5.v + (11.0 / 84.0) * k6.v);
+  if (err == nullptr) return;
+  derivative(y1, k7, nullptr);
+  const auto e = h * ((71.0 / 57600.0) * k1.v - (71.0 / 16695.0) * k3.v + (71.0 / 1920.0) * k4.v -
+                      (17253.0 / 339200.0) * k5.v + (22.0 / 525.0) * k6.v - (1.0 / 40.0) * k7.v);
+  double worst = 0.0;
+  for (int i = 0; i < y0.v.size(); ++i) {
+    const double scale =
+        config_.atol + config_.rtol * std::max(std::abs(y0.v[i]), std::abs(y1.v[i]));
+    worst = std::max(worst, std::abs(e[i]) / scale);
+  }
+  *err = worst;
+}
+
+void Simulation::event_values(const Y& y, std::array<double, 8>& g) const {
+  // every event fires when its value goes from > 0 to <= 0
+  g.fill(kInactive);
+  const VecQ q = y.q();
+  const VecQ qd = y.qd();
+  const ModelParams& mp = model_->params();
+  const ControllerMemory& m = state_.memory;
+  g[3] = q[kZ] - config_.min_hip_height;
+  g[4] = config_.max_pitch - std::abs(q[kPitch]);
+  for (int i = 0; i < 2; ++i) {
+    const double l = q[length_index(i)];
+    g[5 + i] = std::min(l - mp.min_leg_length, mp.max_leg_length - l);
+  }
+  if (state_.phase == Phase::kFlight) {
+    g[0] = foot_position(q, 0).y();
+    g[1] = foot_position(q, 1).y();
+    if (!m.lead_extending) g[2] = cm_velocity(*model_, q, qd).y();
+    return;
+  }
+  const int s = m.stance_leg;
+  g[0] = foot_position(q, 1 - s).y();
+  g[1] = m.compression_done ? m.release_length - q[length_index(s)] : -qd[length_index(s)];
+  Y dy;
+  Vec2 grf;
+  derivative(y, dy, &grf);
+  g[2] = grf.y();
+}
+
+void Simulation::take_step(double h) {
+  const bool fixed = config_.integrator == IntegratorKind::kRk4;
+  const double t_goal = state_.t + h;
+  double remaining = h;
+  while (remaining > 1e-13 && !done()) {
+    Y y0;
+    y0.v << state_.q, state_.qd, state_.actuator_work;
+    // stance forces at the start of the step (the state the last step ended in)
+    track_stance_forces();
+    Y y1;
+    double step = remaining;
+    if (fixed) {
+      integrate(y0, state_.t, step, y1, nullptr);
+    } else {
+      for (;;) {
+        double err = 0.0;
+        integrate(y0, state_.t, step, y1, &err);
+        const double factor = err > 0.0 ? 0.9 * std::pow(err, -0.2) : 5.0;
+        if (err <= 1.0 || step <= 1e-12) {
+          h_adaptive_ = std::min(config_.dt, step * std::clamp(factor, 0.2, 5.0));
+          break;
+        }
+        step *= std::clamp(factor, 0.1, 0.9);
+      }
+    }
+    std::array<double, 8> g0, g1;
+    event_values(y0, g0);
+    event_values(y1, g1);
+    int which = -1;
+    double tau_event = step;
+    for (int k = 0; k < kSlots; ++k) {
+      if (!(g0[k] > 0.0 && g1[k] <= 0.0)) continue;
+      // Illinois root finding on g_k(step(y0, tau)), each trial a real step from y0
+      double a = 0.0, fa = g0[k], b = step, fb = g1[k];
+      int side = 0;
+      for (int iter = 0; iter < 80 && b - a > 1e-14 * std::max(1.0, state_.t); ++iter) {
+        const double c = b - fb * (b - a) / (fb - fa);
+        Y yc;
+        integrate(y0, state_.t, c, yc, nullptr);
+        std::array<double, 8> gc;
+        event_values(yc, gc);
+        const double fc = gc[k];
+        if (fc <= 0.0) {
+          b = c;
+          fb = fc;
+          if (side == -1) fa *= 0.5;
+          side = -1;
+        } else {
+          a = c;
+          fa = fc;
+          if (side == 1) fb *= 0.5;
+          side = 1;
+        }
+        if (std::abs(fc) < 1e-13) break;
+      }
+      if (b < tau_event || which < 0) {
+        tau_event = b;
+        which = k;
+      }
+    }
+    if (which >= 0 && tau_event < step) integrate(y0, state_.t, tau_event, y1, nullptr);
+    state_.q = y1.q();
+    state_.qd = y1.qd();
+    state_.actuator_work = y1.v[kWork];
+    state_.t = (which >= 0 || !fixed) ? state_.t + tau_event : t_goal;
+    if (state_.phase == Phase::kStance) project_stance();
+    if (!y1.v.allFinite()) {
+      fall(FallReason::kNumerical);
+      return;
+    }
+    if (which >= 0) apply_event(which);
+    sample_speed();
+    if (!fixed) return;
+    remaining = t_goal - state_.t;
+  }
+  if (fixed && !done()) state_.t = t_goal;
+}
+
+void Simulation::track_stance_forces() {
+  if (state_.phase != Phase::kStance) {
+    state_.grf.setZero();
+    return;
+  }
+  Y y, dy;
+  y.v << state_.q, state_.qd, state_.actuator_work;
+  Vec2 grf;
+  derivative(y, dy, &grf);
+  state_.grf = grf;
+  const int s = state_.memory.stance_leg;
+  current_step_.max_grf_leg_angle =
+      std::max(current_step_.max_grf_leg_angle, grf_leg_angle(grf, state_.q, s));
+  if (grf.y() > 0.0) {
+    current_step_.max_friction_ratio =
+        std::max(current_step_.max_friction_ratio, std::abs(grf.x() / grf.y()));
+  }
+}
+
+void Simulation::project_stance() {
+  // position: the foot is affine in the hip position, so shifting the hip removes drift exactly
+  const int s = state_.memory.stance_leg;
+  const Vec2 e = foot_position(state_.q, s) - state_.anchor;
+  state_.q[kX] -= e.x();
+  state_.q[kZ] -= e.y();
+  // velocity: the kinetic-energy-metric projection onto J qd = 0
+  const MassMatrix m = mass_matrix(*model_, state_.q);
+  const FootJacobian j = foot_jacobian(state_.q, s);
+  Eigen::Matrix<double, kDof, 2> y;
+  y.col(0) = m.solve(j.row(0).transpose());
+  y.col(1) = m.solve(j.row(1).transpose());
+  const Mat2 w = j * y;
+  state_.qd -= y * (w.inverse() * (j * state_.qd));
+}
+
+void Simulation::apply_event(int which) {
+  State& s = state_;
+  ControllerMemory& m = s.memory;
+  const ControlParams& p = config_.control;
+  Event e;
+  e.t = s.t;
+  switch (which) {
+    case 3: fall(FallReason::kHipTooLow); return;
+    case 4: fall(FallReason::kTorsoPitch); return;
+    case 5:
+    case 6: fall(FallReason::kLegLengthLimit); return;
+    default: break;
+  }
+  if (s.phase == Phase::kFlight) {
+    if (which == 2) {
+      on_apex(m);
+      e.type = EventType::kApex;
+      emit(e);
+      return;
+    }
+    const int leg = which;
+    const Vec2 v_cm = cm_velocity(*model_, s.q, s.qd);
+    const Impact impact = touchdown_impact(*model_, s.q, s.qd, leg);
+    s.qd = impact.qd_plus;
+    s.impact_loss += impact.energy_loss;
+    e.leg = leg;
+    if (!impact.sticks) {
+      e.type = EventType::kScuff;
+      emit(e);
+      return;
+    }
+    // the step that ended with this touchdown now knows its flight time
+    if (current_step_.index >= 0) {
+      current_step_.t_flight =
+          s.t - (current_step_.t_touchdown + current_step_.t_contact);
+      Event done_event;
+      done_event.type = EventType::kStepComplete;
+      done_event.t = s.t;
+      done_event.leg = current_step_.leg;
+      done_event.step = current_step_;
+      emit(done_event);
+    }
+    s.phase = Phase::kStance;
+    s.anchor = Vec2(foot_position(s.q, leg).x(), 0.0);
+    project_stance();
+    on_touchdown(*model_, p, m, s.q, s.qd, leg, -v_cm.y());
+    if (s.qd[length_index(leg)] >= 0.0) m.compression_done = true;
+    StepMetrics st;
+    st.index = step_count_++;
+    st.leg = leg;
+    st.t_touchdown = s.t;
+    st.vx_i = v_cm.x();
+    st.vz_i = -v_cm.y();
+    st.theta_o = s.q[angle_index(leg)];
+    st.l_o = s.q[length_index(leg)];
+    st.R = p.stance_force;
+    st.leg_extension = m.leg_extension;
+    st.eta = p.eta;
+    st.eri = p.eta * model_->total_mass() * st.vx_i * st.vz_i /
+             (st.l_o * st.theta_o * (st.R - model_->weight()));
+    st.t_contact = std::nan("");
+    st.t_flight = std::nan("");
+    st.impulse_x = impact.impulse.x();
+    st.impulse_z = impact.impulse.y();
+    st.impact_loss = impact.energy_loss;
+    current_step_ = st;
+    track_stance_forces();
+    e.type = EventType::kTouchdown;
+    e.step = current_step_;
+    emit(e);
+    return;
+  }
+  // stance
+  const int leg = m.stance_leg;
+  if (which == 0) {
+    fall(FallReason::kSwingFootGround);
+    return;
+  }
+  if (which == 1 && !m.compression_done) {
+    m.compression_done = true;
+    if (s.q[length_index(leg)] < m.release_length) return;
+  }
+  // liftoff: rule 3's release (slot 1) or the ground force vanished (slot 2)
+  current_step_.unloaded = which == 2;
+  current_step_.t_contact = s.t - current_step_.t_touchdown;
+  current_step_.liftoff_angle = s.q[angle_index(leg)];
+  current_step_.liftoff_length = s.q[length_index(leg)];
+  s.phase = Phase::kFlight;
+  s.grf.setZero();
+  on_liftoff(*model_, p, m, s.q, s.qd, s.t);
+  e.type = EventType::kLiftoff;
+  e.leg = leg;
+  e.step = current_step_;
+  emit(e);
+}
+
+void Simulation::emit(const Event& e) {
+  if (event_count_ < kMaxEventsPerAdvance) {
+    events_[static_cast<size_t>(event_count_++)] = e;
+  } else {
+    ++events_dropped_;
+  }
+}
+
+void Simulation::fall(FallReason reason) {
+  state_.fallen = true;
+  state_.fall_reason = reason;
+  state_.fall_time = state_.t;
+  Event e;
+  e.type = EventType::kFall;
+  e.t = state_.t;
+  e.reason = reason;
+  emit(e);
+}
+
+void Simulation::sample_speed() {
+  while (static_cast<double>(speed_sample_count_) * kSpeedSampleDt <= state_.t + 1e-9) {
+    cm_x_ring_[static_cast<size_t>(speed_sample_count_ % kSpeedSamples)] =
+        cm_position(*model_, state_.q).x();
+    ++speed_sample_count_;
+  }
+}
+
+double Simulation::mean_speed(double window) const {
+  const double x_now = cm_position(*model_, state_.q).x();
+  if (state_.t <= 0.0) return cm_velocity(*model_, state_.q, state_.qd).x();
+  const long back = static_cast<long>(std::floor(window / kSpeedSampleDt + 0.5));
+  const long newest = speed_sample_count_ - 1;
+  long index = newest - back;
+  if (index < 0 || back >= kSpeedSamples) {
+    if (index < 0) return (x_now - start_cm_x_) / state_.t;
+    index = newest - (kSpeedSamples - 1);
+  }
+  const double t_old = static_cast<double>(index) * kSpeedSampleDt;
+  const double x_old = cm_x_ring_[static_cast<size_t>(index % kSpeedSamples)];
+  if (state_.t - t_old <= 0.0) return cm_velocity(*model_, state_.q, state_.qd).x();
+  return (x_now - x_old) / (state_.t - t_old);
+}
+
+void Simulation::apply_schedule() {
+  while (next_scheduled_ < schedule_.size() && schedule_[next_scheduled_].t <= state_.t + 1e-12) {
+    const ScheduledChange& c = schedule_[next_scheduled_++];
+    biped::set_param(config_, *model_, c.key, c.value);
+    Event e;
+    e.type = EventType::kParamChange;
+    e.t = state_.t;
+    e.key = find_param(c.key)->key.c_str();
+    e.value = c.value;
+    emit(e);
+  }
+}
+
+void Simulation::advance_to(double t_target) {
+  event_count_ = 0;
+  events_dropped_ = 0;
+  if (config_.duration > 0.0) t_target = std::min(t_target, config_.duration);
+  while (!done() && state_.t < t_target - 1e-12) {
+    apply_schedule();
+    double t_end = t_target;
+    if (next_scheduled_ < schedule_.size()) {
+      t_end = std::min(t_end, std::max(schedule_[next_scheduled_].t, state_.t));
+    }
+    const double h_nominal =
+        config_.integrator == IntegratorKind::kRk4 ? config_.dt : h_adaptive_;
+    double h = std::min(h_nominal, t_end - state_.t);
+    if (h <= 1e-13) continue;
+    // do not leave a sliver before the target
+    if (t_end - (state_.t + h) < 1e-9) h = t_end - state_.t;
+    take_step(h);
+  }
+  apply_schedule();
+  if (!done() && config_.duration > 0.0 && state_.t >= config_.duration - 1e-12) {
+    state_.finished = true;
+    Event e;
+    e.type = EventType::kFinished;
+    e.t = state_.t;
+    emit(e);
+  }
+}
+
+double Simulation::set_param(std::string_view key, double value) {
+  const ParamSpec* spec = find_param(key);
+  if (spec != nullptr && !spec->live) {
+    throw InvalidParameter(spec->key, "is fixed when a run starts and cannot change live");
+  }
+  biped::set_param(config_, *model_, key, value);
+  return state_.t;
+}
+
+double Simulation::set_param(std::string_view key, std::string_view text) {
+  const ParamSpec* spec = find_param(key);
+  if (spec != nullptr && !spec->live) {
+    throw InvalidParameter(spec->key, "is fixed when a run starts and cannot change live");
+  }
+  biped::set_param(config_, *model_, key, text);
+  return state_.t;
+}
+
+double Simulation::energy() const {
+  return kinetic_energy(*model_, state_.q, state_.qd) + potential_energy(*model_, state_.q);
+}
+
+Frame Simulation::frame() const {
+  Frame f;
+  const State& s = state_;
+  f.t = s.t;
+  f.cm = cm_position(*model_, s.q);
+  f.cm_velocity = cm_velocity(*model_, s.q, s.qd);
+  f.hip = Vec2(s.q[kX], s.q[kZ]);
+  f.pitch = s.q[kPitch];
+  for (int i = 0; i < 2; ++i) {
+    f.leg_angle[i] = s.q[angle_index(i)];
+    f.leg_length[i] = s.q[length_index(i)];
+    f.foot[i] = foot_position(s.q, i);
+  }
+  f.phase = s.phase;
+  f.stance_leg = s.phase == Phase::kStance ? s.memory.stance_leg : -1;
+  if (s.phase == Phase::kStance) {
+    Y y, dy;
+    y.v << s.q, s.qd, s.actuator_work;
+    derivative(y, dy, &f.grf);
+  }
+  f.eri = current_step_.index >= 0 ? current_step_.eri : 0.0;
+  f.steps = step_count_;
+  return f;
+}
+
+}  // namespace biped
