@@ -25,6 +25,12 @@ find_package(Eigen3 3.4 CONFIG REQUIRED)
 find_package(nlohmann_json 3.10 REQUIRED)
 
 add_subdirectory(core)
+# the service: schema, server and clients build when their dependencies are present
+foreach(dir proto server clients)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
+    add_subdirectory(${dir})
+  endif()
+endforeach()
 
 if(BIPED_BUILD_TESTS)
   enable_testing()

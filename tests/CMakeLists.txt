@@ -13,3 +13,9 @@ function(biped_test name)
 endfunction()
 
 biped_test(test_dynamics core/test_dynamics.cpp)
+
+foreach(dir server clients)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
+    add_subdirectory(${dir})
+  endif()
+endforeach()
