@@ -6,8 +6,8 @@
 namespace biped {
 namespace {
 
-// the landing leg's angle target never leads its touchdown angle by more than this, rad
-constexpr double kMaxSwingBackLead = 0.6;
+// shortest swing the planner schedules, s
+constexpr double kMinSwingDuration = 0.04;
 // regulator limits on the touchdown angle, rad, and on the leg extension, m
 constexpr double kMinRegulatedAngle = 0.05;
 constexpr double kMaxRegulatedAngle = 0.7;
@@ -19,10 +19,9 @@ double leg_length_force(const ControlParams& p, double target, const VecQ& q, co
   return p.length_kp * (target - q[length_index(leg)]) - p.length_kd * qd[length_index(leg)];
 }
 
-double hip_pd(const ControlParams& p, double angle_target, double rate_target, const VecQ& q,
+double hip_pd(double kp, double kd, double angle_target, double rate_target, const VecQ& q,
               const VecQ& qd, int leg) {
-  return p.swing_kp * (angle_target - q[angle_index(leg)]) +
-         p.swing_kd * (rate_target - qd[angle_index(leg)]);
+  return kp * (angle_target - q[angle_index(leg)]) + kd * (rate_target - qd[angle_index(leg)]);
 }
 
 double commanded_touchdown_angle(const ControlParams& p, const ControllerMemory& m) {
@@ -35,7 +34,7 @@ double commanded_touchdown_angle(const ControlParams& p, const ControllerMemory&
 }  // namespace
 
 Actuation control(const Model& model, const ControlParams& p, const ControllerMemory& m,
-                  const VecQ& q, const VecQ& qd) {
+                  double t, const VecQ& q, const VecQ& qd) {
   Actuation u;
   // rule 1: the torque the torso must feel to stay upright
   const double torso_torque = -p.torso_kp * q[kPitch] - p.torso_kd * qd[kPitch];
@@ -43,7 +42,7 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
     const int s = m.stance_leg;
     const int w = 1 - s;
     // rule 2: swing leg in opposition, q_w = -q_s
-    const double tau_w = hip_pd(p, -q[angle_index(s)], -qd[angle_index(s)], q, qd, w);
+    const double tau_w = hip_pd(p.swing_kp, p.swing_kd, -q[angle_index(s)], -qd[angle_index(s)], q, qd, w);
     u.hip_torque[w] = tau_w;
     u.hip_torque[s] = -torso_torque - tau_w;
     // constant force R along the stance leg
@@ -59,24 +58,31 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
     u.leg_force[w] = leg_length_force(p, swing_length, q, qd, w);
     return u;
   }
-  // flight: the landing leg swings back so that it reaches its touchdown angle when the hip
-  // reaches touchdown height, its foot then moving backwards at `swing_back` of the forward speed
+  // flight: the landing leg follows the swing planned at liftoff (or at the start)
   const int lead = m.lead_leg;
   const int trail = 1 - lead;
-  const double g = model.params().gravity;
-  const Vec2 v_cm = cm_velocity(model, q, qd);
-  const double angle_td = commanded_touchdown_angle(p, m);
-  const double hip_at_touchdown = p.touchdown_length * std::cos(angle_td);
-  const double disc = v_cm.y() * v_cm.y() + 2.0 * g * (q[kZ] - hip_at_touchdown);
-  const double time_left = disc > 0.0 ? std::max(0.0, (v_cm.y() + std::sqrt(disc)) / g) : 0.0;
-  const double rate = p.swing_back * v_cm.x() / (p.touchdown_length * std::cos(angle_td));
-  double angle_target = angle_td + rate * time_left;
-  double rate_target = -rate;
-  if (angle_target > angle_td + kMaxSwingBackLead) {
-    angle_target = angle_td + kMaxSwingBackLead;
-    rate_target = 0.0;
+  double angle_target, rate_target, accel_target;
+  const double tau_s = t - m.swing_start;
+  if (tau_s < m.swing_duration) {
+    // cubic Hermite from (angle0, rate0) to (angle1, rate1)
+    const double T = m.swing_duration;
+    const double a0 = m.swing_angle0, v0 = m.swing_rate0, a1 = m.swing_angle1, v1 = m.swing_rate1;
+    const double c2 = (3.0 * (a1 - a0) - (2.0 * v0 + v1) * T) / (T * T);
+    const double c3 = (2.0 * (a0 - a1) + (v0 + v1) * T) / (T * T * T);
+    angle_target = a0 + v0 * tau_s + c2 * tau_s * tau_s + c3 * tau_s * tau_s * tau_s;
+    rate_target = v0 + 2.0 * c2 * tau_s + 3.0 * c3 * tau_s * tau_s;
+    accel_target = 2.0 * c2 + 6.0 * c3 * tau_s;
+  } else {
+    // late touchdown: keep swinging back at the planned rate
+    angle_target = m.swing_angle1 + m.swing_rate1 * (tau_s - m.swing_duration);
+    rate_target = m.swing_rate1;
+    accel_target = 0.0;
   }
-  const double tau_lead = hip_pd(p, angle_target, rate_target, q, qd, lead);
+  const ModelParams& mp = model.params();
+  const double leg_inertia_at_hip = mp.leg_inertia + mp.leg_mass * mp.leg_cm_distance * mp.leg_cm_distance +
+                                    mp.foot_mass * q[length_index(lead)] * q[length_index(lead)];
+  const double tau_lead =
+      leg_inertia_at_hip * accel_target + hip_pd(p.landing_kp, p.landing_kd, angle_target, rate_target, q, qd, lead);
   u.hip_torque[lead] = tau_lead;
   u.hip_torque[trail] = -torso_torque - tau_lead;
   u.leg_force[lead] = leg_length_force(
@@ -93,23 +99,45 @@ double plan_touchdown_angle(const Model& model, const ControlParams& p, Controll
                             : p.touchdown_angle;
     return m.touchdown_angle;
   }
-  // regulated: eq. (10) solved for theta_o at the target speed (ERI = 1), with the last
-  // touchdown's vertical speed, plus PI feedback on the speed error (Raibert-style placement)
-  const double vx = cm_velocity(model, q, qd).x();
-  const double error = vx - p.target_speed;
+  // regulated: Raibert-style placement, the nominal touchdown angle plus PI feedback on the
+  // forward speed (faster -> land further ahead -> brake)
+  // the speed regulated is the stride average (liftoff to liftoff), which is what a run's mean
+  // speed is made of; the first flight uses the CM's flight speed
+  const double cm_x = cm_position(model, q).x();
+  const double vx = m.last_liftoff_time >= 0.0 && t > m.last_liftoff_time + 1e-6
+                        ? (cm_x - m.last_liftoff_cm_x) / (t - m.last_liftoff_time)
+                        : cm_velocity(model, q, qd).x();
+  m.last_liftoff_cm_x = cm_x;
+  m.last_liftoff_time = t;
   const double dt = std::max(0.0, t - m.last_regulator_time);
   m.last_regulator_time = t;
+  // a new target speed is approached at no more than speed_ramp
+  const double max_change = p.speed_ramp * dt;
+  m.reference_speed += std::clamp(p.target_speed - m.reference_speed, -max_change, max_change);
+  const double error = vx - m.reference_speed;
   if (p.speed_ki > 0.0) {
     const double limit = 0.3 / p.speed_ki;
     m.speed_error_integral = std::clamp(m.speed_error_integral + error * dt, -limit, limit);
   }
-  const double vz = m.last_touchdown_vz > 0.0 ? m.last_touchdown_vz : 0.8;
-  const double excess = p.stance_force - model.weight();
-  const double angle_eri =
-      p.eta * model.total_mass() * p.target_speed * vz / (p.touchdown_length * excess);
-  m.touchdown_angle = std::clamp(angle_eri + p.speed_kp * error + p.speed_ki * m.speed_error_integral,
-                                 kMinRegulatedAngle, kMaxRegulatedAngle);
+  // the feed-forward angle is the one eq. (10) gives for the regulated vertical speed
+  const double vz_nominal = equilibrium_vertical_speed(model, p, m.reference_speed);
+  const double vz_target = regulated_vertical_speed(model, p, m.reference_speed);
+  const double angle_ff = p.touchdown_angle * vz_target / vz_nominal;
+  m.touchdown_angle =
+      std::clamp(angle_ff + p.speed_kp * error + p.speed_ki * m.speed_error_integral,
+                 kMinRegulatedAngle, kMaxRegulatedAngle);
   return m.touchdown_angle;
+}
+
+double equilibrium_vertical_speed(const Model& model, const ControlParams& p, double speed) {
+  // eq. (10) solved for v_zi at the given speed and the nominal touchdown angle
+  return p.touchdown_length * p.touchdown_angle * (p.stance_force - model.weight()) /
+         (p.eta * model.total_mass() * std::max(speed, 0.1));
+}
+
+double regulated_vertical_speed(const Model& model, const ControlParams& p, double speed) {
+  return std::clamp(equilibrium_vertical_speed(model, p, speed), p.min_vertical_speed,
+                    std::max(p.min_vertical_speed, p.max_vertical_speed));
 }
 
 void on_touchdown(const Model& model, const ControlParams& p, ControllerMemory& m, const VecQ& q,
@@ -120,9 +148,15 @@ void on_touchdown(const Model& model, const ControlParams& p, ControllerMemory& 
   m.last_touchdown_vz = vz_down;
   double extension = p.leg_extension;
   if (p.mode == ControllerMode::kRegulated) {
-    // section VII's leg extension as the speed actuator
-    const double vx = cm_velocity(model, q, qd).x();
-    extension = std::clamp(p.leg_extension + p.extension_kp * (p.target_speed - vx),
+    // section VII's leg extension as the energy actuator: R * delta-l is the net work of the
+    // stance, so correct a fraction of the gap to the energy of the equilibrium gait (target
+    // speed, and the vertical speed the ERI asks for at the nominal touchdown angle)
+    const Vec2 v = cm_velocity(model, q, qd);
+    const double speed = m.reference_speed;
+    const double vz_target = regulated_vertical_speed(model, p, speed);
+    const double energy_gap =
+        0.5 * model.total_mass() * (speed * speed + vz_target * vz_target - v.squaredNorm());
+    extension = std::clamp(p.leg_extension + p.extension_kp * energy_gap / p.stance_force,
                            kMinRegulatedExtension, kMaxRegulatedExtension);
   }
   m.leg_extension = extension;
@@ -137,9 +171,29 @@ void on_liftoff(const Model& model, const ControlParams& p, ControllerMemory& m,
   m.stance_leg = -1;
   m.lead_extending = cm_velocity(model, q, qd).y() <= 0.0;
   plan_touchdown_angle(model, p, m, q, qd, t);
+  plan_swing(model, p, m, t, q, qd);
 }
 
 void on_apex(ControllerMemory& m) { m.lead_extending = true; }
+
+void plan_swing(const Model& model, const ControlParams& p, ControllerMemory& m, double t,
+                const VecQ& q, const VecQ& qd) {
+  const int lead = m.lead_leg;
+  const double g = model.params().gravity;
+  const double angle_td = commanded_touchdown_angle(p, m);
+  const Vec2 v_cm = cm_velocity(model, q, qd);
+  // ballistic time until the hip is at touchdown height
+  const double hip_at_touchdown = p.touchdown_length * std::cos(angle_td);
+  const double disc = v_cm.y() * v_cm.y() + 2.0 * g * (q[kZ] - hip_at_touchdown);
+  const double time_left = disc > 0.0 ? (v_cm.y() + std::sqrt(disc)) / g : 0.0;
+  m.swing_start = t;
+  m.swing_duration = std::max(time_left, kMinSwingDuration);
+  m.swing_angle0 = q[angle_index(lead)];
+  m.swing_rate0 = qd[angle_index(lead)];
+  m.swing_angle1 = angle_td;
+  // swing-back: the foot's backward speed relative to the hip is swing_back times the forward speed
+  m.swing_rate1 = -p.swing_back * v_cm.x() / (p.touchdown_length * std::cos(angle_td));
+}
 
 ControllerMemory initial_memory(const Model& model, const ControlParams& p, const VecQ& q,
                                 const VecQ& qd) {
@@ -151,7 +205,9 @@ ControllerMemory initial_memory(const Model& model, const ControlParams& p, cons
   m.leg_extension = p.leg_extension;
   m.release_length = p.touchdown_length + p.leg_extension;
   m.last_liftoff_angle = p.touchdown_angle;
+  m.reference_speed = cm_velocity(model, q, qd).x();
   plan_touchdown_angle(model, p, m, q, qd, 0.0);
+  plan_swing(model, p, m, 0.0, q, qd);
   return m;
 }
 

@@ -87,11 +87,11 @@ Simulation::Simulation(std::shared_ptr<const Model> model, RunConfig config,
   sample_speed();
 }
 
-void Simulation::derivative(const Y& y, Y& dy, Vec2* grf) const {
+void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
   ++evaluations_;
   const VecQ q = y.q();
   const VecQ qd = y.qd();
-  const VecQ tau = control(*model_, config_.control, state_.memory, q, qd).generalized();
+  const VecQ tau = control(*model_, config_.control, state_.memory, t, q, qd).generalized();
   const Accel a = state_.phase == Phase::kStance
                       ? stance_dynamics(*model_, q, qd, tau, state_.memory.stance_leg)
                       : flight_dynamics(*model_, q, qd, tau);
@@ -101,40 +101,40 @@ void Simulation::derivative(const Y& y, Y& dy, Vec2* grf) const {
   if (grf != nullptr) *grf = a.grf;
 }
 
-void Simulation::integrate(const Y& y0, double /*t0*/, double h, Y& y1, double* err) const {
+void Simulation::integrate(const Y& y0, double t0, double h, Y& y1, double* err) const {
   Y k1, k2, k3, k4, tmp;
   if (config_.integrator == IntegratorKind::kRk4) {
-    derivative(y0, k1, nullptr);
+    derivative(y0, t0, k1, nullptr);
     tmp.v = y0.v + 0.5 * h * k1.v;
-    derivative(tmp, k2, nullptr);
+    derivative(tmp, t0 + 0.5 * h, k2, nullptr);
     tmp.v = y0.v + 0.5 * h * k2.v;
-    derivative(tmp, k3, nullptr);
+    derivative(tmp, t0 + 0.5 * h, k3, nullptr);
     tmp.v = y0.v + h * k3.v;
-    derivative(tmp, k4, nullptr);
+    derivative(tmp, t0 + h, k4, nullptr);
     y1.v = y0.v + (h / 6.0) * (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v);
     if (err != nullptr) *err = 0.0;
     return;
   }
   // Dormand-Prince 5(4)
   Y k5, k6, k7;
-  derivative(y0, k1, nullptr);
+  derivative(y0, t0, k1, nullptr);
   tmp.v = y0.v + h * (1.0 / 5.0) * k1.v;
-  derivative(tmp, k2, nullptr);
+  derivative(tmp, t0 + h / 5.0, k2, nullptr);
   tmp.v = y0.v + h * ((3.0 / 40.0) * k1.v + (9.0 / 40.0) * k2.v);
-  derivative(tmp, k3, nullptr);
+  derivative(tmp, t0 + 0.3 * h, k3, nullptr);
   tmp.v = y0.v + h * ((44.0 / 45.0) * k1.v - (56.0 / 15.0) * k2.v + (32.0 / 9.0) * k3.v);
-  derivative(tmp, k4, nullptr);
+  derivative(tmp, t0 + 0.8 * h, k4, nullptr);
   tmp.v = y0.v + h * ((19372.0 / 6561.0) * k1.v - (25360.0 / 2187.0) * k2.v +
                       (64448.0 / 6561.0) * k3.v - (212.0 / 729.0) * k4.v);
-  derivative(tmp, k5, nullptr);
+  derivative(tmp, t0 + h * (8.0 / 9.0), k5, nullptr);
   tmp.v = y0.v + h * ((9017.0 / 3168.0) * k1.v - (355.0 / 33.0) * k2.v +
                       (46732.0 / 5247.0) * k3.v + (49.0 / 176.0) * k4.v -
                       (5103.0 / 18656.0) * k5.v);
-  derivative(tmp, k6, nullptr);
+  derivative(tmp, t0 + h, k6, nullptr);
   y1.v = y0.v + h * ((35.0 / 384.0) * k1.v + (500.0 / 1113.0) * k3.v + (125.0 / 192.0) * k4.v -
                      (2187.0 / 6784.0) * k5.v + (11.0 / 84.0) * k6.v);
   if (err == nullptr) return;
-  derivative(y1, k7, nullptr);
+  derivative(y1, t0 + h, k7, nullptr);
   const auto e = h * ((71.0 / 57600.0) * k1.v - (71.0 / 16695.0) * k3.v + (71.0 / 1920.0) * k4.v -
                       (17253.0 / 339200.0) * k5.v + (22.0 / 525.0) * k6.v - (1.0 / 40.0) * k7.v);
   double worst = 0.0;
@@ -146,7 +146,7 @@ void Simulation::integrate(const Y& y0, double /*t0*/, double h, Y& y1, double* 
   *err = worst;
 }
 
-void Simulation::event_values(const Y& y, std::array<double, 8>& g) const {
+void Simulation::event_values(const Y& y, double t, std::array<double, 8>& g) const {
   // every event fires when its value goes from > 0 to <= 0
   g.fill(kInactive);
   const VecQ q = y.q();
@@ -170,7 +170,7 @@ void Simulation::event_values(const Y& y, std::array<double, 8>& g) const {
   g[1] = m.compression_done ? m.release_length - q[length_index(s)] : -qd[length_index(s)];
   Y dy;
   Vec2 grf;
-  derivative(y, dy, &grf);
+  derivative(y, t, dy, &grf);
   g[2] = grf.y();
 }
 
@@ -200,8 +200,8 @@ void Simulation::take_step(double h) {
       }
     }
     std::array<double, 8> g0, g1;
-    event_values(y0, g0);
-    event_values(y1, g1);
+    event_values(y0, state_.t, g0);
+    event_values(y1, state_.t + step, g1);
     int which = -1;
     double tau_event = step;
     for (int k = 0; k < kSlots; ++k) {
@@ -214,7 +214,7 @@ void Simulation::take_step(double h) {
         Y yc;
         integrate(y0, state_.t, c, yc, nullptr);
         std::array<double, 8> gc;
-        event_values(yc, gc);
+        event_values(yc, state_.t + c, gc);
         const double fc = gc[k];
         if (fc <= 0.0) {
           b = c;
@@ -260,7 +260,7 @@ void Simulation::track_stance_forces() {
   Y y, dy;
   y.v << state_.q, state_.qd, state_.actuator_work;
   Vec2 grf;
-  derivative(y, dy, &grf);
+  derivative(y, state_.t, dy, &grf);
   state_.grf = grf;
   const int s = state_.memory.stance_leg;
   current_step_.max_grf_leg_angle =
@@ -331,8 +331,8 @@ void Simulation::apply_event(int which) {
     }
     s.phase = Phase::kStance;
     s.anchor = Vec2(foot_position(s.q, leg).x(), 0.0);
-    project_stance();
     on_touchdown(*model_, p, m, s.q, s.qd, leg, -v_cm.y());
+    project_stance();
     if (s.qd[length_index(leg)] >= 0.0) m.compression_done = true;
     StepMetrics st;
     st.index = step_count_++;
@@ -507,7 +507,7 @@ Frame Simulation::frame() const {
   if (s.phase == Phase::kStance) {
     Y y, dy;
     y.v << s.q, s.qd, s.actuator_work;
-    derivative(y, dy, &f.grf);
+    derivative(y, s.t, dy, &f.grf);
   }
   f.eri = current_step_.index >= 0 ? current_step_.eri : 0.0;
   f.steps = step_count_;

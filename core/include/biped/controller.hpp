@@ -41,6 +41,19 @@ struct ControllerMemory {
   double last_liftoff_angle = 0.3;
   /// Downward CM speed at the last touchdown, m/s (0 before the first).
   double last_touchdown_vz = 0.0;
+  /// Landing-leg swing plan, made at liftoff: a cubic from (angle0, rate0) at swing_start to
+  /// (angle1, rate1) at swing_start + swing_duration, then a constant-rate swing-back.
+  double swing_start = 0.0;
+  double swing_duration = 0.1;
+  double swing_angle0 = 0.3;
+  double swing_rate0 = 0.0;
+  double swing_angle1 = 0.3;
+  double swing_rate1 = 0.0;
+  /// CM forward position and time at the last liftoff, for the stride-average speed.
+  double last_liftoff_cm_x = 0.0;
+  double last_liftoff_time = -1.0;
+  /// Regulator: the speed it currently aims for, ramping towards target_speed, m/s.
+  double reference_speed = 3.0;
   /// Regulator: integrated speed error, m.
   double speed_error_integral = 0.0;
   /// Time of the last regulator update, s.
@@ -49,7 +62,15 @@ struct ControllerMemory {
 
 /// Joint efforts for the current state.
 Actuation control(const Model& model, const ControlParams& params, const ControllerMemory& memory,
-                  const VecQ& q, const VecQ& qd);
+                  double t, const VecQ& q, const VecQ& qd);
+
+/// Downward CM speed at touchdown of the equilibrium gait at the target speed and the nominal
+/// touchdown angle: eq. (10) solved for v_zi, m/s.
+double equilibrium_vertical_speed(const Model& model, const ControlParams& params, double speed);
+
+/// The vertical touchdown speed the regulator aims for: equilibrium_vertical_speed kept within
+/// [min_vertical_speed, max_vertical_speed], m/s.
+double regulated_vertical_speed(const Model& model, const ControlParams& params, double speed);
 
 /// Event hooks: each updates the memory at an event, given the state at that instant.
 void on_touchdown(const Model& model, const ControlParams& params, ControllerMemory& memory,
@@ -60,6 +81,10 @@ void on_apex(ControllerMemory& memory);
 /// Memory for a run that starts in flight with leg 0 landing first.
 ControllerMemory initial_memory(const Model& model, const ControlParams& params, const VecQ& q,
                                 const VecQ& qd);
+/// Plans the landing leg's swing from its current angle and rate to the touchdown angle, timed
+/// to arrive when the ballistic flight brings the hip to touchdown height.
+void plan_swing(const Model& model, const ControlParams& params, ControllerMemory& memory,
+                double t, const VecQ& q, const VecQ& qd);
 /// The touchdown angle the controller commands for the next landing, given flight state.
 double plan_touchdown_angle(const Model& model, const ControlParams& params,
                             ControllerMemory& memory, const VecQ& q, const VecQ& qd, double t);

@@ -42,18 +42,28 @@ struct ControlParams {
   /// Torso pitch PD, N m/rad and N m s/rad.
   double torso_kp = 1500.0;
   double torso_kd = 250.0;
-  /// Hip PD of the driven leg (swing leg in stance, landing leg in flight), N m/rad, N m s/rad.
-  double swing_kp = 600.0;
-  double swing_kd = 60.0;
+  /// Hip PD holding the swing leg in opposition during stance, N m/rad and N m s/rad. Its
+  /// reaction is carried by the stance leg, so soft gains keep the GRF along the leg.
+  double swing_kp = 300.0;
+  double swing_kd = 30.0;
+  /// Hip PD of the landing leg along its planned swing in flight, N m/rad and N m s/rad.
+  double landing_kp = 1000.0;
+  double landing_kd = 116.0;
   /// Prismatic PD of legs not in stance, N/m and N s/m.
   double length_kp = 4000.0;
   double length_kd = 120.0;
   /// Regulator: touchdown-angle gain on speed error, rad per m/s.
-  double speed_kp = 0.08;
+  double speed_kp = 0.1;
   /// Regulator: touchdown-angle gain on integrated speed error, rad per m.
-  double speed_ki = 0.05;
-  /// Regulator: leg-extension gain on speed error, m per m/s.
-  double extension_kp = 0.02;
+  double speed_ki = 0.3;
+  /// Regulator: bounds on the vertical touchdown speed it aims for, m/s. Within them the ERI's
+  /// equilibrium at the nominal touchdown angle sets the hop; outside, the angle adapts instead.
+  double min_vertical_speed = 0.5;
+  double max_vertical_speed = 1.0;
+  /// Regulator: largest rate at which it moves its reference towards a new target speed, m/s^2.
+  double speed_ramp = 0.15;
+  /// Regulator: fraction of the touchdown energy gap the leg extension corrects per step.
+  double extension_kp = 0.5;
   /// Regulator: the swing foot keeps at least this height above the ground in stance, m.
   double ground_clearance = 0.08;
 };

@@ -181,8 +181,8 @@ class Simulation {
   struct Y;  // integration state: q, qd, actuator work
   void take_step(double h);
   void integrate(const Y& y0, double t0, double h, Y& y1, double* err) const;
-  void derivative(const Y& y, Y& dy, Vec2* grf) const;
-  void event_values(const Y& y, std::array<double, 8>& g) const;
+  void derivative(const Y& y, double t, Y& dy, Vec2* grf) const;
+  void event_values(const Y& y, double t, std::array<double, 8>& g) const;
   void apply_event(int which);
   void project_stance();
   void emit(const Event& e);
