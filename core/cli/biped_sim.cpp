@@ -37,7 +37,7 @@ const char* kUsage =
     "usage: biped-sim scenarios\n"
     "       biped-sim params\n"
     "       biped-sim run SCENARIO [--set key=value]... [--duration S] [--model FILE]\n"
-    "                              [--csv FILE] [--summary FILE] [--quiet]\n"
+    "                              [--csv FILE] [--summary FILE] [--events] [--quiet]\n"
     "\n"
     "  scenarios   list the scenarios (the paper's experiments)\n"
     "  params      list every parameter key with its unit, range and default\n"
@@ -47,6 +47,7 @@ const char* kUsage =
     "    --model FILE      model parameters from a JSON file (default: Table I)\n"
     "    --csv FILE        trajectory at 1 kHz\n"
     "    --summary FILE    outcome and per-step metrics as JSON\n"
+    "    --events          print every event (touchdown, liftoff, apex, ...) as it happens\n"
     "    --quiet           print nothing on success\n";
 
 struct RunOptions {
@@ -55,6 +56,7 @@ struct RunOptions {
   double duration = -1.0;
   std::string model_file, csv_file, summary_file;
   bool quiet = false;
+  bool events = false;
 };
 
 RunOptions parse_run(int argc, char** argv) {
@@ -88,6 +90,8 @@ RunOptions parse_run(int argc, char** argv) {
       o.summary_file = value("--summary");
     } else if (a == "--quiet") {
       o.quiet = true;
+    } else if (a == "--events") {
+      o.events = true;
     } else if (a == "--help" || a == "-h") {
       std::cout << kUsage;
       std::exit(kExitOk);
@@ -129,8 +133,22 @@ struct RunResult {
   std::string line;
 };
 
+void print_events(const biped::Simulation& sim) {
+  for (const biped::Event* e = sim.events_begin(); e != sim.events_end(); ++e) {
+    std::printf("%.9f %-12s", e->t, biped::to_string(e->type));
+    if (e->leg >= 0) std::printf(" leg=%d", e->leg);
+    if (e->type == biped::EventType::kFall) std::printf(" reason=%s", biped::to_string(e->reason));
+    if (e->type == biped::EventType::kParamChange) std::printf(" %s=%g", e->key, e->value);
+    if (e->type == biped::EventType::kTouchdown || e->type == biped::EventType::kStepComplete) {
+      std::printf(" vx_i=%.4f vz_i=%.4f theta_o=%.4f eri=%.4f", e->step.vx_i, e->step.vz_i,
+                  e->step.theta_o, e->step.eri);
+    }
+    std::printf("\n");
+  }
+}
+
 RunResult run_one(const std::shared_ptr<const biped::Model>& model, const biped::Scenario& sc,
-                  biped::RunConfig config, std::ostream* csv) {
+                  biped::RunConfig config, std::ostream* csv, bool events) {
   biped::Simulation sim(model, config, biped::scenario_schedule(sc, config));
   biped::io::StepLog log;
   if (csv != nullptr) *csv << biped::io::csv_header() << '\n';
@@ -141,6 +159,7 @@ RunResult run_one(const std::shared_ptr<const biped::Model>& model, const biped:
     ++tick;
     sim.advance_to(static_cast<double>(tick) * 1e-3);
     log.collect(sim);
+    if (events) print_events(sim);
     if (config.duration == 0.0 && tick > 100000000) break;
   }
   if (csv != nullptr) *csv << biped::io::csv_row(sim.frame(), sim.state().memory.lead_leg) << '\n';
@@ -202,7 +221,7 @@ int cmd_run(int argc, char** argv) {
   for (double v : values) {
     biped::RunConfig c = config;
     if (!sc.study_key.empty()) biped::set_param(c, *model, sc.study_key, v);
-    last = run_one(model, sc, c, o.csv_file.empty() ? nullptr : &csv);
+    last = run_one(model, sc, c, o.csv_file.empty() ? nullptr : &csv, o.events);
     if (!o.quiet) {
       if (!sc.study_key.empty()) std::cout << sc.study_key << "=" << v << "  ";
       std::cout << last.line << '\n';

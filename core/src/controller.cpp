@@ -62,8 +62,8 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
   const int lead = m.lead_leg;
   const int trail = 1 - lead;
   double angle_target, rate_target, accel_target;
-  const double tau_s = t - m.swing_start;
-  if (tau_s < m.swing_duration) {
+  const double tau_s = std::min(t - m.swing_start, m.swing_duration);
+  if (!m.swing_done) {
     // cubic Hermite from (angle0, rate0) to (angle1, rate1)
     const double T = m.swing_duration;
     const double a0 = m.swing_angle0, v0 = m.swing_rate0, a1 = m.swing_angle1, v1 = m.swing_rate1;
@@ -74,7 +74,7 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
     accel_target = 2.0 * c2 + 6.0 * c3 * tau_s;
   } else {
     // late touchdown: keep swinging back at the planned rate
-    angle_target = m.swing_angle1 + m.swing_rate1 * (tau_s - m.swing_duration);
+    angle_target = m.swing_angle1 + m.swing_rate1 * (t - m.swing_start - m.swing_duration);
     rate_target = m.swing_rate1;
     accel_target = 0.0;
   }
@@ -185,8 +185,14 @@ void plan_swing(const Model& model, const ControlParams& p, ControllerMemory& m,
   // ballistic time until the hip is at touchdown height
   const double hip_at_touchdown = p.touchdown_length * std::cos(angle_td);
   const double disc = v_cm.y() * v_cm.y() + 2.0 * g * (q[kZ] - hip_at_touchdown);
-  const double time_left = disc > 0.0 ? (v_cm.y() + std::sqrt(disc)) / g : 0.0;
+  const double ballistic = disc > 0.0 ? (v_cm.y() + std::sqrt(disc)) / g : 0.0;
+  // the leg only extends after the apex, so touchdown is no sooner than the apex plus the
+  // extension's rise time (about 2.5 / natural frequency of the length PD)
+  const double extension_time =
+      p.length_kp > 0.0 ? 2.5 * std::sqrt(model.params().foot_mass / p.length_kp) : 0.0;
+  const double time_left = std::max(ballistic, std::max(0.0, v_cm.y()) / g + extension_time);
   m.swing_start = t;
+  m.swing_done = false;
   m.swing_duration = std::max(time_left, kMinSwingDuration);
   m.swing_angle0 = q[angle_index(lead)];
   m.swing_rate0 = qd[angle_index(lead)];

@@ -163,6 +163,8 @@ void Simulation::event_values(const Y& y, double t, std::array<double, 8>& g) co
     g[0] = foot_position(q, 0).y();
     g[1] = foot_position(q, 1).y();
     if (!m.lead_extending) g[2] = cm_velocity(*model_, q, qd).y();
+    // the landing leg's planned swing ends: its feed-forward changes, so a step must end here
+    if (!m.swing_done) g[7] = m.swing_start + m.swing_duration - t;
     return;
   }
   const int s = m.stance_leg;
@@ -227,7 +229,10 @@ void Simulation::take_step(double h) {
           if (side == 1) fb *= 0.5;
           side = 1;
         }
-        if (std::abs(fc) < 1e-13) break;
+        if (std::abs(fc) < 1e-13) {
+          b = c;  // close enough: take this trial, on whichever side it fell
+          break;
+        }
       }
       if (b < tau_event || which < 0) {
         tau_event = b;
@@ -305,6 +310,10 @@ void Simulation::apply_event(int which) {
       on_apex(m);
       e.type = EventType::kApex;
       emit(e);
+      return;
+    }
+    if (which == 7) {
+      m.swing_done = true;  // end of the planned swing: nothing to record
       return;
     }
     const int leg = which;

@@ -49,6 +49,8 @@ struct ControllerMemory {
   double swing_rate0 = 0.0;
   double swing_angle1 = 0.3;
   double swing_rate1 = 0.0;
+  /// The planned swing has ended (an event); the leg now swings back at swing_rate1.
+  bool swing_done = false;
   /// CM forward position and time at the last liftoff, for the stride-average speed.
   double last_liftoff_cm_x = 0.0;
   double last_liftoff_time = -1.0;
