@@ -1,0 +1,73 @@
+#pragma once
+// The service's configuration: every limit has a name, a default, a flag and an environment
+// variable (flag --max-runs, variable BIPED_MAX_RUNS). Flags win over the environment.
+
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace biped::server {
+
+struct Limits {
+  /// Largest WebSocket message answered normally, bytes; larger ones are drained and refused
+  /// with an error. Sixteen times this closes the connection (1009).
+  std::uint32_t max_message_bytes = 64 * 1024;
+  std::uint32_t max_runs_per_connection = 16;
+  std::uint32_t max_runs = 2000;
+  std::uint32_t max_subscribers_per_run = 64;
+  std::uint32_t max_subscriptions_per_connection = 64;
+  double max_rate_hz = 1000.0;
+  std::uint32_t max_connections = 4096;
+  /// A WebSocket that answers no ping for this long is closed, s.
+  double idle_timeout_s = 60.0;
+  double max_speed = 1000.0;
+  /// Bytes of stream messages queued per connection beyond which frames are dropped.
+  std::uint32_t send_budget_bytes = 256 * 1024;
+  /// Control replies queued per connection beyond which the server stops reading its requests.
+  std::uint32_t control_queue_bytes = 1024 * 1024;
+  /// Events queued per subscription beyond which the oldest are dropped.
+  std::uint32_t events_per_subscription = 256;
+  /// HTTP request header limit, bytes.
+  std::uint32_t max_http_header_bytes = 8 * 1024;
+  /// A downloadable trajectory holds at most this many 1 kHz rows (413 beyond).
+  std::uint32_t max_csv_rows = 2'000'000;
+  /// Ended runs stay listed and downloadable this long, s; a connection's unfinished runs are
+  /// stopped when it closes.
+  double run_retention_s = 300.0;
+};
+
+struct Config {
+  std::string bind_address = "127.0.0.1";
+  /// 0 picks a free port.
+  std::uint16_t port = 8080;
+  std::string web_root = "web";
+  /// Simulation worker threads; 0 means one per core.
+  unsigned workers = 0;
+  /// Network threads.
+  unsigned io_threads = 1;
+  std::string log_level = "info";
+  /// Wall-clock period of the real-time pacer, ms.
+  double tick_ms = 10.0;
+  /// Ticks (1 ms of simulated time each) an as-fast-as-possible run takes per turn.
+  unsigned afap_chunk_ticks = 50;
+  /// Start the demo run (steady scenario, real time, open-ended, restarted if it falls).
+  bool demo_run = true;
+  /// Write the bound port to this file once listening (for scripts and tests).
+  std::string port_file;
+  /// Longest wait for clients to close on SIGTERM/SIGINT, s.
+  double shutdown_timeout_s = 5.0;
+  Limits limits;
+};
+
+/// Thrown for a bad flag or environment value; the message names it.
+struct ConfigError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+/// Reads the environment, then the flags. Throws ConfigError. Sets `help` when --help is given.
+Config parse_config(const std::vector<std::string>& args, bool& help);
+/// The --help text: every flag, its variable and its default.
+std::string config_help();
+
+}  // namespace biped::server

@@ -1,0 +1,474 @@
+#include "biped/server/codec.hpp"
+
+#include <charconv>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+
+#include <google/protobuf/util/json_util.h>
+#include <nlohmann/json.hpp>
+
+#include "biped/simulation.hpp"
+
+namespace biped::server {
+namespace pb = google::protobuf;
+namespace {
+
+using Json = nlohmann::json;
+
+std::string join(const std::string& path, const std::string& name) {
+  return path.empty() ? name : path + "." + name;
+}
+
+const pb::FieldDescriptor* find_json_field(const pb::Descriptor* d, const std::string& key) {
+  for (int i = 0; i < d->field_count(); ++i) {
+    if (d->field(i)->json_name() == key) return d->field(i);
+  }
+  return d->FindFieldByName(key);
+}
+
+bool fail(CodecError& err, std::string code, std::string message, std::string field) {
+  err = {std::move(code), std::move(message), std::move(field)};
+  return false;
+}
+
+std::string json_kind(const Json& j) {
+  switch (j.type()) {
+    case Json::value_t::null: return "null";
+    case Json::value_t::object: return "an object";
+    case Json::value_t::array: return "an array";
+    case Json::value_t::string: return "a string";
+    case Json::value_t::boolean: return "a boolean";
+    case Json::value_t::number_float: return "a number";
+    case Json::value_t::number_integer:
+    case Json::value_t::number_unsigned: return "an integer";
+    default: return "an unsupported value";
+  }
+}
+
+// Checks one JSON value against a (non-repeated) field type.
+bool check_json_value(const Json& j, const pb::FieldDescriptor* f, const std::string& path,
+                      CodecError& err);
+
+bool check_json_message(const Json& j, const pb::Descriptor* d, const std::string& path,
+                        CodecError& err) {
+  if (!j.is_object()) {
+    return fail(err, "wrong_type", (path.empty() ? std::string("the message") : path) +
+                                       ": expected an object, got " + json_kind(j), path);
+  }
+  const pb::OneofDescriptor* seen_oneof[16] = {};
+  int oneofs = 0;
+  for (const auto& [key, value] : j.items()) {
+    const pb::FieldDescriptor* f = find_json_field(d, key);
+    const std::string field_path = join(path, key);
+    if (f == nullptr) {
+      if (path.empty()) {
+        return fail(err, "unknown_message",
+                    "unknown message or field '" + key + "' in " + d->name(), field_path);
+      }
+      return fail(err, "unknown_field", "unknown field '" + key + "' in " + d->name(), field_path);
+    }
+    if (value.is_null()) continue;  // proto3 JSON: null means default
+    if (const pb::OneofDescriptor* o = f->real_containing_oneof()) {
+      for (int i = 0; i < oneofs; ++i) {
+        if (seen_oneof[i] == o) {
+          return fail(err, "invalid_message",
+                      "only one of '" + o->name() + "' may be set, got a second: '" + key + "'",
+                      field_path);
+        }
+      }
+      if (oneofs < 16) seen_oneof[oneofs++] = o;
+    }
+    if (f->is_map()) {
+      return fail(err, "wrong_type", "map fields are not used", field_path);
+    }
+    if (f->is_repeated()) {
+      if (!value.is_array()) {
+        return fail(err, "wrong_type", field_path + ": expected an array, got " + json_kind(value),
+                    field_path);
+      }
+      for (size_t i = 0; i < value.size(); ++i) {
+        if (!check_json_value(value[i], f, field_path + "[" + std::to_string(i) + "]", err)) {
+          return false;
+        }
+      }
+    } else if (!check_json_value(value, f, field_path, err)) {
+      return false;
+    }
+  }
+  return true;
+}
+
+bool check_json_value(const Json& j, const pb::FieldDescriptor* f, const std::string& path,
+                      CodecError& err) {
+  auto wrong = [&](const char* expected) {
+    return fail(err, "wrong_type", path + ": expected " + std::string(expected) + ", got " + json_kind(j),
+                path);
+  };
+  switch (f->cpp_type()) {
+    case pb::FieldDescriptor::CPPTYPE_MESSAGE:
+      return check_json_message(j, f->message_type(), path, err);
+    case pb::FieldDescriptor::CPPTYPE_DOUBLE:
+    case pb::FieldDescriptor::CPPTYPE_FLOAT:
+      if (j.is_number()) {
+        if (!std::isfinite(j.get<double>())) {
+          return fail(err, "invalid_value", path + ": must be a finite number", path);
+        }
+        return true;
+      }
+      if (j.is_string()) {
+        const auto& s = j.get_ref<const std::string&>();
+        if (s == "NaN" || s == "Infinity" || s == "-Infinity") {
+          return fail(err, "invalid_value", path + ": must be a finite number, got " + s, path);
+        }
+        // proto3 JSON allows a number in a string; it must be all number
+        char* end = nullptr;
+        const double v = std::strtod(s.c_str(), &end);
+        if (s.empty() || *end != '\0') {
+          return fail(err, "wrong_type", path + ": expected a number, got the string \"" + s + "\"", path);
+        }
+        if (!std::isfinite(v)) return fail(err, "invalid_value", path + ": must be a finite number", path);
+        return true;
+      }
+      return wrong("a number");
+    case pb::FieldDescriptor::CPPTYPE_INT32:
+    case pb::FieldDescriptor::CPPTYPE_INT64:
+    case pb::FieldDescriptor::CPPTYPE_UINT32:
+    case pb::FieldDescriptor::CPPTYPE_UINT64:
+      if (j.is_number_integer() || j.is_number_unsigned() || j.is_string()) return true;
+      if (j.is_number_float()) {
+        const double v = j.get<double>();
+        if (std::isfinite(v) && v == std::floor(v)) return true;
+        return fail(err, "wrong_type", path + ": expected an integer, got " + j.dump(), path);
+      }
+      return wrong("an integer");
+    case pb::FieldDescriptor::CPPTYPE_BOOL:
+      return j.is_boolean() ? true : wrong("true or false");
+    case pb::FieldDescriptor::CPPTYPE_STRING:
+      return j.is_string() ? true : wrong("a string");
+    case pb::FieldDescriptor::CPPTYPE_ENUM:
+      if (j.is_string()) {
+        if (f->enum_type()->FindValueByName(j.get<std::string>()) == nullptr) {
+          std::string names;
+          for (int i = 0; i < f->enum_type()->value_count(); ++i) {
+            names += (i ? ", " : "") + f->enum_type()->value(i)->name();
+          }
+          return fail(err, "invalid_value",
+                      path + ": unknown value '" + j.get<std::string>() + "'; one of " + names, path);
+        }
+        return true;
+      }
+      return j.is_number_integer() ? true : wrong("an enum name");
+  }
+  return true;
+}
+
+bool check_unknown_binary(const pb::Message& m, const std::string& path, CodecError& err) {
+  const pb::Reflection* r = m.GetReflection();
+  const pb::UnknownFieldSet& unknown = r->GetUnknownFields(m);
+  if (!unknown.empty()) {
+    const std::string number = std::to_string(unknown.field(0).number());
+    if (path.empty()) {
+      return fail(err, "unknown_message",
+                  "unknown message or field number " + number + " in " + m.GetDescriptor()->name(),
+                  "#" + number);
+    }
+    return fail(err, "unknown_field",
+                "unknown field number " + number + " in " + m.GetDescriptor()->name(),
+                join(path, "#" + number));
+  }
+  std::vector<const pb::FieldDescriptor*> fields;
+  r->ListFields(m, &fields);
+  for (const pb::FieldDescriptor* f : fields) {
+    if (f->cpp_type() != pb::FieldDescriptor::CPPTYPE_MESSAGE) continue;
+    if (f->is_repeated()) {
+      for (int i = 0; i < r->FieldSize(m, f); ++i) {
+        if (!check_unknown_binary(r->GetRepeatedMessage(m, f, i),
+                                  join(path, f->json_name()) + "[" + std::to_string(i) + "]", err)) {
+          return false;
+        }
+      }
+    } else if (!check_unknown_binary(r->GetMessage(m, f), join(path, f->json_name()), err)) {
+      return false;
+    }
+  }
+  return true;
+}
+
+// NaN and infinities can arrive in binary messages (and as JSON strings): refuse them all.
+bool check_finite(const pb::Message& m, const std::string& path, CodecError& err) {
+  const pb::Reflection* r = m.GetReflection();
+  std::vector<const pb::FieldDescriptor*> fields;
+  r->ListFields(m, &fields);
+  for (const pb::FieldDescriptor* f : fields) {
+    const std::string p = join(path, f->json_name());
+    const int n = f->is_repeated() ? r->FieldSize(m, f) : 1;
+    for (int i = 0; i < n; ++i) {
+      const std::string pi = f->is_repeated() ? p + "[" + std::to_string(i) + "]" : p;
+      switch (f->cpp_type()) {
+        case pb::FieldDescriptor::CPPTYPE_DOUBLE: {
+          const double v = f->is_repeated() ? r->GetRepeatedDouble(m, f, i) : r->GetDouble(m, f);
+          if (!std::isfinite(v)) return fail(err, "invalid_value", pi + ": must be a finite number", pi);
+          break;
+        }
+        case pb::FieldDescriptor::CPPTYPE_FLOAT: {
+          const float v = f->is_repeated() ? r->GetRepeatedFloat(m, f, i) : r->GetFloat(m, f);
+          if (!std::isfinite(v)) return fail(err, "invalid_value", pi + ": must be a finite number", pi);
+          break;
+        }
+        case pb::FieldDescriptor::CPPTYPE_MESSAGE:
+          if (!check_finite(f->is_repeated() ? r->GetRepeatedMessage(m, f, i) : r->GetMessage(m, f),
+                            pi, err)) {
+            return false;
+          }
+          break;
+        default: break;
+      }
+    }
+  }
+  return true;
+}
+
+// ---- hand-written JSON for frames -----------------------------------------------------------
+
+bool is_default(double v) {
+  std::uint64_t bits;
+  std::memcpy(&bits, &v, sizeof bits);
+  return bits == 0;
+}
+
+void put_number(std::string& out, double v) {
+  if (std::isnan(v)) {
+    out += "\"NaN\"";
+  } else if (std::isinf(v)) {
+    out += v > 0 ? "\"Infinity\"" : "\"-Infinity\"";
+  } else {
+    char buf[32];
+    const auto res = std::to_chars(buf, buf + sizeof buf, v);
+    out.append(buf, res.ptr);
+  }
+}
+
+void put_integer(std::string& out, long long v) {
+  char buf[24];
+  const auto res = std::to_chars(buf, buf + sizeof buf, v);
+  out.append(buf, res.ptr);
+}
+
+// Writes `"name":value` with a leading comma when needed, skipping defaults as protobuf does.
+struct JsonObjectWriter {
+  std::string& out;
+  bool first = true;
+  void key(const char* name) {
+    if (!first) out += ',';
+    first = false;
+    out += '"';
+    out += name;
+    out += "\":";
+  }
+  void number(const char* name, double v) {
+    if (is_default(v)) return;
+    key(name);
+    put_number(out, v);
+  }
+  void integer(const char* name, long long v) {
+    if (v == 0) return;
+    key(name);
+    put_integer(out, v);
+  }
+  void vec2(const char* name, const Eigen::Vector2d& v) {
+    if (is_default(v.x()) && is_default(v.y())) return;
+    key(name);
+    out += '{';
+    JsonObjectWriter inner{out};
+    inner.number("x", v.x());
+    inner.number("z", v.y());
+    out += '}';
+  }
+  void pair(const char* name, const double (&v)[2]) {
+    key(name);
+    out += '[';
+    put_number(out, v[0]);
+    out += ',';
+    put_number(out, v[1]);
+    out += ']';
+  }
+};
+
+void put_varint(std::string& out, std::uint64_t v) {
+  while (v >= 0x80) {
+    out += static_cast<char>((v & 0x7f) | 0x80);
+    v >>= 7;
+  }
+  out += static_cast<char>(v);
+}
+
+}  // namespace
+
+bool decode_client(std::string_view data, Encoding encoding, v1::ClientMessage& out,
+                   CodecError& err, std::string& request_id) {
+  out.Clear();
+  request_id.clear();
+  if (encoding == Encoding::kBinary) {
+    if (!out.ParseFromArray(data.data(), static_cast<int>(data.size()))) {
+      return fail(err, "malformed_protobuf", "binary message is not a valid biped.v1.ClientMessage", "");
+    }
+    request_id = out.request_id();
+    if (!check_unknown_binary(out, "", err)) return false;
+  } else {
+    Json j;
+    try {
+      j = Json::parse(data.begin(), data.end());
+    } catch (const Json::out_of_range& e) {
+      return fail(err, "invalid_value", std::string("a number is out of range: ") + e.what(), "");
+    } catch (const Json::exception& e) {
+      return fail(err, "malformed_json", std::string("text message is not JSON: ") + e.what(), "");
+    }
+    if (j.is_object()) {
+      auto it = j.find("requestId");
+      if (it == j.end()) it = j.find("request_id");
+      if (it != j.end() && it->is_string()) request_id = it->get<std::string>();
+    }
+    if (!check_json_message(j, out.GetDescriptor(), "", err)) return false;
+    pb::util::JsonParseOptions options;
+    options.ignore_unknown_fields = false;
+    const auto status = pb::util::JsonStringToMessage(
+        pb::StringPiece(data.data(), data.size()), &out, options);
+    if (!status.ok()) {
+      return fail(err, "invalid_message", std::string(status.message().data(), status.message().size()), "");
+    }
+  }
+  if (!check_finite(out, "", err)) return false;
+  if (out.body_case() == v1::ClientMessage::BODY_NOT_SET) {
+    return fail(err, "missing_body",
+                "a ClientMessage needs one of hello, createRun, listRuns, getRun, controlRun, "
+                "setParams, subscribe, unsubscribe",
+                "");
+  }
+  return true;
+}
+
+std::string encode(const pb::Message& message, Encoding encoding) {
+  std::string out;
+  if (encoding == Encoding::kBinary) {
+    message.SerializeToString(&out);
+  } else {
+    pb::util::JsonPrintOptions options;
+    (void)pb::util::MessageToJsonString(message, &out, options);
+  }
+  return out;
+}
+
+bool decode(std::string_view data, Encoding encoding, pb::Message& out, std::string* error) {
+  out.Clear();
+  if (encoding == Encoding::kBinary) {
+    const bool ok = out.ParseFromArray(data.data(), static_cast<int>(data.size()));
+    if (!ok && error) *error = "not a valid " + out.GetDescriptor()->full_name();
+    return ok;
+  }
+  const auto status = pb::util::JsonStringToMessage(pb::StringPiece(data.data(), data.size()), &out);
+  if (!status.ok() && error) *error = status.ToString();
+  return status.ok();
+}
+
+void to_proto(const biped::Frame& f, std::string_view run_id, v1::Frame& out) {
+  auto vec = [](v1::Vec2* v, const Eigen::Vector2d& p) {
+    v->set_x(p.x());
+    v->set_z(p.y());
+  };
+  out.Clear();
+  out.set_run_id(std::string(run_id));
+  out.set_sim_time(f.t);
+  vec(out.mutable_cm(), f.cm);
+  vec(out.mutable_cm_velocity(), f.cm_velocity);
+  vec(out.mutable_grf(), f.grf);
+  vec(out.mutable_stance_foot(), f.stance_leg >= 0 ? f.foot[f.stance_leg] : Eigen::Vector2d::Zero());
+  out.set_phase(f.phase == biped::Phase::kStance ? v1::PHASE_STANCE : v1::PHASE_FLIGHT);
+  out.set_stance_leg(f.stance_leg);
+  vec(out.mutable_hip(), f.hip);
+  out.set_pitch(f.pitch);
+  out.add_leg_angle(f.leg_angle[0]);
+  out.add_leg_angle(f.leg_angle[1]);
+  out.add_leg_length(f.leg_length[0]);
+  out.add_leg_length(f.leg_length[1]);
+  out.set_eri(f.eri);
+  out.set_steps(static_cast<std::uint32_t>(f.steps));
+}
+
+std::string encode_frame_body(const biped::Frame& f, std::string_view run_id, Encoding encoding) {
+  if (encoding == Encoding::kBinary) {
+    v1::Frame m;
+    to_proto(f, run_id, m);
+    return m.SerializeAsString();
+  }
+  // The members after the per-subscription ones, in field-number order, without braces.
+  std::string out;
+  out.reserve(420);
+  JsonObjectWriter w{out};
+  w.key("runId");
+  out += '"';
+  out.append(run_id);  // run ids are server-made: letters and digits only
+  out += '"';
+  w.number("simTime", f.t);
+  w.vec2("cm", f.cm);
+  w.vec2("cmVelocity", f.cm_velocity);
+  w.vec2("grf", f.grf);
+  w.vec2("stanceFoot", f.stance_leg >= 0 ? f.foot[f.stance_leg] : Eigen::Vector2d::Zero());
+  if (f.phase == biped::Phase::kStance) {
+    w.key("phase");
+    out += "\"PHASE_STANCE\"";
+  }
+  w.integer("stanceLeg", f.stance_leg);
+  w.vec2("hip", f.hip);
+  w.number("pitch", f.pitch);
+  w.pair("legAngle", f.leg_angle);
+  w.pair("legLength", f.leg_length);
+  w.number("eri", f.eri);
+  w.integer("steps", f.steps);
+  return out;
+}
+
+std::string encode_frame_message(const std::string& body, Encoding encoding,
+                                 std::string_view subscription_id, std::uint32_t seq,
+                                 std::uint32_t missed) {
+  std::string out;
+  if (encoding == Encoding::kBinary) {
+    // Frame fields 1, 3, 4 followed by the shared body; protobuf fields may come in any order.
+    std::string head;
+    head += static_cast<char>(0x0a);  // field 1, length-delimited
+    put_varint(head, subscription_id.size());
+    head.append(subscription_id);
+    if (seq != 0) {
+      head += static_cast<char>(0x18);  // field 3, varint
+      put_varint(head, seq);
+    }
+    if (missed != 0) {
+      head += static_cast<char>(0x20);  // field 4, varint
+      put_varint(head, missed);
+    }
+    out.reserve(body.size() + head.size() + 6);
+    out += static_cast<char>(0x5a);  // ServerMessage field 11 (frame), length-delimited
+    put_varint(out, head.size() + body.size());
+    out += head;
+    out += body;
+    return out;
+  }
+  out.reserve(body.size() + subscription_id.size() + 64);
+  out += "{\"frame\":{\"subscriptionId\":\"";
+  out.append(subscription_id);
+  out += '"';
+  if (seq != 0) {
+    out += ",\"seq\":";
+    put_integer(out, seq);
+  }
+  if (missed != 0) {
+    out += ",\"missed\":";
+    put_integer(out, missed);
+  }
+  out += ',';
+  out += body;
+  out += "}}";
+  return out;
+}
+
+}  // namespace biped::server

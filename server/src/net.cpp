@@ -1,0 +1,822 @@
+// The network side: listener -> HTTP session -> (upgrade on /ws) -> WebSocket session, after
+// Beast's advanced server example. Each session lives on its own strand; other threads only
+// post onto it. A WebSocket session has a single writer draining, in this order, control
+// replies (never dropped; reading pauses while too many wait), then for each subscription in
+// turn its queued events and its one pending frame (a newer frame replaces an unsent one and
+// counts as missed). Beast is kept to this one translation unit.
+
+#include <utility>  // before Boost: Beast in C++20 needs std::exchange
+
+#include <boost/asio/signal_set.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/asio/strand.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
+#include <spdlog/spdlog.h>
+
+#include <deque>
+#include <fstream>
+#include <list>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <thread>
+#include <vector>
+
+#include "biped/server/codec.hpp"
+#include "biped/server/manager.hpp"
+#include "biped/server/metrics.hpp"
+#include "biped/server/server.hpp"
+#include "biped/server/static_files.hpp"
+
+namespace biped::server {
+namespace asio = boost::asio;
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+using tcp = asio::ip::tcp;
+
+// Anything the server must reach at shutdown.
+class Closable {
+ public:
+  virtual ~Closable() = default;
+  virtual void close_for_shutdown() = 0;
+};
+
+struct Server::Impl {
+  explicit Impl(Config c) : config(std::move(c)), manager(config, metrics) {}
+
+  Config config;
+  Metrics metrics;
+  Manager manager;
+  asio::io_context ioc;
+  tcp::acceptor acceptor{ioc};
+  std::filesystem::path web_root;
+  std::atomic<bool> accepting{false};
+  std::atomic<bool> shutting_down{false};
+  std::atomic<std::uint64_t> next_connection{1};
+
+  std::mutex sessions_mu;
+  std::map<std::uint64_t, std::weak_ptr<Closable>> sessions;
+
+  void add_session(std::uint64_t id, const std::shared_ptr<Closable>& s) {
+    std::lock_guard lock(sessions_mu);
+    sessions[id] = s;
+  }
+  void remove_session(std::uint64_t id) {
+    std::lock_guard lock(sessions_mu);
+    sessions.erase(id);
+  }
+
+  void do_accept();
+  void on_accept(beast::error_code ec, tcp::socket socket);
+  void begin_shutdown();
+};
+
+namespace {
+
+bool starts_with(std::string_view s, std::string_view p) { return s.substr(0, p.size()) == p; }
+
+// ---- WebSocket session ------------------------------------------------------------------------
+
+class WsSession : public std::enable_shared_from_this<WsSession>, public StreamSink, public Closable {
+ public:
+  WsSession(Server::Impl& server, std::uint64_t id, beast::tcp_stream&& stream)
+      : server_(server), limits_(server.config.limits), id_(id), ws_(std::move(stream)) {}
+
+  ~WsSession() override {
+    server_.metrics.queue_bytes.fetch_sub(static_cast<std::int64_t>(control_bytes_ + stream_bytes_),
+                                          std::memory_order_relaxed);
+  }
+
+  void run(http::request<http::string_body> req) {
+    server_.metrics.sessions.fetch_add(1, std::memory_order_relaxed);
+    websocket::stream_base::timeout t{};
+    t.handshake_timeout = std::chrono::seconds(30);
+    t.idle_timeout = std::chrono::milliseconds(static_cast<long>(limits_.idle_timeout_s * 1000));
+    t.keep_alive_pings = true;
+    ws_.set_option(t);
+    ws_.set_option(websocket::stream_base::decorator([](websocket::response_type& res) {
+      res.set(http::field::server, "biped-server");
+    }));
+    // messages up to max_message_bytes are answered; larger ones are drained and refused with
+    // an error, and beyond this hard cap Beast closes the connection with 1009
+    ws_.read_message_max(std::uint64_t{limits_.max_message_bytes} * 16);
+    ws_.auto_fragment(false);
+    ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
+  }
+
+  // StreamSink: called from worker threads.
+  void push_frame(std::uint64_t sub, std::shared_ptr<const std::string> body,
+                  std::uint32_t seq) override {
+    asio::post(ws_.get_executor(), [self = shared_from_this(), sub, body = std::move(body), seq] {
+      self->on_frame(sub, body, seq);
+    });
+  }
+  void push_event(std::uint64_t sub, const v1::Event& event) override {
+    asio::post(ws_.get_executor(), [self = shared_from_this(), sub, event] { self->on_event(sub, event); });
+  }
+
+  void close_for_shutdown() override {
+    asio::post(ws_.get_executor(), [self = shared_from_this()] {
+      self->closing_ = true;
+      self->maybe_write();
+    });
+  }
+
+ private:
+  struct Subscription {
+    std::string id_text;
+    std::string run_id;
+    Encoding encoding = Encoding::kJson;
+    std::shared_ptr<const std::string> frame;  // the newest unsent frame's body
+    std::uint32_t frame_seq = 0;
+    std::uint32_t missed = 0;
+    std::uint32_t events_missed = 0;
+    std::deque<std::string> events;  // encoded
+    bool ready = false;              // in ready_
+    bool ended = false;              // the run is gone: remove once drained
+  };
+
+  void on_accept(beast::error_code ec) {
+    if (ec) {
+      spdlog::info("connection {} websocket handshake failed: {}", id_, ec.message());
+      return finish();
+    }
+    spdlog::info("connection {} websocket open", id_);
+    do_read();
+  }
+
+  void do_read() {
+    if (closing_ || read_paused_) return;
+    reading_ = true;
+    ws_.async_read_some(buffer_, 64 * 1024,
+                        beast::bind_front_handler(&WsSession::on_read, shared_from_this()));
+  }
+
+  void on_read(beast::error_code ec, std::size_t bytes) {
+    reading_ = false;
+    if (ec) {
+      if (ec == websocket::error::closed) {
+        spdlog::info("connection {} closed by the client ({} {})", id_, ws_.reason().code,
+                     std::string(ws_.reason().reason));
+      } else if (ec == websocket::error::message_too_big) {
+        spdlog::info("connection {} closed: a message beyond {} bytes", id_,
+                     std::uint64_t{limits_.max_message_bytes} * 16);
+      } else {
+        spdlog::info("connection {} read ended: {}", id_, ec.message());
+      }
+      return finish();
+    }
+    message_bytes_ += bytes;
+    if (message_bytes_ > limits_.max_message_bytes) {
+      oversized_ = true;
+      buffer_.clear();
+    }
+    if (ws_.is_message_done()) {
+      const Encoding enc = ws_.got_binary() ? Encoding::kBinary : Encoding::kJson;
+      if (oversized_) {
+        v1::ServerMessage reply;
+        auto* e = reply.mutable_error();
+        e->set_code("message_too_large");
+        e->set_message("the message has " + std::to_string(message_bytes_) +
+                       " bytes; the limit is " + std::to_string(limits_.max_message_bytes) +
+                       " (max-message-bytes)");
+        server_.metrics.request_errors_total.fetch_add(1, std::memory_order_relaxed);
+        send_control(reply, enc);
+      } else {
+        const auto data = buffer_.data();
+        handle(std::string_view(static_cast<const char*>(data.data()), data.size()), enc);
+      }
+      buffer_.clear();
+      message_bytes_ = 0;
+      oversized_ = false;
+    }
+    if (control_bytes_ > limits_.control_queue_bytes) {
+      read_paused_ = true;  // resumes once the client has read its replies
+      return;
+    }
+    do_read();
+  }
+
+  // ---- requests ----
+
+  void reply_error(const std::string& request_id, Encoding enc, const std::string& code,
+                   const std::string& message, const std::string& field) {
+    v1::ServerMessage reply;
+    reply.set_request_id(request_id);
+    auto* e = reply.mutable_error();
+    e->set_code(code);
+    e->set_message(message);
+    e->set_field(field);
+    server_.metrics.request_errors_total.fetch_add(1, std::memory_order_relaxed);
+    spdlog::info("connection {} request '{}' refused: {} {}", id_, request_id, code, message);
+    send_control(reply, enc);
+  }
+
+  void handle(std::string_view data, Encoding enc) {
+    server_.metrics.requests_total.fetch_add(1, std::memory_order_relaxed);
+    v1::ClientMessage msg;
+    CodecError err;
+    std::string request_id;
+    if (!decode_client(data, enc, msg, err, request_id)) {
+      return reply_error(request_id, enc, err.code, err.message, err.field);
+    }
+    v1::ServerMessage reply;
+    reply.set_request_id(msg.request_id());
+    try {
+      switch (msg.body_case()) {
+        case v1::ClientMessage::kHello:
+          server_.manager.describe(*reply.mutable_hello());
+          spdlog::info("connection {} hello from '{}'", id_, msg.hello().client_name());
+          break;
+        case v1::ClientMessage::kCreateRun:
+          *reply.mutable_run_created() = server_.manager.create_run(msg.create_run(), id_);
+          break;
+        case v1::ClientMessage::kListRuns: *reply.mutable_runs() = server_.manager.list_runs(); break;
+        case v1::ClientMessage::kGetRun:
+          *reply.mutable_run()->mutable_run() = server_.manager.get_run(msg.get_run().run_id());
+          break;
+        case v1::ClientMessage::kControlRun:
+          *reply.mutable_controlled()->mutable_run() = server_.manager.control(msg.control_run());
+          break;
+        case v1::ClientMessage::kSetParams:
+          *reply.mutable_params_set() = server_.manager.set_params(msg.set_params());
+          break;
+        case v1::ClientMessage::kSubscribe: subscribe(msg.subscribe(), enc, reply); break;
+        case v1::ClientMessage::kUnsubscribe: unsubscribe(msg.unsubscribe(), reply); break;
+        case v1::ClientMessage::BODY_NOT_SET: break;  // the codec refuses it
+      }
+    } catch (const RequestError& e) {
+      return reply_error(msg.request_id(), enc, e.code, e.what(), e.field);
+    } catch (const std::exception& e) {
+      spdlog::error("connection {} request '{}' failed: {}", id_, msg.request_id(), e.what());
+      return reply_error(msg.request_id(), enc, "internal", std::string("the server failed: ") + e.what(), "");
+    }
+    send_control(reply, enc);
+  }
+
+  void subscribe(const v1::SubscribeRequest& req, Encoding enc, v1::ServerMessage& reply) {
+    if (subs_.size() >= limits_.max_subscriptions_per_connection) {
+      throw RequestError("too_many_subscriptions",
+                         "this connection has " + std::to_string(subs_.size()) +
+                             " subscriptions (max-subscriptions-per-connection " +
+                             std::to_string(limits_.max_subscriptions_per_connection) + ")");
+    }
+    const std::uint64_t id = server_.manager.next_subscription_id();
+    // register locally first: the manager pushes the first frame before it returns
+    Subscription& s = subs_[id];
+    s.id_text = "s" + std::to_string(id);
+    s.run_id = req.run_id();
+    s.encoding = enc;
+    try {
+      *reply.mutable_subscribed() = server_.manager.subscribe(req, enc, id, weak_from_this());
+    } catch (...) {
+      subs_.erase(id);
+      throw;
+    }
+    spdlog::info("connection {} subscription {} to run {} at {} Hz", id_, s.id_text, s.run_id,
+                 req.max_rate_hz());
+  }
+
+  void unsubscribe(const v1::UnsubscribeRequest& req, v1::ServerMessage& reply) {
+    const std::string& text = req.subscription_id();
+    std::uint64_t id = 0;
+    auto it = subs_.end();
+    if (text.size() > 1 && text[0] == 's') {
+      try {
+        id = std::stoull(text.substr(1));
+        it = subs_.find(id);
+      } catch (const std::exception&) {
+      }
+    }
+    if (it == subs_.end()) {
+      throw RequestError("unknown_subscription",
+                         "no subscription '" + text + "' on this connection", "unsubscribe.subscriptionId");
+    }
+    server_.manager.unsubscribe(it->second.run_id, id);
+    drop_subscription(it);
+    reply.mutable_unsubscribed()->set_subscription_id(text);
+  }
+
+  void drop_subscription(std::map<std::uint64_t, Subscription>::iterator it) {
+    std::size_t bytes = it->second.frame ? it->second.frame->size() : 0;
+    for (const auto& e : it->second.events) bytes += e.size();
+    account_stream(-static_cast<std::int64_t>(bytes));
+    subs_.erase(it);  // a stale id left in ready_ is skipped
+  }
+
+  // ---- stream input (on the strand) ----
+
+  void on_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body, std::uint32_t seq) {
+    auto it = subs_.find(sub);
+    if (it == subs_.end() || closing_) return;
+    Subscription& s = it->second;
+    if (s.frame) {
+      // newest wins: the unsent frame is replaced
+      ++s.missed;
+      server_.metrics.frames_dropped_total.fetch_add(1, std::memory_order_relaxed);
+      account_stream(static_cast<std::int64_t>(body->size()) - static_cast<std::int64_t>(s.frame->size()));
+    } else if (stream_bytes_ + body->size() > limits_.send_budget_bytes) {
+      ++s.missed;
+      server_.metrics.frames_dropped_total.fetch_add(1, std::memory_order_relaxed);
+      return;
+    } else {
+      account_stream(static_cast<std::int64_t>(body->size()));
+    }
+    s.frame = body;
+    s.frame_seq = seq;
+    mark_ready(sub, s);
+    maybe_write();
+  }
+
+  void on_event(std::uint64_t sub, v1::Event event) {
+    auto it = subs_.find(sub);
+    if (it == subs_.end() || closing_) return;
+    Subscription& s = it->second;
+    if (s.events.size() >= limits_.events_per_subscription) {
+      account_stream(-static_cast<std::int64_t>(s.events.front().size()));
+      s.events.pop_front();
+      ++s.events_missed;
+      server_.metrics.events_dropped_total.fetch_add(1, std::memory_order_relaxed);
+    }
+    if (event.type() == v1::EVENT_TYPE_DELETED) s.ended = true;
+    event.set_subscription_id(s.id_text);
+    event.set_missed(s.events_missed);
+    v1::ServerMessage m;
+    *m.mutable_event() = std::move(event);
+    s.events.push_back(encode(m, s.encoding));
+    account_stream(static_cast<std::int64_t>(s.events.back().size()));
+    mark_ready(sub, s);
+    maybe_write();
+  }
+
+  void mark_ready(std::uint64_t sub, Subscription& s) {
+    if (!s.ready) {
+      s.ready = true;
+      ready_.push_back(sub);
+    }
+  }
+
+  void account_stream(std::int64_t delta) {
+    stream_bytes_ = static_cast<std::size_t>(static_cast<std::int64_t>(stream_bytes_) + delta);
+    server_.metrics.queue_bytes.fetch_add(delta, std::memory_order_relaxed);
+  }
+
+  // ---- the single writer ----
+
+  void send_control(const v1::ServerMessage& m, Encoding enc) {
+    control_.push_back({encode(m, enc), enc == Encoding::kBinary});
+    control_bytes_ += control_.back().data.size();
+    server_.metrics.queue_bytes.fetch_add(static_cast<std::int64_t>(control_.back().data.size()),
+                                          std::memory_order_relaxed);
+    maybe_write();
+  }
+
+  // Picks the next message: control replies first, then subscriptions round-robin.
+  bool next_message() {
+    if (!control_.empty()) {
+      current_ = std::move(control_.front().data);
+      current_binary_ = control_.front().binary;
+      control_.pop_front();
+      control_bytes_ -= current_.size();
+      server_.metrics.queue_bytes.fetch_sub(static_cast<std::int64_t>(current_.size()), std::memory_order_relaxed);
+      current_kind_ = Kind::kControl;
+      return true;
+    }
+    if (closing_) return false;
+    while (!ready_.empty()) {
+      const std::uint64_t sub = ready_.front();
+      ready_.pop_front();
+      auto it = subs_.find(sub);
+      if (it == subs_.end()) continue;
+      Subscription& s = it->second;
+      s.ready = false;
+      current_binary_ = s.encoding == Encoding::kBinary;
+      if (!s.events.empty()) {
+        current_ = std::move(s.events.front());
+        s.events.pop_front();
+        account_stream(-static_cast<std::int64_t>(current_.size()));
+        current_kind_ = Kind::kEvent;
+      } else if (s.frame) {
+        current_ = encode_frame_message(*s.frame, s.encoding, s.id_text, s.frame_seq, s.missed);
+        account_stream(-static_cast<std::int64_t>(s.frame->size()));
+        s.frame.reset();
+        current_kind_ = Kind::kFrame;
+      } else {
+        continue;
+      }
+      if (!s.events.empty() || s.frame) {
+        mark_ready(sub, s);
+      } else if (s.ended) {
+        subs_.erase(it);
+      }
+      return true;
+    }
+    return false;
+  }
+
+  void maybe_write() {
+    if (writing_ || finished_) return;
+    if (!next_message()) {
+      if (closing_ && !close_sent_) {
+        close_sent_ = true;
+        writing_ = true;
+        ws_.async_close(websocket::close_reason(websocket::close_code::going_away, "server shutting down"),
+                        beast::bind_front_handler(&WsSession::on_close, shared_from_this()));
+      }
+      return;
+    }
+    writing_ = true;
+    ws_.binary(current_binary_);
+    ws_.async_write(asio::buffer(current_), beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
+  }
+
+  void on_write(beast::error_code ec, std::size_t) {
+    writing_ = false;
+    if (ec) {
+      spdlog::info("connection {} write failed: {}", id_, ec.message());
+      return finish();
+    }
+    if (current_kind_ == Kind::kFrame) {
+      server_.metrics.frames_sent_total.fetch_add(1, std::memory_order_relaxed);
+    } else if (current_kind_ == Kind::kEvent) {
+      server_.metrics.events_sent_total.fetch_add(1, std::memory_order_relaxed);
+    }
+    current_.clear();
+    if (read_paused_ && control_bytes_ <= limits_.control_queue_bytes / 2) {
+      read_paused_ = false;
+      if (!reading_) do_read();
+    }
+    maybe_write();
+  }
+
+  void on_close(beast::error_code ec) {
+    writing_ = false;
+    spdlog::info("connection {} closed for shutdown{}", id_, ec ? " (" + ec.message() + ")" : "");
+    // the pending read completes with `closed` and finishes the session
+    if (!reading_) finish();
+  }
+
+  // Releases everything the session holds in the manager; runs once.
+  void finish() {
+    if (finished_) return;
+    finished_ = true;
+    for (auto& [id, s] : subs_) server_.manager.unsubscribe(s.run_id, id);
+    subs_.clear();
+    ready_.clear();
+    account_stream(-static_cast<std::int64_t>(stream_bytes_));
+    server_.manager.connection_closed(id_);
+    server_.metrics.sessions.fetch_sub(1, std::memory_order_relaxed);
+    server_.metrics.connections.fetch_sub(1, std::memory_order_relaxed);
+    server_.remove_session(id_);
+    beast::error_code ignored;
+    beast::get_lowest_layer(ws_).socket().shutdown(tcp::socket::shutdown_both, ignored);
+    beast::get_lowest_layer(ws_).socket().close(ignored);
+  }
+
+  enum class Kind { kControl, kEvent, kFrame };
+  struct Outgoing {
+    std::string data;
+    bool binary = false;
+  };
+
+  Server::Impl& server_;
+  const Limits& limits_;
+  const std::uint64_t id_;
+  websocket::stream<beast::tcp_stream> ws_;
+  beast::flat_buffer buffer_;
+  std::size_t message_bytes_ = 0;
+  bool oversized_ = false;
+  bool reading_ = false;
+  bool read_paused_ = false;
+  bool writing_ = false;
+  bool closing_ = false;
+  bool close_sent_ = false;
+  bool finished_ = false;
+  std::deque<Outgoing> control_;
+  std::size_t control_bytes_ = 0;
+  std::size_t stream_bytes_ = 0;
+  std::map<std::uint64_t, Subscription> subs_;
+  std::deque<std::uint64_t> ready_;
+  std::string current_;
+  bool current_binary_ = false;
+  Kind current_kind_ = Kind::kControl;
+};
+
+// ---- HTTP session -----------------------------------------------------------------------------
+
+class HttpSession : public std::enable_shared_from_this<HttpSession>, public Closable {
+ public:
+  HttpSession(Server::Impl& server, std::uint64_t id, tcp::socket&& socket)
+      : server_(server), id_(id), stream_(std::move(socket)) {}
+
+  void run() {
+    asio::dispatch(stream_.get_executor(), beast::bind_front_handler(&HttpSession::do_read, shared_from_this()));
+  }
+
+  void close_for_shutdown() override {
+    asio::post(stream_.get_executor(), [self = shared_from_this()] {
+      if (!self->busy_) {
+        beast::error_code ignored;
+        self->stream_.socket().shutdown(tcp::socket::shutdown_both, ignored);
+        self->stream_.cancel();
+      } else {
+        self->close_after_ = true;
+      }
+    });
+  }
+
+ private:
+  void do_read() {
+    parser_.emplace();
+    parser_->header_limit(server_.config.limits.max_http_header_bytes);
+    parser_->body_limit(16 * 1024);
+    stream_.expires_after(std::chrono::seconds(30));
+    http::async_read(stream_, buffer_, *parser_, beast::bind_front_handler(&HttpSession::on_read, shared_from_this()));
+  }
+
+  void on_read(beast::error_code ec, std::size_t) {
+    if (ec == http::error::end_of_stream || ec == beast::error::timeout || ec == asio::error::operation_aborted) {
+      return do_close();
+    }
+    if (ec) {
+      spdlog::info("connection {} bad HTTP request: {}", id_, ec.message());
+      http::response<http::string_body> res{http::status::bad_request, 11};
+      res.set(http::field::content_type, "text/plain");
+      res.body() = "bad request: " + ec.message() + "\n";
+      res.keep_alive(false);
+      return send(std::move(res));
+    }
+    http::request<http::string_body> req = parser_->release();
+    server_.metrics.http_requests_total.fetch_add(1, std::memory_order_relaxed);
+    if (websocket::is_upgrade(req)) {
+      const std::string_view target(req.target().data(), req.target().size());
+      if (target != "/ws" && !starts_with(target, "/ws?")) {
+        return send(text_response(req, http::status::not_found, "WebSocket is served at /ws\n"));
+      }
+      stream_.expires_never();
+      auto ws = std::make_shared<WsSession>(server_, id_, std::move(stream_));
+      server_.add_session(id_, ws);
+      handed_over_ = true;
+      ws->run(std::move(req));
+      return;
+    }
+    route(std::move(req));
+  }
+
+  template <typename Body = http::string_body>
+  http::response<http::string_body> text_response(const http::request<Body>& req, http::status status,
+                                                  std::string body, const char* type = "text/plain; charset=utf-8") {
+    http::response<http::string_body> res{status, req.version()};
+    res.set(http::field::server, "biped-server");
+    res.set(http::field::content_type, type);
+    res.keep_alive(req.keep_alive());
+    res.body() = std::move(body);
+    res.prepare_payload();
+    return res;
+  }
+
+  void route(http::request<http::string_body> req) {
+    const std::string target(req.target().data(), req.target().size());
+    const std::string path = target.substr(0, target.find('?'));
+    if (req.method() != http::verb::get && req.method() != http::verb::head) {
+      auto res = text_response(req, http::status::method_not_allowed, "only GET and HEAD\n");
+      res.set(http::field::allow, "GET, HEAD");
+      return send(std::move(res));
+    }
+    if (path == "/healthz") return send(text_response(req, http::status::ok, "ok\n"));
+    if (path == "/readyz") {
+      const bool ready = server_.accepting.load() && !server_.shutting_down.load();
+      return send(text_response(req, ready ? http::status::ok : http::status::service_unavailable,
+                                ready ? "ready\n" : "not ready\n"));
+    }
+    if (path == "/metrics") {
+      return send(text_response(req, http::status::ok, server_.metrics.prometheus(),
+                                "text/plain; version=0.0.4"));
+    }
+    if (starts_with(path, "/runs/")) return download(std::move(req), path);
+    serve_static(std::move(req));
+  }
+
+  void download(http::request<http::string_body> req, const std::string& path) {
+    // /runs/{id}/trajectory.csv or /runs/{id}/summary.json
+    const std::string rest = path.substr(6);
+    const auto slash = rest.find('/');
+    const std::string id = rest.substr(0, slash);
+    const std::string what = slash == std::string::npos ? "" : rest.substr(slash + 1);
+    DownloadKind kind;
+    if (what == "trajectory.csv") {
+      kind = DownloadKind::kTrajectoryCsv;
+    } else if (what == "summary.json") {
+      kind = DownloadKind::kSummaryJson;
+    } else {
+      return send(text_response(req, http::status::not_found,
+                                "downloads are /runs/{id}/trajectory.csv and /runs/{id}/summary.json\n"));
+    }
+    busy_ = true;
+    auto shared_req = std::make_shared<http::request<http::string_body>>(std::move(req));
+    try {
+      server_.manager.download(id, kind, [self = shared_from_this(), shared_req, id](Download d) {
+        asio::post(self->stream_.get_executor(), [self, shared_req, id, d = std::move(d)]() mutable {
+          self->busy_ = false;
+          spdlog::info("connection {} download of run {}: {} ({} bytes)", self->id_, id, d.status, d.body.size());
+          self->send(self->text_response(*shared_req, static_cast<http::status>(d.status), std::move(d.body),
+                                         d.content_type.c_str()));
+        });
+      });
+    } catch (const RequestError& e) {
+      busy_ = false;
+      send(text_response(*shared_req, http::status::not_found, std::string(e.what()) + "\n"));
+    }
+  }
+
+  void serve_static(http::request<http::string_body> req) {
+    const std::string_view target(req.target().data(), req.target().size());
+    const StaticResult r = resolve_static(server_.web_root, target);
+    if (r.status != 200) {
+      spdlog::info("connection {} static {} refused: {} {}", id_, std::string(target), r.status, r.reason);
+      return send(text_response(req, static_cast<http::status>(r.status), r.reason + "\n"));
+    }
+    std::ifstream in(r.file, std::ios::binary);
+    std::string body((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    if (!in.good() && !in.eof()) {
+      return send(text_response(req, http::status::internal_server_error, "cannot read the file\n"));
+    }
+    auto res = text_response(req, http::status::ok, std::move(body), mime_type(r.file).c_str());
+    res.set(http::field::cache_control, "no-cache");
+    if (req.method() == http::verb::head) {
+      const auto size = res.body().size();
+      res.body().clear();
+      res.content_length(size);
+    }
+    send(std::move(res));
+  }
+
+  void send(http::response<http::string_body>&& res) {
+    auto sp = std::make_shared<http::response<http::string_body>>(std::move(res));
+    http::async_write(stream_, *sp, [self = shared_from_this(), sp](beast::error_code ec, std::size_t) {
+      if (ec || !sp->keep_alive() || self->close_after_ || self->server_.shutting_down.load()) {
+        return self->do_close();
+      }
+      self->do_read();
+    });
+  }
+
+  void do_close() {
+    beast::error_code ignored;
+    stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+    stream_.socket().close(ignored);
+  }
+
+ public:
+  ~HttpSession() override {
+    if (!handed_over_) {
+      server_.metrics.connections.fetch_sub(1, std::memory_order_relaxed);
+      server_.remove_session(id_);
+    }
+  }
+
+ private:
+  Server::Impl& server_;
+  const std::uint64_t id_;
+  beast::tcp_stream stream_;
+  beast::flat_buffer buffer_;
+  std::optional<http::request_parser<http::string_body>> parser_;
+  bool busy_ = false;
+  bool close_after_ = false;
+  bool handed_over_ = false;
+};
+
+}  // namespace
+
+// ---- listener and server ----------------------------------------------------------------------
+
+void Server::Impl::do_accept() {
+  acceptor.async_accept(asio::make_strand(ioc), beast::bind_front_handler(&Impl::on_accept, this));
+}
+
+void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
+  if (!accepting.load()) return;
+  if (ec) {
+    spdlog::warn("accept failed: {}", ec.message());
+  } else if (metrics.connections.load() >= static_cast<std::int64_t>(config.limits.max_connections)) {
+    metrics.connections_refused_total.fetch_add(1, std::memory_order_relaxed);
+    spdlog::warn("connection refused: {} open (max-connections)", metrics.connections.load());
+    beast::error_code ignored;
+    socket.close(ignored);
+  } else {
+    const std::uint64_t id = next_connection.fetch_add(1);
+    metrics.connections.fetch_add(1, std::memory_order_relaxed);
+    metrics.connections_total.fetch_add(1, std::memory_order_relaxed);
+    beast::error_code ignored;
+    const auto remote = socket.remote_endpoint(ignored);
+    spdlog::debug("connection {} from {}:{}", id, remote.address().to_string(), remote.port());
+    auto session = std::make_shared<HttpSession>(*this, id, std::move(socket));
+    add_session(id, session);
+    session->run();
+  }
+  do_accept();
+}
+
+void Server::Impl::begin_shutdown() {
+  if (shutting_down.exchange(true)) return;
+  spdlog::info("shutting down: {} connections open", metrics.connections.load());
+  asio::post(ioc, [this] {
+    accepting = false;
+    beast::error_code ignored;
+    acceptor.close(ignored);
+    manager.stop();
+    std::vector<std::shared_ptr<Closable>> open;
+    {
+      std::lock_guard lock(sessions_mu);
+      for (auto& [id, weak] : sessions) {
+        if (auto s = weak.lock()) open.push_back(s);
+      }
+    }
+    for (auto& s : open) s->close_for_shutdown();
+    // wait (bounded) for the sessions to finish their writes and closes
+    auto timer = std::make_shared<asio::steady_timer>(ioc);
+    const auto deadline = std::chrono::steady_clock::now() +
+                          std::chrono::milliseconds(static_cast<long>(config.shutdown_timeout_s * 1000));
+    auto poll = std::make_shared<std::function<void()>>();
+    *poll = [this, timer, deadline, poll] {
+      const bool empty = [&] {
+        std::lock_guard lock(sessions_mu);
+        for (auto& [id, weak] : sessions) {
+          if (!weak.expired()) return false;
+        }
+        return true;
+      }();
+      if (empty || std::chrono::steady_clock::now() >= deadline) {
+        if (!empty) spdlog::warn("shutdown timeout: closing the remaining connections");
+        spdlog::info("shutdown complete");
+        *poll = nullptr;  // break the cycle
+        ioc.stop();
+        return;
+      }
+      timer->expires_after(std::chrono::milliseconds(20));
+      timer->async_wait([poll](beast::error_code) {
+        if (*poll) (*poll)();
+      });
+    };
+    (*poll)();
+  });
+}
+
+Server::Server(Config config) : impl_(std::make_unique<Impl>(std::move(config))) {}
+
+Server::~Server() {
+  impl_->manager.stop();
+}
+
+void Server::start() {
+  Impl& s = *impl_;
+  std::error_code fec;
+  s.web_root = std::filesystem::canonical(s.config.web_root, fec);
+  if (fec) {
+    spdlog::warn("web root '{}' not found: static files will 404", s.config.web_root);
+    s.web_root = std::filesystem::absolute(s.config.web_root);
+  }
+  const auto address = asio::ip::make_address(s.config.bind_address);
+  const tcp::endpoint endpoint(address, s.config.port);
+  s.acceptor.open(endpoint.protocol());
+  s.acceptor.set_option(asio::socket_base::reuse_address(true));
+  s.acceptor.bind(endpoint);
+  s.acceptor.listen(asio::socket_base::max_listen_connections);
+  s.manager.start();
+  s.accepting = true;
+  s.do_accept();
+  spdlog::info("listening on {}:{} (web root {}, {} io threads)", s.config.bind_address, port(),
+               s.web_root.string(), s.config.io_threads);
+  if (!s.config.port_file.empty()) {
+    std::ofstream out(s.config.port_file + ".tmp");
+    out << port() << '\n';
+    out.close();
+    std::filesystem::rename(s.config.port_file + ".tmp", s.config.port_file);
+  }
+}
+
+void Server::run(bool handle_signals) {
+  Impl& s = *impl_;
+  std::optional<asio::signal_set> signals;
+  if (handle_signals) {
+    signals.emplace(s.ioc, SIGINT, SIGTERM);
+    signals->async_wait([&s](beast::error_code ec, int sig) {
+      if (ec) return;
+      spdlog::info("signal {} received", sig);
+      s.begin_shutdown();
+    });
+  }
+  std::vector<std::thread> threads;
+  for (unsigned i = 1; i < s.config.io_threads; ++i) threads.emplace_back([&s] { s.ioc.run(); });
+  s.ioc.run();
+  for (auto& t : threads) t.join();
+}
+
+void Server::shutdown() { impl_->begin_shutdown(); }
+
+std::uint16_t Server::port() const { return impl_->acceptor.local_endpoint().port(); }
+
+}  // namespace biped::server
