@@ -176,10 +176,9 @@ void Simulation::event_values(const Y& y, double t, std::array<double, 8>& g) co
   g[2] = grf.y();
 }
 
-void Simulation::take_step(double h) {
+void Simulation::take_step(double t_goal) {
   const bool fixed = config_.integrator == IntegratorKind::kRk4;
-  const double t_goal = state_.t + h;
-  double remaining = h;
+  double remaining = t_goal - state_.t;
   while (remaining > 1e-13 && !done()) {
     Y y0;
     y0.v << state_.q, state_.qd, state_.actuator_work;
@@ -458,13 +457,20 @@ void Simulation::advance_to(double t_target) {
     if (next_scheduled_ < schedule_.size()) {
       t_end = std::min(t_end, std::max(schedule_[next_scheduled_].t, state_.t));
     }
-    const double h_nominal =
-        config_.integrator == IntegratorKind::kRk4 ? config_.dt : h_adaptive_;
-    double h = std::min(h_nominal, t_end - state_.t);
+    if (config_.integrator == IntegratorKind::kRk4) {
+      // the fixed step keeps a grid t_n = n dt computed from n, so how the caller chunks time
+      // (and rounding in its targets) never changes the steps taken
+      const double grid_next = static_cast<double>(grid_index_ + 1) * config_.dt;
+      const bool on_grid = grid_next <= t_end + 1e-9 * config_.dt;
+      take_step(on_grid ? grid_next : t_end);
+      if (on_grid && !done()) ++grid_index_;
+      continue;
+    }
+    double h = std::min(h_adaptive_, t_end - state_.t);
     if (h <= 1e-13) continue;
     // do not leave a sliver before the target
     if (t_end - (state_.t + h) < 1e-9) h = t_end - state_.t;
-    take_step(h);
+    take_step(state_.t + h);
   }
   apply_schedule();
   if (!done() && config_.duration > 0.0 && state_.t >= config_.duration - 1e-12) {

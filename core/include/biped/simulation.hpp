@@ -179,7 +179,7 @@ class Simulation {
 
  private:
   struct Y;  // integration state: q, qd, actuator work
-  void take_step(double h);
+  void take_step(double t_goal);
   void integrate(const Y& y0, double t0, double h, Y& y1, double* err) const;
   void derivative(const Y& y, double t, Y& dy, Vec2* grf) const;
   void event_values(const Y& y, double t, std::array<double, 8>& g) const;
@@ -199,6 +199,7 @@ class Simulation {
   StepMetrics current_step_;
   int step_count_ = 0;
   double h_adaptive_;
+  long grid_index_ = 0;
   mutable std::uint64_t evaluations_ = 0;
   std::array<Event, kMaxEventsPerAdvance> events_{};
   int event_count_ = 0;

@@ -52,7 +52,7 @@ Model load_model_file(const std::string& path) {
   nlohmann::json j;
   try {
     j = nlohmann::json::parse(in);
-  } catch (const nlohmann::json::parse_error& e) {
+  } catch (const nlohmann::json::exception& e) {
     throw InvalidParameter("model_file", "'" + path + "' is not valid JSON: " + e.what());
   }
   return Model(model_params_from_json(j));

@@ -1,0 +1,127 @@
+// biped-sim as a user runs it: exit codes, messages naming the key, and the files it writes.
+
+#include <gtest/gtest.h>
+
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <fstream>
+#include <sstream>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+namespace {
+
+struct Result {
+  int code = -1;
+  std::string output;  // stdout and stderr together
+};
+
+Result run(const std::string& args) {
+  const std::string cmd = std::string(BIPED_SIM_PATH) + " " + args + " 2>&1";
+  Result r;
+  std::FILE* p = popen(cmd.c_str(), "r");
+  if (p == nullptr) return r;
+  std::array<char, 4096> buf{};
+  size_t n;
+  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) r.output.append(buf.data(), n);
+  const int status = pclose(p);
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+std::string slurp(const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+void expect_refused(const std::string& args, const std::string& must_mention) {
+  const Result r = run(args);
+  EXPECT_EQ(r.code, 2) << args << "\n" << r.output;
+  EXPECT_NE(r.output.find(must_mention), std::string::npos) << args << "\n" << r.output;
+}
+
+TEST(BipedSimCli, ListsScenariosAndParams) {
+  const Result s = run("scenarios");
+  EXPECT_EQ(s.code, 0);
+  for (const char* name : {"steady", "no-extension", "accelerate", "robustness"}) {
+    EXPECT_NE(s.output.find(name), std::string::npos) << name;
+  }
+  const Result p = run("params");
+  EXPECT_EQ(p.code, 0);
+  EXPECT_NE(p.output.find("stance_force"), std::string::npos);
+  EXPECT_NE(p.output.find("target_speed"), std::string::npos);
+}
+
+TEST(BipedSimCli, RunWritesCsvAndSummary) {
+  const std::string csv = testing::TempDir() + "/steady.csv";
+  const std::string summary = testing::TempDir() + "/steady.json";
+  const Result r = run("run steady --duration 2 --csv " + csv + " --summary " + summary);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("steady"), std::string::npos);
+  std::istringstream rows(slurp(csv));
+  std::string header, line;
+  std::getline(rows, header);
+  EXPECT_EQ(header.rfind("t,x,z,vx,vz,pitch,phase,stance_leg,leg_angle,leg_length,grf_x,grf_z,eri", 0),
+            0u)
+      << header;
+  int count = 0;
+  bool saw_stance = false;
+  while (std::getline(rows, line)) {
+    ++count;
+    if (line.find(",stance,") != std::string::npos) saw_stance = true;
+  }
+  EXPECT_EQ(count, 2001);  // 1 kHz from 0 to 2 s inclusive
+  EXPECT_TRUE(saw_stance);
+  const auto j = nlohmann::json::parse(slurp(summary));
+  EXPECT_EQ(j["outcome"], "running");
+  EXPECT_TRUE(j["fall_reason"].is_null());
+  EXPECT_TRUE(j.contains("mean_vx_last_10s"));
+  ASSERT_FALSE(j["steps"].empty());
+  for (const char* key : {"t_touchdown", "vx_i", "vz_i", "theta_o", "l_o", "R", "eri", "t_contact",
+                          "t_flight", "max_grf_leg_angle"}) {
+    EXPECT_TRUE(j["steps"][0].contains(key)) << key;
+  }
+}
+
+TEST(BipedSimCli, SameRunTwiceIsByteIdentical) {
+  const std::string a = testing::TempDir() + "/a.csv";
+  const std::string b = testing::TempDir() + "/b.csv";
+  ASSERT_EQ(run("run steady --duration 3 --set controller=regulated --csv " + a).code, 0);
+  ASSERT_EQ(run("run steady --duration 3 --set controller=regulated --csv " + b).code, 0);
+  const std::string ta = slurp(a);
+  EXPECT_GT(ta.size(), 100000u);
+  EXPECT_EQ(ta, slurp(b));
+}
+
+TEST(BipedSimCli, BadInputExitsTwoNamingTheProblem) {
+  expect_refused("run steady --set bogus=1", "bogus");
+  expect_refused("run steady --set stance_force=abc", "stance_force");
+  expect_refused("run steady --set stance_force=nan", "finite");
+  expect_refused("run steady --set stance_force=inf", "finite");
+  expect_refused("run steady --set stance_force=700", "m g");
+  expect_refused("run steady --set leg_extension=5", "leg_extension");
+  expect_refused("run steady --set controller=fast", "paper, regulated");
+  expect_refused("run steady --set integrator=euler", "rk4, dopri5");
+  expect_refused("run steady --set dt=0", "dt");
+  expect_refused("run steady --set noequals", "key=value");
+  expect_refused("run steady --duration -1", "duration");
+  expect_refused("run steady --duration abc", "duration");
+  expect_refused("run nosuch", "steady");
+  expect_refused("run", "SCENARIO");
+  expect_refused("frobnicate", "unknown command");
+  expect_refused("run steady --bogus-flag", "--bogus-flag");
+  expect_refused("run steady --model /nonexistent.json", "model_file");
+}
+
+TEST(BipedSimCli, UnwritableOutputIsAnIoError) {
+  const Result r = run("run steady --duration 0.1 --csv /nonexistent-dir/x.csv");
+  EXPECT_EQ(r.code, 1) << r.output;
+  EXPECT_NE(r.output.find("/nonexistent-dir/x.csv"), std::string::npos);
+}
+
+}  // namespace

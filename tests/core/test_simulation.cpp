@@ -1,0 +1,250 @@
+// Whole-run properties of the Simulation: the pinned foot, energy bookkeeping, event location,
+// determinism, falls, and the integrators agreeing with each other.
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "biped/scenario.hpp"
+#include "biped/simulation.hpp"
+
+namespace biped {
+namespace {
+
+std::shared_ptr<const Model> table_one() { return std::make_shared<const Model>(); }
+
+RunConfig regulated(double duration) {
+  RunConfig c = find_scenario("steady").config;
+  c.control.mode = ControllerMode::kRegulated;
+  c.duration = duration;
+  return c;
+}
+
+// Advances on the 1 kHz grid the CLI and server use, calling `each` after every millisecond.
+template <typename F>
+void run_ms(Simulation& sim, double until, F each) {
+  for (long k = 1; !sim.done() && static_cast<double>(k) * 1e-3 <= until + 1e-12; ++k) {
+    sim.advance_to(static_cast<double>(k) * 1e-3);
+    each(sim);
+  }
+}
+
+TEST(Simulation, StanceFootStaysWhereItLanded) {
+  Simulation sim(table_one(), regulated(6.0));
+  int stance_samples = 0;
+  double worst = 0.0;
+  run_ms(sim, 6.0, [&](const Simulation& s) {
+    if (s.state().phase != Phase::kStance) return;
+    const Vec2 foot = foot_position(s.state().q, s.state().memory.stance_leg);
+    worst = std::max(worst, (foot - s.state().anchor).norm());
+    ++stance_samples;
+  });
+  EXPECT_FALSE(sim.state().fallen);
+  EXPECT_GT(stance_samples, 1000);
+  EXPECT_LT(worst, 1e-9);
+}
+
+class EnergyBalance : public ::testing::TestWithParam<IntegratorKind> {};
+
+TEST_P(EnergyBalance, EnergyChangeIsActuatorWorkMinusImpactLosses) {
+  RunConfig c = regulated(8.0);
+  c.integrator = GetParam();
+  // RK4's own truncation error in the work integral is ~1e-5 of the energy at 1 ms; at 0.25 ms
+  // it is below 1e-6 (see docs/validation.md)
+  c.dt = 0.00025;
+  if (c.integrator == IntegratorKind::kDopri5) {
+    c.dt = 0.01;
+    c.rtol = 1e-11;
+    c.atol = 1e-13;
+  }
+  Simulation sim(table_one(), c);
+  const double e0 = sim.energy();
+  double worst = 0.0;
+  run_ms(sim, 8.0, [&](const Simulation& s) {
+    const double balance = s.energy() - e0 - (s.state().actuator_work - s.state().impact_loss);
+    worst = std::max(worst, std::abs(balance));
+  });
+  EXPECT_FALSE(sim.state().fallen);
+  EXPECT_GT(sim.state().impact_loss, 10.0);   // impacts really happened
+  EXPECT_GT(std::abs(sim.state().actuator_work), 10.0);
+  // relative to the run's mechanical energy (about 1 kJ)
+  EXPECT_LT(worst / e0, 1e-6) << "worst imbalance " << worst << " J";
+}
+
+INSTANTIATE_TEST_SUITE_P(BothIntegrators, EnergyBalance,
+                         ::testing::Values(IntegratorKind::kRk4, IntegratorKind::kDopri5));
+
+TEST(Simulation, FlightWithoutContactFollowsTheParabola) {
+  // started high enough that no foot reaches the ground for 0.3 s, with the controller active
+  RunConfig c = regulated(0.3);
+  c.initial_height = 1.5;
+  Simulation sim(table_one(), c);
+  const Vec2 c0 = cm_position(sim.model(), sim.state().q);
+  const Vec2 v0 = cm_velocity(sim.model(), sim.state().q, sim.state().qd);
+  run_ms(sim, 0.3, [](const Simulation&) {});
+  ASSERT_EQ(sim.step_count(), 0);
+  const double t = sim.state().t;
+  const Vec2 expected = c0 + v0 * t + Vec2(0.0, -0.5 * 9.81 * t * t);
+  EXPECT_LT((cm_position(sim.model(), sim.state().q) - expected).norm(), 1e-9);
+}
+
+TEST(Simulation, TouchdownIsLocatedInTimeNotOnTheGrid) {
+  Simulation sim(table_one(), regulated(1.0));
+  std::vector<double> touchdowns;
+  run_ms(sim, 1.0, [&](const Simulation& s) {
+    for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
+      if (e->type == EventType::kTouchdown) touchdowns.push_back(e->t);
+    }
+  });
+  ASSERT_GE(touchdowns.size(), 2u);
+  for (double t : touchdowns) {
+    const double off_grid = std::abs(t * 1000.0 - std::round(t * 1000.0));
+    EXPECT_GT(off_grid, 1e-6) << t;
+  }
+  // and agrees with the adaptive integrator at tight tolerance
+  RunConfig c = regulated(1.0);
+  c.integrator = IntegratorKind::kDopri5;
+  c.dt = 0.01;
+  c.rtol = 1e-12;
+  c.atol = 1e-14;
+  Simulation ref(table_one(), c);
+  std::vector<double> ref_touchdowns;
+  run_ms(ref, 1.0, [&](const Simulation& s) {
+    for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
+      if (e->type == EventType::kTouchdown) ref_touchdowns.push_back(e->t);
+    }
+  });
+  ASSERT_EQ(touchdowns.size(), ref_touchdowns.size());
+  for (size_t i = 0; i < touchdowns.size(); ++i) {
+    EXPECT_NEAR(touchdowns[i], ref_touchdowns[i], 1e-6) << i;
+  }
+}
+
+TEST(Simulation, FixedStepAgreesWithTightAdaptiveAfterTwentySeconds) {
+  Simulation fast(table_one(), regulated(20.0));
+  run_ms(fast, 20.0, [](const Simulation&) {});
+  RunConfig c = regulated(20.0);
+  c.integrator = IntegratorKind::kDopri5;
+  c.dt = 0.01;
+  c.rtol = 1e-12;
+  c.atol = 1e-14;
+  Simulation ref(table_one(), c);
+  run_ms(ref, 20.0, [](const Simulation&) {});
+  ASSERT_FALSE(fast.state().fallen);
+  ASSERT_FALSE(ref.state().fallen);
+  const Vec2 d = cm_position(fast.model(), fast.state().q) - cm_position(ref.model(), ref.state().q);
+  EXPECT_LT(d.norm(), 1e-3) << d.transpose();
+}
+
+std::vector<double> trajectory(double chunk_ms, int runs_interleaved) {
+  // runs several identical simulations interleaved, as a server would, and returns the first
+  std::vector<std::unique_ptr<Simulation>> sims;
+  for (int i = 0; i < runs_interleaved; ++i) {
+    sims.push_back(std::make_unique<Simulation>(table_one(), regulated(5.0)));
+  }
+  std::vector<double> out;
+  for (long k = 1; static_cast<double>(k) * chunk_ms * 1e-3 <= 5.0 + 1e-12; ++k) {
+    for (auto& s : sims) s->advance_to(static_cast<double>(k) * chunk_ms * 1e-3);
+    const State& st = sims.front()->state();
+    for (int i = 0; i < kDof; ++i) {
+      out.push_back(st.q[i]);
+      out.push_back(st.qd[i]);
+    }
+  }
+  return out;
+}
+
+TEST(Simulation, SameRequestGivesTheSameTrajectoryBitForBit) {
+  const std::vector<double> a = trajectory(1.0, 1);
+  const std::vector<double> b = trajectory(1.0, 5);
+  ASSERT_EQ(a.size(), b.size());
+  EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(double)));
+}
+
+TEST(Simulation, FixedStepResultDoesNotDependOnHowTheCallerChunksTime) {
+  // RK4 keeps its grid, so advancing 10 ms at a time lands on the same states
+  const std::vector<double> per_ms = trajectory(1.0, 1);
+  const std::vector<double> per_10ms = trajectory(10.0, 1);
+  ASSERT_EQ(per_ms.size(), 10 * per_10ms.size());
+  for (size_t k = 0; k < per_10ms.size() / (2 * kDof); ++k) {
+    EXPECT_EQ(0, std::memcmp(&per_10ms[k * 2 * kDof], &per_ms[(10 * k + 9) * 2 * kDof],
+                             2 * kDof * sizeof(double)))
+        << "at chunk " << k;
+  }
+}
+
+TEST(Simulation, LiveParameterChangeTakesEffectAtTheReportedTime) {
+  Simulation sim(table_one(), regulated(6.0));
+  run_ms(sim, 3.0, [](const Simulation&) {});
+  const double t_effect = sim.set_param("stance_force", 1600.0);
+  EXPECT_DOUBLE_EQ(t_effect, sim.state().t);
+  double first_r = 0.0;
+  run_ms(sim, 6.0, [&](const Simulation& s) {
+    for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
+      if (e->type == EventType::kTouchdown && first_r == 0.0) {
+        EXPECT_GT(e->t, t_effect);
+        first_r = e->step.R;
+      }
+    }
+  });
+  EXPECT_EQ(first_r, 1600.0);
+}
+
+TEST(Simulation, RefusedLiveChangeLeavesTheRunUntouched) {
+  Simulation sim(table_one(), regulated(2.0));
+  run_ms(sim, 0.5, [](const Simulation&) {});
+  const RunConfig before = sim.config();
+  EXPECT_THROW(sim.set_param("stance_force", 500.0), InvalidParameter);  // below m g
+  EXPECT_THROW(sim.set_param("stance_force", std::nan("")), InvalidParameter);
+  EXPECT_THROW(sim.set_param("integrator", "dopri5"), InvalidParameter);  // fixed at start
+  EXPECT_THROW(sim.set_param("no_such_key", 1.0), InvalidParameter);
+  EXPECT_EQ(sim.config().control.stance_force, before.control.stance_force);
+  EXPECT_EQ(sim.config().integrator, before.integrator);
+}
+
+TEST(Simulation, AFallEndsTheRunWithItsReason) {
+  RunConfig c = regulated(5.0);
+  c.control.torso_kp = 0.0;  // nothing holds the torso up
+  c.control.torso_kd = 0.0;
+  c.max_pitch = 0.1;
+  Simulation sim(table_one(), c);
+  bool saw_fall = false;
+  run_ms(sim, 5.0, [&](const Simulation& s) {
+    for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
+      if (e->type == EventType::kFall) saw_fall = true;
+    }
+  });
+  EXPECT_TRUE(sim.state().fallen);
+  EXPECT_TRUE(saw_fall);
+  EXPECT_NE(sim.state().fall_reason, FallReason::kNone);
+  EXPECT_LT(sim.state().fall_time, 5.0);
+  // located: the fall happens at the event, not at the end of a millisecond
+  const double t = sim.state().fall_time;
+  EXPECT_GT(std::abs(t * 1000.0 - std::round(t * 1000.0)), 1e-9);
+}
+
+TEST(Simulation, BadConfigurationIsRefusedNamingTheField) {
+  RunConfig c = regulated(1.0);
+  c.control.stance_force = 700.0;
+  try {
+    Simulation sim(table_one(), c);
+    FAIL() << "accepted R below m g";
+  } catch (const InvalidParameter& e) {
+    EXPECT_EQ(e.field(), "stance_force");
+    EXPECT_NE(std::string(e.what()).find("719"), std::string::npos) << e.what();
+  }
+  RunConfig d = regulated(1.0);
+  d.dt = -1.0;
+  EXPECT_THROW(Simulation(table_one(), d), InvalidParameter);
+  EXPECT_THROW(Simulation(table_one(), regulated(1.0), {{-1.0, "stance_force", 1500.0}}),
+               InvalidParameter);
+  EXPECT_THROW(Simulation(table_one(), regulated(1.0), {{1.0, "integrator", 1.0}}),
+               InvalidParameter);
+}
+
+}  // namespace
+}  // namespace biped

@@ -1,0 +1,30 @@
+# Server tests: a real server on loopback (in this process, or the biped-server binary) and
+# real sockets.
+find_package(Boost 1.74 REQUIRED)
+
+add_library(biped_ws_client STATIC ws_client.cpp)
+target_include_directories(biped_ws_client PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(biped_ws_client PUBLIC biped::server PRIVATE Boost::headers biped_warnings)
+target_compile_definitions(biped_ws_client PRIVATE BOOST_BEAST_USE_STD_STRING_VIEW BOOST_ASIO_NO_DEPRECATED)
+
+find_package(spdlog REQUIRED)
+find_package(fmt REQUIRED)
+
+function(biped_server_test name)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE biped_ws_client biped::server biped::core biped::core_io
+                        spdlog::spdlog fmt::fmt GTest::gtest GTest::gtest_main biped_warnings)
+  target_compile_definitions(${name} PRIVATE
+    BIPED_TEST_WEB_ROOT="${PROJECT_SOURCE_DIR}/web"
+    BIPED_SIM_PATH="$<TARGET_FILE:biped-sim>"
+    BIPED_SERVER_PATH="$<TARGET_FILE:biped-server>")
+  add_dependencies(${name} biped-sim biped-server)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 180 LABELS server)
+endfunction()
+
+biped_server_test(test_server_codec test_codec.cpp)
+biped_server_test(test_server_static test_static_files.cpp)
+biped_server_test(test_server_api test_api.cpp)
+biped_server_test(test_server_determinism test_determinism.cpp)
+biped_server_test(test_server_slow_reader test_slow_reader.cpp)
+biped_server_test(test_server_shutdown test_shutdown.cpp)

@@ -1,0 +1,242 @@
+// The codec on its own: the hand-written frame encodings are the protobuf mapping, every message
+// type round-trips in both encodings, and each kind of bad input gets its own error code.
+
+#include <gtest/gtest.h>
+#include <google/protobuf/util/json_util.h>
+#include <google/protobuf/util/message_differencer.h>
+
+#include <cmath>
+#include <memory>
+
+#include "biped/scenario.hpp"
+#include "biped/server/codec.hpp"
+#include "biped/simulation.hpp"
+
+namespace biped::server {
+namespace {
+
+namespace pb = google::protobuf;
+
+// Frames from a real run, in flight and in stance.
+std::vector<Frame> sample_frames() {
+  auto model = std::make_shared<const Model>();
+  RunConfig config = find_scenario("steady").config;
+  config.duration = 2.0;
+  Simulation sim(model, config);
+  std::vector<Frame> out;
+  out.push_back(sim.frame());
+  for (int k = 1; k <= 2000; ++k) {
+    sim.advance_to(k * 1e-3);
+    if (k % 37 == 0) out.push_back(sim.frame());
+    if (sim.done()) break;
+  }
+  return out;
+}
+
+v1::ServerMessage expected_frame(const Frame& f, const std::string& sub, std::uint32_t seq, std::uint32_t missed) {
+  v1::ServerMessage m;
+  to_proto(f, "r42", *m.mutable_frame());
+  m.mutable_frame()->set_subscription_id(sub);
+  m.mutable_frame()->set_seq(seq);
+  m.mutable_frame()->set_missed(missed);
+  return m;
+}
+
+TEST(FrameEncoding, HandWrittenJsonIsTheProtobufMapping) {
+  int stance = 0, flight = 0;
+  for (const Frame& f : sample_frames()) {
+    (f.phase == Phase::kStance ? stance : flight)++;
+    for (std::uint32_t seq : {0u, 7u, 123456u}) {
+      const std::string body = encode_frame_body(f, "r42", Encoding::kJson);
+      const std::string json = encode_frame_message(body, Encoding::kJson, "s9", seq, seq / 7);
+      v1::ServerMessage parsed;
+      const auto status = pb::util::JsonStringToMessage(json, &parsed);
+      ASSERT_TRUE(status.ok()) << status.ToString() << "\n" << json;
+      const v1::ServerMessage want = expected_frame(f, "s9", seq, seq / 7);
+      EXPECT_TRUE(pb::util::MessageDifferencer::Equals(parsed, want)) << json;
+      // and protobuf's own printer gives a message that parses to the same
+      std::string printed;
+      ASSERT_TRUE(pb::util::MessageToJsonString(want, &printed).ok());
+      v1::ServerMessage reparsed;
+      ASSERT_TRUE(pb::util::JsonStringToMessage(printed, &reparsed).ok());
+      EXPECT_TRUE(pb::util::MessageDifferencer::Equals(parsed, reparsed));
+    }
+  }
+  EXPECT_GT(stance, 0);
+  EXPECT_GT(flight, 0);
+}
+
+TEST(FrameEncoding, SplicedBinaryIsTheProtobufMessage) {
+  for (const Frame& f : sample_frames()) {
+    const std::string body = encode_frame_body(f, "r42", Encoding::kBinary);
+    const std::string bytes = encode_frame_message(body, Encoding::kBinary, "s12345", 300, 2);
+    v1::ServerMessage parsed;
+    ASSERT_TRUE(parsed.ParseFromString(bytes));
+    EXPECT_TRUE(pb::util::MessageDifferencer::Equals(parsed, expected_frame(f, "s12345", 300, 2)));
+  }
+}
+
+TEST(FrameEncoding, NonFiniteValuesUseTheJsonMappingsStrings) {
+  Frame f;
+  f.t = 1.0;
+  f.pitch = std::nan("");
+  f.eri = INFINITY;
+  const std::string json =
+      encode_frame_message(encode_frame_body(f, "r1", Encoding::kJson), Encoding::kJson, "s1", 1, 0);
+  EXPECT_NE(json.find("\"pitch\":\"NaN\""), std::string::npos) << json;
+  v1::ServerMessage parsed;
+  ASSERT_TRUE(pb::util::JsonStringToMessage(json, &parsed).ok()) << json;
+  EXPECT_TRUE(std::isnan(parsed.frame().pitch()));
+  EXPECT_TRUE(std::isinf(parsed.frame().eri()));
+}
+
+// Sets every field of `m` to a non-default value (recursively, two of each repeated field).
+void fill(pb::Message& m, int depth) {
+  const pb::Descriptor* d = m.GetDescriptor();
+  const pb::Reflection* r = m.GetReflection();
+  for (int i = 0; i < d->field_count(); ++i) {
+    const pb::FieldDescriptor* f = d->field(i);
+    const int n = f->is_repeated() ? 2 : 1;
+    for (int k = 0; k < n; ++k) {
+      const double x = 1.25 + i + k;
+      switch (f->cpp_type()) {
+        case pb::FieldDescriptor::CPPTYPE_DOUBLE:
+          f->is_repeated() ? r->AddDouble(&m, f, x) : r->SetDouble(&m, f, x);
+          break;
+        case pb::FieldDescriptor::CPPTYPE_FLOAT:
+          f->is_repeated() ? r->AddFloat(&m, f, static_cast<float>(x)) : r->SetFloat(&m, f, static_cast<float>(x));
+          break;
+        case pb::FieldDescriptor::CPPTYPE_INT32:
+          f->is_repeated() ? r->AddInt32(&m, f, -3 - i) : r->SetInt32(&m, f, -3 - i);
+          break;
+        case pb::FieldDescriptor::CPPTYPE_UINT32:
+          f->is_repeated() ? r->AddUInt32(&m, f, 5u + static_cast<unsigned>(i)) : r->SetUInt32(&m, f, 5u + static_cast<unsigned>(i));
+          break;
+        case pb::FieldDescriptor::CPPTYPE_INT64:
+          f->is_repeated() ? r->AddInt64(&m, f, 1LL << 40) : r->SetInt64(&m, f, 1LL << 40);
+          break;
+        case pb::FieldDescriptor::CPPTYPE_UINT64:
+          f->is_repeated() ? r->AddUInt64(&m, f, 1ULL << 41) : r->SetUInt64(&m, f, 1ULL << 41);
+          break;
+        case pb::FieldDescriptor::CPPTYPE_BOOL:
+          f->is_repeated() ? r->AddBool(&m, f, true) : r->SetBool(&m, f, true);
+          break;
+        case pb::FieldDescriptor::CPPTYPE_STRING:
+          f->is_repeated() ? r->AddString(&m, f, "t\"x" + std::to_string(i)) : r->SetString(&m, f, "t\"x" + std::to_string(i));
+          break;
+        case pb::FieldDescriptor::CPPTYPE_ENUM: {
+          const auto* v = f->enum_type()->value(f->enum_type()->value_count() - 1);
+          f->is_repeated() ? r->AddEnum(&m, f, v) : r->SetEnum(&m, f, v);
+          break;
+        }
+        case pb::FieldDescriptor::CPPTYPE_MESSAGE:
+          if (depth > 0) fill(f->is_repeated() ? *r->AddMessage(&m, f) : *r->MutableMessage(&m, f), depth - 1);
+          break;
+      }
+    }
+  }
+}
+
+// For each body of an envelope's oneof, a filled message of that kind.
+template <typename Envelope>
+void round_trip_every_body() {
+  const pb::Descriptor* d = Envelope::descriptor();
+  const pb::OneofDescriptor* body = d->FindOneofByName("body");
+  ASSERT_NE(body, nullptr);
+  for (int i = 0; i < body->field_count(); ++i) {
+    Envelope m;
+    m.set_request_id("req-" + std::to_string(i));
+    fill(*m.GetReflection()->MutableMessage(&m, body->field(i)), 3);
+    for (Encoding enc : {Encoding::kJson, Encoding::kBinary}) {
+      const std::string bytes = encode(m, enc);
+      Envelope back;
+      std::string error;
+      ASSERT_TRUE(decode(bytes, enc, back, &error)) << body->field(i)->name() << ": " << error;
+      EXPECT_TRUE(pb::util::MessageDifferencer::Equals(m, back)) << body->field(i)->name();
+    }
+  }
+}
+
+TEST(Schema, EveryClientMessageRoundTripsInBothEncodings) { round_trip_every_body<v1::ClientMessage>(); }
+TEST(Schema, EveryServerMessageRoundTripsInBothEncodings) { round_trip_every_body<v1::ServerMessage>(); }
+
+struct BadInput {
+  std::string data;
+  Encoding encoding;
+  std::string code;
+  std::string field;
+};
+
+std::string binary_with_nan() {
+  v1::ClientMessage m;
+  m.set_request_id("n");
+  m.mutable_subscribe()->set_run_id("r1");
+  m.mutable_subscribe()->set_max_rate_hz(std::nan(""));
+  return m.SerializeAsString();
+}
+
+std::string binary_with_unknown(bool nested) {
+  v1::ClientMessage m;
+  m.set_request_id("u");
+  m.mutable_get_run()->set_run_id("r1");
+  std::string bytes = m.SerializeAsString();
+  if (!nested) return bytes + std::string("\xa0\x06\x01", 3);  // field 100, varint 1
+  v1::GetRunRequest inner;
+  inner.set_run_id("r1");
+  std::string body = inner.SerializeAsString() + std::string("\xa0\x06\x01", 3);
+  v1::ClientMessage outer;
+  outer.set_request_id("u");
+  return outer.SerializeAsString() + std::string("\x2a", 1) + static_cast<char>(body.size()) + body;
+}
+
+TEST(Decode, EachBadInputGetsItsOwnError) {
+  const std::vector<BadInput> cases = {
+      {"{\"requestId\":\"1\",", Encoding::kJson, "malformed_json", ""},
+      {"not json", Encoding::kJson, "malformed_json", ""},
+      {"[1,2]", Encoding::kJson, "wrong_type", ""},
+      {"{\"requestId\":\"1\",\"launchRocket\":{}}", Encoding::kJson, "unknown_message", "launchRocket"},
+      {"{\"requestId\":\"1\",\"createRun\":{\"bogus\":1}}", Encoding::kJson, "unknown_field", "createRun.bogus"},
+      {"{\"requestId\":\"1\",\"createRun\":{\"params\":[{\"key\":\"eta\",\"nmber\":1}]}}", Encoding::kJson,
+       "unknown_field", "createRun.params[0].nmber"},
+      {"{\"requestId\":\"1\",\"createRun\":{\"durationS\":\"ten\"}}", Encoding::kJson, "wrong_type", "createRun.durationS"},
+      {"{\"requestId\":\"1\",\"createRun\":{\"durationS\":true}}", Encoding::kJson, "wrong_type", "createRun.durationS"},
+      {"{\"requestId\":\"1\",\"createRun\":{\"scenario\":7}}", Encoding::kJson, "wrong_type", "createRun.scenario"},
+      {"{\"requestId\":\"1\",\"createRun\":{\"params\":{\"key\":\"eta\"}}}", Encoding::kJson, "wrong_type", "createRun.params"},
+      {"{\"requestId\":\"1\",\"controlRun\":{\"steps\":1.5}}", Encoding::kJson, "wrong_type", "controlRun.steps"},
+      {"{\"requestId\":\"1\",\"subscribe\":{\"maxRateHz\":\"NaN\"}}", Encoding::kJson, "invalid_value", "subscribe.maxRateHz"},
+      {"{\"requestId\":\"1\",\"subscribe\":{\"maxRateHz\":\"-Infinity\"}}", Encoding::kJson, "invalid_value", "subscribe.maxRateHz"},
+      {"{\"requestId\":\"1\",\"subscribe\":{\"maxRateHz\":1e999}}", Encoding::kJson, "invalid_value", ""},
+      {"{\"requestId\":\"1\",\"createRun\":{\"pacing\":\"PACING_WARP\"}}", Encoding::kJson, "invalid_value", "createRun.pacing"},
+      {"{\"requestId\":\"1\",\"hello\":{},\"listRuns\":{}}", Encoding::kJson, "invalid_message", "listRuns"},
+      {"{\"requestId\":\"1\"}", Encoding::kJson, "missing_body", ""},
+      {std::string("\xff\xff\xff", 3), Encoding::kBinary, "malformed_protobuf", ""},
+      {binary_with_nan(), Encoding::kBinary, "invalid_value", "subscribe.maxRateHz"},
+      {binary_with_unknown(false), Encoding::kBinary, "unknown_message", "#100"},
+      {binary_with_unknown(true), Encoding::kBinary, "unknown_field", "getRun.#100"},
+  };
+  for (const BadInput& c : cases) {
+    v1::ClientMessage out;
+    CodecError err;
+    std::string request_id;
+    EXPECT_FALSE(decode_client(c.data, c.encoding, out, err, request_id)) << c.data;
+    EXPECT_EQ(err.code, c.code) << c.data << " -> " << err.message;
+    EXPECT_EQ(err.field, c.field) << c.data << " -> " << err.message;
+    EXPECT_FALSE(err.message.empty());
+  }
+}
+
+TEST(Decode, AcceptsBothFieldNameFormsAndNumbersInStrings) {
+  for (const char* text : {"{\"requestId\":\"7\",\"subscribe\":{\"runId\":\"r1\",\"maxRateHz\":30}}",
+                           "{\"request_id\":\"7\",\"subscribe\":{\"run_id\":\"r1\",\"max_rate_hz\":\"30\"}}"}) {
+    v1::ClientMessage out;
+    CodecError err;
+    std::string request_id;
+    ASSERT_TRUE(decode_client(text, Encoding::kJson, out, err, request_id)) << err.message;
+    EXPECT_EQ(request_id, "7");
+    EXPECT_EQ(out.subscribe().run_id(), "r1");
+    EXPECT_EQ(out.subscribe().max_rate_hz(), 30.0);
+  }
+}
+
+}  // namespace
+}  // namespace biped::server
