@@ -1,1 +1,401 @@
+// The WebSocket API over real loopback sockets against a real in-process server.
+
 #include <gtest/gtest.h>
+#include <google/protobuf/util/message_differencer.h>
+#include <nlohmann/json.hpp>
+
+#include "biped/io/run_record.hpp"
+#include "server_fixture.hpp"
+#include "stream_helpers.hpp"
+
+namespace biped::test {
+namespace {
+
+namespace pb = google::protobuf;
+
+std::string error_code(const v1::ServerMessage& m) { return m.has_error() ? m.error().code() : "(no error)"; }
+
+TEST(Api, HelloDescribesTheServerInBothEncodings) {
+  RunningServer server;
+  WsClient c(server.port());
+  const v1::ServerMessage json = c.request(hello("h1"), Encoding::kJson);
+  const v1::ServerMessage binary = c.request(hello("h2"), Encoding::kBinary);
+  ASSERT_TRUE(json.has_hello()) << json.DebugString();
+  EXPECT_EQ(json.request_id(), "h1");
+  EXPECT_EQ(binary.request_id(), "h2");
+  EXPECT_TRUE(pb::util::MessageDifferencer::Equals(json.hello(), binary.hello()));
+  const v1::HelloReply& h = json.hello();
+  EXPECT_EQ(h.schema_version(), "biped.v1");
+  EXPECT_EQ(h.limits().max_message_bytes(), test_config().limits.max_message_bytes);
+  EXPECT_FALSE(h.demo_run_id().empty());
+  bool steady = false, stance_force = false;
+  for (const auto& s : h.scenarios()) steady |= s.name() == "steady";
+  for (const auto& p : h.params()) {
+    if (p.key() == "stance_force") {
+      stance_force = true;
+      EXPECT_EQ(p.unit(), "N");
+      EXPECT_EQ(p.default_value(), "1400");
+      EXPECT_TRUE(p.live());
+    }
+  }
+  EXPECT_TRUE(steady);
+  EXPECT_TRUE(stance_force);
+  // the demo run streams to a late joiner, which first gets the current state
+  v1::ServerMessage sub = c.request(subscribe("s", h.demo_run_id(), 30), Encoding::kJson);
+  ASSERT_TRUE(sub.has_subscribed()) << sub.DebugString();
+  EXPECT_EQ(sub.subscribed().run().status(), v1::RUN_STATUS_RUNNING);
+  auto first = c.next_stream(5s);
+  ASSERT_TRUE(first && first->has_frame());
+  EXPECT_EQ(first->frame().subscription_id(), sub.subscribed().subscription_id());
+}
+
+// One encoding's view of a run: created paused, subscribed, resumed, read to the end.
+StreamLog drive(std::uint16_t port, Encoding enc) {
+  WsClient c(port);
+  const auto created = c.request(create_run("c", 3.0, v1::PACING_MULTIPLE, 2.0, true), enc);
+  EXPECT_TRUE(created.has_run_created()) << created.DebugString();
+  const std::string run = created.run_created().run().run_id();
+  const auto sub = c.request(subscribe("s", run, 40), enc);
+  EXPECT_TRUE(sub.has_subscribed()) << sub.DebugString();
+  EXPECT_DOUBLE_EQ(sub.subscribed().frame_interval_s(), 0.05);
+  EXPECT_TRUE(c.request(control("r", run, v1::CONTROL_ACTION_RESUME), enc).has_controlled());
+  StreamLog log;
+  read_stream(c, log, 60s);
+  EXPECT_TRUE(log.ended);
+  return log;
+}
+
+TEST(Api, BothEncodingsGiveTheSameFramesAsTheCore) {
+  RunningServer server;
+  const StreamLog json = drive(server.port(), Encoding::kJson);
+  const StreamLog binary = drive(server.port(), Encoding::kBinary);
+  const CoreRun core = run_core("steady", {}, 3.0, 50);
+  ASSERT_EQ(core.frames.size(), 61u);
+  int common = 0;
+  for (const auto& [seq, frame] : json.frames) {
+    ASSERT_TRUE(core.frames.count(seq)) << seq;
+    EXPECT_TRUE(pb::util::MessageDifferencer::Equals(content(frame), core.frames.at(seq))) << "json seq " << seq;
+    auto other = binary.frames.find(seq);
+    if (other == binary.frames.end()) continue;
+    ++common;
+    EXPECT_TRUE(pb::util::MessageDifferencer::Equals(content(frame), content(other->second))) << "seq " << seq;
+  }
+  for (const auto& [seq, frame] : binary.frames) {
+    ASSERT_TRUE(core.frames.count(seq)) << seq;
+    EXPECT_TRUE(pb::util::MessageDifferencer::Equals(content(frame), core.frames.at(seq))) << "binary seq " << seq;
+  }
+  // frames may be dropped when the machine stalls (newest wins), but a reading client on
+  // loopback sees most of them
+  EXPECT_GE(common, 30);
+  // the same touchdown events in both
+  auto touchdowns = [](const StreamLog& log) {
+    std::vector<double> t;
+    for (const auto& e : log.events) {
+      if (e.type() == v1::EVENT_TYPE_TOUCHDOWN) t.push_back(e.step().eri());
+    }
+    return t;
+  };
+  EXPECT_EQ(touchdowns(json), touchdowns(binary));
+  EXPECT_FALSE(touchdowns(json).empty());
+}
+
+TEST(Api, LiveStanceForceChangeTakesEffectAtTheReportedTime) {
+  RunningServer server;
+  WsClient c(server.port());
+  const auto created = c.request(create_run("c", 8.0, v1::PACING_REALTIME), Encoding::kJson);
+  const std::string run = created.run_created().run().run_id();
+  ASSERT_TRUE(c.request(subscribe("s", run, 30), Encoding::kJson).has_subscribed());
+  auto count_touchdowns = [](const StreamLog& log) {
+    int n = 0;
+    for (const auto& e : log.events) n += e.type() == v1::EVENT_TYPE_TOUCHDOWN;
+    return n;
+  };
+  StreamLog log;
+  read_stream(c, log, 20s, [&](const StreamLog& l) { return count_touchdowns(l) >= 2; });
+  ASSERT_GE(count_touchdowns(log), 2);
+  const auto reply = c.request(set_param("p", run, "stance_force", 1550.0), Encoding::kJson);
+  ASSERT_TRUE(reply.has_params_set()) << reply.DebugString();
+  const double t_change = reply.params_set().effective_sim_time();
+  EXPECT_GT(t_change, 0.0);
+  read_stream(c, log, 20s, [&](const StreamLog& l) { return count_touchdowns(l) >= 5 || l.ended; });
+  // the change is an event at the reported time, and every touchdown after it uses the new R
+  bool saw_change = false;
+  std::vector<v1::StepMetrics> after;
+  for (const auto& e : log.events) {
+    if (e.type() == v1::EVENT_TYPE_PARAM_CHANGE && e.key() == "stance_force") {
+      saw_change = true;
+      EXPECT_EQ(e.sim_time(), t_change);
+      EXPECT_EQ(e.value(), 1550.0);
+    }
+    if (e.type() != v1::EVENT_TYPE_TOUCHDOWN) continue;
+    if (e.sim_time() < t_change) {
+      EXPECT_EQ(e.step().stance_force(), 1400.0);
+    } else {
+      EXPECT_EQ(e.step().stance_force(), 1550.0);
+      after.push_back(e.step());
+    }
+  }
+  EXPECT_TRUE(saw_change);
+  ASSERT_GE(after.size(), 2u);
+  // the same change at the same tick in the core gives the same steps, ERI included
+  const long tick = std::lround(t_change * 1000.0);
+  const CoreRun core = run_core("steady", {}, 8.0, 1000, tick, {"stance_force", 1550.0});
+  size_t matched = 0;
+  for (const auto& s : after) {
+    for (const auto& k : core.touchdowns) {
+      if (k.index != s.index()) continue;
+      EXPECT_EQ(k.t_touchdown, s.t_touchdown());
+      EXPECT_EQ(k.eri, s.eri());
+      EXPECT_EQ(k.R, 1550.0);
+      ++matched;
+    }
+  }
+  EXPECT_EQ(matched, after.size());
+  // the downloaded trajectory is that run: stop it and compare with the core's rows
+  ASSERT_TRUE(c.request(control("x", run, v1::CONTROL_ACTION_STOP), Encoding::kJson).has_controlled());
+  const auto info = c.request([&] {
+    v1::ClientMessage m;
+    m.set_request_id("g");
+    m.mutable_get_run()->set_run_id(run);
+    return m;
+  }(), Encoding::kJson);
+  const long end_tick = std::lround(info.run().run().sim_time() * 1000.0);
+  const HttpResult csv = http_get(server.port(), "/runs/" + run + "/trajectory.csv");
+  ASSERT_EQ(csv.status, 200);
+  auto model = std::make_shared<const Model>();
+  RunConfig config = find_scenario("steady").config;
+  config.duration = 8.0;
+  Simulation sim(model, config);
+  std::string want = io::csv_header() + "\n";
+  for (long k = 0;; ++k) {
+    want += io::csv_row(sim.frame(), sim.state().memory.lead_leg) + "\n";
+    if (k == end_tick) break;
+    if (k == tick) sim.set_param("stance_force", 1550.0);
+    sim.advance_to(static_cast<double>(k + 1) * 1e-3);
+  }
+  EXPECT_EQ(csv.body.size(), want.size());
+  EXPECT_TRUE(csv.body == want);
+}
+
+TEST(Api, BadInputsGetStructuredErrorsAndDisturbNoOne) {
+  RunningServer server;
+  WsClient watcher(server.port());
+  const std::string demo = watcher.request(hello("h"), Encoding::kJson).hello().demo_run_id();
+  ASSERT_TRUE(watcher.request(subscribe("s", demo, 50), Encoding::kBinary).has_subscribed());
+
+  WsClient bad(server.port());
+  const std::string run = bad.request(create_run("c", 0.0, v1::PACING_REALTIME), Encoding::kJson)
+                              .run_created().run().run_id();
+  struct Case {
+    std::string text;
+    std::string code;
+    std::string field;
+  };
+  const std::vector<Case> json_cases = {
+      {"{\"requestId\":\"b1\",", "malformed_json", ""},
+      {"{\"requestId\":\"b2\",\"createRun\":{\"durationS\":\"long\"}}", "wrong_type", "createRun.durationS"},
+      {"{\"requestId\":\"b3\",\"createRun\":{\"speeed\":2}}", "unknown_field", "createRun.speeed"},
+      {"{\"requestId\":\"b4\",\"fly\":{}}", "unknown_message", "fly"},
+      {"{\"requestId\":\"b5\",\"setParams\":{\"runId\":\"" + run + "\",\"params\":[{\"key\":\"stance_force\",\"number\":\"NaN\"}]}}",
+       "invalid_value", "setParams.params[0].number"},
+      {"{\"requestId\":\"b6\",\"setParams\":{\"runId\":\"" + run + "\",\"params\":[{\"key\":\"stance_force\",\"number\":\"Infinity\"}]}}",
+       "invalid_value", "setParams.params[0].number"},
+      {"{\"requestId\":\"b7\",\"setParams\":{\"runId\":\"" + run + "\",\"params\":[{\"key\":\"stance_force\",\"number\":50000}]}}",
+       "invalid_parameter", "stance_force"},
+      {"{\"requestId\":\"b8\",\"setParams\":{\"runId\":\"" + run + "\",\"params\":[{\"key\":\"stance_force\",\"number\":100}]}}",
+       "invalid_parameter", "stance_force"},  // below m g
+      {"{\"requestId\":\"b9\",\"setParams\":{\"runId\":\"" + run + "\",\"params\":[{\"key\":\"warp\",\"number\":1}]}}",
+       "invalid_parameter", "warp"},
+      {"{\"requestId\":\"b10\",\"setParams\":{\"runId\":\"" + run + "\",\"params\":[{\"key\":\"dt\",\"number\":0.002}]}}",
+       "not_live", "dt"},
+      {"{\"requestId\":\"b11\",\"getRun\":{\"runId\":\"r999\"}}", "unknown_run", "runId"},
+      {"{\"requestId\":\"b12\",\"subscribe\":{\"runId\":\"" + run + "\",\"maxRateHz\":0}}", "out_of_range", "subscribe.maxRateHz"},
+      {"{\"requestId\":\"b13\",\"subscribe\":{\"runId\":\"" + run + "\",\"maxRateHz\":5000}}", "out_of_range", "subscribe.maxRateHz"},
+      {"{\"requestId\":\"b14\",\"createRun\":{\"scenario\":\"moonwalk\"}}", "unknown_scenario", "createRun.scenario"},
+      {"{\"requestId\":\"b15\",\"createRun\":{\"pacing\":\"PACING_MULTIPLE\"}}", "out_of_range", "createRun.speed"},
+      {"{\"requestId\":\"b16\",\"createRun\":{\"durationS\":-1}}", "invalid_parameter", "duration"},
+      {"{\"requestId\":\"b17\",\"unsubscribe\":{\"subscriptionId\":\"s77\"}}", "unknown_subscription", "unsubscribe.subscriptionId"},
+      {"{\"requestId\":\"b18\",\"controlRun\":{\"runId\":\"" + run + "\",\"action\":\"CONTROL_ACTION_RESUME\"}}", "invalid_state", "controlRun.action"},
+      {"{\"requestId\":\"b19\",\"controlRun\":{\"runId\":\"" + run + "\"}}", "invalid_value", "controlRun.action"},
+      {"{\"requestId\":\"b20\",\"createRun\":{\"params\":[{\"key\":\"controller\",\"text\":\"magic\"}]}}", "invalid_parameter", "controller"},
+      {"{\"requestId\":\"b21\"}", "missing_body", ""},
+  };
+  const std::uint64_t frames_before = watcher.stream.size();
+  for (const Case& k : json_cases) {
+    bad.send(k.text, false);
+    v1::ServerMessage reply;
+    for (;;) {
+      auto r = bad.read(10s);
+      ASSERT_TRUE(r) << "no reply to " << k.text;
+      ASSERT_FALSE(r->binary);
+      ASSERT_TRUE(server::decode(r->data, Encoding::kJson, reply));
+      if (!reply.has_frame() && !reply.has_event()) break;
+    }
+    EXPECT_EQ(error_code(reply), k.code) << k.text << " -> " << reply.DebugString();
+    EXPECT_EQ(reply.error().field(), k.field) << k.text;
+    EXPECT_FALSE(reply.error().message().empty());
+    if (k.code != "malformed_json") {
+      EXPECT_EQ(reply.request_id(), k.text.substr(14, k.text.find('"', 14) - 14));
+    }
+  }
+  // binary: not protobuf, NaN, unknown field
+  {
+    bad.send(std::string("\x0a\xff\xff", 3), true);
+    auto r = bad.read(10s);
+    ASSERT_TRUE(r && r->binary);
+    v1::ServerMessage m;
+    ASSERT_TRUE(server::decode(r->data, Encoding::kBinary, m));
+    EXPECT_EQ(error_code(m), "malformed_protobuf");
+    v1::ClientMessage nan_msg = set_param("bn", run, "stance_force", std::nan(""));
+    EXPECT_EQ(error_code(bad.request(nan_msg, Encoding::kBinary)), "invalid_value");
+  }
+  // oversized: refused with an error, the connection carries on
+  {
+    const std::string big = "{\"requestId\":\"big\",\"hello\":{\"clientName\":\"" + std::string(100000, 'x') + "\"}}";
+    bad.send(big, false);
+    v1::ServerMessage m;
+    for (;;) {
+      auto r = bad.read(10s);
+      ASSERT_TRUE(r);
+      ASSERT_TRUE(server::decode(r->data, Encoding::kJson, m));
+      if (!m.has_frame() && !m.has_event()) break;
+    }
+    EXPECT_EQ(error_code(m), "message_too_large");
+  }
+  EXPECT_TRUE(bad.request(hello("still-here"), Encoding::kJson).has_hello());
+  // far beyond the limit: that one connection is closed with 1009, nobody else notices
+  {
+    WsClient huge(server.port());
+    try {
+      huge.send(std::string(2 * 1024 * 1024, 'x'), false);
+    } catch (const std::exception&) {
+      // the server may close before the whole message is written
+    }
+    while (huge.read(10s)) {
+    }
+    EXPECT_TRUE(huge.closed());
+    EXPECT_EQ(huge.close_code(), 1009);
+  }
+  // the watcher kept streaming the demo run throughout, and the bad client's run is untouched
+  StreamLog seen;
+  read_stream(watcher, seen, 10s, [](const StreamLog& l) { return l.frames.size() >= 5; });
+  EXPECT_GE(seen.frames.size() + frames_before, 5u);
+  const auto info = bad.request([&] {
+    v1::ClientMessage m;
+    m.set_request_id("g");
+    m.mutable_get_run()->set_run_id(run);
+    return m;
+  }(), Encoding::kJson);
+  EXPECT_EQ(info.run().run().status(), v1::RUN_STATUS_RUNNING);
+  for (const auto& p : info.run().run().params()) {
+    if (p.key() == "stance_force") {
+      EXPECT_EQ(p.number(), 1400.0);
+    }
+  }
+}
+
+TEST(Api, HttpServesTheViewerHealthMetricsAndDownloadsAndNothingElse) {
+  RunningServer server;
+  const HttpResult index = http_get(server.port(), "/");
+  EXPECT_EQ(index.status, 200);
+  EXPECT_NE(index.content_type.find("text/html"), std::string::npos);
+  EXPECT_EQ(http_get(server.port(), "/healthz").status, 200);
+  EXPECT_EQ(http_get(server.port(), "/readyz").status, 200);
+  const HttpResult metrics = http_get(server.port(), "/metrics");
+  EXPECT_EQ(metrics.status, 200);
+  for (const char* name : {"biped_runs ", "biped_sessions ", "biped_frames_sent_total ", "biped_frames_dropped_total ",
+                           "biped_sim_ticks_total ", "biped_queue_bytes ", "process_resident_memory_bytes "}) {
+    EXPECT_NE(metrics.body.find(name), std::string::npos) << name;
+  }
+  for (const char* target : {"/../CMakeLists.txt", "/%2e%2e/CMakeLists.txt", "/%2E%2E%2FCMakeLists.txt",
+                             "/..%2fCMakeLists.txt", "/web/../../CMakeLists.txt", "/%252e%252e/CMakeLists.txt",
+                             "/index.html%00", "/..\\CMakeLists.txt"}) {
+    const HttpResult r = http_get(server.port(), target);
+    EXPECT_TRUE(r.status == 400 || r.status == 404) << target << " -> " << r.status;
+    EXPECT_EQ(r.body.find("cmake_minimum_required"), std::string::npos) << target;
+  }
+  EXPECT_EQ(http_get(server.port(), "/runs/r999/summary.json").status, 404);
+  EXPECT_EQ(http_get(server.port(), "/runs/r1/other").status, 404);
+  // a short run's downloads are biped-sim's formats
+  WsClient c(server.port());
+  const std::string run = c.request(create_run("c", 1.0, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true), Encoding::kJson)
+                              .run_created().run().run_id();
+  ASSERT_TRUE(c.request(subscribe("s", run, 10), Encoding::kJson).has_subscribed());
+  ASSERT_TRUE(c.request(control("r", run, v1::CONTROL_ACTION_RESUME), Encoding::kJson).has_controlled());
+  StreamLog log;
+  read_stream(c, log, 30s);
+  ASSERT_TRUE(log.ended);
+  const HttpResult summary = http_get(server.port(), "/runs/" + run + "/summary.json");
+  ASSERT_EQ(summary.status, 200);
+  const auto j = nlohmann::json::parse(summary.body);
+  EXPECT_EQ(j.at("config").at("stance_force"), 1400.0);
+  const HttpResult csv = http_get(server.port(), "/runs/" + run + "/trajectory.csv");
+  ASSERT_EQ(csv.status, 200);
+  EXPECT_EQ(csv.body.substr(0, io::csv_header().size()), io::csv_header());
+  EXPECT_EQ(std::count(csv.body.begin(), csv.body.end(), '\n'), 1002);  // header + ticks 0..1000
+}
+
+TEST(Api, ControlsPauseStepResumeResetStopDelete) {
+  RunningServer server;
+  WsClient c(server.port());
+  const std::string run = c.request(create_run("c", 0.0, v1::PACING_REALTIME, 0.0, true), Encoding::kBinary)
+                              .run_created().run().run_id();
+  ASSERT_TRUE(c.request(subscribe("s", run, 1000), Encoding::kBinary).has_subscribed());
+  auto ctl = [&](v1::ControlAction a, std::uint32_t steps = 0) {
+    return c.request(control("k", run, a, steps), Encoding::kBinary);
+  };
+  auto step = ctl(v1::CONTROL_ACTION_STEP, 25);
+  ASSERT_TRUE(step.has_controlled()) << step.DebugString();
+  EXPECT_NEAR(step.controlled().run().sim_time(), 0.025, 1e-12);
+  EXPECT_EQ(step.controlled().run().status(), v1::RUN_STATUS_PAUSED);
+  EXPECT_EQ(ctl(v1::CONTROL_ACTION_RESUME).controlled().run().status(), v1::RUN_STATUS_RUNNING);
+  EXPECT_EQ(error_code(ctl(v1::CONTROL_ACTION_STEP)), "invalid_state");
+  EXPECT_EQ(ctl(v1::CONTROL_ACTION_PAUSE).controlled().run().status(), v1::RUN_STATUS_PAUSED);
+  const auto reset = ctl(v1::CONTROL_ACTION_RESET);
+  EXPECT_EQ(reset.controlled().run().sim_time(), 0.0);
+  EXPECT_EQ(ctl(v1::CONTROL_ACTION_STOP).controlled().run().status(), v1::RUN_STATUS_STOPPED);
+  EXPECT_EQ(error_code(c.request(set_param("p", run, "eta", 0.9), Encoding::kBinary)), "invalid_state");
+  EXPECT_TRUE(ctl(v1::CONTROL_ACTION_DELETE).has_controlled());
+  StreamLog log;
+  read_stream(c, log, 10s, [](const StreamLog& l) {
+    return !l.events.empty() && l.events.back().type() == v1::EVENT_TYPE_DELETED;
+  });
+  std::vector<v1::EventType> types;
+  for (const auto& e : log.events) types.push_back(e.type());
+  const std::vector<v1::EventType> want = {v1::EVENT_TYPE_RESUMED, v1::EVENT_TYPE_PAUSED, v1::EVENT_TYPE_RESET,
+                                           v1::EVENT_TYPE_STOPPED, v1::EVENT_TYPE_DELETED};
+  std::vector<v1::EventType> control_types;
+  for (auto t : types) {
+    if (t >= v1::EVENT_TYPE_PAUSED) control_types.push_back(t);
+  }
+  EXPECT_EQ(control_types, want);
+  v1::ClientMessage get;
+  get.set_request_id("g");
+  get.mutable_get_run()->set_run_id(run);
+  EXPECT_EQ(error_code(c.request(get, Encoding::kBinary)), "unknown_run");
+}
+
+TEST(Api, ClientKeyMakesCreateIdempotentAndLimitsAreNamed) {
+  server::Config config = test_config();
+  config.limits.max_runs_per_connection = 2;
+  config.limits.max_subscribers_per_run = 1;
+  RunningServer server(config);
+  WsClient c(server.port());
+  v1::ClientMessage create = create_run("a", 0.0, v1::PACING_REALTIME);
+  create.mutable_create_run()->set_client_key("retry-me");
+  const auto first = c.request(create, Encoding::kJson);
+  const auto again = c.request(create, Encoding::kJson);
+  EXPECT_FALSE(first.run_created().existing());
+  EXPECT_TRUE(again.run_created().existing());
+  EXPECT_EQ(first.run_created().run().run_id(), again.run_created().run().run_id());
+  EXPECT_TRUE(c.request(create_run("b", 0.0, v1::PACING_REALTIME), Encoding::kJson).has_run_created());
+  const auto third = c.request(create_run("c", 0.0, v1::PACING_REALTIME), Encoding::kJson);
+  EXPECT_EQ(error_code(third), "too_many_runs");
+  EXPECT_NE(third.error().message().find("max-runs-per-connection"), std::string::npos);
+  const std::string run = first.run_created().run().run_id();
+  EXPECT_TRUE(c.request(subscribe("s1", run, 10), Encoding::kJson).has_subscribed());
+  EXPECT_EQ(error_code(c.request(subscribe("s2", run, 10), Encoding::kJson)), "too_many_subscribers");
+}
+
+}  // namespace
+}  // namespace biped::test
