@@ -19,6 +19,10 @@ target_compile_options(biped_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshado
 if(BIPED_SANITIZE)
   add_compile_options(-fsanitize=${BIPED_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
   add_link_options(-fsanitize=${BIPED_SANITIZE})
+  if(BIPED_SANITIZE MATCHES "thread")
+    # g++ warns that TSan does not instrument std::atomic_thread_fence (used by Asio)
+    add_compile_options(-Wno-tsan)
+  endif()
 endif()
 
 find_package(Eigen3 3.4 CONFIG REQUIRED)

@@ -1,2 +1,145 @@
+// Core throughput: simulated seconds per wall second for the steady run with each integrator,
+// the cost of one dynamics evaluation, and the fixed-step method's accuracy against a tight
+// adaptive reference (reported as a counter, in mm, on the RK4 benchmark).
+//
+//   build/bench/bench_core --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
+
 #include <benchmark/benchmark.h>
+
+#include <memory>
+#include <random>
+
+#include "biped/dynamics.hpp"
+#include "biped/scenario.hpp"
+#include "biped/simulation.hpp"
+
+namespace {
+
+using biped::IntegratorKind;
+
+std::shared_ptr<const biped::Model> model() {
+  static const auto m = std::make_shared<const biped::Model>();
+  return m;
+}
+
+biped::RunConfig steady(IntegratorKind kind, biped::ControllerMode mode) {
+  biped::RunConfig c = biped::find_scenario("steady").config;
+  c.control.mode = mode;
+  c.integrator = kind;
+  c.duration = 20.0;
+  if (kind == IntegratorKind::kDopri5) {
+    c.dt = 0.01;
+    c.rtol = 1e-9;
+    c.atol = 1e-11;
+  }
+  return c;
+}
+
+biped::Vec2 final_cm(const biped::RunConfig& c) {
+  biped::Simulation sim(model(), c);
+  for (long k = 1; !sim.done(); ++k) sim.advance_to(static_cast<double>(k) * 1e-3);
+  return biped::cm_position(sim.model(), sim.state().q);
+}
+
+// `grid`: the caller advances in steps of this many seconds (1 ms is biped-sim's and the
+// server's output grid; a sweep that only reads the summary advances straight to the end)
+void run_steady(benchmark::State& state, const biped::RunConfig& c, double grid) {
+  double simulated = 0.0;
+  std::uint64_t evaluations = 0;
+  for (auto _ : state) {
+    biped::Simulation sim(model(), c);
+    for (long k = 1; !sim.done(); ++k) sim.advance_to(static_cast<double>(k) * grid);
+    benchmark::DoNotOptimize(sim.state().q);
+    simulated += sim.state().t;
+    evaluations += sim.evaluations();
+  }
+  state.counters["realtime_x"] = benchmark::Counter(simulated, benchmark::Counter::kIsRate);
+  state.counters["evals_per_sim_s"] = static_cast<double>(evaluations) / simulated;
+}
+
+double cm_error_mm(const biped::RunConfig& c) {
+  // CM after 20 s against Dormand-Prince at rtol 1e-12
+  biped::RunConfig ref = steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated);
+  ref.rtol = 1e-12;
+  ref.atol = 1e-14;
+  return (final_cm(c) - final_cm(ref)).norm() * 1e3;
+}
+
+void BM_SteadyRk4_1msGrid(benchmark::State& state) {
+  const auto c = steady(IntegratorKind::kRk4, biped::ControllerMode::kRegulated);
+  run_steady(state, c, 1e-3);
+  state.counters["cm_error_mm_at_20s"] = cm_error_mm(c);
+}
+BENCHMARK(BM_SteadyRk4_1msGrid)->Unit(benchmark::kMillisecond);
+
+void BM_SteadyRk4_Dt4ms_Sweep(benchmark::State& state) {
+  auto c = steady(IntegratorKind::kRk4, biped::ControllerMode::kRegulated);
+  c.dt = 0.004;
+  run_steady(state, c, c.duration);
+  biped::Simulation sim(model(), c);
+  sim.advance_to(c.duration);
+  biped::RunConfig ref = steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated);
+  ref.rtol = 1e-12;
+  ref.atol = 1e-14;
+  state.counters["cm_error_mm_at_20s"] =
+      (biped::cm_position(sim.model(), sim.state().q) - final_cm(ref)).norm() * 1e3;
+}
+BENCHMARK(BM_SteadyRk4_Dt4ms_Sweep)->Unit(benchmark::kMillisecond);
+
+void BM_SteadyDopri5_1msGrid(benchmark::State& state) {
+  run_steady(state, steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated), 1e-3);
+}
+BENCHMARK(BM_SteadyDopri5_1msGrid)->Unit(benchmark::kMillisecond);
+
+void BM_SteadyDopri5_Sweep(benchmark::State& state) {
+  const auto c = steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated);
+  run_steady(state, c, c.duration);
+}
+BENCHMARK(BM_SteadyDopri5_Sweep)->Unit(benchmark::kMillisecond);
+
+void BM_SteadyRk4PaperMode_1msGrid(benchmark::State& state) {
+  run_steady(state, steady(IntegratorKind::kRk4, biped::ControllerMode::kPaper), 1e-3);
+}
+BENCHMARK(BM_SteadyRk4PaperMode_1msGrid)->Unit(benchmark::kMillisecond);
+
+struct RandomStates {
+  std::vector<biped::VecQ> q, qd;
+  RandomStates() {
+    std::mt19937_64 rng(7);
+    std::uniform_real_distribution<double> u(-1, 1);
+    for (int i = 0; i < 256; ++i) {
+      biped::VecQ a, b;
+      a << u(rng), 1.0, 0.2 * u(rng), 0.5 * u(rng), 0.5 * u(rng), 0.8, 0.6;
+      for (int k = 0; k < biped::kDof; ++k) b[k] = u(rng);
+      q.push_back(a);
+      qd.push_back(b);
+    }
+  }
+};
+
+void BM_FlightDynamics(benchmark::State& state) {
+  const RandomStates s;
+  const biped::VecQ tau = biped::VecQ::Constant(10.0);
+  size_t i = 0;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(biped::flight_dynamics(*model(), s.q[i & 255], s.qd[i & 255], tau));
+    ++i;
+  }
+}
+BENCHMARK(BM_FlightDynamics);
+
+void BM_StanceDynamics(benchmark::State& state) {
+  const RandomStates s;
+  const biped::VecQ tau = biped::VecQ::Constant(10.0);
+  size_t i = 0;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(
+        biped::stance_dynamics(*model(), s.q[i & 255], s.qd[i & 255], tau, 0));
+    ++i;
+  }
+}
+BENCHMARK(BM_StanceDynamics);
+
+}  // namespace
+
 BENCHMARK_MAIN();

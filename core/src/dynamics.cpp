@@ -26,16 +26,24 @@ VecQ Actuation::generalized() const {
   return f;
 }
 
-MassMatrix mass_matrix(const Model& model, const VecQ& q) {
+Trig::Trig(const VecQ& q)
+    : s_pitch(std::sin(q[kPitch])),
+      c_pitch(std::cos(q[kPitch])),
+      s{std::sin(q[kAngle0]), std::sin(q[kAngle1])},
+      c{std::cos(q[kAngle0]), std::cos(q[kAngle1])} {}
+
+MassMatrix mass_matrix(const Model& model, const VecQ& q) { return mass_matrix(model, q, Trig(q)); }
+
+MassMatrix mass_matrix(const Model& model, const VecQ& q, const Trig& trig) {
   const ModelParams& p = model.params();
   MassMatrix m;
   m.total_mass = model.total_mass();
-  const double sa = std::sin(q[kPitch]), ca = std::cos(q[kPitch]);
+  const double sa = trig.s_pitch, ca = trig.c_pitch;
   m.diag[0] = p.torso_inertia + p.torso_mass * p.torso_cm_distance * p.torso_cm_distance;
   m.coupling.row(0) << -p.torso_mass * p.torso_cm_distance * ca,
       -p.torso_mass * p.torso_cm_distance * sa;
   for (int i = 0; i < 2; ++i) {
-    const double s = std::sin(q[angle_index(i)]), c = std::cos(q[angle_index(i)]);
+    const double s = trig.s[i], c = trig.c[i];
     const double l = q[length_index(i)];
     const double first_moment = p.leg_mass * p.leg_cm_distance + p.foot_mass * l;
     m.diag[1 + i] = p.leg_inertia + p.leg_mass * p.leg_cm_distance * p.leg_cm_distance +
@@ -76,9 +84,13 @@ MatQ MassMatrix::dense() const {
 }
 
 VecQ bias_forces(const Model& model, const VecQ& q, const VecQ& qd) {
+  return bias_forces(model, q, qd, Trig(q));
+}
+
+VecQ bias_forces(const Model& model, const VecQ& q, const VecQ& qd, const Trig& trig) {
   const ModelParams& p = model.params();
   const double g = p.gravity;
-  const double sa = std::sin(q[kPitch]), ca = std::cos(q[kPitch]);
+  const double sa = trig.s_pitch, ca = trig.c_pitch;
   const double wa = qd[kPitch];
   VecQ h = VecQ::Zero();
   // torso: centripetal term of its CM about the hip, and gravity on its lever arm
@@ -87,7 +99,7 @@ VecQ bias_forces(const Model& model, const VecQ& q, const VecQ& qd) {
   h[kZ] += -torso_moment * wa * wa * ca + model.total_mass() * g;
   h[kPitch] = -torso_moment * g * sa;
   for (int i = 0; i < 2; ++i) {
-    const double s = std::sin(q[angle_index(i)]), c = std::cos(q[angle_index(i)]);
+    const double s = trig.s[i], c = trig.c[i];
     const double l = q[length_index(i)];
     const double w = qd[angle_index(i)];
     const double ld = qd[length_index(i)];
@@ -137,11 +149,14 @@ Vec2 cm_position(const Model& model, const VecQ& q) {
   return sum / model.total_mass();
 }
 
-Vec2 cm_velocity(const Model& model, const VecQ& q, const VecQ& qd) {
+Vec2 cm_velocity(const MassMatrix& m, const VecQ& qd) {
   // m v_cm is the generalised momentum's translational part: the first two rows of M qd
-  const MassMatrix m = mass_matrix(model, q);
-  Vec2 momentum = m.total_mass * qd.head<2>() + m.coupling.transpose() * qd.tail<5>();
-  return momentum / model.total_mass();
+  const Vec2 momentum = m.total_mass * qd.head<2>() + m.coupling.transpose() * qd.tail<5>();
+  return momentum / m.total_mass;
+}
+
+Vec2 cm_velocity(const Model& model, const VecQ& q, const VecQ& qd) {
+  return cm_velocity(mass_matrix(model, q), qd);
 }
 
 double angular_momentum_about_cm(const Model& model, const VecQ& q, const VecQ& qd) {
@@ -181,23 +196,42 @@ double potential_energy(const Model& model, const VecQ& q) {
   return model.weight() * cm_position(model, q).y();
 }
 
+Accel solve_dynamics(const MassMatrix& m, const VecQ& q, const VecQ& qd, const VecQ& rhs,
+                     const Trig& trig, int leg) {
+  const VecQ a0 = m.solve(rhs);
+  if (leg < 0) return {a0, Vec2::Zero()};
+  // KKT by Schur complement: qdd = a0 + Y lambda, with J qdd + Jdot qd = 0
+  const double s = trig.s[leg], c = trig.c[leg];
+  const double l = q[length_index(leg)];
+  FootJacobian j = FootJacobian::Zero();
+  j(0, kX) = 1.0;
+  j(1, kZ) = 1.0;
+  j(0, angle_index(leg)) = l * c;
+  j(1, angle_index(leg)) = l * s;
+  j(0, length_index(leg)) = s;
+  j(1, length_index(leg)) = -c;
+  const double w = qd[angle_index(leg)];
+  const double ld = qd[length_index(leg)];
+  const Vec2 jdot_qd = 2.0 * ld * w * Vec2(c, s) + l * w * w * Vec2(-s, c);
+  Eigen::Matrix<double, kDof, 2> y;
+  y.col(0) = m.solve(j.row(0).transpose());
+  y.col(1) = m.solve(j.row(1).transpose());
+  const Mat2 wmat = j * y;
+  const Vec2 lambda = wmat.inverse() * (-jdot_qd - j * a0);
+  return {a0 + y * lambda, lambda};
+}
+
 Accel flight_dynamics(const Model& model, const VecQ& q, const VecQ& qd, const VecQ& tau) {
-  const MassMatrix m = mass_matrix(model, q);
-  return {m.solve(tau - bias_forces(model, q, qd)), Vec2::Zero()};
+  const Trig trig(q);
+  return solve_dynamics(mass_matrix(model, q, trig), q, qd, tau - bias_forces(model, q, qd, trig),
+                        trig, -1);
 }
 
 Accel stance_dynamics(const Model& model, const VecQ& q, const VecQ& qd, const VecQ& tau,
                       int leg) {
-  // KKT by Schur complement: qdd = a0 + Y lambda, with J qdd + Jdot qd = 0
-  const MassMatrix m = mass_matrix(model, q);
-  const FootJacobian j = foot_jacobian(q, leg);
-  const VecQ a0 = m.solve(tau - bias_forces(model, q, qd));
-  Eigen::Matrix<double, kDof, 2> y;
-  y.col(0) = m.solve(j.row(0).transpose());
-  y.col(1) = m.solve(j.row(1).transpose());
-  const Mat2 w = j * y;
-  const Vec2 lambda = w.inverse() * (-foot_bias_acceleration(q, qd, leg) - j * a0);
-  return {a0 + y * lambda, lambda};
+  const Trig trig(q);
+  return solve_dynamics(mass_matrix(model, q, trig), q, qd, tau - bias_forces(model, q, qd, trig),
+                        trig, leg);
 }
 
 Impact touchdown_impact(const Model& model, const VecQ& q, const VecQ& qd, int leg) {

@@ -88,17 +88,31 @@ Simulation::Simulation(std::shared_ptr<const Model> model, RunConfig config,
 }
 
 void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
+  // the last evaluation is kept: a step's first stage is the state the previous step's event
+  // check evaluated, and the stance forces are read at that state too
+  if (cache_valid_ && t == cache_t_ && y.v == cache_y_) {
+    dy.v = cache_dy_;
+    if (grf != nullptr) *grf = cache_grf_;
+    return;
+  }
   ++evaluations_;
   const VecQ q = y.q();
   const VecQ qd = y.qd();
-  const VecQ tau = control(*model_, config_.control, state_.memory, t, q, qd).generalized();
-  const Accel a = state_.phase == Phase::kStance
-                      ? stance_dynamics(*model_, q, qd, tau, state_.memory.stance_leg)
-                      : flight_dynamics(*model_, q, qd, tau);
+  const Trig trig(q);
+  const MassMatrix m = mass_matrix(*model_, q, trig);
+  const VecQ tau =
+      control(*model_, config_.control, state_.memory, t, q, qd).generalized();
+  const int leg = state_.phase == Phase::kStance ? state_.memory.stance_leg : -1;
+  const Accel a = solve_dynamics(m, q, qd, tau - bias_forces(*model_, q, qd, trig), trig, leg);
   dy.v.head<kDof>() = qd;
   dy.v.segment<kDof>(kDof) = a.qdd;
   dy.v[kWork] = tau.dot(qd);
   if (grf != nullptr) *grf = a.grf;
+  cache_valid_ = true;
+  cache_t_ = t;
+  cache_y_ = y.v;
+  cache_dy_ = dy.v;
+  cache_grf_ = a.grf;
 }
 
 void Simulation::integrate(const Y& y0, double t0, double h, Y& y1, double* err) const {
@@ -200,9 +214,17 @@ void Simulation::take_step(double t_goal) {
         step *= std::clamp(factor, 0.1, 0.9);
       }
     }
-    std::array<double, 8> g0, g1;
-    event_values(y0, state_.t, g0);
-    event_values(y1, state_.t + step, g1);
+    const bool stance = state_.phase == Phase::kStance;
+    if (stance) project_onto_stance(y1);
+    // the event values at the start are those the previous step ended with, unless an event or
+    // a parameter change happened since
+    std::array<double, 8> g1;
+    if (!g_start_valid_) event_values(y0, state_.t, g_start_);
+    const std::array<double, 8> g0 = g_start_;
+    // the time at the end of this step, computed once so that the state and the cached
+    // evaluation carry the same bits
+    const double t1 = step == remaining ? t_goal : state_.t + step;
+    event_values(y1, t1, g1);
     int which = -1;
     double tau_event = step;
     for (int k = 0; k < kSlots; ++k) {
@@ -238,12 +260,16 @@ void Simulation::take_step(double t_goal) {
         which = k;
       }
     }
-    if (which >= 0 && tau_event < step) integrate(y0, state_.t, tau_event, y1, nullptr);
+    if (which >= 0 && tau_event < step) {
+      integrate(y0, state_.t, tau_event, y1, nullptr);
+      if (stance) project_onto_stance(y1);
+    }
     state_.q = y1.q();
     state_.qd = y1.qd();
     state_.actuator_work = y1.v[kWork];
-    state_.t = (which >= 0 || !fixed) ? state_.t + tau_event : t_goal;
-    if (state_.phase == Phase::kStance) project_stance();
+    state_.t = which >= 0 ? state_.t + tau_event : t1;
+    g_start_ = g1;
+    g_start_valid_ = which < 0;
     if (!y1.v.allFinite()) {
       fall(FallReason::kNumerical);
       return;
@@ -276,22 +302,35 @@ void Simulation::track_stance_forces() {
 }
 
 void Simulation::project_stance() {
+  Y y;
+  y.v << state_.q, state_.qd, state_.actuator_work;
+  project_onto_stance(y);
+  state_.q = y.q();
+  state_.qd = y.qd();
+}
+
+void Simulation::project_onto_stance(Y& y) const {
   // position: the foot is affine in the hip position, so shifting the hip removes drift exactly
   const int s = state_.memory.stance_leg;
-  const Vec2 e = foot_position(state_.q, s) - state_.anchor;
-  state_.q[kX] -= e.x();
-  state_.q[kZ] -= e.y();
+  VecQ q = y.q();
+  const Vec2 e = foot_position(q, s) - state_.anchor;
+  q[kX] -= e.x();
+  q[kZ] -= e.y();
   // velocity: the kinetic-energy-metric projection onto J qd = 0
-  const MassMatrix m = mass_matrix(*model_, state_.q);
-  const FootJacobian j = foot_jacobian(state_.q, s);
-  Eigen::Matrix<double, kDof, 2> y;
-  y.col(0) = m.solve(j.row(0).transpose());
-  y.col(1) = m.solve(j.row(1).transpose());
-  const Mat2 w = j * y;
-  state_.qd -= y * (w.inverse() * (j * state_.qd));
+  const MassMatrix m = mass_matrix(*model_, q);
+  const FootJacobian j = foot_jacobian(q, s);
+  Eigen::Matrix<double, kDof, 2> w_inv_jt;
+  w_inv_jt.col(0) = m.solve(j.row(0).transpose());
+  w_inv_jt.col(1) = m.solve(j.row(1).transpose());
+  const Mat2 w = j * w_inv_jt;
+  const VecQ qd = y.qd();
+  y.v.head<kDof>() = q;
+  y.v.segment<kDof>(kDof) = qd - w_inv_jt * (w.inverse() * (j * qd));
 }
 
 void Simulation::apply_event(int which) {
+  cache_valid_ = false;
+  g_start_valid_ = false;
   State& s = state_;
   ControllerMemory& m = s.memory;
   const ControlParams& p = config_.control;
@@ -438,6 +477,8 @@ void Simulation::apply_schedule() {
   while (next_scheduled_ < schedule_.size() && schedule_[next_scheduled_].t <= state_.t + 1e-12) {
     const ScheduledChange& c = schedule_[next_scheduled_++];
     biped::set_param(config_, *model_, c.key, c.value);
+    cache_valid_ = false;
+    g_start_valid_ = false;
     Event e;
     e.type = EventType::kParamChange;
     e.t = state_.t;
@@ -488,6 +529,8 @@ double Simulation::set_param(std::string_view key, double value) {
     throw InvalidParameter(spec->key, "is fixed when a run starts and cannot change live");
   }
   biped::set_param(config_, *model_, key, value);
+  cache_valid_ = false;
+  g_start_valid_ = false;
   return state_.t;
 }
 
@@ -497,6 +540,8 @@ double Simulation::set_param(std::string_view key, std::string_view text) {
     throw InvalidParameter(spec->key, "is fixed when a run starts and cannot change live");
   }
   biped::set_param(config_, *model_, key, text);
+  cache_valid_ = false;
+  g_start_valid_ = false;
   return state_.t;
 }
 

@@ -62,9 +62,18 @@ struct MassMatrix {
   MatQ dense() const;
 };
 
+/// Sines and cosines of the three body angles, computed once per evaluation.
+struct Trig {
+  explicit Trig(const VecQ& q);
+  double s_pitch, c_pitch;
+  double s[2], c[2];
+};
+
 MassMatrix mass_matrix(const Model& model, const VecQ& q);
+MassMatrix mass_matrix(const Model& model, const VecQ& q, const Trig& trig);
 /// Coriolis, centrifugal and gravity terms h(q, qd) of M qdd + h = tau + J^T lambda.
 VecQ bias_forces(const Model& model, const VecQ& q, const VecQ& qd);
+VecQ bias_forces(const Model& model, const VecQ& q, const VecQ& qd, const Trig& trig);
 
 /// Position of foot i in W.
 Vec2 foot_position(const VecQ& q, int leg);
@@ -91,6 +100,14 @@ struct Accel {
   /// Ground reaction force on the stance foot in W, N (zero in flight).
   Vec2 grf = Vec2::Zero();
 };
+
+/// Whole-body CM velocity from an already computed mass matrix (its first two rows are the
+/// linear momentum), m/s.
+Vec2 cm_velocity(const MassMatrix& m, const VecQ& qd);
+
+/// Accelerations given M, h and tau, in flight (`leg` < 0) or with foot `leg` pinned.
+Accel solve_dynamics(const MassMatrix& m, const VecQ& q, const VecQ& qd, const VecQ& rhs,
+                     const Trig& trig, int leg);
 
 /// Flight: all 7 DOF free.
 Accel flight_dynamics(const Model& model, const VecQ& q, const VecQ& qd, const VecQ& tau);

@@ -185,6 +185,7 @@ class Simulation {
   void event_values(const Y& y, double t, std::array<double, 8>& g) const;
   void apply_event(int which);
   void project_stance();
+  void project_onto_stance(Y& y) const;
   void emit(const Event& e);
   void fall(FallReason reason);
   void sample_speed();
@@ -201,6 +202,15 @@ class Simulation {
   double h_adaptive_;
   long grid_index_ = 0;
   mutable std::uint64_t evaluations_ = 0;
+  // the last dynamics evaluation; invalidated whenever the controller's memory or the
+  // parameters change
+  mutable bool cache_valid_ = false;
+  mutable double cache_t_ = 0.0;
+  mutable Eigen::Matrix<double, 2 * kDof + 1, 1> cache_y_, cache_dy_;
+  mutable Vec2 cache_grf_ = Vec2::Zero();
+  // event values at the start of the next step (those the last step ended with)
+  std::array<double, 8> g_start_{};
+  bool g_start_valid_ = false;
   std::array<Event, kMaxEventsPerAdvance> events_{};
   int event_count_ = 0;
   int events_dropped_ = 0;
