@@ -276,8 +276,8 @@ struct JsonObjectWriter {
     key(name);
     put_integer(out, v);
   }
+  // always present (as protobuf's printer shows a set message), "{}" when both are zero
   void vec2(const char* name, const Eigen::Vector2d& v) {
-    if (is_default(v.x()) && is_default(v.y())) return;
     key(name);
     out += '{';
     JsonObjectWriter inner{out};

@@ -265,6 +265,9 @@ struct Manager::Impl {
       return;
     }
     metrics.sim_ticks_total.fetch_add(1, std::memory_order_relaxed);
+    // the frame at the end of the tick goes out before the tick's events, so that a reader
+    // stopping at a run's last event (finished, fall) has seen its last frame
+    publish_frames(r);
     for (const Event* e = r.sim->events_begin(); e != r.sim->events_end(); ++e) {
       if (e->type == EventType::kTouchdown) metrics.steps_total.fetch_add(1, std::memory_order_relaxed);
       if (r.subs.empty()) continue;
@@ -283,7 +286,6 @@ struct Manager::Impl {
       }
       broadcast(r, out);
     }
-    publish_frames(r);
     if (r.sim->done()) {
       const State& s = r.sim->state();
       if (s.fallen) {

@@ -72,6 +72,9 @@ struct Server::Impl {
   void do_accept();
   void on_accept(beast::error_code ec, tcp::socket socket);
   void begin_shutdown();
+  void poll_shutdown();
+  asio::steady_timer shutdown_timer{ioc};
+  std::chrono::steady_clock::time_point shutdown_deadline;
 };
 
 namespace {
@@ -135,6 +138,10 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
     std::uint32_t missed = 0;
     std::uint32_t events_missed = 0;
     std::deque<std::string> events;  // encoded
+    // arrival order of the pending frame and of each queued event: sent in that order
+    std::uint64_t frame_order = 0;
+    std::deque<std::uint64_t> event_orders;
+    std::uint64_t next_order = 0;
     bool ready = false;              // in ready_
     bool ended = false;              // the run is gone: remove once drained
   };
@@ -327,6 +334,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
     }
     s.frame = body;
     s.frame_seq = seq;
+    s.frame_order = s.next_order++;
     mark_ready(sub, s);
     maybe_write();
   }
@@ -338,6 +346,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
     if (s.events.size() >= limits_.events_per_subscription) {
       account_stream(-static_cast<std::int64_t>(s.events.front().size()));
       s.events.pop_front();
+      s.event_orders.pop_front();
       ++s.events_missed;
       server_.metrics.events_dropped_total.fetch_add(1, std::memory_order_relaxed);
     }
@@ -347,6 +356,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
     v1::ServerMessage m;
     *m.mutable_event() = std::move(event);
     s.events.push_back(encode(m, s.encoding));
+    s.event_orders.push_back(s.next_order++);
     account_stream(static_cast<std::int64_t>(s.events.back().size()));
     mark_ready(sub, s);
     maybe_write();
@@ -394,9 +404,11 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
       Subscription& s = it->second;
       s.ready = false;
       current_binary_ = s.encoding == Encoding::kBinary;
-      if (!s.events.empty()) {
+      const bool event_first = !s.events.empty() && (!s.frame || s.event_orders.front() < s.frame_order);
+      if (event_first) {
         current_ = std::move(s.events.front());
         s.events.pop_front();
+        s.event_orders.pop_front();
         account_stream(-static_cast<std::int64_t>(current_.size()));
         current_kind_ = Kind::kEvent;
       } else if (s.frame) {
@@ -737,32 +749,26 @@ void Server::Impl::begin_shutdown() {
     }
     for (auto& s : open) s->close_for_shutdown();
     // wait (bounded) for the sessions to finish their writes and closes
-    auto timer = std::make_shared<asio::steady_timer>(ioc);
-    const auto deadline = std::chrono::steady_clock::now() +
-                          std::chrono::milliseconds(static_cast<long>(config.shutdown_timeout_s * 1000));
-    auto poll = std::make_shared<std::function<void()>>();
-    *poll = [this, timer, deadline, poll] {
-      const bool empty = [&] {
-        std::lock_guard lock(sessions_mu);
-        for (auto& [id, weak] : sessions) {
-          if (!weak.expired()) return false;
-        }
-        return true;
-      }();
-      if (empty || std::chrono::steady_clock::now() >= deadline) {
-        if (!empty) spdlog::warn("shutdown timeout: closing the remaining connections");
-        spdlog::info("shutdown complete");
-        *poll = nullptr;  // break the cycle
-        ioc.stop();
-        return;
-      }
-      timer->expires_after(std::chrono::milliseconds(20));
-      timer->async_wait([poll](beast::error_code) {
-        if (*poll) (*poll)();
-      });
-    };
-    (*poll)();
+    shutdown_deadline = std::chrono::steady_clock::now() +
+                        std::chrono::milliseconds(static_cast<long>(config.shutdown_timeout_s * 1000));
+    poll_shutdown();
   });
+}
+
+void Server::Impl::poll_shutdown() {
+  bool empty = true;
+  {
+    std::lock_guard lock(sessions_mu);
+    for (auto& [id, weak] : sessions) empty = empty && weak.expired();
+  }
+  if (empty || std::chrono::steady_clock::now() >= shutdown_deadline) {
+    if (!empty) spdlog::warn("shutdown timeout: closing the remaining connections");
+    spdlog::info("shutdown complete");
+    ioc.stop();
+    return;
+  }
+  shutdown_timer.expires_after(std::chrono::milliseconds(20));
+  shutdown_timer.async_wait([this](beast::error_code) { poll_shutdown(); });
 }
 
 Server::Server(Config config) : impl_(std::make_unique<Impl>(std::move(config))) {}
