@@ -50,15 +50,16 @@ struct Server::Impl {
   Config config;
   Metrics metrics;
   Manager manager;
-  asio::io_context ioc;
-  tcp::acceptor acceptor{ioc};
   std::filesystem::path web_root;
   std::atomic<bool> accepting{false};
   std::atomic<bool> shutting_down{false};
   std::atomic<std::uint64_t> next_connection{1};
-
   std::mutex sessions_mu;
   std::map<std::uint64_t, std::weak_ptr<Closable>> sessions;
+  // declared after everything a session touches: destroying the io_context destroys the
+  // sessions still queued in it
+  asio::io_context ioc;
+  tcp::acceptor acceptor{ioc};
 
   void add_session(std::uint64_t id, const std::shared_ptr<Closable>& s) {
     std::lock_guard lock(sessions_mu);

@@ -397,5 +397,32 @@ TEST(Api, ClientKeyMakesCreateIdempotentAndLimitsAreNamed) {
   EXPECT_EQ(error_code(c.request(subscribe("s2", run, 10), Encoding::kJson)), "too_many_subscribers");
 }
 
+TEST(Api, ConnectionLimitAndIdleTimeoutCloseOnlyTheConnectionConcerned) {
+  server::Config config = test_config();
+  config.limits.max_connections = 2;
+  config.limits.idle_timeout_s = 1.0;
+  RunningServer server(config);
+  WsClient first(server.port());
+  WsClient second(server.port());
+  // a third connection is closed on accept
+  bool refused = false;
+  try {
+    WsClient third(server.port());
+    refused = !third.read(2s) && third.closed();
+  } catch (const std::exception&) {
+    refused = true;
+  }
+  EXPECT_TRUE(refused);
+  // `second` stops reading (it cannot answer pings); it is dropped after the idle timeout,
+  // while `first`, which keeps reading, stays
+  const auto until = std::chrono::steady_clock::now() + 4s;
+  while (std::chrono::steady_clock::now() < until) first.read(100ms);
+  EXPECT_TRUE(first.request(hello("alive"), Encoding::kJson).has_hello());
+  EXPECT_FALSE(second.read(2s));
+  EXPECT_TRUE(second.closed());
+  // with a slot free again, plain HTTP works and counted the refusal
+  EXPECT_GE(metric(server.port(), "biped_connections_refused_total"), 1.0);
+}
+
 }  // namespace
 }  // namespace biped::test
