@@ -74,6 +74,7 @@ struct Run {
   Clock::time_point ended_at;
   std::vector<Subscriber> subs;
   bool deleted = false;
+  bool lag_logged = false;
 
   std::weak_ptr<Run> self;
   std::atomic<bool> scheduled{false};  // a service job is queued or running
@@ -353,7 +354,12 @@ struct Manager::Impl {
                              std::chrono::duration<double>(static_cast<double>(target) *
                                                            kTickSeconds / r.speed));
         metrics.pacer_lag_total.fetch_add(1, std::memory_order_relaxed);
-        spdlog::warn("run {} fell behind real time; its clock slips", r.id);
+        if (!r.lag_logged) {
+          r.lag_logged = true;
+          spdlog::warn("run {} fell more than {} ms behind real time at t={:.3f}; its clock slips "
+                       "(biped_pacer_lag_total counts every slip)",
+                       r.id, kMaxCatchUpTicks, r.sim->state().t);
+        }
       }
     }
     while (r.tick < target && r.status == v1::RUN_STATUS_RUNNING) step_once(r);
@@ -389,7 +395,16 @@ struct Manager::Impl {
           }
         }
       }
-      for (auto& run : due) post_service(*run);
+      // one job per worker, each stepping its share of the due runs in turn: far fewer
+      // hand-offs to the pool than a job per run
+      const size_t jobs = std::min<size_t>(due.size(), config.workers);
+      for (size_t j = 0; j < jobs; ++j) {
+        auto share = std::make_shared<std::vector<std::shared_ptr<Run>>>();
+        for (size_t i = j; i < due.size(); i += jobs) share->push_back(due[i]);
+        boost::asio::post(*pool, [this, share] {
+          for (auto& run : *share) service(*run);
+        });
+      }
       if (now >= next_sweep) {
         next_sweep = now + std::chrono::seconds(1);
         sweep(now);
