@@ -247,9 +247,13 @@ Impact touchdown_impact(const Model& model, const VecQ& q, const VecQ& qd, int l
   const Vec2 v = j * qd;
   Impact out;
   out.impulse = -w.inverse() * v;
-  if (out.impulse.y() < 0.0) {
+  // a sticking impulse that "pulls" by less than rounding (a grazing foot) is a stick
+  constexpr double kPullTolerance = 1e-9;  // N s
+  if (out.impulse.y() < -kPullTolerance) {
     out.sticks = false;
     out.impulse = Vec2(-v.x() / w(0, 0), 0.0);
+  } else {
+    out.impulse.y() = std::max(out.impulse.y(), 0.0);
   }
   out.qd_plus = qd + y * out.impulse;
   // energy lost = -(Lambda . v- + 1/2 Lambda^T W Lambda)

@@ -14,6 +14,7 @@ const char* to_string(FallReason r) {
     case FallReason::kSwingFootGround: return "swing_foot_ground";
     case FallReason::kLegLengthLimit: return "leg_length_limit";
     case FallReason::kNumerical: return "numerical";
+    case FallReason::kEventChatter: return "event_chatter";
   }
   return "unknown";
 }
@@ -46,6 +47,7 @@ constexpr int kWork = 2 * kDof;
 // event slots (see event_values)
 constexpr int kSlots = 8;
 constexpr double kInactive = 1.0;
+constexpr int kMaxEventsWithoutProgress = 32;
 
 double grf_leg_angle(const Vec2& grf, const VecQ& q, int leg) {
   // angle between the ground force and the leg axis pointing from foot to hip
@@ -274,7 +276,15 @@ void Simulation::take_step(double t_goal) {
       fall(FallReason::kNumerical);
       return;
     }
-    if (which >= 0) apply_event(which);
+    if (which >= 0) {
+      // events that keep firing with no time in between cannot be integrated past
+      events_without_progress_ = tau_event < 1e-12 ? events_without_progress_ + 1 : 0;
+      if (events_without_progress_ > kMaxEventsWithoutProgress) {
+        fall(FallReason::kEventChatter);
+        return;
+      }
+      apply_event(which);
+    }
     sample_speed();
     if (!fixed) return;
     remaining = t_goal - state_.t;

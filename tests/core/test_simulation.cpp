@@ -227,6 +227,22 @@ TEST(Simulation, AFallEndsTheRunWithItsReason) {
   EXPECT_GT(std::abs(t * 1000.0 - std::round(t * 1000.0)), 1e-9);
 }
 
+TEST(Simulation, ALandingThatCanOnlyScuffEndsInsteadOfHanging) {
+  // without enough swing-back the foot meets the ground moving forward: every contact scuffs
+  RunConfig c = regulated(2.0);
+  c.control.swing_back = 0.3;
+  Simulation sim(table_one(), c);
+  int scuffs = 0;
+  run_ms(sim, 2.0, [&](const Simulation& s) {
+    for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
+      if (e->type == EventType::kScuff) ++scuffs;
+    }
+  });
+  EXPECT_GT(scuffs, 0);
+  EXPECT_TRUE(sim.state().fallen);
+  EXPECT_EQ(sim.state().fall_reason, FallReason::kEventChatter);
+}
+
 TEST(Simulation, BadConfigurationIsRefusedNamingTheField) {
   RunConfig c = regulated(1.0);
   c.control.stance_force = 700.0;

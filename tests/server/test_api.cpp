@@ -379,6 +379,8 @@ TEST(Api, ClientKeyMakesCreateIdempotentAndLimitsAreNamed) {
   server::Config config = test_config();
   config.limits.max_runs_per_connection = 2;
   config.limits.max_subscribers_per_run = 1;
+  config.limits.max_param_changes_per_run = 2;
+  config.limits.max_csv_rows = 50;
   RunningServer server(config);
   WsClient c(server.port());
   v1::ClientMessage create = create_run("a", 0.0, v1::PACING_REALTIME);
@@ -395,6 +397,17 @@ TEST(Api, ClientKeyMakesCreateIdempotentAndLimitsAreNamed) {
   const std::string run = first.run_created().run().run_id();
   EXPECT_TRUE(c.request(subscribe("s1", run, 10), Encoding::kJson).has_subscribed());
   EXPECT_EQ(error_code(c.request(subscribe("s2", run, 10), Encoding::kJson)), "too_many_subscribers");
+  EXPECT_TRUE(c.request(set_param("p1", run, "eta", 0.9), Encoding::kJson).has_params_set());
+  EXPECT_TRUE(c.request(set_param("p2", run, "eta", 0.91), Encoding::kJson).has_params_set());
+  EXPECT_EQ(error_code(c.request(set_param("p3", run, "eta", 0.92), Encoding::kJson)), "too_many_changes");
+  // a run past max-csv-rows ticks is not replayed for a download
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  HttpResult csv;
+  do {
+    csv = http_get(server.port(), "/runs/" + run + "/trajectory.csv");
+  } while (csv.status == 200 && std::chrono::steady_clock::now() < deadline);
+  EXPECT_EQ(csv.status, 413);
+  EXPECT_NE(csv.body.find("max-csv-rows"), std::string::npos);
 }
 
 TEST(Api, ConnectionLimitAndIdleTimeoutCloseOnlyTheConnectionConcerned) {

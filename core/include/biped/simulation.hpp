@@ -31,6 +31,7 @@ enum class FallReason {
   kSwingFootGround,   // the swing foot struck the ground during stance
   kLegLengthLimit,    // a leg left the prismatic joint's range
   kNumerical,         // a NaN or infinity in the state
+  kEventChatter,      // events kept firing without time advancing (e.g. a foot chattering)
 };
 const char* to_string(FallReason reason);
 const char* to_string(Phase phase);
@@ -213,6 +214,7 @@ class Simulation {
   bool g_start_valid_ = false;
   std::array<Event, kMaxEventsPerAdvance> events_{};
   int event_count_ = 0;
+  int events_without_progress_ = 0;
   int events_dropped_ = 0;
   // CM x sampled every kSpeedSampleDt for mean_speed, as a ring
   static constexpr int kSpeedSamples = 1100;
