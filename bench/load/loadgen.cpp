@@ -4,7 +4,7 @@
 // frames/s, delay p50/p99/max, and the server's CPU and resident memory from its /metrics.
 //
 //   biped-load [--host 127.0.0.1] [--port 8080] [--connections 100] [--rate 30]
-//              [--encoding json|binary] [--duration 20] [--warmup 5]
+//              [--encoding json|binary] [--pacing realtime|afap] [--duration 20] [--warmup 5]
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
@@ -46,6 +46,7 @@ struct Options {
   Encoding encoding = Encoding::kBinary;
   double duration = 20.0;
   double warmup = 5.0;
+  bool afap = false;  // as-fast-as-possible runs instead of real-time ones
 };
 
 double unix_now() {
@@ -96,7 +97,7 @@ class Connection : public std::enable_shared_from_this<Connection> {
     m.set_request_id("create");
     m.mutable_create_run()->set_scenario("steady");
     m.mutable_create_run()->set_duration_s(0.0);
-    m.mutable_create_run()->set_pacing(v1::PACING_REALTIME);
+    m.mutable_create_run()->set_pacing(o_.afap ? v1::PACING_AS_FAST_AS_POSSIBLE : v1::PACING_REALTIME);
     send(m);
     do_read();
   }
@@ -197,13 +198,18 @@ Options parse(int argc, char** argv) {
     else if (a == "--rate") o.rate = std::stod(next());
     else if (a == "--duration") o.duration = std::stod(next());
     else if (a == "--warmup") o.warmup = std::stod(next());
-    else if (a == "--encoding") {
+    else if (a == "--pacing") {
+      const std::string p = next();
+      if (p != "realtime" && p != "afap") throw std::runtime_error("--pacing is realtime or afap");
+      o.afap = p == "afap";
+    } else if (a == "--encoding") {
       const std::string e = next();
       if (e != "json" && e != "binary") throw std::runtime_error("--encoding is json or binary");
       o.encoding = e == "json" ? Encoding::kJson : Encoding::kBinary;
     } else if (a == "--help" || a == "-h") {
       std::cout << "usage: biped-load [--host H] [--port P] [--connections N] [--rate HZ]\n"
-                   "                  [--encoding json|binary] [--duration S] [--warmup S]\n";
+                   "                  [--encoding json|binary] [--pacing realtime|afap]\n"
+                   "                  [--duration S] [--warmup S]\n";
       std::exit(0);
     } else {
       throw std::runtime_error("unknown option " + a);
@@ -253,6 +259,7 @@ int main(int argc, char** argv) {
     stats.measuring = true;
   });
   const double cpu0 = server_metric(o, "process_cpu_seconds_total");
+  const double ticks0 = server_metric(o, "biped_sim_ticks_total");
   const auto t0 = std::chrono::steady_clock::now();
   std::this_thread::sleep_for(std::chrono::duration<double>(o.duration));
   Stats result;
@@ -262,6 +269,7 @@ int main(int argc, char** argv) {
   });
   const double window = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const double cpu1 = server_metric(o, "process_cpu_seconds_total");
+  const double ticks1 = server_metric(o, "biped_sim_ticks_total");
   const double rss = server_metric(o, "process_resident_memory_bytes");
   const double dropped = server_metric(o, "biped_frames_dropped_total");
   const double lag = server_metric(o, "biped_pacer_lag_total");
@@ -269,7 +277,9 @@ int main(int argc, char** argv) {
               streaming, result.failed, o.rate, o.encoding == Encoding::kJson ? "json" : "binary");
   std::printf("frames received %.0f/s (expected %.0f/s)\n", static_cast<double>(result.frames) / window,
               o.rate * o.connections);
-  std::printf("frame delay ms: p50 %.2f  p99 %.2f  max %.2f  (%zu samples)\n", percentile(result.delays_ms, 0.5),
+  std::printf("simulated %.0f ms per wall second over all runs (%.1f x real time per run)\n",
+              (ticks1 - ticks0) / window, (ticks1 - ticks0) / window / 1000.0 / std::max(1, o.connections));
+  if (!o.afap) std::printf("frame delay ms: p50 %.2f  p99 %.2f  max %.2f  (%zu samples)\n", percentile(result.delays_ms, 0.5),
               percentile(result.delays_ms, 0.99),
               result.delays_ms.empty() ? 0.0 : *std::max_element(result.delays_ms.begin(), result.delays_ms.end()),
               result.delays_ms.size());

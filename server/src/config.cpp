@@ -132,8 +132,10 @@ const std::vector<Option>& options() {
                    &Limits::events_per_subscription, 1, 1e6),
       limit_option("max-http-header-bytes", "HTTP request header limit, bytes",
                    &Limits::max_http_header_bytes, 512, 1 << 20),
-      limit_option("max-csv-rows", "rows of a downloadable trajectory", &Limits::max_csv_rows, 1,
+      limit_option("max-csv-rows", "ticks (rows) a download may replay", &Limits::max_csv_rows, 1,
                    1e9),
+      limit_option("max-param-changes-per-run", "live parameter changes one run may log",
+                   &Limits::max_param_changes_per_run, 0, 1e8),
       limit_option("run-retention", "ended runs stay downloadable this long, s",
                    &Limits::run_retention_s, 0, 1e7),
   };

@@ -769,6 +769,12 @@ v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req) {
     throw RequestError("invalid_state", "run " + r.id + " is " + v1::RunStatus_Name(r.status) +
                                             ": its parameters can no longer change", "runId");
   }
+  if (r.changes.size() + static_cast<size_t>(req.params_size()) > m.config.limits.max_param_changes_per_run) {
+    throw RequestError("too_many_changes", "run " + r.id + " has logged " + std::to_string(r.changes.size()) +
+                                               " live changes (max-param-changes-per-run " +
+                                               std::to_string(m.config.limits.max_param_changes_per_run) +
+                                               "); reset it or create a new run");
+  }
   // check every change on a copy first: all apply, or none
   RunConfig trial = r.sim->config();
   std::vector<Change> changes;
@@ -918,10 +924,9 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
     replay->end_tick = run->tick;
     replay->scenario = run->scenario;
   }
-  if (kind == DownloadKind::kTrajectoryCsv &&
-      replay->end_tick + 1 > static_cast<long>(m.config.limits.max_csv_rows)) {
-    done({413, "text/plain", "the trajectory has " + std::to_string(replay->end_tick + 1) +
-                                 " rows, more than max-csv-rows " +
+  if (replay->end_tick + 1 > static_cast<long>(m.config.limits.max_csv_rows)) {
+    done({413, "text/plain", "the run has " + std::to_string(replay->end_tick + 1) +
+                                 " ticks to replay, more than max-csv-rows " +
                                  std::to_string(m.config.limits.max_csv_rows) + "\n"});
     return;
   }

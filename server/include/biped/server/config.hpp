@@ -30,8 +30,10 @@ struct Limits {
   std::uint32_t events_per_subscription = 256;
   /// HTTP request header limit, bytes.
   std::uint32_t max_http_header_bytes = 8 * 1024;
-  /// A downloadable trajectory holds at most this many 1 kHz rows (413 beyond).
+  /// A download replays at most this many 1 ms ticks (413 beyond): 2e6 is 33 min of a run.
   std::uint32_t max_csv_rows = 2'000'000;
+  /// Live parameter changes one run may log (its replay log stays bounded).
+  std::uint32_t max_param_changes_per_run = 10000;
   /// Ended runs stay listed and downloadable this long, s; a connection's unfinished runs are
   /// stopped when it closes.
   double run_retention_s = 300.0;
