@@ -265,7 +265,6 @@ struct Manager::Impl {
       end_run_on_error(r, e.what());
       return;
     }
-    metrics.sim_ticks_total.fetch_add(1, std::memory_order_relaxed);
     // the frame at the end of the tick goes out before the tick's events, so that a reader
     // stopping at a run's last event (finished, fall) has seen its last frame
     publish_frames(r);
@@ -362,7 +361,9 @@ struct Manager::Impl {
         }
       }
     }
+    const long start = r.tick;
     while (r.tick < target && r.status == v1::RUN_STATUS_RUNNING) step_once(r);
+    metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick - start), std::memory_order_relaxed);
     if (r.afap && r.status == v1::RUN_STATUS_RUNNING) {
       post_service(r);
     } else {
@@ -734,7 +735,9 @@ v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
       // step_once ends the run when it falls or finishes; keep going only while paused
       m.set_status(r, v1::RUN_STATUS_RUNNING);
       r.paced_running = false;
+      const long start = r.tick;
       for (std::uint32_t i = 0; i < n && r.status == v1::RUN_STATUS_RUNNING; ++i) m.step_once(r);
+      m.metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick - start), std::memory_order_relaxed);
       if (r.status == v1::RUN_STATUS_RUNNING) m.set_status(r, v1::RUN_STATUS_PAUSED);
       break;
     }

@@ -410,6 +410,33 @@ TEST(Api, ClientKeyMakesCreateIdempotentAndLimitsAreNamed) {
   EXPECT_NE(csv.body.find("max-csv-rows"), std::string::npos);
 }
 
+TEST(Api, AFallingRunEndsWithAnEventSayingWhyAndTheServerCarriesOn) {
+  RunningServer server;
+  WsClient c(server.port());
+  // a stiff undamped leg on a coarse step leaves the joint's range almost at once
+  v1::ClientMessage create = create_run("c", 5.0, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true);
+  for (auto [key, value] : {std::pair{"dt", 0.02}, {"length_kp", 1e6}, {"length_kd", 0.0}}) {
+    auto* p = create.mutable_create_run()->add_params();
+    p->set_key(key);
+    p->set_number(value);
+  }
+  const std::string run = c.request(create, Encoding::kJson).run_created().run().run_id();
+  ASSERT_TRUE(c.request(subscribe("s", run, 100), Encoding::kJson).has_subscribed());
+  ASSERT_TRUE(c.request(control("go", run, v1::CONTROL_ACTION_RESUME), Encoding::kJson).has_controlled());
+  StreamLog log;
+  read_stream(c, log, 20s);
+  ASSERT_TRUE(log.ended);
+  EXPECT_EQ(log.events.back().type(), v1::EVENT_TYPE_FALL);
+  EXPECT_EQ(log.events.back().reason(), "leg_length_limit");
+  v1::ClientMessage get;
+  get.set_request_id("g");
+  get.mutable_get_run()->set_run_id(run);
+  const auto info = c.request(get, Encoding::kJson);
+  EXPECT_EQ(info.run().run().status(), v1::RUN_STATUS_FALLEN);
+  EXPECT_EQ(info.run().run().outcome(), "leg_length_limit");
+  EXPECT_TRUE(c.request(hello("after"), Encoding::kJson).has_hello());
+}
+
 TEST(Api, ConnectionLimitAndIdleTimeoutCloseOnlyTheConnectionConcerned) {
   server::Config config = test_config();
   config.limits.max_connections = 2;
