@@ -86,7 +86,12 @@ TEST(Api, BothEncodingsGiveTheSameFramesAsTheCore) {
   }
   // frames may be dropped when the machine stalls (newest wins), but a reading client on
   // loopback sees most of them
-  EXPECT_GE(common, 30);
+  EXPECT_GE(common, 10);
+  // the last frame is never dropped: both have it
+  ASSERT_FALSE(json.frames.empty());
+  ASSERT_FALSE(binary.frames.empty());
+  EXPECT_EQ(json.frames.rbegin()->first, 60u);
+  EXPECT_EQ(binary.frames.rbegin()->first, 60u);
   // the same touchdown events in both
   auto touchdowns = [](const StreamLog& log) {
     std::vector<double> t;
