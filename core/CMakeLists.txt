@@ -14,12 +14,14 @@ target_compile_definitions(biped_core PUBLIC EIGEN_MPL2_ONLY)
 # biped::core_io: model files, run summaries and trajectories (JSON and CSV).
 add_library(biped_core_io
   io/src/model_json.cpp
-  io/src/run_record.cpp)
+  io/src/run_record.cpp
+  io/src/sweep.cpp)
 add_library(biped::core_io ALIAS biped_core_io)
 target_include_directories(biped_core_io PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/io/include)
 target_link_libraries(biped_core_io PUBLIC biped::core nlohmann_json::nlohmann_json
                       PRIVATE biped_warnings)
 
 add_executable(biped-sim cli/biped_sim.cpp)
-target_link_libraries(biped-sim PRIVATE biped::core biped::core_io biped_warnings)
+find_package(Threads REQUIRED)
+target_link_libraries(biped-sim PRIVATE biped::core biped::core_io Threads::Threads biped_warnings)
 install(TARGETS biped-sim RUNTIME DESTINATION bin)

@@ -15,8 +15,12 @@
 #include <string>
 #include <vector>
 
+#include <atomic>
+#include <thread>
+
 #include "biped/io/model_json.hpp"
 #include "biped/io/run_record.hpp"
+#include "biped/io/sweep.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
 
@@ -38,6 +42,7 @@ const char* kUsage =
     "       biped-sim params\n"
     "       biped-sim run SCENARIO [--set key=value]... [--duration S] [--model FILE]\n"
     "                              [--csv FILE] [--summary FILE] [--events] [--quiet]\n"
+    "       biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--quiet]\n"
     "\n"
     "  scenarios   list the scenarios (the paper's experiments)\n"
     "  params      list every parameter key with its unit, range and default\n"
@@ -48,7 +53,11 @@ const char* kUsage =
     "    --csv FILE        trajectory at 1 kHz\n"
     "    --summary FILE    outcome and per-step metrics as JSON\n"
     "    --events          print every event (touchdown, liftoff, apex, ...) as it happens\n"
-    "    --quiet           print nothing on success\n";
+    "    --quiet           print nothing on success\n"
+    "  sweep       run every point of a sweep file (docs/sweeps.md) and write its table as CSV\n"
+    "    --shard i/N       only the points whose index is i modulo N (0 <= i < N)\n"
+    "    --out FILE        the table (default: standard output)\n"
+    "    --jobs K          points computed in parallel (default 1)\n";
 
 struct RunOptions {
   std::string scenario;
@@ -242,6 +251,76 @@ int cmd_run(int argc, char** argv) {
   return kExitOk;
 }
 
+int cmd_sweep(int argc, char** argv) {
+  std::string file, out_file, model_file, shard_text = "0/1";
+  int jobs = 1;
+  bool quiet = false;
+  for (int i = 2; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&](const char* flag) -> std::string {
+      if (i + 1 >= argc) throw UsageError(std::string(flag) + " needs a value");
+      return argv[++i];
+    };
+    if (a == "--shard") {
+      shard_text = value("--shard");
+    } else if (a == "--out") {
+      out_file = value("--out");
+    } else if (a == "--model") {
+      model_file = value("--model");
+    } else if (a == "--jobs") {
+      const std::string v = value("--jobs");
+      char* end = nullptr;
+      const long n = std::strtol(v.c_str(), &end, 10);
+      if (v.empty() || *end != '\0' || n < 1 || n > 256) {
+        throw biped::InvalidParameter("jobs", "must be an integer in [1, 256], got '" + v + "'");
+      }
+      jobs = static_cast<int>(n);
+    } else if (a == "--quiet") {
+      quiet = true;
+    } else if (a == "--help" || a == "-h") {
+      std::cout << kUsage;
+      return kExitOk;
+    } else if (!a.empty() && a[0] == '-') {
+      throw UsageError("unknown option '" + a + "'");
+    } else if (file.empty()) {
+      file = a;
+    } else {
+      throw UsageError("unexpected argument '" + a + "'");
+    }
+  }
+  if (file.empty()) throw UsageError("sweep needs a FILE");
+  const auto [shard, shards] = biped::io::parse_shard(shard_text);
+  auto model = std::make_shared<const biped::Model>(
+      model_file.empty() ? biped::Model() : biped::io::load_model_file(model_file));
+  const biped::io::SweepSpec spec = biped::io::load_sweep_file(file, *model);
+  std::vector<const biped::io::SweepPoint*> mine;
+  for (const auto& p : spec.points) {
+    if (p.index % shards == shard) mine.push_back(&p);
+  }
+  std::vector<std::string> rows(mine.size());
+  std::atomic<size_t> next{0}, done{0};
+  auto worker = [&] {
+    for (size_t k; (k = next.fetch_add(1)) < mine.size();) {
+      rows[k] = biped::io::sweep_csv_row(biped::io::run_point(spec, *mine[k], model));
+      const size_t d = done.fetch_add(1) + 1;
+      if (!quiet) std::fprintf(stderr, "\rsweep: %zu/%zu points", d, mine.size());
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < std::min<int>(jobs, static_cast<int>(mine.size())); ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+  if (!quiet) std::fprintf(stderr, "\n");
+  std::string table = biped::io::sweep_csv_header(spec) + "\n";
+  for (const std::string& r : rows) table += r + "\n";
+  if (out_file.empty()) {
+    std::cout << table;
+  } else {
+    write_file(out_file, table);
+  }
+  return kExitOk;
+}
+
 int cmd_scenarios() {
   for (const biped::Scenario& s : biped::scenarios()) {
     std::printf("%-14s %s\n", s.name.c_str(), s.description.c_str());
@@ -279,6 +358,7 @@ int main(int argc, char** argv) {
     if (cmd == "scenarios") return cmd_scenarios();
     if (cmd == "params") return cmd_params();
     if (cmd == "run") return cmd_run(argc, argv);
+    if (cmd == "sweep") return cmd_sweep(argc, argv);
     throw UsageError("unknown command '" + cmd + "'");
   } catch (const biped::InvalidParameter& e) {
     std::cerr << "biped-sim: invalid " << e.what() << '\n';

@@ -118,6 +118,34 @@ TEST(BipedSimCli, BadInputExitsTwoNamingTheProblem) {
   expect_refused("run steady --model /nonexistent.json", "model_file");
 }
 
+TEST(BipedSimCli, SweepWritesItsTableAndShardsAddUp) {
+  const std::string sweep = testing::TempDir() + "/sweep.json";
+  {
+    std::ofstream f(sweep);
+    f << R"({"scenario": "steady", "duration": 2, "grid": {"stance_force": [1200, 1400, 1600]}})";
+  }
+  const std::string whole = testing::TempDir() + "/whole.csv";
+  ASSERT_EQ(run("sweep " + sweep + " --out " + whole + " --jobs 2 --quiet").code, 0);
+  const std::string table = slurp(whole);
+  EXPECT_EQ(table.rfind("index,stance_force,outcome,", 0), 0u) << table;
+  std::string merged;
+  for (int i = 0; i < 3; ++i) {
+    const std::string part = testing::TempDir() + "/part" + std::to_string(i) + ".csv";
+    ASSERT_EQ(run("sweep " + sweep + " --shard " + std::to_string(i) + "/3 --out " + part +
+                  " --quiet").code,
+              0);
+    std::istringstream rows(slurp(part));
+    std::string header, row;
+    std::getline(rows, header);
+    if (i == 0) merged = header + "\n";
+    while (std::getline(rows, row)) merged += row + "\n";
+  }
+  EXPECT_EQ(merged, table);  // one point per shard, in index order
+  expect_refused("sweep /nonexistent.json", "sweep_file");
+  expect_refused("sweep " + sweep + " --shard 3/3", "shard");
+  expect_refused("sweep " + sweep + " --jobs 0", "jobs");
+}
+
 TEST(BipedSimCli, UnwritableOutputIsAnIoError) {
   const Result r = run("run steady --duration 0.1 --csv /nonexistent-dir/x.csv");
   EXPECT_EQ(r.code, 1) << r.output;

@@ -1,0 +1,82 @@
+#pragma once
+// Parameter sweeps: a base scenario, fixed overrides, and a grid (Cartesian product, in the order
+// given) or an explicit list of points. Each point is an independent, deterministic run; its row
+// in the results table summarises the outcome. A shard i/N computes every N-th point, so pieces
+// computed on different machines concatenate (sorted by `index`) into the single-machine table.
+//
+// Sweep file (JSON):
+//   {
+//     "scenario": "steady",                       // required
+//     "set": {"controller": "regulated"},         // optional fixed overrides
+//     "grid": [{"key": "stance_force", "values": [1050, 1400, 1750]},
+//              {"key": "initial_speed", "values": [2.5, 3.0]}],
+//     // or "grid": {"stance_force": [...], ...}  (file order), or
+//     // "points": [{"stance_force": 1050}, {"stance_force": 1750, "leg_extension": 0.02}]
+//     "duration": 30,                             // optional, s (default: the scenario's)
+//     "speed_window": 10,                         // optional, s: mean speed over the last ...
+//     "settle_steps": 10                          // optional: steps skipped in step statistics
+//   }
+
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "biped/params.hpp"
+#include "biped/simulation.hpp"
+
+namespace biped::io {
+
+struct SweepPoint {
+  int index = 0;
+  /// The point's own values (grid or list), in the sweep's key order.
+  std::vector<std::pair<std::string, std::string>> values;
+};
+
+struct SweepSpec {
+  std::string scenario;
+  std::vector<std::pair<std::string, std::string>> fixed;
+  /// Keys that vary, in column order.
+  std::vector<std::string> keys;
+  std::vector<SweepPoint> points;
+  double duration = 0.0;  // 0: the scenario's
+  double speed_window = 10.0;
+  int settle_steps = 10;
+};
+
+/// Parses and fully validates a sweep (every point's configuration is checked); throws
+/// InvalidParameter naming the field (e.g. "grid[1].values[2]").
+SweepSpec parse_sweep(const std::string& json_text, const Model& model);
+SweepSpec load_sweep_file(const std::string& path, const Model& model);
+
+/// The configuration and schedule of one point.
+RunConfig point_config(const SweepSpec& spec, const SweepPoint& point, const Model& model);
+
+struct SweepRow {
+  int index = 0;
+  std::vector<std::pair<std::string, std::string>> values;
+  bool fell = false;
+  std::string fall_reason;
+  double fall_time = 0.0;
+  double sim_time = 0.0;
+  double mean_speed = 0.0;
+  int steps = 0;
+  double eri_mean = 0.0, eri_sd = 0.0;
+  double step_period = 0.0, contact_time = 0.0, flight_time = 0.0;
+  double touchdown_angle = 0.0, touchdown_vz = 0.0;
+  double max_grf_leg_angle = 0.0, max_friction_ratio = 0.0;
+};
+
+/// Runs one point to its end (deterministic: the same point gives the same row).
+SweepRow run_point(const SweepSpec& spec, const SweepPoint& point,
+                   const std::shared_ptr<const Model>& model);
+
+/// The results table's header and rows, CSV without a trailing newline.
+std::string sweep_csv_header(const SweepSpec& spec);
+std::string sweep_csv_row(const SweepRow& row);
+nlohmann::json sweep_row_json(const SweepRow& row);
+
+/// Parses "i/N" (0 <= i < N); throws InvalidParameter("shard") otherwise.
+std::pair<int, int> parse_shard(const std::string& text);
+
+}  // namespace biped::io

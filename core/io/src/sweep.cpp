@@ -1,0 +1,315 @@
+#include "biped/io/sweep.hpp"
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <sstream>
+
+#include "biped/io/run_record.hpp"
+#include "biped/scenario.hpp"
+
+namespace biped::io {
+namespace {
+
+using ordered = nlohmann::ordered_json;
+
+// events of one advance must fit the simulation's buffer: 0.1 s holds at most a step or two
+constexpr double kAdvanceChunk = 0.1;
+
+std::string value_text(const ordered& v, const std::string& field) {
+  if (v.is_string()) return v.get<std::string>();
+  if (v.is_number()) {
+    char buf[40];
+    std::snprintf(buf, sizeof buf, "%.17g", v.get<double>());
+    return buf;
+  }
+  throw InvalidParameter(field, "must be a number or, for a choice, a string");
+}
+
+double number(const ordered& j, const char* key, double fallback, double lo, double hi) {
+  if (!j.contains(key)) return fallback;
+  const ordered& v = j.at(key);
+  if (!v.is_number()) throw InvalidParameter(key, "must be a number");
+  const double x = v.get<double>();
+  if (!std::isfinite(x) || x < lo || x > hi) {
+    std::ostringstream m;
+    m << "must be a finite number in [" << lo << ", " << hi << "], got " << x;
+    throw InvalidParameter(key, m.str());
+  }
+  return x;
+}
+
+void check_key(const std::string& key, const std::string& field) {
+  const ParamSpec* spec = find_param(key);
+  if (spec == nullptr) throw InvalidParameter(field, "unknown parameter '" + key + "'");
+  if (key == "duration") {
+    throw InvalidParameter(field, "set the sweep's duration with the top-level \"duration\"");
+  }
+}
+
+}  // namespace
+
+SweepSpec parse_sweep(const std::string& text, const Model& model) {
+  ordered j;
+  try {
+    j = ordered::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw InvalidParameter("sweep", std::string("not valid JSON: ") + e.what());
+  }
+  if (!j.is_object()) throw InvalidParameter("sweep", "must be a JSON object");
+  for (const auto& [key, value] : j.items()) {
+    static const char* known[] = {"scenario", "set",          "grid",        "points",
+                                  "duration", "speed_window", "settle_steps", "version"};
+    bool ok = false;
+    for (const char* k : known) ok = ok || key == k;
+    if (!ok) {
+      throw InvalidParameter(key, "unknown sweep field; known: scenario, set, grid, points, "
+                                  "duration, speed_window, settle_steps, version");
+    }
+    (void)value;
+  }
+  SweepSpec spec;
+  if (!j.contains("scenario") || !j["scenario"].is_string()) {
+    throw InvalidParameter("scenario", "required, the name of a scenario");
+  }
+  spec.scenario = j["scenario"].get<std::string>();
+  const Scenario& sc = find_scenario(spec.scenario);
+  spec.duration = number(j, "duration", sc.config.duration, 0.0, 1e5);
+  if (spec.duration <= 0.0) throw InvalidParameter("duration", "a sweep needs a duration > 0 s");
+  spec.speed_window = number(j, "speed_window", 10.0, 0.01, 1e5);
+  spec.settle_steps = static_cast<int>(number(j, "settle_steps", 10, 0, 1e6));
+  if (j.contains("set")) {
+    if (!j["set"].is_object()) throw InvalidParameter("set", "must be an object {key: value}");
+    for (const auto& [key, value] : j["set"].items()) {
+      check_key(key, "set." + key);
+      spec.fixed.emplace_back(key, value_text(value, "set." + key));
+    }
+  }
+  const bool has_grid = j.contains("grid"), has_points = j.contains("points");
+  if (has_grid == has_points) throw InvalidParameter("grid", "give exactly one of grid or points");
+  if (has_grid) {
+    std::vector<std::pair<std::string, std::vector<std::string>>> axes;
+    const ordered& g = j["grid"];
+    if (g.is_object()) {
+      for (const auto& [key, values] : g.items()) {
+        const std::string field = "grid." + key;
+        check_key(key, field);
+        if (!values.is_array() || values.empty()) {
+          throw InvalidParameter(field, "must be a non-empty array of values");
+        }
+        std::vector<std::string> texts;
+        for (size_t i = 0; i < values.size(); ++i) {
+          texts.push_back(value_text(values[i], field + "[" + std::to_string(i) + "]"));
+        }
+        axes.emplace_back(key, std::move(texts));
+      }
+    } else if (g.is_array()) {
+      for (size_t a = 0; a < g.size(); ++a) {
+        const std::string field = "grid[" + std::to_string(a) + "]";
+        if (!g[a].is_object() || !g[a].contains("key") || !g[a]["key"].is_string() ||
+            !g[a].contains("values") || !g[a]["values"].is_array() || g[a]["values"].empty()) {
+          throw InvalidParameter(field, "must be {\"key\": name, \"values\": [v, ...]}");
+        }
+        const std::string key = g[a]["key"].get<std::string>();
+        check_key(key, field + ".key");
+        std::vector<std::string> texts;
+        const ordered& values = g[a]["values"];
+        for (size_t i = 0; i < values.size(); ++i) {
+          texts.push_back(value_text(values[i], field + ".values[" + std::to_string(i) + "]"));
+        }
+        axes.emplace_back(key, std::move(texts));
+      }
+    } else {
+      throw InvalidParameter("grid", "must be an object or an array of axes");
+    }
+    if (axes.empty()) throw InvalidParameter("grid", "needs at least one axis");
+    double total = 1.0;
+    for (const auto& [key, values] : axes) {
+      for (const std::string& k : spec.keys) {
+        if (k == key) throw InvalidParameter("grid." + key, "appears twice");
+      }
+      spec.keys.push_back(key);
+      total *= static_cast<double>(values.size());
+    }
+    if (total > 1e7) throw InvalidParameter("grid", "more than 10^7 points");
+    // Cartesian product, the last axis varying fastest
+    std::vector<size_t> at(axes.size(), 0);
+    for (int index = 0; index < static_cast<int>(total); ++index) {
+      SweepPoint p;
+      p.index = index;
+      for (size_t a = 0; a < axes.size(); ++a) p.values.emplace_back(axes[a].first, axes[a].second[at[a]]);
+      spec.points.push_back(std::move(p));
+      for (size_t a = axes.size(); a-- > 0;) {
+        if (++at[a] < axes[a].second.size()) break;
+        at[a] = 0;
+      }
+    }
+  } else {
+    const ordered& pts = j["points"];
+    if (!pts.is_array() || pts.empty()) {
+      throw InvalidParameter("points", "must be a non-empty array of {key: value} objects");
+    }
+    for (size_t i = 0; i < pts.size(); ++i) {
+      const std::string field = "points[" + std::to_string(i) + "]";
+      if (!pts[i].is_object()) throw InvalidParameter(field, "must be an object {key: value}");
+      SweepPoint p;
+      p.index = static_cast<int>(i);
+      for (const auto& [key, value] : pts[i].items()) {
+        check_key(key, field + "." + key);
+        p.values.emplace_back(key, value_text(value, field + "." + key));
+        bool known = false;
+        for (const std::string& k : spec.keys) known = known || k == key;
+        if (!known) spec.keys.push_back(key);
+      }
+      spec.points.push_back(std::move(p));
+    }
+  }
+  // every point must make a valid run; name the point and the key when it does not
+  for (const SweepPoint& p : spec.points) {
+    try {
+      (void)point_config(spec, p, model);
+    } catch (const InvalidParameter& e) {
+      throw InvalidParameter("point " + std::to_string(p.index) + ": " + e.field(), e.what());
+    }
+  }
+  return spec;
+}
+
+SweepSpec load_sweep_file(const std::string& path, const Model& model) {
+  std::ifstream in(path);
+  if (!in) throw InvalidParameter("sweep_file", "cannot open '" + path + "'");
+  std::stringstream s;
+  s << in.rdbuf();
+  return parse_sweep(s.str(), model);
+}
+
+RunConfig point_config(const SweepSpec& spec, const SweepPoint& point, const Model& model) {
+  RunConfig c = find_scenario(spec.scenario).config;
+  for (const auto& [k, v] : spec.fixed) set_param(c, model, k, std::string_view(v));
+  for (const auto& [k, v] : point.values) set_param(c, model, k, std::string_view(v));
+  c.duration = spec.duration;
+  validate(c, model);
+  return c;
+}
+
+SweepRow run_point(const SweepSpec& spec, const SweepPoint& point,
+                   const std::shared_ptr<const Model>& model) {
+  const Scenario& sc = find_scenario(spec.scenario);
+  const RunConfig c = point_config(spec, point, *model);
+  Simulation sim(model, c, scenario_schedule(sc, c));
+  StepLog log;
+  for (long k = 1; !sim.done(); ++k) {
+    sim.advance_to(static_cast<double>(k) * kAdvanceChunk);
+    log.collect(sim);
+  }
+  SweepRow r;
+  r.index = point.index;
+  r.values = point.values;
+  r.fell = sim.state().fallen;
+  r.fall_reason = r.fell ? to_string(sim.state().fall_reason) : "";
+  r.fall_time = r.fell ? sim.state().fall_time : std::nan("");
+  r.sim_time = sim.state().t;
+  r.mean_speed = sim.mean_speed(spec.speed_window);
+  const std::vector<StepMetrics>& steps = log.steps();
+  r.steps = static_cast<int>(steps.size());
+  double eri = 0, eri2 = 0, contact = 0, flight = 0, angle = 0, vz = 0;
+  int n = 0, n_flight = 0;
+  for (size_t i = static_cast<size_t>(spec.settle_steps); i < steps.size(); ++i) {
+    const StepMetrics& s = steps[i];
+    if (!std::isfinite(s.t_contact)) continue;
+    eri += s.eri;
+    eri2 += s.eri * s.eri;
+    contact += s.t_contact;
+    angle += s.theta_o;
+    vz += s.vz_i;
+    if (std::isfinite(s.t_flight)) {
+      flight += s.t_flight;
+      ++n_flight;
+    }
+    r.max_grf_leg_angle = std::max(r.max_grf_leg_angle, s.max_grf_leg_angle);
+    r.max_friction_ratio = std::max(r.max_friction_ratio, s.max_friction_ratio);
+    ++n;
+  }
+  const double nan = std::nan("");
+  r.eri_mean = n > 0 ? eri / n : nan;
+  r.eri_sd = n > 0 ? std::sqrt(std::max(0.0, eri2 / n - r.eri_mean * r.eri_mean)) : nan;
+  r.contact_time = n > 0 ? contact / n : nan;
+  r.flight_time = n_flight > 0 ? flight / n_flight : nan;
+  r.touchdown_angle = n > 0 ? angle / n : nan;
+  r.touchdown_vz = n > 0 ? vz / n : nan;
+  const size_t first = static_cast<size_t>(spec.settle_steps);
+  r.step_period = steps.size() > first + 1
+                      ? (steps.back().t_touchdown - steps[first].t_touchdown) /
+                            static_cast<double>(steps.size() - 1 - first)
+                      : nan;
+  if (n == 0) {
+    r.max_grf_leg_angle = nan;
+    r.max_friction_ratio = nan;
+  }
+  return r;
+}
+
+std::string sweep_csv_header(const SweepSpec& spec) {
+  std::string h = "index";
+  for (const std::string& k : spec.keys) h += "," + k;
+  h += ",outcome,fall_reason,fall_time,sim_time,mean_vx,steps,eri_mean,eri_sd,step_period,"
+       "t_contact,t_flight,theta_o,vz_i,max_grf_leg_angle,max_friction_ratio";
+  return h;
+}
+
+namespace {
+std::string num(double v) {
+  if (!std::isfinite(v)) return "";
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.9g", v);
+  return buf;
+}
+}  // namespace
+
+std::string sweep_csv_row(const SweepRow& r) {
+  std::string s = std::to_string(r.index);
+  for (const auto& kv : r.values) s += "," + kv.second;
+  s += std::string(",") + (r.fell ? "fell" : "running") + "," + r.fall_reason + "," +
+       num(r.fall_time) + "," + num(r.sim_time) + "," + num(r.mean_speed) + "," +
+       std::to_string(r.steps) + "," + num(r.eri_mean) + "," + num(r.eri_sd) + "," +
+       num(r.step_period) + "," + num(r.contact_time) + "," + num(r.flight_time) + "," +
+       num(r.touchdown_angle) + "," + num(r.touchdown_vz) + "," + num(r.max_grf_leg_angle) +
+       "," + num(r.max_friction_ratio);
+  return s;
+}
+
+nlohmann::json sweep_row_json(const SweepRow& r) {
+  auto n = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+  nlohmann::json values = nlohmann::json::object();
+  for (const auto& [k, v] : r.values) values[k] = v;
+  return {{"index", r.index},
+          {"values", values},
+          {"outcome", r.fell ? "fell" : "running"},
+          {"fall_reason", r.fell ? nlohmann::json(r.fall_reason) : nlohmann::json()},
+          {"fall_time", n(r.fall_time)},
+          {"sim_time", n(r.sim_time)},
+          {"mean_vx", n(r.mean_speed)},
+          {"steps", r.steps},
+          {"eri_mean", n(r.eri_mean)},
+          {"eri_sd", n(r.eri_sd)},
+          {"step_period", n(r.step_period)},
+          {"t_contact", n(r.contact_time)},
+          {"t_flight", n(r.flight_time)},
+          {"theta_o", n(r.touchdown_angle)},
+          {"vz_i", n(r.touchdown_vz)},
+          {"max_grf_leg_angle", n(r.max_grf_leg_angle)},
+          {"max_friction_ratio", n(r.max_friction_ratio)}};
+}
+
+std::pair<int, int> parse_shard(const std::string& text) {
+  const auto slash = text.find('/');
+  int i = -1, n = -1;
+  char tail = 0;
+  if (slash == std::string::npos ||
+      std::sscanf(text.c_str(), "%d/%d%c", &i, &n, &tail) != 2 || n < 1 || i < 0 || i >= n) {
+    throw InvalidParameter("shard", "expected i/N with 0 <= i < N, got '" + text + "'");
+  }
+  return {i, n};
+}
+
+}  // namespace biped::io

@@ -1,0 +1,146 @@
+// Shared fixtures of the browser tests: a real biped-server process on a loopback port, a
+// WebSocket API client (to check what the page did, through the API), Debian's Chromium through
+// playwright-core, and screenshots kept as test artefacts.
+import { spawn } from "node:child_process";
+import { mkdtempSync, mkdirSync, readFileSync, existsSync, rmSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { join, resolve, dirname } from "node:path";
+import { fileURLToPath } from "node:url";
+import WebSocket from "ws";
+import { chromium } from "playwright-core";
+
+const here = dirname(fileURLToPath(import.meta.url));
+export const serverPath = process.env.BIPED_SERVER_PATH || resolve(here, "../../build/server/biped-server");
+export const webRoot = process.env.BIPED_WEB_ROOT || resolve(here, "../../web");
+export const chromiumPath = process.env.BIPED_CHROMIUM || "/usr/bin/chromium";
+export const artifactDir = process.env.BIPED_BROWSER_ARTIFACTS || resolve(here, "artifacts");
+mkdirSync(artifactDir, { recursive: true });
+
+export const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+/** Polls `probe` (async, returns a truthy value when done) until it succeeds or `timeoutMs` passes. */
+export async function waitFor(probe, { timeoutMs = 15000, intervalMs = 100, what = "condition" } = {}) {
+  const deadline = Date.now() + timeoutMs;
+  let last;
+  for (;;) {
+    try { last = await probe(); } catch (error) { last = error; }
+    if (last && !(last instanceof Error)) return last;
+    if (Date.now() > deadline) throw new Error(`timed out waiting for ${what}${last instanceof Error ? `: ${last.message}` : ""}`);
+    await sleep(intervalMs);
+  }
+}
+
+/** Starts biped-server; `port` 0 picks a free one. Resolves once it answers /healthz. */
+export async function startServer({ port = 0 } = {}) {
+  if (!existsSync(serverPath)) throw new Error(`biped-server not found at ${serverPath} (set BIPED_SERVER_PATH)`);
+  const dir = mkdtempSync(join(tmpdir(), "biped-browser-"));
+  const portFile = join(dir, "port");
+  const child = spawn(serverPath, ["--port", String(port), "--port-file", portFile, "--web-root", webRoot,
+                                   "--demo-run", "true", "--log-level", "warn", "--shutdown-timeout", "2"],
+                      { stdio: ["ignore", "inherit", "inherit"] });
+  let exited = false;
+  child.on("exit", () => { exited = true; });
+  const bound = await waitFor(() => {
+    if (exited) throw new Error("biped-server exited during start-up");
+    return existsSync(portFile) && Number(readFileSync(portFile, "utf8").trim());
+  }, { what: "biped-server's port file" });
+  await waitFor(async () => (await fetch(`http://127.0.0.1:${bound}/healthz`)).ok, { what: "/healthz" });
+  return {
+    port: bound,
+    url: `http://127.0.0.1:${bound}/`,
+    async stop() {
+      if (exited) return;
+      const gone = new Promise((r) => child.once("exit", r));
+      child.kill("SIGTERM");
+      await Promise.race([gone, sleep(8000)]);
+      if (!exited) { child.kill("SIGKILL"); await gone; }
+      rmSync(dir, { recursive: true, force: true });
+    },
+  };
+}
+
+/** A JSON client of the WebSocket API, as a script would use it. */
+export class ApiClient {
+  static async connect(port) {
+    const client = new ApiClient(new WebSocket(`ws://127.0.0.1:${port}/ws`));
+    await new Promise((resolve, reject) => { client.ws.once("open", resolve); client.ws.once("error", reject); });
+    return client;
+  }
+
+  constructor(ws) {
+    this.ws = ws;
+    this.nextId = 1;
+    this.pending = new Map();
+    this.frames = new Map();   // subscriptionId -> frames
+    this.events = new Map();   // subscriptionId -> events
+    ws.on("message", (data) => {
+      const message = JSON.parse(data.toString());
+      if (message.frame) push(this.frames, message.frame.subscriptionId, message.frame);
+      else if (message.event) push(this.events, message.event.subscriptionId, message.event);
+      const waiting = this.pending.get(message.requestId);
+      if (waiting) { this.pending.delete(message.requestId); waiting(message); }
+    });
+  }
+
+  /** Sends one request; resolves with the whole reply (`{error}` included, not thrown). */
+  request(type, body = {}) {
+    const requestId = `t${this.nextId++}`;
+    this.ws.send(JSON.stringify({ requestId, [type]: body }));
+    return new Promise((resolve) => this.pending.set(requestId, resolve));
+  }
+
+  async getRun(runId) {
+    const reply = await this.request("getRun", { runId });
+    if (!reply.run) throw new Error(`getRun ${runId}: ${JSON.stringify(reply.error)}`);
+    return reply.run.run;
+  }
+
+  async subscribe(runId, maxRateHz) {
+    const reply = await this.request("subscribe", { runId, maxRateHz });
+    if (!reply.subscribed) throw new Error(`subscribe ${runId}: ${JSON.stringify(reply.error)}`);
+    const id = reply.subscribed.subscriptionId;
+    this.frames.set(id, []);
+    this.events.set(id, []);
+    return { id, frames: () => this.frames.get(id), events: () => this.events.get(id) };
+  }
+
+  close() { this.ws.close(); }
+}
+
+function push(map, key, value) {
+  if (!map.has(key)) map.set(key, []);
+  const list = map.get(key);
+  list.push(value);
+  if (list.length > 20000) list.splice(0, 10000);
+}
+
+export function paramValue(run, key) {
+  const p = (run.params || []).find((x) => x.key === key);
+  return p ? (p.text ?? p.number ?? 0) : undefined;
+}
+
+const chromiumArgs = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+  "--disable-background-networking", "--disable-component-update", "--disable-sync"];
+
+/** Debian's Chromium with a fresh profile; console errors and page errors are collected. */
+export async function openBrowser({ width = 1400, height = 1000 } = {}) {
+  const profile = mkdtempSync(join(tmpdir(), "biped-chromium-"));
+  const context = await chromium.launchPersistentContext(profile, {
+    executablePath: chromiumPath, headless: true, args: chromiumArgs, viewport: { width, height },
+  });
+  const page = context.pages()[0] || await context.newPage();
+  const consoleErrors = [];
+  page.on("console", (m) => { if (m.type() === "error") consoleErrors.push(m.text()); });
+  page.on("pageerror", (e) => consoleErrors.push(`page error: ${e.message}`));
+  return {
+    context, page, consoleErrors,
+    async close() { await context.close(); rmSync(profile, { recursive: true, force: true }); },
+  };
+}
+
+/** Saves a screenshot of the page (or of a locator) as a test artefact; returns its path and bytes. */
+export async function snap(target, name, options = {}) {
+  const path = join(artifactDir, `${name}.png`);
+  const bytes = await target.screenshot({ path, ...options });
+  return { path, bytes };
+}
