@@ -6,8 +6,8 @@ import { mkdtempSync, mkdirSync, readFileSync, existsSync, rmSync } from "node:f
 import { tmpdir } from "node:os";
 import { join, resolve, dirname } from "node:path";
 import { fileURLToPath } from "node:url";
-import WebSocket from "ws";
-import { chromium } from "playwright-core";
+const { default: WebSocket } = await import("ws").catch(() => ({ default: null }));
+const { chromium } = await import("playwright-core").catch(() => ({ chromium: null }));
 
 const here = dirname(fileURLToPath(import.meta.url));
 export const serverPath = process.env.BIPED_SERVER_PATH || resolve(here, "../../build/server/biped-server");
@@ -28,6 +28,17 @@ export async function waitFor(probe, { timeoutMs = 15000, intervalMs = 100, what
     if (Date.now() > deadline) throw new Error(`timed out waiting for ${what}${last instanceof Error ? `: ${last.message}` : ""}`);
     await sleep(intervalMs);
   }
+}
+
+/** What must be installed before the suite can run, with the command that installs it. */
+export function checkPrerequisites() {
+  const needed = [
+    [resolve(here, "node_modules/playwright-core"), "run `npm ci` in tests/browser/"],
+    [join(webRoot, "vendor/uPlot.esm.js"), "run `npm ci` in web/ (it copies uPlot into web/vendor/)"],
+    [chromiumPath, "install Debian's chromium"],
+  ];
+  const missing = needed.filter(([path]) => !existsSync(path)).map(([path, fix]) => `${path} is missing: ${fix}`);
+  if (missing.length) throw new Error(missing.join("\n"));
 }
 
 /** Starts biped-server; `port` 0 picks a free one. Resolves once it answers /healthz. */

@@ -1,0 +1,267 @@
+// The viewer in a real Chromium against a real biped-server on loopback: everything the issue
+// asks the page to show, checked through the page and, independently, through the API.
+// Screenshots of each state are kept under $BIPED_BROWSER_ARTIFACTS.
+import { test, before, after } from "node:test";
+import assert from "node:assert/strict";
+import { checkPrerequisites, startServer, ApiClient, openBrowser, snap, waitFor, sleep, paramValue } from "./support.mjs";
+
+let server, api, browser, page, demoRunId;
+const FRAME_RATE_HZ = 100;  // the viewer's subscription rate: frames on the same grid as ours
+
+const drawn = (pane = "a") => page.locator(`#pane-${pane} canvas.figure`).getAttribute("data-drawn").then((s) => (s ? JSON.parse(s) : null));
+const plotData = (pane, name, key) => page.locator(`#pane-${pane} figure[data-plot="${name}"]`).getAttribute(`data-${key}`);
+const text = (selector) => page.locator(selector).first().textContent();
+
+/** Waits until the pane has drawn frames spanning `seconds` of simulated time; returns [first, last]. */
+async function drawnAdvance(pane, seconds) {
+  const first = await waitFor(() => drawn(pane), { what: `pane ${pane} to draw` });
+  const last = await waitFor(async () => { const d = await drawn(pane); return d && d.simTime >= first.simTime + seconds && d; },
+                             { what: `pane ${pane} to advance ${seconds} s`, timeoutMs: 20000 });
+  return [first, last];
+}
+
+before(async () => {
+  checkPrerequisites();
+  server = await startServer();
+  api = await ApiClient.connect(server.port);
+  demoRunId = (await api.request("hello", { clientName: "browser-test" })).hello.demoRunId;
+  browser = await openBrowser();
+  page = browser.page;
+});
+
+after(async () => {
+  await browser?.close();
+  api?.close();
+  await server?.stop();
+});
+
+test("the page loads without console errors and shows the demo run moving, CM marker where the stream says", async () => {
+  const stream = await api.subscribe(demoRunId, FRAME_RATE_HZ);
+  await page.goto(server.url);
+  await waitFor(async () => (await text("#connection")) === "connected", { what: "connected badge" });
+  await waitFor(async () => (await page.locator("#pane-a").getAttribute("data-run-id")) === demoRunId, { what: "demo run in the main pane" });
+  const [first] = await drawnAdvance("a", 0.05);
+  const shotA = await snap(page.locator("#pane-a canvas.figure"), "01-demo-figure-a");
+  await drawnAdvance("a", 0.3);
+  const shotB = await snap(page.locator("#pane-a canvas.figure"), "01-demo-figure-b");
+  assert.notDeepEqual(shotA.bytes, shotB.bytes, "the drawn figure changes between two screenshots");
+  await snap(page, "01-demo-page");
+
+  // what was drawn, and the canvas pixels at the CM the stream gives for that same frame
+  const check = await page.evaluate(() => {
+    const canvas = document.querySelector("#pane-a canvas.figure");
+    const d = JSON.parse(canvas.dataset.drawn);
+    const ratio = canvas.width / canvas.clientWidth;
+    const ctx = canvas.getContext("2d");
+    const pixel = (dx, dy) => Array.from(ctx.getImageData(Math.round((d.cmPx.x + dx) * ratio), Math.round((d.cmPx.y + dy) * ratio), 1, 1).data);
+    return { d, cssWidth: canvas.clientWidth, cssHeight: canvas.clientHeight,
+             quadrants: [pixel(3, -3), pixel(-3, 3)], clear: [pixel(3, 3), pixel(-3, -3)], outside: pixel(0, -30) };
+  });
+  const frame = await waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === check.d.seq), { what: `stream frame seq ${check.d.seq}` });
+  assert.ok(Math.abs(frame.simTime - check.d.simTime) < 1e-9, "the drawn frame is the stream's frame of that time");
+  assert.ok(Math.abs(frame.cm.x - check.d.cm.x) < 1e-9 && Math.abs((frame.cm.z ?? 0) - check.d.cm.z) < 1e-9, "drawn CM is the stream's CM");
+  // camera follows: the CM is drawn at the middle of the canvas, at its height above the ground line
+  assert.ok(Math.abs(check.d.cmPx.x - check.cssWidth / 2) < 1, `CM drawn at the canvas centre (x = ${check.d.cmPx.x})`);
+  assert.ok(check.d.cmPx.y > 0 && check.d.cmPx.y < check.cssHeight, "CM inside the canvas");
+  const isCmRed = ([r, g, b]) => r > 200 && g < 90 && b < 100;
+  for (const p of check.quadrants) assert.ok(isCmRed(p), `CM marker colour at the stream's CM, got ${p}`);
+  for (const p of check.clear) assert.ok(!isCmRed(p), `CM marker's white quadrants, got ${p}`);
+  assert.ok(first.steps >= 0);
+  assert.deepEqual(browser.consoleErrors, [], "no console errors");
+});
+
+test("the plots receive points and the ERI plot gains one point per step, with the stream's ERI", async () => {
+  const stream = await api.subscribe(demoRunId, FRAME_RATE_HZ);
+  const countsBefore = { velocity: Number(await plotData("a", "velocity", "points")), grf: Number(await plotData("a", "grf", "points")) };
+  const before = JSON.parse(await plotData("a", "eri", "latest"));
+  const lastBefore = before.at(-1)[0];
+  // wait until our own stream has seen three touchdowns after the plot's latest point
+  const touchdowns = () => stream.events().filter((e) => e.type === "EVENT_TYPE_TOUCHDOWN" && e.step.tTouchdown > lastBefore + 1e-12);
+  await waitFor(() => touchdowns().length >= 3, { what: "three touchdowns", timeoutMs: 20000 });
+  const seen = touchdowns().slice(0, 3);
+  const after = await waitFor(async () => {
+    const points = JSON.parse(await plotData("a", "eri", "latest"));
+    return points.at(-1)[0] >= seen[2].step.tTouchdown - 1e-12 && points;
+  }, { what: "ERI plot to catch up" });
+  const added = after.filter(([t]) => t > lastBefore + 1e-12 && t <= seen[2].step.tTouchdown + 1e-12);
+  assert.equal(added.length, 3, "one ERI point per touchdown");
+  added.forEach(([t, eri], i) => {
+    assert.ok(Math.abs(t - seen[i].step.tTouchdown) < 1e-9, "ERI point at the touchdown time");
+    assert.ok(Math.abs(eri - seen[i].step.eri) < 1e-12, "ERI value from the stream");
+  });
+  const countsAfter = { velocity: Number(await plotData("a", "velocity", "points")), grf: Number(await plotData("a", "grf", "points")) };
+  assert.ok(countsAfter.velocity > countsBefore.velocity, "velocity plot gains points");
+  assert.ok(countsAfter.grf > countsBefore.grf || countsAfter.grf >= 300, "GRF-vs-leg-angle plot gains stance points");
+  assert.ok(Number(await plotData("a", "speed", "points")) > 0, "speed plot has points");
+  // hovering a plot shows the values under the cursor in its legend
+  const plot = page.locator('#pane-a figure[data-plot="velocity"] .u-over');
+  const box = await plot.boundingBox();
+  await page.mouse.move(box.x + box.width * 0.8, box.y + box.height / 2);
+  const legend = await waitFor(async () => {
+    const t = await page.locator('#pane-a figure[data-plot="velocity"] .u-legend').textContent();
+    return /vx:?\s*-?\d+\.\d{3} m\/s/.test(t) && t;
+  }, { what: "hover values in the legend" });
+  assert.match(legend, /t \(s\):?\s*\d+\.\d{3} s/);
+  await snap(page.locator("#pane-a .plots"), "02-plots-hover");
+  await page.mouse.move(0, 0);
+});
+
+let createdRunId;
+
+test("starting a run from the form creates it on the server with the chosen scenario, parameters and pacing", async () => {
+  await page.selectOption("#start-form select[name=scenario]", "steady");
+  await page.locator("#start-form details.params summary").click();
+  // first a refused value: the server's message shows by the field
+  await page.fill('#start-form .param-row[data-key="stance_force"] input', "100");
+  await page.click("#start-form button[type=submit]");
+  const refused = page.locator('#start-form .param-row[data-key="stance_force"] .field-note');
+  await waitFor(async () => /stance_force/.test(await refused.textContent()), { what: "refusal by the field" });
+  assert.match(await text("#start-form .form-status"), /refused/);
+  await snap(page.locator("#start-form"), "03-form-refused");
+
+  await page.fill('#start-form .param-row[data-key="stance_force"] input', "1500");
+  await page.selectOption('#start-form .param-row[data-key="controller"] select', "regulated");
+  await page.selectOption("#start-form select[name=pacing]", "PACING_MULTIPLE");
+  await page.fill("#start-form input[name=speed]", "2");
+  await page.click("#start-form button[type=submit]");
+  const status = await waitFor(async () => { const t = await text("#start-form .form-status"); return /started r\d+/.test(t) && t; }, { what: "started" });
+  createdRunId = /started (r\d+)/.exec(status)[1];
+  const run = await api.getRun(createdRunId);
+  assert.equal(run.scenario, "steady");
+  assert.equal(run.pacing, "PACING_MULTIPLE");
+  assert.equal(run.speed, 2);
+  assert.equal(paramValue(run, "stance_force"), 1500);
+  assert.equal(paramValue(run, "controller"), "regulated");
+  assert.equal(await page.locator("#pane-a").getAttribute("data-run-id"), createdRunId, "the new run opens in the main pane");
+  await drawnAdvance("a", 0.5);
+  await waitFor(async () => (await page.locator(`#runs tr[data-run-id="${createdRunId}"]`).count()) === 1, { what: "run in the list" });
+  assert.match(await page.locator(`#runs tr[data-run-id="${createdRunId}"]`).textContent(), /steady.*running/);
+  await snap(page, "03-new-run");
+});
+
+test("moving the R slider changes R on the server and the plots mark it; an out-of-range value shows the error", async () => {
+  const stream = await api.subscribe(createdRunId, 10);
+  const row = page.locator('#pane-a .steer-row[data-key="stance_force"]');
+  await row.locator('input[type="range"]').fill("1600");
+  await waitFor(async () => /✓/.test(await row.locator(".field-note").textContent()), { what: "acknowledgement" });
+  assert.equal(paramValue(await api.getRun(createdRunId), "stance_force"), 1600, "R changed on the server");
+  const change = await waitFor(() => stream.events().find((e) => e.type === "EVENT_TYPE_PARAM_CHANGE" && e.key === "stance_force"), { what: "param change event" });
+  assert.equal(change.value, 1600);
+  const note = await row.locator(".field-note").textContent();
+  assert.match(note, new RegExp(`t = ${change.simTime.toFixed(3)} s`), "the acknowledgement gives the time it took effect");
+  const marks = await waitFor(async () => { const m = JSON.parse((await plotData("a", "velocity", "mark-times")) || "[]"); return m.length && m; }, { what: "plot mark" });
+  assert.ok(marks.some((t) => Math.abs(t - change.simTime) < 1e-9), "the plot marks the change at its simulated time");
+  await sleep(300);
+  await snap(page.locator("#pane-a .plots"), "04-plots-marked");
+
+  const field = row.locator('input[type="number"]');
+  await field.fill("99999");
+  await field.press("Enter");
+  await waitFor(async () => (await row.getAttribute("class")).includes("refused"), { what: "refusal" });
+  const message = await row.locator(".field-note").textContent();
+  assert.match(message, /stance_force.*99999.*outside/, `the server's message by the field: ${message}`);
+  assert.equal(paramValue(await api.getRun(createdRunId), "stance_force"), 1600, "a refused value changes nothing");
+  await snap(row, "04-slider-refused");
+});
+
+test("pause, step, resume, stop from the buttons act on the server; downloads answer", async () => {
+  await page.click('#pane-a button[data-action="pause"]');
+  await waitFor(async () => (await api.getRun(createdRunId)).status === "RUN_STATUS_PAUSED", { what: "paused" });
+  await waitFor(async () => (await page.locator("#pane-a").getAttribute("data-status")) === "paused", { what: "paused shown" });
+  const t0 = (await api.getRun(createdRunId)).simTime;
+  await page.fill("#pane-a input.ticks", "25");
+  await page.click('#pane-a button[data-action="step"]');
+  await waitFor(async () => Math.abs((await api.getRun(createdRunId)).simTime - (t0 + 0.025)) < 1e-9, { what: "25 ticks stepped" });
+  await page.click('#pane-a button[data-action="resume"]');
+  await waitFor(async () => (await api.getRun(createdRunId)).status === "RUN_STATUS_RUNNING", { what: "resumed" });
+  await page.click('#pane-a button[data-action="resume"]');
+  await waitFor(async () => /resume refused/.test(await text("#pane-a .pane-message")), { what: "refused resume shown" });
+  const csvHref = await page.locator('#pane-a a[data-download="csv"]').getAttribute("href");
+  const summaryHref = await page.locator('#pane-a a[data-download="summary"]').getAttribute("href");
+  const csv = await page.request.get(new URL(csvHref, server.url).href);
+  assert.equal(csv.status(), 200);
+  const lines = (await csv.text()).trim().split("\n");
+  assert.ok(lines.length > 100 && lines[0].includes(","), "CSV has a header and rows");
+  const summary = await page.request.get(new URL(summaryHref, server.url).href);
+  assert.equal(summary.status(), 200);
+  assert.equal(typeof (await summary.json()), "object");
+});
+
+test("speed during an acceleration: the speed plot follows the target from 3 to 4 m/s", async () => {
+  await page.selectOption("#start-form select[name=scenario]", "accelerate");
+  await page.fill('#start-form .param-row[data-key="stance_force"] input', "");
+  await page.selectOption('#start-form .param-row[data-key="controller"] select', "regulated");
+  await page.selectOption("#start-form select[name=pacing]", "PACING_MULTIPLE");
+  await page.fill("#start-form input[name=speed]", "20");
+  await page.click("#start-form button[type=submit]");
+  const status = await waitFor(async () => { const t = await text("#start-form .form-status"); return /started r\d+ \(accelerate\)/.test(t) && t; }, { what: "started" });
+  const runId = /started (r\d+)/.exec(status)[1];
+  assert.equal(paramValue(await api.getRun(runId), "stance_force"), 1400, "a blank field keeps the scenario's value");
+  await waitFor(async () => (await page.locator("#pane-a").getAttribute("data-status")) === "finished", { what: "the 40 s run to finish", timeoutMs: 30000 });
+  await waitFor(async () => JSON.parse(await plotData("a", "speed", "latest")).at(-1)[0] > 39, { what: "speed plot to reach the end" });
+  const speed = JSON.parse(await plotData("a", "speed", "latest"));
+  const at = (from, to) => speed.filter(([t]) => t >= from && t <= to);
+  const mean = (rows, i) => rows.reduce((sum, r) => sum + r[i], 0) / rows.length;
+  assert.ok(Math.abs(mean(at(1.5, 4), 1) - 3) < 0.3, `about 3 m/s before the step (${mean(at(1.5, 4), 1)})`);
+  assert.ok(Math.abs(mean(at(30, 40), 1) - 4) < 0.3, `about 4 m/s at the end (${mean(at(30, 40), 1)})`);
+  assert.equal(at(1.5, 3.9).at(-1)[2], 3, "target 3 m/s before 4 s");
+  assert.equal(at(30, 40).at(-1)[2], 4, "target 4 m/s after");
+  const marks = JSON.parse(await plotData("a", "velocity", "mark-times"));
+  assert.ok(marks.includes(4), "the scenario's change at 4 s is marked");
+  assert.match(await text('#pane-a [data-field="status"]'), /finished/);
+  await sleep(300);
+  await snap(page.locator("#pane-a"), "05-acceleration");
+});
+
+test("two runs side by side each update (R = 1400 N against R = 1750 N)", async () => {
+  for (const [force, target] of [["1400", "a"], ["1750", "b"]]) {
+    await page.selectOption("#start-form select[name=scenario]", "steady");
+    await page.fill('#start-form .param-row[data-key="stance_force"] input', force);
+    await page.selectOption('#start-form .param-row[data-key="controller"] select', "regulated");
+    await page.selectOption("#start-form select[name=pacing]", "PACING_REALTIME");
+    await page.selectOption("#start-form select[name=target]", target);
+    await page.click("#start-form button[type=submit]");
+    await waitFor(async () => new RegExp(`started r\\d+`).test(await text("#start-form .form-status")) &&
+      (await page.locator(`#pane-${target}`).getAttribute("data-run-id")) === /started (r\d+)/.exec(await text("#start-form .form-status"))[1],
+      { what: `run with R = ${force} in pane ${target}` });
+  }
+  const ids = { a: await page.locator("#pane-a").getAttribute("data-run-id"), b: await page.locator("#pane-b").getAttribute("data-run-id") };
+  assert.notEqual(ids.a, ids.b);
+  assert.equal(paramValue(await api.getRun(ids.a), "stance_force"), 1400);
+  assert.equal(paramValue(await api.getRun(ids.b), "stance_force"), 1750);
+  const [a0, a1] = await drawnAdvance("a", 1.0);
+  const [b0, b1] = await drawnAdvance("b", 1.0);
+  assert.ok(a1.simTime > a0.simTime && b1.simTime > b0.simTime);
+  assert.ok(Number(await plotData("b", "velocity", "points")) > 50, "the compared run's plots fill too");
+  await sleep(500);
+  await snap(page, "06-side-by-side");
+});
+
+test("the page works on a narrow window", async () => {
+  await page.setViewportSize({ width: 390, height: 900 });
+  await sleep(600);
+  const overflow = await page.evaluate(() => document.documentElement.scrollWidth - window.innerWidth);
+  assert.ok(overflow <= 1, `no horizontal scrolling (overflow ${overflow} px)`);
+  await drawnAdvance("a", 0.2);
+  await snap(page, "07-narrow", { fullPage: true });
+  await page.setViewportSize({ width: 1400, height: 1000 });
+});
+
+test("after the server restarts, the page reconnects and shows the new server's demo run", async () => {
+  const port = server.port;
+  api.close();
+  await server.stop();
+  await waitFor(async () => (await text("#connection")) === "reconnecting", { what: "reconnecting badge" });
+  await snap(page, "08-server-down");
+  server = await startServer({ port });
+  api = await ApiClient.connect(server.port);
+  const demo = (await api.request("hello", {})).hello.demoRunId;
+  await waitFor(async () => (await text("#connection")) === "connected", { what: "reconnected", timeoutMs: 20000 });
+  await waitFor(async () => (await page.locator("#pane-a").getAttribute("data-run-id")) === demo, { what: "demo run after restart" });
+  const before = await drawn("a");
+  await waitFor(async () => { const d = await drawn("a"); return d && d.simTime !== before?.simTime && d.simTime > 0.3; }, { what: "drawing the new stream", timeoutMs: 20000 });
+  assert.match(await text("#pane-a .pane-message"), /not on the server any more/);
+  await snap(page, "08-reconnected");
+  const unexpected = browser.consoleErrors.filter((m) => !/WebSocket connection to .* failed|ERR_CONNECTION_REFUSED/.test(m));
+  assert.deepEqual(unexpected, [], "only the expected connection failures were logged while the server was down");
+});

@@ -1,0 +1,143 @@
+// Draws one frame of the runner on a canvas: ground with distance marks, torso, both legs and
+// feet, the whole-body CM, and the ground reaction force as an arrow at the stance foot.
+// World frame: x forward, z up, metres. The camera follows the CM horizontally.
+//
+// Angles follow docs/model.md: the torso pitch is from the upward vertical and counter-clockwise
+// positive (positive leans back); a leg angle is from the downward vertical, positive with the
+// foot ahead of the hip.
+
+const TORSO_LENGTH = 0.68;   // drawn torso, m (twice the hip-to-torso-CM distance of Table I)
+const VIEW_WIDTH = 3.2;      // metres of ground visible across the canvas
+const GRF_SCALE = 0.4 / 1000; // m of arrow per N
+export const CM_COLOUR = [230, 57, 70];  // the CM marker's fill, checked by the browser tests
+
+const colours = {
+  sky: "#f7f9fc", ground: "#5b6470", mark: "#8a94a3", label: "#4a5361",
+  torso: "#2d3e50", leg: ["#1f77b4", "#ff7f0e"], foot: "#111", grf: "#2a9d8f",
+  cm: `rgb(${CM_COLOUR.join(",")})`,
+};
+
+export class Figure {
+  constructor(canvas) {
+    this.canvas = canvas;
+    this.context = canvas.getContext("2d");
+    this.cameraX = null;
+    /** What was drawn last, in world and canvas pixels (read by the tests and by tooltips). */
+    this.drawn = null;
+  }
+
+  resize() {
+    const ratio = window.devicePixelRatio || 1;
+    const { clientWidth: w, clientHeight: h } = this.canvas;
+    if (this.canvas.width !== Math.round(w * ratio) || this.canvas.height !== Math.round(h * ratio)) {
+      this.canvas.width = Math.round(w * ratio);
+      this.canvas.height = Math.round(h * ratio);
+    }
+    return ratio;
+  }
+
+  draw(frame) {
+    const ratio = this.resize();
+    const ctx = this.context;
+    const width = this.canvas.width / ratio, height = this.canvas.height / ratio;
+    ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+    ctx.fillStyle = colours.sky;
+    ctx.fillRect(0, 0, width, height);
+    if (!frame) { this.drawn = null; return; }
+
+    const cm = vec(frame.cm), hip = vec(frame.hip);
+    this.cameraX = cm.x;
+    const groundY = height - Math.max(28, height * 0.14);
+    const scale = Math.min(width / VIEW_WIDTH, (groundY - 8) / 1.7);  // px per m; 1.7 m of height fits
+    const halfView = width / scale / 2;
+    const toPx = (p) => ({ x: width / 2 + (p.x - this.cameraX) * scale, y: groundY - p.z * scale });
+
+    // ground and distance marks every 0.5 m, labelled every metre
+    ctx.strokeStyle = colours.ground;
+    ctx.lineWidth = 2;
+    line(ctx, { x: 0, y: groundY }, { x: width, y: groundY });
+    ctx.fillStyle = colours.label;
+    ctx.font = "11px system-ui, sans-serif";
+    ctx.textAlign = "center";
+    const left = this.cameraX - halfView, right = this.cameraX + halfView;
+    for (let m = Math.floor(left * 2) / 2; m <= right; m += 0.5) {
+      const x = width / 2 + (m - this.cameraX) * scale;
+      const whole = Math.abs(m - Math.round(m)) < 1e-9;
+      ctx.strokeStyle = colours.mark;
+      ctx.lineWidth = 1;
+      line(ctx, { x, y: groundY }, { x, y: groundY + (whole ? 9 : 5) });
+      if (whole) ctx.fillText(`${Math.round(m)} m`, x, groundY + 21);
+    }
+
+    // legs (the stance leg drawn last, on top) and feet
+    const legs = [0, 1].map((i) => {
+      const angle = frame.legAngle?.[i] ?? 0, length = frame.legLength?.[i] ?? 0;
+      return { i, foot: { x: hip.x + length * Math.sin(angle), z: hip.z - length * Math.cos(angle) } };
+    });
+    const stanceLeg = frame.phase === "PHASE_STANCE" ? (frame.stanceLeg ?? 0) : -1;
+    legs.sort((a, b) => (a.i === stanceLeg) - (b.i === stanceLeg));
+    ctx.lineCap = "round";
+    for (const { i, foot } of legs) {
+      ctx.strokeStyle = colours.leg[i];
+      ctx.lineWidth = 7;
+      line(ctx, toPx(hip), toPx(foot));
+      ctx.fillStyle = colours.foot;
+      dot(ctx, toPx(foot), 4.5);
+    }
+
+    // torso from the hip along its pitch
+    const pitch = frame.pitch ?? 0;
+    const head = { x: hip.x - TORSO_LENGTH * Math.sin(pitch), z: hip.z + TORSO_LENGTH * Math.cos(pitch) };
+    ctx.strokeStyle = colours.torso;
+    ctx.lineWidth = 14;
+    line(ctx, toPx(hip), toPx(head));
+    ctx.fillStyle = colours.torso;
+    dot(ctx, toPx(hip), 6);
+
+    // ground reaction force at the stance foot, scaled to its magnitude
+    let grfPx = null;
+    if (stanceLeg >= 0) {
+      const foot = { x: frame.stanceFoot?.x ?? 0, z: frame.stanceFoot?.z ?? 0 };
+      const grf = vec(frame.grf);
+      const tip = { x: foot.x + grf.x * GRF_SCALE, z: foot.z + grf.z * GRF_SCALE };
+      ctx.strokeStyle = ctx.fillStyle = colours.grf;
+      ctx.lineWidth = 3;
+      arrow(ctx, toPx(foot), toPx(tip));
+      const labelAt = toPx(tip);
+      ctx.textAlign = "left";
+      ctx.fillText(`GRF ${Math.hypot(grf.x, grf.z).toFixed(0)} N`, labelAt.x + 8, labelAt.y + 4);
+      grfPx = { from: toPx(foot), to: labelAt };
+    }
+
+    // whole-body CM: the usual quartered disc
+    const c = toPx(cm);
+    ctx.fillStyle = colours.cm;
+    dot(ctx, c, 7);
+    ctx.fillStyle = "#fff";
+    ctx.beginPath(); ctx.moveTo(c.x, c.y); ctx.arc(c.x, c.y, 7, 0, Math.PI / 2); ctx.closePath(); ctx.fill();
+    ctx.beginPath(); ctx.moveTo(c.x, c.y); ctx.arc(c.x, c.y, 7, Math.PI, Math.PI * 1.5); ctx.closePath(); ctx.fill();
+    ctx.strokeStyle = colours.cm; ctx.lineWidth = 1.5;
+    ctx.beginPath(); ctx.arc(c.x, c.y, 7, 0, 2 * Math.PI); ctx.stroke();
+
+    ctx.fillStyle = colours.label;
+    ctx.textAlign = "left";
+    ctx.fillText(`t = ${frame.simTime.toFixed(2)} s   x = ${cm.x.toFixed(2)} m   vx = ${vec(frame.cmVelocity).x.toFixed(2)} m/s`, 8, 16);
+
+    this.drawn = { simTime: frame.simTime, seq: frame.seq ?? 0, cm, cmPx: c, scale, groundY, grfPx,
+                   cssWidth: width, cssHeight: height };
+  }
+}
+
+function vec(v) { return { x: v?.x ?? 0, z: v?.z ?? 0 }; }
+function line(ctx, a, b) { ctx.beginPath(); ctx.moveTo(a.x, a.y); ctx.lineTo(b.x, b.y); ctx.stroke(); }
+function dot(ctx, p, r) { ctx.beginPath(); ctx.arc(p.x, p.y, r, 0, 2 * Math.PI); ctx.fill(); }
+function arrow(ctx, from, to) {
+  line(ctx, from, to);
+  const angle = Math.atan2(to.y - from.y, to.x - from.x), size = 9;
+  ctx.beginPath();
+  ctx.moveTo(to.x, to.y);
+  ctx.lineTo(to.x - size * Math.cos(angle - 0.4), to.y - size * Math.sin(angle - 0.4));
+  ctx.lineTo(to.x - size * Math.cos(angle + 0.4), to.y - size * Math.sin(angle + 0.4));
+  ctx.closePath();
+  ctx.fill();
+}

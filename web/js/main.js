@@ -1,0 +1,155 @@
+// The viewer: connects to the server that served the page, asks for its hello (scenarios,
+// parameters, the demo run), opens the demo run, and keeps the run list current. Streams are
+// routed to the pane that subscribed; everything visible is drawn from one animation-frame loop.
+import { Connection } from "./connection.js";
+import { RunView } from "./runview.js";
+import { StartForm } from "./startform.js";
+import { h, statusName, pacingName, fixed } from "./dom.js";
+
+const connectionBadge = document.getElementById("connection");
+const connectionDetail = document.getElementById("connection-detail");
+const serverMessages = document.getElementById("server-messages");
+const panesHost = document.getElementById("panes");
+const runsBody = document.querySelector("#runs tbody");
+const formHost = document.getElementById("form-host");
+
+const app = {
+  connection: null,
+  hello: null,
+  panes: { a: null, b: null },
+  wanted: { a: null, b: null },  // the run each pane shows, kept across reconnects
+};
+
+const query = new URLSearchParams(location.search);
+const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
+
+app.connection = new Connection(wsUrl, {
+  onState(state, detail) {
+    connectionBadge.textContent = state;
+    connectionBadge.dataset.state = state;
+    document.body.dataset.connection = state;
+    connectionDetail.textContent = detail;
+  },
+  onOpen: () => start().catch((error) => showServerMessage(`could not start: ${error.message}`)),
+  onStream: dispatch,
+});
+
+function showServerMessage(text) {
+  const item = h("li", {}, h("time", {}, new Date().toLocaleTimeString()), " ", text);
+  serverMessages.prepend(item);
+  while (serverMessages.children.length > 6) serverMessages.lastChild.remove();
+}
+
+// the one dispatcher of stream messages
+function dispatch(message) {
+  if (message.frame) paneOf(message.frame.subscriptionId)?.onFrame(message.frame);
+  else if (message.event) {
+    const pane = paneOf(message.event.subscriptionId);
+    pane?.onEvent(message.event);
+    if (["EVENT_TYPE_FALL", "EVENT_TYPE_FINISHED", "EVENT_TYPE_STOPPED", "EVENT_TYPE_RESET"].includes(message.event.type)) refreshRuns();
+  } else if (message.error) {
+    showServerMessage(`server error ${message.error.code}: ${message.error.message}`);
+  }
+}
+
+function paneOf(subscriptionId) {
+  return Object.values(app.panes).find((p) => p && p.subscriptionId === subscriptionId);
+}
+
+async function start() {
+  const hello = await app.connection.request("hello", { clientName: "biped viewer" });
+  const firstTime = !app.hello;
+  app.hello = hello;
+  document.getElementById("server-version").textContent = `${hello.schemaVersion} · server ${hello.serverVersion}`;
+  if (firstTime) {
+    app.params = hello.params;
+    const form = new StartForm(hello, createRun);
+    formHost.replaceChildren(form.element);
+    app.panes.a = new RunView("a", app);
+    panesHost.append(app.panes.a.element);
+    app.wanted.a = query.get("run") || hello.demoRunId;
+    if (query.get("compare")) app.wanted.b = query.get("compare");
+  }
+  // (re)subscribe every pane; a run the restarted server no longer has falls back to the demo
+  for (const name of ["a", "b"]) {
+    const runId = app.wanted[name];
+    if (!runId) continue;
+    await openIn(name, runId).catch(async (error) => {
+      if (error.code === "unknown_run" && hello.demoRunId) {
+        await openIn(name, hello.demoRunId);
+        app.panes[name].say(`Run ${runId} is not on the server any more (it restarted or forgot it); showing the demo run ${hello.demoRunId}.`, "info");
+      } else showServerMessage(`cannot open ${runId}: ${error.message}`);
+    });
+  }
+  refreshRuns();
+}
+
+function comparePane() {
+  if (!app.panes.b) {
+    app.panes.b = new RunView("b", { ...app, get connection() { return app.connection; }, params: app.params, onClose: closeCompare });
+    panesHost.append(app.panes.b.element);
+    panesHost.classList.add("two");
+  }
+  return app.panes.b;
+}
+
+function closeCompare() {
+  const pane = app.panes.b;
+  if (!pane) return;
+  if (pane.subscriptionId) app.connection.request("unsubscribe", { subscriptionId: pane.subscriptionId }).catch(() => {});
+  pane.element.remove();
+  app.panes.b = null;
+  app.wanted.b = null;
+  panesHost.classList.remove("two");
+}
+
+async function openIn(name, runId) {
+  const pane = name === "b" ? comparePane() : app.panes.a;
+  app.wanted[name] = runId;
+  await pane.open(runId);
+  highlightRuns();
+}
+
+async function createRun(body, target) {
+  const reply = await app.connection.request("createRun", body);
+  await openIn(target, reply.run.runId);
+  refreshRuns();
+  return reply.run;
+}
+
+let runsTimer = null;
+async function refreshRuns() {
+  clearTimeout(runsTimer);
+  runsTimer = setTimeout(refreshRuns, 2000);
+  if (app.connection.state !== "connected") return;
+  let runs;
+  try { runs = (await app.connection.request("listRuns", {})).runs || []; } catch { return; }
+  runsBody.replaceChildren(...runs.map((run) => h("tr", { dataset: { runId: run.runId, status: statusName(run.status) } },
+    h("td", {}, run.runId, run.runId === app.hello?.demoRunId ? h("small", {}, " demo") : null),
+    h("td", {}, run.scenario),
+    h("td", {}, statusName(run.status), run.outcome ? h("small", {}, ` ${run.outcome}`) : null),
+    h("td", { class: "num" }, `${fixed(run.simTime, 1)} s`),
+    h("td", { class: "num" }, `${fixed(run.meanSpeed, 2)} m/s`),
+    h("td", {}, pacingName(run)),
+    h("td", { class: "actions" },
+      h("button", { type: "button", "data-open": "a", onclick: () => openIn("a", run.runId).catch((e) => showServerMessage(e.message)) }, "open"),
+      h("button", { type: "button", "data-open": "b", onclick: () => openIn("b", run.runId).catch((e) => showServerMessage(e.message)) }, "compare")))));
+  highlightRuns();
+  for (const pane of Object.values(app.panes)) if (pane) pane.refresh();
+}
+
+function highlightRuns() {
+  for (const row of runsBody.children) {
+    row.classList.toggle("shown-a", row.dataset.runId === app.panes.a?.runId);
+    row.classList.toggle("shown-b", row.dataset.runId === app.panes.b?.runId);
+  }
+}
+
+function frameLoop() {
+  requestAnimationFrame(frameLoop);
+  for (const pane of Object.values(app.panes)) {
+    if (!pane) continue;
+    try { pane.render(); } catch (error) { console.error(`drawing run ${pane.runId}:`, error); }
+  }
+}
+requestAnimationFrame(frameLoop);

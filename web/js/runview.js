@@ -1,0 +1,208 @@
+// One run on screen: its status line, controls, downloads, the drawn runner, the live plots and
+// the steering panel. The app routes the run's stream here; the pane keeps only the newest
+// frame for drawing, feeds every frame to the plots, and draws from the animation frame.
+import { Figure } from "./figure.js";
+import { RunPlots } from "./plots.js";
+import { SteerPanel } from "./steer.js";
+import { h, statusName, pacingName, fixed } from "./dom.js";
+
+const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the GRF plot
+
+export class RunView {
+  /**
+   * @param {string} name "a" or "b", used in element ids
+   * @param {{connection, params: object[], onClose?: () => void}} app
+   */
+  constructor(name, app) {
+    this.name = name;
+    this.app = app;
+    this.runId = null;
+    this.subscriptionId = null;
+    this.run = null;
+    this.frame = null;
+    this.frameDirty = false;
+    this.labels = new Map(app.params.map((p) => [p.key, p]));
+
+    const field = (key, label) => h("div", { class: "stat" }, h("dt", {}, label), h("dd", { "data-field": key }, "–"));
+    this.statusList = h("dl", { class: "stats" },
+      field("runId", "run"), field("scenario", "scenario"), field("status", "status"),
+      field("simTime", "sim time"), field("pacing", "pacing"), field("steps", "steps"),
+      field("meanSpeed", "mean speed"), field("eri", "last ERI"), field("outcome", "outcome"));
+    const button = (label, action, extra = {}) => h("button", { type: "button", "data-action": action, onclick: () => this.control(action), ...extra }, label);
+    this.stepTicks = h("input", { type: "number", min: 1, max: 60000, value: 10, "aria-label": "ticks per step (1 ms each)", class: "ticks" });
+    this.csvLink = h("a", { class: "download", "data-download": "csv", download: true }, "CSV");
+    this.summaryLink = h("a", { class: "download", "data-download": "summary", download: true }, "summary");
+    this.message = h("p", { class: "pane-message", role: "alert" });
+    this.canvas = h("canvas", { class: "figure", "aria-label": "the runner" });
+    this.figure = new Figure(this.canvas);
+    const plotHost = h("div", { class: "plots" });
+    this.steer = new SteerPanel(app.params, (key, value) => this.setParam(key, value));
+    this.element = h("section", { class: "pane", id: `pane-${name}`, "data-pane": name },
+      h("header", { class: "pane-head" },
+        h("h2", {}, name === "a" ? "Run" : "Compared run"),
+        app.onClose ? h("button", { type: "button", class: "close", "aria-label": "close this pane", onclick: app.onClose }, "×") : null),
+      this.statusList,
+      h("div", { class: "controls" },
+        button("Pause", "pause"), button("Resume", "resume"),
+        h("span", { class: "step" }, button("Step", "step"), this.stepTicks, h("span", { class: "unit" }, "ms")),
+        button("Reset", "reset"), button("Stop", "stop"),
+        h("span", { class: "downloads" }, "download: ", this.csvLink, " ", this.summaryLink)),
+      this.message,
+      this.canvas,
+      h("div", { class: "pane-body" }, plotHost, this.steer.element));
+    this.plots = new RunPlots(plotHost);
+  }
+
+  /** Shows `runId`: subscribes to its stream (and drops the previous one). */
+  async open(runId) {
+    const connection = this.app.connection;
+    if (this.subscriptionId) {
+      const old = this.subscriptionId;
+      this.subscriptionId = null;
+      connection.request("unsubscribe", { subscriptionId: old }).catch(() => {});
+    }
+    if (this.runId !== runId) {
+      this.plots.reset();
+      this.steer.clearNotes();
+      this.frame = null;
+      this.frameDirty = true;
+      delete this.canvas.dataset.drawn;
+    }
+    this.runId = runId;
+    this.element.dataset.runId = runId;
+    this.csvLink.href = `/runs/${encodeURIComponent(runId)}/trajectory.csv`;
+    this.summaryLink.href = `/runs/${encodeURIComponent(runId)}/summary.json`;
+    this.csvLink.setAttribute("download", `${runId}-trajectory.csv`);
+    this.summaryLink.setAttribute("download", `${runId}-summary.json`);
+    this.say("");
+    const reply = await connection.request("subscribe", { runId, maxRateHz: FRAME_RATE_HZ });
+    this.subscriptionId = reply.subscriptionId;
+    this.setRun(reply.run);
+    if (reply.run.lastStep && this.plots.eri.length === 0) this.plots.addTouchdown(reply.run.lastStep, null);
+    return reply;
+  }
+
+  setRun(run) {
+    this.run = { ...this.run, ...run };
+    if (run.params) {
+      this.steer.setValues(run.params);
+      const target = run.params.find((p) => p.key === "target_speed");
+      if (target) this.plots.setTargetSpeed(target.number ?? 0);
+    }
+    this.showStatus();
+  }
+
+  showStatus() {
+    const run = this.run || {};
+    const set = (key, text) => { this.statusList.querySelector(`[data-field="${key}"]`).textContent = text; };
+    set("runId", run.runId ?? "–");
+    set("scenario", run.scenario ?? "–");
+    set("status", statusName(run.status));
+    set("pacing", run.pacing ? pacingName(run) : "–");
+    set("simTime", `${fixed(this.frame?.simTime ?? run.simTime ?? 0, 3)} s${run.durationS ? ` of ${run.durationS} s` : ""}`);
+    set("steps", String(this.frame?.steps ?? run.stepCount ?? 0));
+    set("meanSpeed", `${fixed(run.meanSpeed, 3)} m/s`);
+    set("eri", fixed(this.frame?.eri ?? run.lastStep?.eri, 4));
+    set("outcome", run.status === "RUN_STATUS_FALLEN" ? `fell: ${run.outcome || "?"}` : run.outcome || "–");
+    this.element.dataset.status = statusName(run.status);
+  }
+
+  say(text, kind = "error") {
+    this.message.textContent = text;
+    this.message.className = `pane-message ${text ? kind : ""}`;
+  }
+
+  async control(action) {
+    const body = { runId: this.runId, action: `CONTROL_ACTION_${action.toUpperCase()}` };
+    if (action === "step") body.steps = Math.max(1, Math.min(60000, Math.round(Number(this.stepTicks.value) || 1)));
+    try {
+      const reply = await this.app.connection.request("controlRun", body);
+      this.setRun(reply.run);
+      this.say("");
+    } catch (error) {
+      this.say(`${action} refused: ${error.message}${error.code ? ` (${error.code})` : ""}`);
+    }
+  }
+
+  async setParam(key, value) {
+    const param = this.labels.get(key);
+    const entry = param?.isChoice ? { key, text: String(value) } : { key, number: value };
+    if (!param?.isChoice && !Number.isFinite(value)) throw new Error(`${key}: enter a number`);
+    const reply = await this.app.connection.request("setParams", { runId: this.runId, params: [entry] });
+    return reply;
+  }
+
+  // stream messages of this pane's subscription
+  onFrame(frame) {
+    // proto3 JSON leaves out zero values: the first frame of a run has no simTime at all
+    frame.simTime ??= 0; frame.seq ??= 0; frame.steps ??= 0; frame.eri ??= 0;
+    this.frame = frame;
+    this.frameDirty = true;
+    this.plots.addFrame(frame);
+  }
+
+  onEvent(event) {
+    event.simTime ??= 0;
+    switch (event.type) {
+      case "EVENT_TYPE_TOUCHDOWN": {
+        // CM x at the touchdown, from the newest frame carried forward at its velocity
+        const f = this.frame;
+        const x = f ? (f.cm?.x ?? 0) + (f.cmVelocity?.x ?? 0) * (event.simTime - f.simTime) : null;
+        if (event.step) this.plots.addTouchdown(event.step, x);
+        break;
+      }
+      case "EVENT_TYPE_PARAM_CHANGE": {
+        const param = this.labels.get(event.key);
+        const value = event.value ?? 0;
+        const shown = param?.isChoice ? (param.choices?.[value] ?? value) : Number(value.toPrecision(6));
+        this.plots.addMark(event.simTime ?? 0, `${event.key} = ${shown}`);
+        this.steer.setValues([{ key: event.key, value: shown }]);
+        if (event.key === "target_speed") this.plots.setTargetSpeed(value);
+        break;
+      }
+      case "EVENT_TYPE_RESET":
+        this.plots.reset();
+        this.frame = null;
+        this.setRun({ status: "RUN_STATUS_RUNNING", simTime: 0, outcome: "" });
+        this.refresh();
+        break;
+      case "EVENT_TYPE_PAUSED": this.setRun({ status: "RUN_STATUS_PAUSED" }); break;
+      case "EVENT_TYPE_RESUMED": this.setRun({ status: "RUN_STATUS_RUNNING" }); break;
+      case "EVENT_TYPE_FINISHED": this.setRun({ status: "RUN_STATUS_FINISHED" }); break;
+      case "EVENT_TYPE_STOPPED": this.setRun({ status: "RUN_STATUS_STOPPED", outcome: event.reason || "" }); break;
+      case "EVENT_TYPE_FALL":
+        this.setRun({ status: "RUN_STATUS_FALLEN", outcome: event.reason || "" });
+        this.say(`The runner fell at t = ${fixed(event.simTime, 3)} s: ${event.reason}`, "info");
+        break;
+      case "EVENT_TYPE_DELETED":
+        this.subscriptionId = null;
+        this.say(`Run ${this.runId} was deleted on the server.`, "info");
+        break;
+      default:
+        break;
+    }
+  }
+
+  /** Re-reads the run's state (status, mean speed, params) from the server. */
+  async refresh() {
+    if (!this.runId) return;
+    try {
+      const reply = await this.app.connection.request("getRun", { runId: this.runId });
+      this.setRun(reply.run);
+    } catch (error) {
+      if (error.code !== "disconnected") this.say(`${this.runId}: ${error.message}`);
+    }
+  }
+
+  /** Called from requestAnimationFrame. */
+  render() {
+    if (this.frameDirty) {
+      this.frameDirty = false;
+      this.figure.draw(this.frame);
+      const d = this.frame && this.figure.drawn;
+      if (d) this.canvas.dataset.drawn = JSON.stringify({ simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, steps: this.frame.steps ?? 0, eriPoints: this.plots.eri.length });
+      this.showStatus();
+    }
+    this.plots.render();
+  }
+}
