@@ -176,6 +176,10 @@ test("pause, step, resume, stop from the buttons act on the server; downloads an
   await waitFor(async () => (await api.getRun(createdRunId)).status === "RUN_STATUS_RUNNING", { what: "resumed" });
   await page.click('#pane-a button[data-action="resume"]');
   await waitFor(async () => /resume refused/.test(await text("#pane-a .pane-message")), { what: "refused resume shown" });
+  await page.click('#pane-a button[data-action="reset"]');
+  await waitFor(async () => (await api.getRun(createdRunId)).simTime < 1, { what: "reset to t = 0" });
+  await waitFor(async () => { const d = await drawn("a"); return d && d.simTime < 1; }, { what: "the pane to show the reset run" });
+  assert.ok(JSON.parse((await plotData("a", "velocity", "mark-times")) || "[]").length === 0, "a reset forgets the live changes and their marks");
   const csvHref = await page.locator('#pane-a a[data-download="csv"]').getAttribute("href");
   const summaryHref = await page.locator('#pane-a a[data-download="summary"]').getAttribute("href");
   const csv = await page.request.get(new URL(csvHref, server.url).href);
@@ -213,6 +217,28 @@ test("speed during an acceleration: the speed plot follows the target from 3 to 
   await snap(page.locator("#pane-a"), "05-acceleration");
 });
 
+test("a run that falls shows its status and the fall reason the server gives", async () => {
+  await page.selectOption("#start-form select[name=scenario]", "steady");
+  await page.fill('#start-form .param-row[data-key="stance_force"] input', "");
+  await page.selectOption('#start-form .param-row[data-key="controller"] select', "paper");
+  await page.fill('#start-form .param-row[data-key="swing_back"] input', "0");
+  await page.selectOption("#start-form select[name=pacing]", "PACING_AS_FAST_AS_POSSIBLE");
+  await page.selectOption("#start-form select[name=target]", "a");
+  await page.click("#start-form button[type=submit]");
+  const status = await waitFor(async () => { const t = await text("#start-form .form-status"); return /started r\d+/.test(t) && t; }, { what: "started" });
+  const runId = /started (r\d+)/.exec(status)[1];
+  await page.fill('#start-form .param-row[data-key="swing_back"] input', "");
+  const run = await waitFor(async () => { const r = await api.getRun(runId); return r.status === "RUN_STATUS_FALLEN" && r; }, { what: "the run to fall", timeoutMs: 30000 });
+  assert.ok(run.outcome.length > 0);
+  await waitFor(async () => (await page.locator("#pane-a").getAttribute("data-status")) === "fallen", { what: "fallen shown" });
+  assert.equal(await text('#pane-a [data-field="outcome"]'), `fell: ${run.outcome}`);
+  assert.match(await text('#pane-a [data-field="status"]'), /fallen/);
+  // the page subscribed before the run began, so it has the whole (short) run
+  const velocity = Number(await plotData("a", "velocity", "points"));
+  assert.ok(velocity >= Math.floor(run.simTime * 100) - 1, `every frame of the fallen run plotted (${velocity} for ${run.simTime} s)`);
+  await snap(page.locator("#pane-a"), "05-fallen");
+});
+
 test("two runs side by side each update (R = 1400 N against R = 1750 N)", async () => {
   for (const [force, target] of [["1400", "a"], ["1750", "b"]]) {
     await page.selectOption("#start-form select[name=scenario]", "steady");
@@ -234,6 +260,7 @@ test("two runs side by side each update (R = 1400 N against R = 1750 N)", async 
   assert.ok(a1.simTime > a0.simTime && b1.simTime > b0.simTime);
   assert.ok(Number(await plotData("b", "velocity", "points")) > 50, "the compared run's plots fill too");
   await sleep(500);
+  await page.evaluate(() => window.scrollTo(0, 0));
   await snap(page, "06-side-by-side");
 });
 
@@ -243,6 +270,8 @@ test("the page works on a narrow window", async () => {
   const overflow = await page.evaluate(() => document.documentElement.scrollWidth - window.innerWidth);
   assert.ok(overflow <= 1, `no horizontal scrolling (overflow ${overflow} px)`);
   await drawnAdvance("a", 0.2);
+  await page.evaluate(() => window.scrollTo(0, 0));
+  await snap(page, "07-narrow-top");
   await snap(page, "07-narrow", { fullPage: true });
   await page.setViewportSize({ width: 1400, height: 1000 });
 });

@@ -75,7 +75,10 @@ async function start() {
     const runId = app.wanted[name];
     if (!runId) continue;
     await openIn(name, runId).catch(async (error) => {
-      if (error.code === "unknown_run" && hello.demoRunId) {
+      if (error.code === "unknown_run" && name === "b") {
+        closeCompare();
+        showServerMessage(`The compared run ${runId} is not on the server any more (it restarted or forgot it).`);
+      } else if (error.code === "unknown_run" && hello.demoRunId) {
         await openIn(name, hello.demoRunId);
         app.panes[name].say(`Run ${runId} is not on the server any more (it restarted or forgot it); showing the demo run ${hello.demoRunId}.`, "info");
       } else showServerMessage(`cannot open ${runId}: ${error.message}`);
@@ -110,9 +113,16 @@ async function openIn(name, runId) {
   highlightRuns();
 }
 
+// A run starts paused at t = 0, is subscribed, and only then resumed (unless the user asked for
+// it paused), so the plots get every frame and step even of a run faster than the page.
 async function createRun(body, target) {
-  const reply = await app.connection.request("createRun", body);
-  await openIn(target, reply.run.runId);
+  const reply = await app.connection.request("createRun", { ...body, startPaused: true });
+  const runId = reply.run.runId;
+  await openIn(target, runId);
+  if (!body.startPaused) {
+    const resumed = await app.connection.request("controlRun", { runId, action: "CONTROL_ACTION_RESUME" });
+    app.panes[target]?.setRun(resumed.run);
+  }
   refreshRuns();
   return reply.run;
 }

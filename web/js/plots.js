@@ -31,14 +31,14 @@ function markerPlugin(getMarks) {
         for (const mark of getMarks()) {
           if (mark.t < u.scales.x.min || mark.t > u.scales.x.max) continue;
           const x = Math.round(u.valToPos(mark.t, "x", true));
-          // marks close together stack their labels downwards
-          stack = x - lastX < 90 * devicePixelRatio ? stack + 1 : 0;
+          // marks close together stack their labels downwards; beyond four, only the line
+          stack = x - lastX < 80 * devicePixelRatio ? stack + 1 : 0;
           lastX = x;
           ctx.strokeStyle = "#9b2c8f"; ctx.fillStyle = "#9b2c8f";
           ctx.lineWidth = devicePixelRatio;
           ctx.setLineDash([4 * devicePixelRatio, 3 * devicePixelRatio]);
           ctx.beginPath(); ctx.moveTo(x, top); ctx.lineTo(x, top + height); ctx.stroke();
-          ctx.fillText(mark.label, x + 3 * devicePixelRatio, top + (12 + 12 * (stack % 6)) * devicePixelRatio);
+          if (stack < 4) ctx.fillText(mark.label, x + 3 * devicePixelRatio, top + (12 + 12 * stack) * devicePixelRatio);
         }
         ctx.restore();
       }],
@@ -114,7 +114,7 @@ export class RunPlots {
   resize() {
     for (const chart of Object.values(this.charts)) {
       const width = Math.max(200, Math.floor(chart.box.clientWidth));
-      if (Math.abs(width - chart.width) > 1) chart.setSize({ width, height: width < 360 ? 150 : 180 });
+      if (Math.abs(width - chart.width) > 1) chart.setSize({ width, height: width < 360 ? 170 : 210 });
     }
   }
 
@@ -141,6 +141,13 @@ export class RunPlots {
     this.lastCmX = frame.cm?.x ?? 0;
     this.lastTime = frame.simTime;
     this.dirty = true;
+  }
+
+  /** Replaces the plotted frames (velocity, GRF against leg angle) by `frames`. */
+  replaceFrames(frames) {
+    this.velocity.clear();
+    this.grf.clear();
+    for (const frame of frames) this.addFrame(frame);
   }
 
   /** A touchdown: its ERI, and the stride-average speed since the previous touchdown. */

@@ -6,6 +6,7 @@ import { RunPlots } from "./plots.js";
 import { SteerPanel } from "./steer.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
 
+const SHORT_NAMES = { stance_force: "R", leg_extension: "Δl", target_speed: "v target" };
 const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the GRF plot
 
 export class RunView {
@@ -102,7 +103,8 @@ export class RunView {
     set("simTime", `${fixed(this.frame?.simTime ?? run.simTime ?? 0, 3)} s${run.durationS ? ` of ${run.durationS} s` : ""}`);
     set("steps", String(this.frame?.steps ?? run.stepCount ?? 0));
     set("meanSpeed", `${fixed(run.meanSpeed, 3)} m/s`);
-    set("eri", fixed(this.frame?.eri ?? run.lastStep?.eri, 4));
+    const steps = this.frame?.steps ?? run.stepCount ?? 0;
+    set("eri", steps > 0 ? fixed(this.frame?.eri ?? run.lastStep?.eri, 4) : "–");
     set("outcome", run.status === "RUN_STATUS_FALLEN" ? `fell: ${run.outcome || "?"}` : run.outcome || "–");
     this.element.dataset.status = statusName(run.status);
   }
@@ -155,7 +157,7 @@ export class RunView {
         const param = this.labels.get(event.key);
         const value = event.value ?? 0;
         const shown = param?.isChoice ? (param.choices?.[value] ?? value) : Number(value.toPrecision(6));
-        this.plots.addMark(event.simTime ?? 0, `${event.key} = ${shown}`);
+        this.plots.addMark(event.simTime ?? 0, `${SHORT_NAMES[event.key] || event.key} = ${shown}`);
         this.steer.setValues([{ key: event.key, value: shown }]);
         if (event.key === "target_speed") this.plots.setTargetSpeed(value);
         break;
@@ -168,11 +170,18 @@ export class RunView {
         break;
       case "EVENT_TYPE_PAUSED": this.setRun({ status: "RUN_STATUS_PAUSED" }); break;
       case "EVENT_TYPE_RESUMED": this.setRun({ status: "RUN_STATUS_RUNNING" }); break;
-      case "EVENT_TYPE_FINISHED": this.setRun({ status: "RUN_STATUS_FINISHED" }); break;
-      case "EVENT_TYPE_STOPPED": this.setRun({ status: "RUN_STATUS_STOPPED", outcome: event.reason || "" }); break;
+      case "EVENT_TYPE_FINISHED":
+        this.setRun({ status: "RUN_STATUS_FINISHED" });
+        this.backfill();
+        break;
+      case "EVENT_TYPE_STOPPED":
+        this.setRun({ status: "RUN_STATUS_STOPPED", outcome: event.reason || "" });
+        this.backfill();
+        break;
       case "EVENT_TYPE_FALL":
         this.setRun({ status: "RUN_STATUS_FALLEN", outcome: event.reason || "" });
         this.say(`The runner fell at t = ${fixed(event.simTime, 3)} s: ${event.reason}`, "info");
+        this.backfill();
         break;
       case "EVENT_TYPE_DELETED":
         this.subscriptionId = null;
@@ -181,6 +190,33 @@ export class RunView {
       default:
         break;
     }
+  }
+
+  /**
+   * A run faster than the connection loses frames (newest wins). Once it has ended, its plots of
+   * frames are redrawn from the run's recording (the trajectory download) at the stream's rate.
+   */
+  async backfill() {
+    if (!this.frame?.missed || this.frame.simTime > 600) return;
+    const runId = this.runId;
+    const response = await fetch(this.csvLink.href).catch(() => null);
+    if (!response?.ok || runId !== this.runId) return;
+    const [header, ...rows] = (await response.text()).trim().split("\n");
+    const col = Object.fromEntries(header.split(",").map((name, i) => [name, i]));
+    const every = Math.max(1, Math.round(1000 / FRAME_RATE_HZ));
+    const frames = [];
+    rows.forEach((line, i) => {
+      if (i % every) return;
+      const v = line.split(",");
+      const num = (name) => Number(v[col[name]]);
+      const stance = v[col.phase] === "stance";
+      frames.push({ simTime: num("t"), cm: { x: num("x"), z: num("z") }, cmVelocity: { x: num("vx"), z: num("vz") },
+                    phase: stance ? "PHASE_STANCE" : "PHASE_FLIGHT", stanceLeg: 0,
+                    legAngle: [num("leg_angle")], grf: { x: num("grf_x"), z: num("grf_z") } });
+    });
+    this.plots.replaceFrames(frames);
+    const before = this.message.textContent;
+    this.say(`${before} This run was faster than the connection (${this.frame.missed} frames skipped live); its plots are redrawn from the run's recording.`.trim(), "info");
   }
 
   /** Re-reads the run's state (status, mean speed, params) from the server. */
