@@ -141,11 +141,10 @@ double regulated_vertical_speed(const Model& model, const ControlParams& p, doub
 }
 
 void on_touchdown(const Model& model, const ControlParams& p, ControllerMemory& m, const VecQ& q,
-                  const VecQ& qd, int leg, double vz_down) {
+                  const VecQ& qd, int leg) {
   m.stance_leg = leg;
   m.touchdown_length = q[length_index(leg)];
   m.compression_done = false;
-  m.last_touchdown_vz = vz_down;
   double extension = p.leg_extension;
   if (p.mode == ControllerMode::kRegulated) {
     // section VII's leg extension as the energy actuator: R * delta-l is the net work of the

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <stdexcept>
 #include <utility>
 
 namespace biped {
@@ -388,7 +389,7 @@ void Simulation::apply_event(int which) {
     }
     s.phase = Phase::kStance;
     s.anchor = Vec2(foot_position(s.q, leg).x(), 0.0);
-    on_touchdown(*model_, p, m, s.q, s.qd, leg, -v_cm.y());
+    on_touchdown(*model_, p, m, s.q, s.qd, leg);
     project_stance();
     if (s.qd[length_index(leg)] >= 0.0) m.compression_done = true;
     StepMetrics st;
@@ -468,15 +469,15 @@ void Simulation::sample_speed() {
 }
 
 double Simulation::mean_speed(double window) const {
+  if (!(window > 0.0 && window <= kMaxSpeedWindow)) {
+    throw std::invalid_argument("mean_speed window must be in (0, 10] s");
+  }
   const double x_now = cm_position(*model_, state_.q).x();
   if (state_.t <= 0.0) return cm_velocity(*model_, state_.q, state_.qd).x();
   const long back = static_cast<long>(std::floor(window / kSpeedSampleDt + 0.5));
   const long newest = speed_sample_count_ - 1;
   long index = newest - back;
-  if (index < 0 || back >= kSpeedSamples) {
-    if (index < 0) return (x_now - start_cm_x_) / state_.t;
-    index = newest - (kSpeedSamples - 1);
-  }
+  if (index < 0) return (x_now - start_cm_x_) / state_.t;
   const double t_old = static_cast<double>(index) * kSpeedSampleDt;
   const double x_old = cm_x_ring_[static_cast<size_t>(index % kSpeedSamples)];
   if (state_.t - t_old <= 0.0) return cm_velocity(*model_, state_.q, state_.qd).x();

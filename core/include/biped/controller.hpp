@@ -35,12 +35,8 @@ struct ControllerMemory {
   double leg_extension = 0.01;
   /// The stance leg has passed its shortest length; release is armed.
   bool compression_done = false;
-  /// Stance force in effect, N.
-  double stance_force = 1400.0;
   /// Leg angle at the last liftoff, rad.
   double last_liftoff_angle = 0.3;
-  /// Downward CM speed at the last touchdown, m/s (0 before the first).
-  double last_touchdown_vz = 0.0;
   /// Landing-leg swing plan, made at liftoff: a cubic from (angle0, rate0) at swing_start to
   /// (angle1, rate1) at swing_start + swing_duration, then a constant-rate swing-back.
   double swing_start = 0.0;
@@ -76,7 +72,7 @@ double regulated_vertical_speed(const Model& model, const ControlParams& params,
 
 /// Event hooks: each updates the memory at an event, given the state at that instant.
 void on_touchdown(const Model& model, const ControlParams& params, ControllerMemory& memory,
-                  const VecQ& q, const VecQ& qd, int leg, double vz_down);
+                  const VecQ& q, const VecQ& qd, int leg);
 void on_liftoff(const Model& model, const ControlParams& params, ControllerMemory& memory,
                 const VecQ& q, const VecQ& qd, double t);
 void on_apex(ControllerMemory& memory);

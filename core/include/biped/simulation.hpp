@@ -172,7 +172,9 @@ class Simulation {
   const StepMetrics& last_step() const { return current_step_; }
   int step_count() const { return step_count_; }
   /// Mean CM forward speed over the last `window` seconds (or the whole run if shorter), m/s.
+  /// Windows up to kMaxSpeedWindow are kept; longer ones are an error (std::invalid_argument).
   double mean_speed(double window = 10.0) const;
+  static constexpr double kMaxSpeedWindow = 10.0;
   /// Total mechanical energy (kinetic + potential), J.
   double energy() const;
   /// Number of dynamics evaluations so far.

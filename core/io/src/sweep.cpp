@@ -76,7 +76,8 @@ SweepSpec parse_sweep(const std::string& text, const Model& model) {
   const Scenario& sc = find_scenario(spec.scenario);
   spec.duration = number(j, "duration", sc.config.duration, 0.0, 1e5);
   if (spec.duration <= 0.0) throw InvalidParameter("duration", "a sweep needs a duration > 0 s");
-  spec.speed_window = number(j, "speed_window", 10.0, 0.01, 1e5);
+  // the simulation keeps the last 10 s of CM positions for its mean speed
+  spec.speed_window = number(j, "speed_window", 10.0, 0.01, 10.0);
   spec.settle_steps = static_cast<int>(number(j, "settle_steps", 10, 0, 1e6));
   if (j.contains("set")) {
     if (!j["set"].is_object()) throw InvalidParameter("set", "must be an object {key: value}");
