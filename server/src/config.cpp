@@ -128,6 +128,8 @@ const std::vector<Option>& options() {
                    &Limits::send_budget_bytes, 1024, 1u << 30),
       limit_option("control-queue-bytes", "queued replies per connection before reading pauses",
                    &Limits::control_queue_bytes, 1024, 1u << 30),
+      limit_option("frames-per-subscription", "unsent frames kept per subscription before the oldest drop",
+                   &Limits::frames_per_subscription, 1, 1e6),
       limit_option("events-per-subscription", "queued events per subscription before the oldest drop",
                    &Limits::events_per_subscription, 1, 1e6),
       limit_option("max-http-header-bytes", "HTTP request header limit, bytes",

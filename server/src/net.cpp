@@ -2,8 +2,9 @@
 // Beast's advanced server example. Each session lives on its own strand; other threads only
 // post onto it. A WebSocket session has a single writer draining, in this order, control
 // replies (never dropped; reading pauses while too many wait), then for each subscription in
-// turn its queued events and its one pending frame (a newer frame replaces an unsent one and
-// counts as missed). Beast is kept to this one translation unit.
+// turn its queued events and frames in the order they happened. A subscription keeps a few
+// unsent frames (enough to ride out a short stall); beyond that the oldest is dropped for the
+// newest and counted as missed. Beast is kept to this one translation unit.
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
@@ -134,13 +135,16 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
     std::string id_text;
     std::string run_id;
     Encoding encoding = Encoding::kJson;
-    std::shared_ptr<const std::string> frame;  // the newest unsent frame's body
-    std::uint32_t frame_seq = 0;
+    struct PendingFrame {
+      std::shared_ptr<const std::string> body;
+      std::uint32_t seq = 0;
+      std::uint64_t order = 0;
+    };
+    std::deque<PendingFrame> frames;  // unsent, oldest first
     std::uint32_t missed = 0;
     std::uint32_t events_missed = 0;
     std::deque<std::string> events;  // encoded
-    // arrival order of the pending frame and of each queued event: sent in that order
-    std::uint64_t frame_order = 0;
+    // arrival order of each queued event (frames carry theirs): sent in that order
     std::deque<std::uint64_t> event_orders;
     std::uint64_t next_order = 0;
     bool ready = false;              // in ready_
@@ -309,7 +313,8 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
   }
 
   void drop_subscription(std::map<std::uint64_t, Subscription>::iterator it) {
-    std::size_t bytes = it->second.frame ? it->second.frame->size() : 0;
+    std::size_t bytes = 0;
+    for (const auto& f : it->second.frames) bytes += f.body->size();
     for (const auto& e : it->second.events) bytes += e.size();
     account_stream(-static_cast<std::int64_t>(bytes));
     subs_.erase(it);  // a stale id left in ready_ is skipped
@@ -321,21 +326,17 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
     auto it = subs_.find(sub);
     if (it == subs_.end() || closing_) return;
     Subscription& s = it->second;
-    if (s.frame) {
-      // newest wins: the unsent frame is replaced
+    if (s.frames.size() >= limits_.frames_per_subscription ||
+        stream_bytes_ + body->size() > limits_.send_budget_bytes) {
       ++s.missed;
       server_.metrics.frames_dropped_total.fetch_add(1, std::memory_order_relaxed);
-      account_stream(static_cast<std::int64_t>(body->size()) - static_cast<std::int64_t>(s.frame->size()));
-    } else if (stream_bytes_ + body->size() > limits_.send_budget_bytes) {
-      ++s.missed;
-      server_.metrics.frames_dropped_total.fetch_add(1, std::memory_order_relaxed);
-      return;
-    } else {
-      account_stream(static_cast<std::int64_t>(body->size()));
+      if (s.frames.empty()) return;  // over the connection's budget: this frame goes
+      // newest wins: the oldest unsent frame makes room
+      account_stream(-static_cast<std::int64_t>(s.frames.front().body->size()));
+      s.frames.pop_front();
     }
-    s.frame = body;
-    s.frame_seq = seq;
-    s.frame_order = s.next_order++;
+    s.frames.push_back({body, seq, s.next_order++});
+    account_stream(static_cast<std::int64_t>(body->size()));
     mark_ready(sub, s);
     maybe_write();
   }
@@ -405,22 +406,24 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
       Subscription& s = it->second;
       s.ready = false;
       current_binary_ = s.encoding == Encoding::kBinary;
-      const bool event_first = !s.events.empty() && (!s.frame || s.event_orders.front() < s.frame_order);
+      const bool event_first =
+          !s.events.empty() && (s.frames.empty() || s.event_orders.front() < s.frames.front().order);
       if (event_first) {
         current_ = std::move(s.events.front());
         s.events.pop_front();
         s.event_orders.pop_front();
         account_stream(-static_cast<std::int64_t>(current_.size()));
         current_kind_ = Kind::kEvent;
-      } else if (s.frame) {
-        current_ = encode_frame_message(*s.frame, s.encoding, s.id_text, s.frame_seq, s.missed);
-        account_stream(-static_cast<std::int64_t>(s.frame->size()));
-        s.frame.reset();
+      } else if (!s.frames.empty()) {
+        const auto& f = s.frames.front();
+        current_ = encode_frame_message(*f.body, s.encoding, s.id_text, f.seq, s.missed);
+        account_stream(-static_cast<std::int64_t>(f.body->size()));
+        s.frames.pop_front();
         current_kind_ = Kind::kFrame;
       } else {
         continue;
       }
-      if (!s.events.empty() || s.frame) {
+      if (!s.events.empty() || !s.frames.empty()) {
         mark_ready(sub, s);
       } else if (s.ended) {
         subs_.erase(it);

@@ -26,6 +26,8 @@ struct Limits {
   std::uint32_t send_budget_bytes = 256 * 1024;
   /// Control replies queued per connection beyond which the server stops reading its requests.
   std::uint32_t control_queue_bytes = 1024 * 1024;
+  /// Unsent frames kept per subscription; beyond this the oldest is dropped (newest wins).
+  std::uint32_t frames_per_subscription = 4;
   /// Events queued per subscription beyond which the oldest are dropped.
   std::uint32_t events_per_subscription = 256;
   /// HTTP request header limit, bytes.
