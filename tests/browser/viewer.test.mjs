@@ -47,26 +47,49 @@ test("the page loads without console errors and shows the demo run moving, CM ma
   assert.notDeepEqual(shotA.bytes, shotB.bytes, "the drawn figure changes between two screenshots");
   await snap(page, "01-demo-page");
 
-  // what was drawn, and the canvas pixels at the CM the stream gives for that same frame
-  const check = await page.evaluate(() => {
+  // what was drawn, frozen: a copy of the canvas and the frame it shows
+  const d = await page.evaluate(() => {
     const canvas = document.querySelector("#pane-a canvas.figure");
-    const d = JSON.parse(canvas.dataset.drawn);
-    const ratio = canvas.width / canvas.clientWidth;
-    const ctx = canvas.getContext("2d");
-    const pixel = (dx, dy) => Array.from(ctx.getImageData(Math.round((d.cmPx.x + dx) * ratio), Math.round((d.cmPx.y + dy) * ratio), 1, 1).data);
-    return { d, cssWidth: canvas.clientWidth, cssHeight: canvas.clientHeight,
-             quadrants: [pixel(3, -3), pixel(-3, 3)], clear: [pixel(3, 3), pixel(-3, -3)], outside: pixel(0, -30) };
+    const copy = document.createElement("canvas");
+    copy.width = canvas.width; copy.height = canvas.height;
+    copy.getContext("2d").drawImage(canvas, 0, 0);
+    window.__frozen = { copy, ratio: canvas.width / canvas.clientWidth };
+    return { ...JSON.parse(canvas.dataset.drawn), cssWidth: canvas.clientWidth, cssHeight: canvas.clientHeight };
   });
-  const frame = await waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === check.d.seq), { what: `stream frame seq ${check.d.seq}` });
-  assert.ok(Math.abs(frame.simTime - check.d.simTime) < 1e-9, "the drawn frame is the stream's frame of that time");
-  assert.ok(Math.abs(frame.cm.x - check.d.cm.x) < 1e-9 && Math.abs((frame.cm.z ?? 0) - check.d.cm.z) < 1e-9, "drawn CM is the stream's CM");
-  // camera follows: the CM is drawn at the middle of the canvas, at its height above the ground line
-  assert.ok(Math.abs(check.d.cmPx.x - check.cssWidth / 2) < 1, `CM drawn at the canvas centre (x = ${check.d.cmPx.x})`);
-  assert.ok(check.d.cmPx.y > 0 && check.d.cmPx.y < check.cssHeight, "CM inside the canvas");
+  const pixels = (points) => page.evaluate((points) => {
+    const { copy, ratio } = window.__frozen;
+    const ctx = copy.getContext("2d");
+    return points.map(([x, y]) => Array.from(ctx.getImageData(Math.round(x * ratio), Math.round(y * ratio), 1, 1).data));
+  }, points);
+  const frame = await waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === d.seq), { what: `stream frame seq ${d.seq}` });
+  assert.ok(Math.abs(frame.simTime - d.simTime) < 1e-9, "the drawn frame is the stream's frame of that time");
+  // where the stream's CM must be on screen: the camera centres it, at its height above the ground line
+  const cmZ = frame.cm.z ?? 0;
+  const expected = { x: d.cssWidth / 2, y: d.groundY - cmZ * d.scale };
+  assert.ok(expected.y > 0 && expected.y < d.cssHeight, "CM inside the canvas");
   const isCmRed = ([r, g, b]) => r > 200 && g < 90 && b < 100;
-  for (const p of check.quadrants) assert.ok(isCmRed(p), `CM marker colour at the stream's CM, got ${p}`);
-  for (const p of check.clear) assert.ok(!isCmRed(p), `CM marker's white quadrants, got ${p}`);
+  const [q1, q2, w1, w2] = await pixels([[expected.x + 3, expected.y - 3], [expected.x - 3, expected.y + 3],
+                                         [expected.x + 3, expected.y + 3], [expected.x - 3, expected.y - 3]]);
+  for (const p of [q1, q2]) assert.ok(isCmRed(p), `CM marker colour at the stream's CM, got ${p}`);
+  for (const p of [w1, w2]) assert.ok(!isCmRed(p), `CM marker's white quadrants at the stream's CM, got ${p}`);
+  // the ground line is where the mapping puts z = 0, and a distance mark sits at each whole metre
+  const [ground] = await pixels([[5, d.groundY]]);
+  assert.ok(ground[0] < 140 && ground[1] < 140, `ground line at z = 0, got ${ground}`);
+  const metre = Math.ceil(frame.cm.x);
+  const markX = d.cssWidth / 2 + (metre - frame.cm.x) * d.scale;
+  const around = await pixels([-1, -0.5, 0, 0.5, 1].map((dx) => [markX + dx, d.groundY + 6]));
+  assert.ok(around.some(([r, g, b]) => r < 200 && g < 200 && b < 220), `distance mark at ${metre} m, got ${JSON.stringify(around)}`);
   assert.ok(first.steps >= 0);
+
+  // in stance, the GRF arrow starts at the stream's stance foot and is as long as the force
+  const stance = await waitFor(async () => { const d = await drawn("a"); return d?.grfPx && d; }, { what: "a drawn stance frame" });
+  const stanceFrame = await waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === stance.seq), { what: "its stream frame" });
+  const arrow = { x: stance.grfPx.to.x - stance.grfPx.from.x, y: stance.grfPx.from.y - stance.grfPx.to.y };
+  const force = { x: stanceFrame.grf.x ?? 0, z: stanceFrame.grf.z ?? 0 };
+  assert.ok(Math.abs(Math.hypot(arrow.x, arrow.y) * stance.grfPx.newtonsPerPx - Math.hypot(force.x, force.z)) < 2, "arrow length ∝ |GRF|");
+  assert.ok(Math.abs(Math.atan2(arrow.x, arrow.y) - Math.atan2(force.x, force.z)) < 1e-6, "arrow along the GRF");
+  const footPx = d.cssWidth / 2 + ((stanceFrame.stanceFoot.x ?? 0) - stanceFrame.cm.x) * stance.scale;
+  assert.ok(Math.abs(stance.grfPx.from.x - footPx) < 0.5 && Math.abs(stance.grfPx.from.y - stance.groundY) < 0.5, "arrow at the stance foot");
   assert.deepEqual(browser.consoleErrors, [], "no console errors");
 });
 
@@ -200,7 +223,6 @@ test("speed during an acceleration: the speed plot follows the target from 3 to 
   await page.click("#start-form button[type=submit]");
   const status = await waitFor(async () => { const t = await text("#start-form .form-status"); return /started r\d+ \(accelerate\)/.test(t) && t; }, { what: "started" });
   const runId = /started (r\d+)/.exec(status)[1];
-  assert.equal(paramValue(await api.getRun(runId), "stance_force"), 1400, "a blank field keeps the scenario's value");
   await waitFor(async () => (await page.locator("#pane-a").getAttribute("data-status")) === "finished", { what: "the 40 s run to finish", timeoutMs: 30000 });
   await waitFor(async () => JSON.parse(await plotData("a", "speed", "latest")).at(-1)[0] > 39, { what: "speed plot to reach the end" });
   const speed = JSON.parse(await plotData("a", "speed", "latest"));
@@ -213,6 +235,10 @@ test("speed during an acceleration: the speed plot follows the target from 3 to 
   const marks = JSON.parse(await plotData("a", "velocity", "mark-times"));
   assert.ok(marks.includes(4), "the scenario's change at 4 s is marked");
   assert.match(await text('#pane-a [data-field="status"]'), /finished/);
+  // the scenario raises R by 5 % every 2 s from 4 s to 18 s: from its own 1400 N, as the R field was left blank
+  const finished = await api.getRun(runId);
+  assert.ok(Math.abs(paramValue(finished, "stance_force") - 1400 * 1.05 ** 7) < 1e-6, `R ends at 1400 N × 1.05^7 (${paramValue(finished, "stance_force")})`);
+  assert.equal(paramValue(finished, "controller"), "regulated");
   await sleep(300);
   await snap(page.locator("#pane-a"), "05-acceleration");
 });

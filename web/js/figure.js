@@ -106,7 +106,7 @@ export class Figure {
       const labelAt = toPx(tip);
       ctx.textAlign = "left";
       ctx.fillText(`GRF ${Math.hypot(grf.x, grf.z).toFixed(0)} N`, labelAt.x + 8, labelAt.y + 4);
-      grfPx = { from: toPx(foot), to: labelAt };
+      grfPx = { from: toPx(foot), to: labelAt, newtonsPerPx: 1 / (GRF_SCALE * scale) };
     }
 
     // whole-body CM: the usual quartered disc

@@ -71,6 +71,7 @@ async function start() {
     if (query.get("compare")) app.wanted.b = query.get("compare");
   }
   // (re)subscribe every pane; a run the restarted server no longer has falls back to the demo
+  if (!app.wanted.a) app.panes.a.say("The server keeps no demo run: start a run, or open one from the list.", "info");
   for (const name of ["a", "b"]) {
     const runId = app.wanted[name];
     if (!runId) continue;
@@ -104,6 +105,9 @@ function closeCompare() {
   app.panes.b = null;
   app.wanted.b = null;
   panesHost.classList.remove("two");
+  const url = new URL(location.href);
+  url.searchParams.delete("compare");
+  history.replaceState(null, "", url);
 }
 
 async function openIn(name, runId) {
@@ -111,6 +115,11 @@ async function openIn(name, runId) {
   app.wanted[name] = runId;
   await pane.open(runId);
   highlightRuns();
+  // the address names the runs shown, so a reload or a shared link opens them again
+  const url = new URL(location.href);
+  url.searchParams.set("run", app.wanted.a || "");
+  if (app.wanted.b) url.searchParams.set("compare", app.wanted.b); else url.searchParams.delete("compare");
+  history.replaceState(null, "", url);
 }
 
 // A run starts paused at t = 0, is subscribed, and only then resumed (unless the user asked for

@@ -180,7 +180,7 @@ export class RunView {
         break;
       case "EVENT_TYPE_FALL":
         this.setRun({ status: "RUN_STATUS_FALLEN", outcome: event.reason || "" });
-        this.say(`The runner fell at t = ${fixed(event.simTime, 3)} s: ${event.reason}`, "info");
+        this.say(`The runner fell at t = ${fixed(event.simTime, 3)} s: ${event.reason}.`, "info");
         this.backfill();
         break;
       case "EVENT_TYPE_DELETED":
@@ -236,7 +236,7 @@ export class RunView {
       this.frameDirty = false;
       this.figure.draw(this.frame);
       const d = this.frame && this.figure.drawn;
-      if (d) this.canvas.dataset.drawn = JSON.stringify({ simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, steps: this.frame.steps ?? 0, eriPoints: this.plots.eri.length });
+      if (d) this.canvas.dataset.drawn = JSON.stringify({ simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, grfPx: d.grfPx, scale: d.scale, groundY: d.groundY, steps: this.frame.steps ?? 0, eriPoints: this.plots.eri.length });
       this.showStatus();
     }
     this.plots.render();
