@@ -63,7 +63,9 @@ export async function startServer({ port = 0 } = {}) {
       if (exited) return;
       const gone = new Promise((r) => child.once("exit", r));
       child.kill("SIGTERM");
-      await Promise.race([gone, sleep(8000)]);
+      let timer;
+      await Promise.race([gone, new Promise((r) => { timer = setTimeout(r, 8000); })]);
+      clearTimeout(timer);
       if (!exited) { child.kill("SIGKILL"); await gone; }
       rmSync(dir, { recursive: true, force: true });
     },

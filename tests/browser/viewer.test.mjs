@@ -290,6 +290,23 @@ test("two runs side by side each update (R = 1400 N against R = 1750 N)", async 
   await snap(page, "06-side-by-side");
 });
 
+test("a link naming two runs (?run=…&compare=…) opens them side by side", async () => {
+  const ids = [];
+  for (const force of [1400, 1750]) {
+    const reply = await api.request("createRun", { scenario: "steady", params: [{ key: "stance_force", number: force }, { key: "controller", text: "regulated" }] });
+    ids.push(reply.runCreated.run.runId);
+  }
+  await page.goto(`${server.url}?run=${ids[0]}&compare=${ids[1]}`);
+  await waitFor(async () => (await page.locator("#pane-a").getAttribute("data-run-id")) === ids[0] &&
+                            (await page.locator("#pane-b").getAttribute("data-run-id")) === ids[1], { what: "both runs open" });
+  await drawnAdvance("a", 0.3);
+  await drawnAdvance("b", 0.3);
+  // opening another run from the list updates the address
+  await page.locator(`#runs tr[data-run-id="${demoRunId}"] button[data-open="b"]`).click();
+  await waitFor(async () => new URL(page.url()).searchParams.get("compare") === demoRunId, { what: "address follows the compared run" });
+  assert.equal(new URL(page.url()).searchParams.get("run"), ids[0]);
+});
+
 test("the page works on a narrow window", async () => {
   await page.setViewportSize({ width: 390, height: 900 });
   await sleep(600);

@@ -60,6 +60,7 @@ export class RunPlots {
     this.dirty = false;
     this.lastTouchdown = null;                // {t, x} of the last touchdown, for stride speed
     this.targetSpeed = null;
+    this.regulated = true;
     const plugins = [markerPlugin(() => this.marks)];
     const timeAxis = { label: "sim time (s)", values: (u, ticks) => ticks.map((t) => t.toFixed(1)) };
     this.charts = {
@@ -87,7 +88,7 @@ export class RunPlots {
       speed: this.chart("speed", "Forward speed per step", {
         series: [{ label: "t (s)", value: number(3, " s") },
                  { label: "stride speed", stroke: "#264653", width: 1.5, points: { show: true, size: 4 }, value: number(3, " m/s") },
-                 { label: "target speed", stroke: "#e9c46a", width: 2, dash: [6, 4], paths: uPlot.paths.stepped({ align: 1 }), value: number(2, " m/s") }],
+                 { label: "target speed (regulated)", stroke: "#e9c46a", width: 2, dash: [6, 4], paths: uPlot.paths.stepped({ align: 1 }), value: number(2, " m/s") }],
         axes: [timeAxis, { label: "speed (m/s)" }],
         plugins,
       }),
@@ -126,6 +127,8 @@ export class RunPlots {
   }
 
   setTargetSpeed(v) { this.targetSpeed = v; }
+  /** The target speed is the regulator's: drawn only while the run's controller is "regulated". */
+  setRegulated(on) { this.regulated = on; }
 
   addFrame(frame) {
     const v = frame.cmVelocity || {};
@@ -156,7 +159,8 @@ export class RunPlots {
     this.eri.push(step.tTouchdown, numberOrNaN(step.eri));
     if (this.lastTouchdown && cmX != null) {
       const dt = step.tTouchdown - this.lastTouchdown.t;
-      if (dt > 0) this.speed.push(step.tTouchdown, (cmX - this.lastTouchdown.x) / dt, this.targetSpeed ?? NaN);
+      if (dt > 0) this.speed.push(step.tTouchdown, (cmX - this.lastTouchdown.x) / dt,
+                                   this.regulated ? (this.targetSpeed ?? NaN) : null);
     }
     this.lastTouchdown = cmX == null ? null : { t: step.tTouchdown, x: cmX };
     this.dirty = true;

@@ -89,6 +89,8 @@ export class RunView {
       this.steer.setValues(run.params);
       const target = run.params.find((p) => p.key === "target_speed");
       if (target) this.plots.setTargetSpeed(target.number ?? 0);
+      const controller = run.params.find((p) => p.key === "controller");
+      if (controller) this.plots.setRegulated(controller.text === "regulated");
     }
     this.showStatus();
   }
@@ -160,6 +162,7 @@ export class RunView {
         this.plots.addMark(event.simTime ?? 0, `${SHORT_NAMES[event.key] || event.key} = ${shown}`);
         this.steer.setValues([{ key: event.key, value: shown }]);
         if (event.key === "target_speed") this.plots.setTargetSpeed(value);
+        if (event.key === "controller") this.plots.setRegulated(shown === "regulated");
         break;
       }
       case "EVENT_TYPE_RESET":
