@@ -281,6 +281,9 @@ test("two runs side by side each update (R = 1400 N against R = 1750 N)", async 
   assert.notEqual(ids.a, ids.b);
   assert.equal(paramValue(await api.getRun(ids.a), "stance_force"), 1400);
   assert.equal(paramValue(await api.getRun(ids.b), "stance_force"), 1750);
+  assert.equal(await text('#pane-a [data-field="stance_force"]'), "1400 N");
+  assert.equal(await text('#pane-a [data-field="outcome"]'), "–", "nothing of the previous (fallen) run is left on the pane");
+  assert.equal(await text('#pane-b [data-field="stance_force"]'), "1750 N");
   const [a0, a1] = await drawnAdvance("a", 1.0);
   const [b0, b1] = await drawnAdvance("b", 1.0);
   assert.ok(a1.simTime > a0.simTime && b1.simTime > b0.simTime);

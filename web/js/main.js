@@ -144,15 +144,14 @@ async function refreshRuns() {
   let runs;
   try { runs = (await app.connection.request("listRuns", {})).runs || []; } catch { return; }
   runsBody.replaceChildren(...runs.map((run) => h("tr", { dataset: { runId: run.runId, status: statusName(run.status) } },
-    h("td", {}, run.runId, run.runId === app.hello?.demoRunId ? h("small", {}, " demo") : null),
+    h("td", {}, h("strong", {}, run.runId), run.runId === app.hello?.demoRunId ? h("small", {}, " demo") : null,
+      h("div", { class: "actions" },
+        h("button", { type: "button", "data-open": "a", onclick: () => openIn("a", run.runId).catch((e) => showServerMessage(e.message)) }, "open"),
+        h("button", { type: "button", "data-open": "b", onclick: () => openIn("b", run.runId).catch((e) => showServerMessage(e.message)) }, "compare"))),
     h("td", {}, run.scenario),
-    h("td", {}, statusName(run.status), run.outcome ? h("small", {}, ` ${run.outcome}`) : null),
-    h("td", { class: "num" }, `${fixed(run.simTime, 1)} s`),
-    h("td", { class: "num" }, `${fixed(run.meanSpeed, 2)} m/s`),
-    h("td", {}, pacingName(run)),
-    h("td", { class: "actions" },
-      h("button", { type: "button", "data-open": "a", onclick: () => openIn("a", run.runId).catch((e) => showServerMessage(e.message)) }, "open"),
-      h("button", { type: "button", "data-open": "b", onclick: () => openIn("b", run.runId).catch((e) => showServerMessage(e.message)) }, "compare")))));
+    h("td", {}, statusName(run.status), run.outcome ? h("small", {}, ` ${run.outcome}`) : null,
+      h("br"), h("small", {}, pacingName(run))),
+    h("td", { class: "num" }, `${fixed(run.simTime, 1)} s`, h("br"), h("small", {}, `${fixed(run.meanSpeed, 2)} m/s`)))));
   highlightRuns();
   for (const pane of Object.values(app.panes)) if (pane) pane.refresh();
 }

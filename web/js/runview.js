@@ -28,7 +28,9 @@ export class RunView {
     this.statusList = h("dl", { class: "stats" },
       field("runId", "run"), field("scenario", "scenario"), field("status", "status"),
       field("simTime", "sim time"), field("pacing", "pacing"), field("steps", "steps"),
-      field("meanSpeed", "mean speed"), field("eri", "last ERI"), field("outcome", "outcome"));
+      field("meanSpeed", "mean speed"), field("eri", "last ERI"), field("controller", "controller"),
+      field("stance_force", "R"), field("leg_extension", "Δl"), field("outcome", "outcome"));
+    this.values = new Map();  // the run's current parameter values, from its RunInfo and changes
     const button = (label, action, extra = {}) => h("button", { type: "button", "data-action": action, onclick: () => this.control(action), ...extra }, label);
     this.stepTicks = h("input", { type: "number", min: 1, max: 60000, value: 10, "aria-label": "ticks per step (1 ms each)", class: "ticks" });
     this.csvLink = h("a", { class: "download", "data-download": "csv", download: true }, "CSV");
@@ -63,6 +65,8 @@ export class RunView {
       connection.request("unsubscribe", { subscriptionId: old }).catch(() => {});
     }
     if (this.runId !== runId) {
+      this.values.clear();
+      this.run = null;
       this.plots.reset();
       this.steer.clearNotes();
       this.frame = null;
@@ -83,9 +87,11 @@ export class RunView {
     return reply;
   }
 
-  setRun(run) {
-    this.run = { ...this.run, ...run };
+  /** A full RunInfo replaces what is shown; an event's `partial` update merges into it. */
+  setRun(run, partial = false) {
+    this.run = partial ? { ...this.run, ...run } : { ...run };
     if (run.params) {
+      for (const p of run.params) this.values.set(p.key, p.text ?? p.number ?? 0);
       this.steer.setValues(run.params);
       const target = run.params.find((p) => p.key === "target_speed");
       if (target) this.plots.setTargetSpeed(target.number ?? 0);
@@ -107,6 +113,10 @@ export class RunView {
     set("meanSpeed", `${fixed(run.meanSpeed, 3)} m/s`);
     const steps = this.frame?.steps ?? run.stepCount ?? 0;
     set("eri", steps > 0 ? fixed(this.frame?.eri ?? run.lastStep?.eri, 4) : "–");
+    const value = (key, unit) => (this.values.has(key) ? `${this.values.get(key)}${unit}` : "–");
+    set("controller", value("controller", ""));
+    set("stance_force", value("stance_force", " N"));
+    set("leg_extension", value("leg_extension", " m"));
     set("outcome", run.status === "RUN_STATUS_FALLEN" ? `fell: ${run.outcome || "?"}` : run.outcome || "–");
     this.element.dataset.status = statusName(run.status);
   }
@@ -161,6 +171,8 @@ export class RunView {
         const shown = param?.isChoice ? (param.choices?.[value] ?? value) : Number(value.toPrecision(6));
         this.plots.addMark(event.simTime ?? 0, `${SHORT_NAMES[event.key] || event.key} = ${shown}`);
         this.steer.setValues([{ key: event.key, value: shown }]);
+        this.values.set(event.key, shown);
+        this.showStatus();
         if (event.key === "target_speed") this.plots.setTargetSpeed(value);
         if (event.key === "controller") this.plots.setRegulated(shown === "regulated");
         break;
@@ -168,21 +180,21 @@ export class RunView {
       case "EVENT_TYPE_RESET":
         this.plots.reset();
         this.frame = null;
-        this.setRun({ status: "RUN_STATUS_RUNNING", simTime: 0, outcome: "" });
+        this.setRun({ status: "RUN_STATUS_RUNNING", simTime: 0, outcome: "" }, true);
         this.refresh();
         break;
-      case "EVENT_TYPE_PAUSED": this.setRun({ status: "RUN_STATUS_PAUSED" }); break;
-      case "EVENT_TYPE_RESUMED": this.setRun({ status: "RUN_STATUS_RUNNING" }); break;
+      case "EVENT_TYPE_PAUSED": this.setRun({ status: "RUN_STATUS_PAUSED" }, true); break;
+      case "EVENT_TYPE_RESUMED": this.setRun({ status: "RUN_STATUS_RUNNING" }, true); break;
       case "EVENT_TYPE_FINISHED":
-        this.setRun({ status: "RUN_STATUS_FINISHED" });
+        this.setRun({ status: "RUN_STATUS_FINISHED" }, true);
         this.backfill();
         break;
       case "EVENT_TYPE_STOPPED":
-        this.setRun({ status: "RUN_STATUS_STOPPED", outcome: event.reason || "" });
+        this.setRun({ status: "RUN_STATUS_STOPPED", outcome: event.reason || "" }, true);
         this.backfill();
         break;
       case "EVENT_TYPE_FALL":
-        this.setRun({ status: "RUN_STATUS_FALLEN", outcome: event.reason || "" });
+        this.setRun({ status: "RUN_STATUS_FALLEN", outcome: event.reason || "" }, true);
         this.say(`The runner fell at t = ${fixed(event.simTime, 3)} s: ${event.reason}.`, "info");
         this.backfill();
         break;
