@@ -378,6 +378,8 @@ struct Manager::Impl {
         std::chrono::duration<double>(config.tick_ms * 1e-3));
     Clock::time_point next = Clock::now() + period;
     Clock::time_point next_sweep = Clock::now() + std::chrono::seconds(1);
+    Clock::time_point last_rate_time = Clock::now();
+    std::uint64_t last_ticks = metrics.sim_ticks_total.load(std::memory_order_relaxed);
     std::vector<std::shared_ptr<Run>> due;
     for (;;) {
       {
@@ -407,6 +409,11 @@ struct Manager::Impl {
         });
       }
       if (now >= next_sweep) {
+        const std::uint64_t ticks = metrics.sim_ticks_total.load(std::memory_order_relaxed);
+        metrics.sim_tick_rate.store(static_cast<double>(ticks - last_ticks) / seconds(now - last_rate_time),
+                                    std::memory_order_relaxed);
+        last_ticks = ticks;
+        last_rate_time = now;
         next_sweep = now + std::chrono::seconds(1);
         sweep(now);
       }

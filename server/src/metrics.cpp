@@ -71,6 +71,9 @@ std::string Metrics::prometheus() const {
   put(out, "biped_pacer_lag_total", "counter",
       "Times a real-time run fell more than a second behind and let its clock slip.",
       v(pacer_lag_total));
+  put(out, "biped_sim_tick_rate", "gauge",
+      "Simulated milliseconds stepped per wall second over the last second, all runs (the step rate).",
+      v(sim_tick_rate));
   double cpu = 0, rss = 0;
   process_usage(cpu, rss);
   put(out, "process_cpu_seconds_total", "counter", "User and system CPU time, s.", cpu);

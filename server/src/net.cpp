@@ -30,6 +30,7 @@
 #include "biped/server/metrics.hpp"
 #include "biped/server/server.hpp"
 #include "biped/server/static_files.hpp"
+#include "biped/server/sweeps.hpp"
 
 namespace biped::server {
 namespace asio = boost::asio;
@@ -46,11 +47,12 @@ class Closable {
 };
 
 struct Server::Impl {
-  explicit Impl(Config c) : config(std::move(c)), manager(config, metrics) {}
+  explicit Impl(Config c) : config(std::move(c)), manager(config, metrics), sweeps(config) {}
 
   Config config;
   Metrics metrics;
   Manager manager;
+  Sweeps sweeps;
   std::filesystem::path web_root;
   std::atomic<bool> accepting{false};
   std::atomic<bool> shutting_down{false};
@@ -61,6 +63,7 @@ struct Server::Impl {
   // sessions still queued in it
   asio::io_context ioc;
   tcp::acceptor acceptor{ioc};
+  std::uint16_t bound_port = 0;
 
   void add_session(std::uint64_t id, const std::shared_ptr<Closable>& s) {
     std::lock_guard lock(sessions_mu);
@@ -85,7 +88,10 @@ bool starts_with(std::string_view s, std::string_view p) { return s.substr(0, p.
 
 // ---- WebSocket session ------------------------------------------------------------------------
 
-class WsSession : public std::enable_shared_from_this<WsSession>, public StreamSink, public Closable {
+class WsSession : public std::enable_shared_from_this<WsSession>,
+                  public StreamSink,
+                  public SweepSink,
+                  public Closable {
  public:
   WsSession(Server::Impl& server, std::uint64_t id, beast::tcp_stream&& stream)
       : server_(server), limits_(server.config.limits), id_(id), ws_(std::move(stream)) {}
@@ -121,6 +127,13 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
   }
   void push_event(std::uint64_t sub, const v1::Event& event) override {
     asio::post(ws_.get_executor(), [self = shared_from_this(), sub, event] { self->on_event(sub, event); });
+  }
+
+  // SweepSink: called from sweep threads; progress and results are never dropped.
+  void push_sweep(const v1::ServerMessage& message, Encoding encoding) override {
+    asio::post(ws_.get_executor(), [self = shared_from_this(), message, encoding] {
+      if (!self->finished_) self->send_control(message, encoding);
+    });
   }
 
   void close_for_shutdown() override {
@@ -258,6 +271,12 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
           break;
         case v1::ClientMessage::kSubscribe: subscribe(msg.subscribe(), enc, reply); break;
         case v1::ClientMessage::kUnsubscribe: unsubscribe(msg.unsubscribe(), reply); break;
+        case v1::ClientMessage::kSweep:
+          *reply.mutable_sweep_started() = server_.sweeps.start(msg.sweep(), enc, id_, weak_from_this());
+          break;
+        case v1::ClientMessage::kCancelSweep:
+          *reply.mutable_sweep_cancelled() = server_.sweeps.cancel(msg.cancel_sweep());
+          break;
         case v1::ClientMessage::BODY_NOT_SET: break;  // the codec refuses it
       }
     } catch (const RequestError& e) {
@@ -484,6 +503,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>, public StreamS
     ready_.clear();
     account_stream(-static_cast<std::int64_t>(stream_bytes_));
     server_.manager.connection_closed(id_);
+    server_.sweeps.connection_closed(id_);
     server_.metrics.sessions.fetch_sub(1, std::memory_order_relaxed);
     server_.metrics.connections.fetch_sub(1, std::memory_order_relaxed);
     server_.remove_session(id_);
@@ -744,6 +764,7 @@ void Server::Impl::begin_shutdown() {
     beast::error_code ignored;
     acceptor.close(ignored);
     manager.stop();
+    sweeps.stop();
     std::vector<std::shared_ptr<Closable>> open;
     {
       std::lock_guard lock(sessions_mu);
@@ -795,6 +816,7 @@ void Server::start() {
   s.acceptor.set_option(asio::socket_base::reuse_address(true));
   s.acceptor.bind(endpoint);
   s.acceptor.listen(asio::socket_base::max_listen_connections);
+  s.bound_port = s.acceptor.local_endpoint().port();
   s.manager.start();
   s.accepting = true;
   s.do_accept();
@@ -827,6 +849,6 @@ void Server::run(bool handle_signals) {
 
 void Server::shutdown() { impl_->begin_shutdown(); }
 
-std::uint16_t Server::port() const { return impl_->acceptor.local_endpoint().port(); }
+std::uint16_t Server::port() const { return impl_->bound_port; }
 
 }  // namespace biped::server

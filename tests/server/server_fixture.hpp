@@ -66,6 +66,13 @@ inline v1::ClientMessage subscribe(const std::string& id, const std::string& run
   return m;
 }
 
+inline v1::ClientMessage get_run(const std::string& id, const std::string& run) {
+  v1::ClientMessage m;
+  m.set_request_id(id);
+  m.mutable_get_run()->set_run_id(run);
+  return m;
+}
+
 inline v1::ClientMessage control(const std::string& id, const std::string& run,
                                  v1::ControlAction action, std::uint32_t steps = 0) {
   v1::ClientMessage m;

@@ -158,12 +158,7 @@ TEST(Api, LiveStanceForceChangeTakesEffectAtTheReportedTime) {
   EXPECT_EQ(matched, after.size());
   // the downloaded trajectory is that run: stop it and compare with the core's rows
   ASSERT_TRUE(c.request(control("x", run, v1::CONTROL_ACTION_STOP), Encoding::kJson).has_controlled());
-  const auto info = c.request([&] {
-    v1::ClientMessage m;
-    m.set_request_id("g");
-    m.mutable_get_run()->set_run_id(run);
-    return m;
-  }(), Encoding::kJson);
+  const auto info = c.request(get_run("g", run), Encoding::kJson);
   const long end_tick = std::lround(info.run().run().sim_time() * 1000.0);
   const HttpResult csv = http_get(server.port(), "/runs/" + run + "/trajectory.csv");
   ASSERT_EQ(csv.status, 200);
@@ -285,12 +280,7 @@ TEST(Api, BadInputsGetStructuredErrorsAndDisturbNoOne) {
   StreamLog seen;
   read_stream(watcher, seen, 10s, [](const StreamLog& l) { return l.frames.size() >= 5; });
   EXPECT_GE(seen.frames.size() + frames_before, 5u);
-  const auto info = bad.request([&] {
-    v1::ClientMessage m;
-    m.set_request_id("g");
-    m.mutable_get_run()->set_run_id(run);
-    return m;
-  }(), Encoding::kJson);
+  const auto info = bad.request(get_run("g", run), Encoding::kJson);
   EXPECT_EQ(info.run().run().status(), v1::RUN_STATUS_RUNNING);
   for (const auto& p : info.run().run().params()) {
     if (p.key() == "stance_force") {
@@ -309,7 +299,7 @@ TEST(Api, HttpServesTheViewerHealthMetricsAndDownloadsAndNothingElse) {
   const HttpResult metrics = http_get(server.port(), "/metrics");
   EXPECT_EQ(metrics.status, 200);
   for (const char* name : {"biped_runs ", "biped_sessions ", "biped_frames_sent_total ", "biped_frames_dropped_total ",
-                           "biped_sim_ticks_total ", "biped_queue_bytes ", "process_resident_memory_bytes "}) {
+                           "biped_sim_ticks_total ", "biped_sim_tick_rate ", "biped_queue_bytes ", "process_resident_memory_bytes "}) {
     EXPECT_NE(metrics.body.find(name), std::string::npos) << name;
   }
   for (const char* target : {"/../CMakeLists.txt", "/%2e%2e/CMakeLists.txt", "/%2E%2E%2FCMakeLists.txt",
@@ -374,10 +364,7 @@ TEST(Api, ControlsPauseStepResumeResetStopDelete) {
     if (t >= v1::EVENT_TYPE_PAUSED) control_types.push_back(t);
   }
   EXPECT_EQ(control_types, want);
-  v1::ClientMessage get;
-  get.set_request_id("g");
-  get.mutable_get_run()->set_run_id(run);
-  EXPECT_EQ(error_code(c.request(get, Encoding::kBinary)), "unknown_run");
+  EXPECT_EQ(error_code(c.request(get_run("g", run), Encoding::kBinary)), "unknown_run");
 }
 
 TEST(Api, ClientKeyMakesCreateIdempotentAndLimitsAreNamed) {
@@ -433,10 +420,7 @@ TEST(Api, AFallingRunEndsWithAnEventSayingWhyAndTheServerCarriesOn) {
   ASSERT_TRUE(log.ended);
   EXPECT_EQ(log.events.back().type(), v1::EVENT_TYPE_FALL);
   EXPECT_EQ(log.events.back().reason(), "leg_length_limit");
-  v1::ClientMessage get;
-  get.set_request_id("g");
-  get.mutable_get_run()->set_run_id(run);
-  const auto info = c.request(get, Encoding::kJson);
+  const auto info = c.request(get_run("g", run), Encoding::kJson);
   EXPECT_EQ(info.run().run().status(), v1::RUN_STATUS_FALLEN);
   EXPECT_EQ(info.run().run().outcome(), "leg_length_limit");
   EXPECT_TRUE(c.request(hello("after"), Encoding::kJson).has_hello());

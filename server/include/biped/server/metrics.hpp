@@ -27,6 +27,8 @@ struct Metrics {
   std::atomic<std::uint64_t> request_errors_total{0};
   std::atomic<std::uint64_t> http_requests_total{0};
   std::atomic<std::uint64_t> pacer_lag_total{0};
+  /// Simulated ms stepped per wall second over the last second, all runs.
+  std::atomic<double> sim_tick_rate{0.0};
 
   /// The Prometheus text exposition of every metric, plus process CPU and resident memory.
   std::string prometheus() const;
