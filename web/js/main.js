@@ -101,6 +101,7 @@ function closeCompare() {
   const pane = app.panes.b;
   if (!pane) return;
   if (pane.subscriptionId) app.connection.request("unsubscribe", { subscriptionId: pane.subscriptionId }).catch(() => {});
+  pane.plots.resizeObserver.disconnect();
   pane.element.remove();
   app.panes.b = null;
   app.wanted.b = null;
