@@ -68,14 +68,17 @@ struct RunOptions {
   bool events = false;
 };
 
+// The value after a flag: argv[++i], or a usage error naming the flag.
+std::string flag_value(int argc, char** argv, int& i, const char* flag) {
+  if (i + 1 >= argc) throw UsageError(std::string(flag) + " needs a value");
+  return argv[++i];
+}
+
 RunOptions parse_run(int argc, char** argv) {
   RunOptions o;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
-    auto value = [&](const char* flag) -> std::string {
-      if (i + 1 >= argc) throw UsageError(std::string(flag) + " needs a value");
-      return argv[++i];
-    };
+    auto value = [&](const char* flag) { return flag_value(argc, argv, i, flag); };
     if (a == "--set") {
       const std::string kv = value("--set");
       const auto eq = kv.find('=');
@@ -257,10 +260,7 @@ int cmd_sweep(int argc, char** argv) {
   bool quiet = false;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
-    auto value = [&](const char* flag) -> std::string {
-      if (i + 1 >= argc) throw UsageError(std::string(flag) + " needs a value");
-      return argv[++i];
-    };
+    auto value = [&](const char* flag) { return flag_value(argc, argv, i, flag); };
     if (a == "--shard") {
       shard_text = value("--shard");
     } else if (a == "--out") {

@@ -116,8 +116,8 @@ Vec2 foot_position(const VecQ& q, int leg) {
   return Vec2(q[kX], q[kZ]) + q[length_index(leg)] * leg_axis(q, leg);
 }
 
-FootJacobian foot_jacobian(const VecQ& q, int leg) {
-  const double s = std::sin(q[angle_index(leg)]), c = std::cos(q[angle_index(leg)]);
+FootJacobian foot_jacobian(const VecQ& q, int leg, const Trig& trig) {
+  const double s = trig.s[leg], c = trig.c[leg];
   const double l = q[length_index(leg)];
   FootJacobian j = FootJacobian::Zero();
   j(0, kX) = 1.0;
@@ -129,14 +129,20 @@ FootJacobian foot_jacobian(const VecQ& q, int leg) {
   return j;
 }
 
+FootJacobian foot_jacobian(const VecQ& q, int leg) { return foot_jacobian(q, leg, Trig(q)); }
+
 Vec2 foot_velocity(const VecQ& q, const VecQ& qd, int leg) { return foot_jacobian(q, leg) * qd; }
 
-Vec2 foot_bias_acceleration(const VecQ& q, const VecQ& qd, int leg) {
-  const double s = std::sin(q[angle_index(leg)]), c = std::cos(q[angle_index(leg)]);
+Vec2 foot_bias_acceleration(const VecQ& q, const VecQ& qd, int leg, const Trig& trig) {
+  const double s = trig.s[leg], c = trig.c[leg];
   const double l = q[length_index(leg)];
   const double w = qd[angle_index(leg)];
   const double ld = qd[length_index(leg)];
   return 2.0 * ld * w * Vec2(c, s) + l * w * w * Vec2(-s, c);
+}
+
+Vec2 foot_bias_acceleration(const VecQ& q, const VecQ& qd, int leg) {
+  return foot_bias_acceleration(q, qd, leg, Trig(q));
 }
 
 Vec2 cm_position(const Model& model, const VecQ& q) {
@@ -201,18 +207,8 @@ Accel solve_dynamics(const MassMatrix& m, const VecQ& q, const VecQ& qd, const V
   const VecQ a0 = m.solve(rhs);
   if (leg < 0) return {a0, Vec2::Zero()};
   // KKT by Schur complement: qdd = a0 + Y lambda, with J qdd + Jdot qd = 0
-  const double s = trig.s[leg], c = trig.c[leg];
-  const double l = q[length_index(leg)];
-  FootJacobian j = FootJacobian::Zero();
-  j(0, kX) = 1.0;
-  j(1, kZ) = 1.0;
-  j(0, angle_index(leg)) = l * c;
-  j(1, angle_index(leg)) = l * s;
-  j(0, length_index(leg)) = s;
-  j(1, length_index(leg)) = -c;
-  const double w = qd[angle_index(leg)];
-  const double ld = qd[length_index(leg)];
-  const Vec2 jdot_qd = 2.0 * ld * w * Vec2(c, s) + l * w * w * Vec2(-s, c);
+  const FootJacobian j = foot_jacobian(q, leg, trig);
+  const Vec2 jdot_qd = foot_bias_acceleration(q, qd, leg, trig);
   Eigen::Matrix<double, kDof, 2> y;
   y.col(0) = m.solve(j.row(0).transpose());
   y.col(1) = m.solve(j.row(1).transpose());

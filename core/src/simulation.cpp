@@ -340,8 +340,7 @@ void Simulation::project_onto_stance(Y& y) const {
 }
 
 void Simulation::apply_event(int which) {
-  cache_valid_ = false;
-  g_start_valid_ = false;
+  invalidate_evaluations();
   State& s = state_;
   ControllerMemory& m = s.memory;
   const ControlParams& p = config_.control;
@@ -488,8 +487,7 @@ void Simulation::apply_schedule() {
   while (next_scheduled_ < schedule_.size() && schedule_[next_scheduled_].t <= state_.t + 1e-12) {
     const ScheduledChange& c = schedule_[next_scheduled_++];
     biped::set_param(config_, *model_, c.key, c.value);
-    cache_valid_ = false;
-    g_start_valid_ = false;
+    invalidate_evaluations();
     Event e;
     e.type = EventType::kParamChange;
     e.t = state_.t;
@@ -534,26 +532,30 @@ void Simulation::advance_to(double t_target) {
   }
 }
 
-double Simulation::set_param(std::string_view key, double value) {
+void Simulation::require_live(std::string_view key) const {
   const ParamSpec* spec = find_param(key);
   if (spec != nullptr && !spec->live) {
     throw InvalidParameter(spec->key, "is fixed when a run starts and cannot change live");
   }
+}
+
+double Simulation::set_param(std::string_view key, double value) {
+  require_live(key);
   biped::set_param(config_, *model_, key, value);
-  cache_valid_ = false;
-  g_start_valid_ = false;
+  invalidate_evaluations();
   return state_.t;
 }
 
 double Simulation::set_param(std::string_view key, std::string_view text) {
-  const ParamSpec* spec = find_param(key);
-  if (spec != nullptr && !spec->live) {
-    throw InvalidParameter(spec->key, "is fixed when a run starts and cannot change live");
-  }
+  require_live(key);
   biped::set_param(config_, *model_, key, text);
+  invalidate_evaluations();
+  return state_.t;
+}
+
+void Simulation::invalidate_evaluations() {
   cache_valid_ = false;
   g_start_valid_ = false;
-  return state_.t;
 }
 
 double Simulation::energy() const {

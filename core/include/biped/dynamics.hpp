@@ -71,6 +71,8 @@ struct Trig {
 
 MassMatrix mass_matrix(const Model& model, const VecQ& q);
 MassMatrix mass_matrix(const Model& model, const VecQ& q, const Trig& trig);
+FootJacobian foot_jacobian(const VecQ& q, int leg, const Trig& trig);
+Vec2 foot_bias_acceleration(const VecQ& q, const VecQ& qd, int leg, const Trig& trig);
 /// Coriolis, centrifugal and gravity terms h(q, qd) of M qdd + h = tau + J^T lambda.
 VecQ bias_forces(const Model& model, const VecQ& q, const VecQ& qd);
 VecQ bias_forces(const Model& model, const VecQ& q, const VecQ& qd, const Trig& trig);

@@ -194,6 +194,9 @@ class Simulation {
   void sample_speed();
   void track_stance_forces();
   void apply_schedule();
+  void require_live(std::string_view key) const;
+  /// Forgets the cached evaluation and event values (memory or parameters changed).
+  void invalidate_evaluations();
 
   std::shared_ptr<const Model> model_;
   RunConfig config_;
