@@ -90,7 +90,7 @@ async function start() {
 
 function comparePane() {
   if (!app.panes.b) {
-    app.panes.b = new RunView("b", { ...app, get connection() { return app.connection; }, params: app.params, onClose: closeCompare });
+    app.panes.b = new RunView("b", { connection: app.connection, params: app.params, onClose: closeCompare });
     panesHost.append(app.panes.b.element);
     panesHost.classList.add("two");
   }
