@@ -10,7 +10,8 @@ add_library(biped_server
   src/manager.cpp
   src/metrics.cpp
   src/net.cpp
-  src/static_files.cpp)
+  src/static_files.cpp
+  src/sweeps.cpp)
 add_library(biped::server ALIAS biped_server)
 target_include_directories(biped_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(biped_server
