@@ -1,0 +1,63 @@
+#pragma once
+// bipedctl's network side: one WebSocket connection to a biped-server (blocking calls, each
+// with a timeout) and plain HTTP GETs for downloads. Beast stays inside transport.cpp.
+
+#include <chrono>
+#include <memory>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <string_view>
+
+namespace bipedctl {
+
+/// The server could not be reached, the connection was lost, or it did not answer in time.
+struct ConnectionError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+/// ws://host:port/path split into its parts; throws std::invalid_argument on anything else.
+struct Url {
+  std::string host;
+  std::string port;
+  std::string target;
+};
+Url parse_url(const std::string& text);
+
+struct WsMessage {
+  bool binary = false;
+  std::string data;
+};
+
+class WsConnection {
+ public:
+  /// Connects and opens the WebSocket. A non-empty `token` goes out as
+  /// `Authorization: Bearer <token>` on the upgrade request.
+  WsConnection(const Url& url, const std::string& token, std::chrono::milliseconds timeout);
+  ~WsConnection();
+  WsConnection(const WsConnection&) = delete;
+  WsConnection& operator=(const WsConnection&) = delete;
+
+  void send(std::string_view data, bool binary);
+  /// The next message, or nothing after `timeout`. Throws ConnectionError once the connection
+  /// has closed (the close reason is in the message).
+  std::optional<WsMessage> read(std::chrono::milliseconds timeout);
+  /// Sends a normal close and waits briefly for the server's answer.
+  void close();
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+struct HttpResponse {
+  int status = 0;
+  std::string content_type;
+  std::string body;
+};
+
+/// GET `target` from the url's host and port (with the token, if any).
+HttpResponse http_get(const Url& url, const std::string& target, const std::string& token,
+                      std::chrono::milliseconds timeout);
+
+}  // namespace bipedctl

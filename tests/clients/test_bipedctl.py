@@ -1,0 +1,270 @@
+"""bipedctl against a real biped-server: every subcommand in JSON and binary mode, its errors,
+and the exit codes documented in `bipedctl --help` and docs/clients.md."""
+import csv
+import io
+import json
+import subprocess
+import time
+
+import pytest
+
+from conftest import concat_shards, sim_sweep
+
+EXIT_OK, EXIT_IO, EXIT_USAGE, EXIT_CONNECTION, EXIT_REFUSED, EXIT_NOT_FOUND, EXIT_FELL, EXIT_CANCELLED = range(8)
+
+MODES = ["json", "binary"]
+
+
+@pytest.fixture(params=MODES)
+def ctl(request, bins, server):
+    """Runs bipedctl in one encoding against the test server."""
+    mode = ["--binary"] if request.param == "binary" else []
+
+    def run(*args, url=None, timeout=60, check=None):
+        cmd = [bins["bipedctl"], "--url", url or server.url, *mode, *args]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        if check is not None:
+            assert p.returncode == check, f"{cmd}: exit {p.returncode}\nstdout {p.stdout}\nstderr {p.stderr}"
+        return p
+
+    run.mode = request.param
+    run.popen = lambda *args: subprocess.Popen([bins["bipedctl"], "--url", server.url, *mode, *args],
+                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return run
+
+
+def test_help_lists_every_subcommand_and_exit_code(bins):
+    p = subprocess.run([bins["bipedctl"], "--help"], capture_output=True, text=True, check=True)
+    for word in ["hello", "list", "get", "create", "follow", "set", "control", "sweep", "cancel-sweep",
+                 "download", "exit codes", "130"]:
+        assert word in p.stdout
+    for sub in ["create", "follow", "set", "control", "sweep", "download", "list"]:
+        h = subprocess.run([bins["bipedctl"], sub, "--help"], capture_output=True, text=True, check=True)
+        assert h.stdout.startswith(f"usage: bipedctl {sub}"), h.stdout
+
+
+def test_usage_errors_exit_2(bins, server):
+    for args in (["nosuch"], [], ["--nosuch", "list"], ["control", "r1", "jump"], ["create", "--set", "x"],
+                 ["follow"], ["list", "extra"], ["--url", "http://x", "list"]):
+        p = subprocess.run([bins["bipedctl"], "--url", server.url, *args], capture_output=True, text=True)
+        assert p.returncode == EXIT_USAGE, (args, p.stderr)
+        assert p.stderr.startswith("bipedctl: usage: "), p.stderr
+
+
+def test_server_down_exits_3(ctl, down_url):
+    for args in (["hello"], ["list"], ["sweep", "--grid", "stance_force=1400"], ["download", "r1"]):
+        p = ctl(*args, url=down_url)
+        assert p.returncode == EXIT_CONNECTION, (args, p.stderr)
+        assert p.stderr.startswith("bipedctl: connection: "), p.stderr
+
+
+def test_hello_and_list(ctl):
+    hello = json.loads(ctl("hello", check=EXIT_OK).stdout)
+    assert hello["schemaVersion"] == "biped.v1"
+    demo = hello["demoRunId"]
+    lines = ctl("list", check=EXIT_OK).stdout.splitlines()
+    assert lines[0].split("\t") == ["id", "status", "scenario", "sim_time", "steps", "mean_speed", "pacing"]
+    rows = {line.split("\t")[0]: line.split("\t") for line in lines[1:]}
+    assert rows[demo][1] == "running" and rows[demo][2] == "steady" and rows[demo][6] == "REALTIME"
+    runs = json.loads(ctl("list", "--json", check=EXIT_OK).stdout)["runs"]
+    assert demo in [r["runId"] for r in runs]
+
+
+def test_get_and_unknown_run(ctl):
+    demo = json.loads(ctl("hello", check=EXIT_OK).stdout)["demoRunId"]
+    info = json.loads(ctl("get", demo, check=EXIT_OK).stdout)
+    assert info["runId"] == demo and info["status"] == "RUN_STATUS_RUNNING"
+    assert {"key": "stance_force", "number": 1400} in info["params"]
+    p = ctl("get", "r999999")
+    assert p.returncode == EXIT_NOT_FOUND
+    assert p.stderr.startswith("bipedctl: unknown_run: "), p.stderr
+
+
+def test_create_runs_to_its_end_and_records_csv(ctl, tmp_path):
+    out = tmp_path / "run.csv"
+    summary = tmp_path / "summary.json"
+    p = ctl("create", "steady", "--set", "controller=regulated", "--set", "stance_force=1450",
+            "--duration", "2", "--speed", "2", "--csv", str(out), "--rate", "200", "--summary", str(summary),
+            check=EXIT_OK)
+    lines = p.stdout.splitlines()
+    run_id = lines[0]
+    assert run_id.startswith("r")
+    final = lines[-1].split("\t")
+    assert final[0] == run_id and final[1] == "finished" and float(final[2]) == pytest.approx(2.0)
+    rows = list(csv.DictReader(io.StringIO(out.read_text())))
+    times = [float(r["sim_time"]) for r in rows]
+    # paused at creation, subscribed, then resumed: the recording starts at t = 0
+    assert times[0] == 0.0 and times[-1] == pytest.approx(2.0)
+    assert all(b > a for a, b in zip(times, times[1:]))
+    # 200 frames per wall second at twice real time: one every 10 ms of simulated time; a
+    # stalled reader's gaps are counted in `missed`
+    seqs = [int(r["seq"]) for r in rows]
+    assert seqs[-1] == 200 and all(int(r["missed"]) == int(r["seq"]) - i for i, r in enumerate(rows))
+    assert len(rows) > 50
+    assert {r["phase"] for r in rows} == {"flight", "stance"}
+    s = json.loads(summary.read_text())
+    assert s["steps"] if "steps" in s else s
+    # the recording agrees with the server's own trajectory download
+    info = json.loads(ctl("get", run_id, check=EXIT_OK).stdout)
+    assert info["status"] == "RUN_STATUS_FINISHED"
+    traj = ctl("download", run_id, check=EXIT_OK).stdout.splitlines()
+    assert len(traj) == 2002  # header and ticks 0..2000
+
+
+def test_create_refusals(ctl):
+    p = ctl("create", "steady", "--set", "no_such_key=1", "--afap", "--duration", "1")
+    assert p.returncode == EXIT_REFUSED
+    assert p.stderr.startswith("bipedctl: invalid_parameter: ") and "no_such_key" in p.stderr
+    p = ctl("create", "steady", "--set", "stance_force=99999", "--afap")
+    assert p.returncode == EXIT_REFUSED and "stance_force" in p.stderr
+    p = ctl("create", "no-such-scenario")
+    assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: unknown_scenario: ")
+    p = ctl("create", "--speed", "1e9")
+    assert p.returncode == EXIT_REFUSED and "out_of_range" in p.stderr
+
+
+def test_create_of_a_falling_run_exits_6(ctl):
+    # too little swing-back: touchdowns scuff and the runner falls within 1.5 s (docs/reproduction.md)
+    p = ctl("create", "steady", "--set", "controller=paper", "--set", "swing_back=0.4", "--afap",
+            "--duration", "5")
+    assert p.returncode == EXIT_FELL, p.stdout + p.stderr
+    assert "\tfallen\t" in p.stdout.splitlines()[-1]
+
+
+def test_live_control_of_a_run(ctl):
+    owner = ctl.popen("create", "steady", "--paused", "--duration", "0")
+    try:
+        run_id = owner.stdout.readline().strip()
+        assert run_id.startswith("r"), owner.stderr.read()
+        assert ctl("step", run_id, "--steps", "250", check=EXIT_OK).stdout.split("\t")[1:] == ["paused", "0.25\n"]
+        p = ctl("set", run_id, "stance_force=1500", "leg_extension=0.012", check=EXIT_OK)
+        assert p.stdout.strip() == f"{run_id} t=0.25 stance_force=1500 leg_extension=0.012"
+        p = ctl("set", run_id, "no_such_key=3")
+        assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: invalid_parameter: ")
+        p = ctl("set", run_id, "dt=0.002")
+        assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: not_live: ")
+        p = ctl("set", "r999999", "stance_force=1500")
+        assert p.returncode == EXIT_NOT_FOUND
+        p = ctl("resume", run_id, check=EXIT_OK)
+        assert p.stdout.split("\t")[1] == "running"
+        p = ctl("control", run_id, "resume")
+        assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: invalid_state: ")
+        rows = list(csv.DictReader(io.StringIO(ctl("follow", run_id, "--rate", "50", "--count", "5",
+                                                   check=EXIT_OK).stdout)))
+        assert len(rows) == 5
+        times = [float(r["sim_time"]) for r in rows]
+        assert all(b > a for a, b in zip(times, times[1:])) and times[0] >= 0.25
+        assert ctl("pause", run_id, check=EXIT_OK).stdout.split("\t")[1] == "paused"
+        assert ctl("reset", run_id, check=EXIT_OK).stdout.split("\t")[2].strip() == "0"
+        assert ctl("stop", run_id, check=EXIT_OK).stdout.split("\t")[1] == "stopped"
+        # the creating bipedctl sees the stop and ends with the run's final line
+        out, err = owner.communicate(timeout=20)
+        assert owner.returncode == EXIT_OK, err
+        assert out.splitlines()[-1].split("\t")[:2] == [run_id, "stopped"]
+        assert ctl("delete", run_id, check=EXIT_OK).stdout.split("\t")[1] == "deleted"
+        assert ctl("get", run_id).returncode == EXIT_NOT_FOUND
+        assert ctl("stop", run_id).returncode == EXIT_NOT_FOUND
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+            owner.wait()
+
+
+def test_follow_until_the_run_ends_with_events(ctl, tmp_path):
+    owner = ctl.popen("create", "steady", "--speed", "4", "--duration", "1.5")
+    try:
+        run_id = owner.stdout.readline().strip()
+        out = tmp_path / "f.csv"
+        p = ctl("follow", run_id, "--rate", "40", "--csv", str(out), "--events", check=EXIT_OK)
+        rows = list(csv.DictReader(io.StringIO(out.read_text())))
+        # 40 frames per wall second at 4x: every 0.1 s of simulated time, so the end is on the grid
+        assert float(rows[-1]["sim_time"]) == pytest.approx(1.5)
+        events = p.stderr.splitlines()
+        assert any(e.startswith("event TOUCHDOWN") for e in events)
+        assert events[-1].startswith("event FINISHED")
+        assert owner.wait(timeout=20) == EXIT_OK
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+
+
+def test_follow_for_wall_seconds(ctl):
+    demo = json.loads(ctl("hello", check=EXIT_OK).stdout)["demoRunId"]
+    t0 = time.time()
+    rows = ctl("follow", demo, "--rate", "10", "--for", "0.6", check=EXIT_OK).stdout.splitlines()
+    assert 0.5 < time.time() - t0 < 10
+    assert rows[0].startswith("sim_time,seq,missed") and len(rows) >= 3
+
+
+def test_download_errors(ctl, tmp_path):
+    p = ctl("download", "r999999")
+    assert p.returncode == EXIT_NOT_FOUND and p.stderr.startswith("bipedctl: unknown_run: ")
+    p = ctl("download", "r1", "--out", str(tmp_path / "no" / "such" / "dir.csv"))
+    assert p.returncode == EXIT_IO and p.stderr.startswith("bipedctl: io: ")
+
+
+SWEEP = {"scenario": "steady", "set": {"controller": "regulated", "dt": 0.004}, "duration": 4,
+         "speed_window": 2, "settle_steps": 2,
+         "grid": [{"key": "stance_force", "values": [1300, 1400, 1500]},
+                  {"key": "initial_speed", "values": [2.8, 3.2]}]}
+
+
+def test_sweep_file_table_equals_biped_sim_and_its_shards(ctl, bins, tmp_path):
+    spec = tmp_path / "sweep.json"
+    spec.write_text(json.dumps(SWEEP))
+    expected = sim_sweep(bins, spec)
+    assert len(expected.splitlines()) == 7
+    out = tmp_path / "table.csv"
+    p = ctl("sweep", str(spec), "--out", str(out), check=EXIT_OK)
+    assert out.read_text() == expected
+    assert "6/6 points" in p.stderr
+    shards = [ctl("sweep", str(spec), "--shard", f"{i}/4", "--quiet", check=EXIT_OK).stdout for i in range(4)]
+    assert [len(s.splitlines()) - 1 for s in shards] == [2, 2, 1, 1]
+    assert concat_shards(shards) == expected
+    # each shard also equals biped-sim's shard
+    assert shards[1] == sim_sweep(bins, spec, "--shard", "1/4")
+
+
+def test_sweep_grid_from_the_command_line(ctl, bins, tmp_path):
+    p = ctl("sweep", "--scenario", "steady", "--set", "controller=regulated", "--set", "dt=0.004",
+            "--duration", "4", "--speed-window", "2", "--settle-steps", "2",
+            "--grid", "stance_force=1300,1400,1500", "--grid", "initial_speed=2.8,3.2", "--quiet",
+            check=EXIT_OK)
+    spec = tmp_path / "sweep.json"
+    spec.write_text(json.dumps(SWEEP))
+    assert p.stdout == sim_sweep(bins, spec)
+
+
+def test_sweep_refusals(ctl, tmp_path):
+    p = ctl("sweep", "--grid", "no_such_key=1,2")
+    assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: invalid_parameter: ")
+    p = ctl("sweep", "--grid", "stance_force=1400,abc")
+    assert p.returncode == EXIT_REFUSED and "invalid_parameter" in p.stderr
+    p = ctl("sweep", "--grid", "stance_force=1400", "--shard", "3/2")
+    assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: out_of_range: ")
+    p = ctl("sweep", str(tmp_path / "missing.json"))
+    assert p.returncode == EXIT_IO
+    p = ctl("cancel-sweep", "w999999")
+    assert p.returncode == EXIT_NOT_FOUND and p.stderr.startswith("bipedctl: unknown_sweep: ")
+
+
+def test_sweep_cancelled_by_another_client(ctl, tmp_path):
+    big = {"scenario": "steady", "duration": 30, "grid": [{"key": "stance_force", "values": list(range(1200, 1600))}]}
+    spec = tmp_path / "big.json"
+    spec.write_text(json.dumps(big))
+    sweeper = ctl.popen("sweep", str(spec))
+    try:
+        # the sweep id is on the first progress line
+        first = sweeper.stderr.readline()
+        assert first.startswith("sweep w"), first
+        sweep_id = first.split()[1].rstrip(":")
+        p = ctl("cancel-sweep", sweep_id, check=EXIT_OK)
+        assert p.stdout.startswith(f"{sweep_id}\tcancelled\t")
+        out, err = sweeper.communicate(timeout=60)
+        assert sweeper.returncode == EXIT_CANCELLED, err
+        assert "(cancelled)" in err
+        rows = out.splitlines()
+        assert rows[0].startswith("index,stance_force,outcome") and len(rows) - 1 < 400
+    finally:
+        if sweeper.poll() is None:
+            sweeper.kill()

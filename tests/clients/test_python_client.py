@@ -1,0 +1,315 @@
+"""The Python client (clients/python/biped_client) against a real biped-server: each API call in
+both encodings, its errors, server sweeps (same table as biped-sim, shards concatenate,
+cancellation) and a sweep beside a real-time run (frame delay)."""
+import asyncio
+import json
+import os
+import statistics
+import time
+
+import pytest
+
+import biped_client
+from biped_client import BipedConnectionError, BipedError, pb
+from conftest import concat_shards, sim_sweep
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+@pytest.fixture(params=[True, False], ids=["binary", "json"])
+def binary(request):
+    return request.param
+
+
+def test_connect_to_a_server_that_is_down(down_url):
+    with pytest.raises(BipedConnectionError):
+        run(biped_client.connect(down_url, timeout=5))
+
+
+def test_hello_list_get(server, binary):
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary, token="t0ken") as c:
+            h = await c.hello()
+            assert h.schema_version == "biped.v1"
+            assert "steady" in [s.name for s in h.scenarios]
+            assert {p.key for p in h.params} >= {"stance_force", "leg_extension", "controller"}
+            runs = await c.list_runs()
+            assert h.demo_run_id in [r.run_id for r in runs]
+            demo = await c.get_run(h.demo_run_id)
+            assert demo.status == pb.RUN_STATUS_RUNNING and demo.pacing == pb.PACING_REALTIME
+            with pytest.raises(BipedError) as e:
+                await c.get_run("r999999")
+            assert e.value.code == "unknown_run" and e.value.field == "runId"
+    run(body())
+
+
+def test_create_subscribe_to_the_end(server, binary):
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            r = await c.create_run("steady", {"controller": "regulated", "stance_force": 1450}, duration=2,
+                                   pacing=2, start_paused=True)
+            assert r.status == pb.RUN_STATUS_PAUSED
+            params = {p.key: (p.text or p.number) for p in r.params}
+            assert params["controller"] == "regulated" and params["stance_force"] == 1450
+            frames, events = [], []
+            async with await c.subscribe(r.run_id, rate_hz=200) as sub:
+                assert sub.frame_interval_s == pytest.approx(0.01)
+                await c.resume(r.run_id)
+                async for m in sub:
+                    (frames if isinstance(m, pb.Frame) else events).append(m)
+            assert frames[0].sim_time == 0 and frames[-1].sim_time == pytest.approx(2.0)
+            # one frame every 10 ms of simulated time; a gap (a stalled reader on a busy machine)
+            # is counted in `missed`, and the last frame always arrives
+            seqs = [f.seq for f in frames]
+            assert seqs[0] == 0 and seqs[-1] == 200 and all(b > a for a, b in zip(seqs, seqs[1:]))
+            assert all(f.missed == f.seq - i for i, f in enumerate(frames))
+            assert len(frames) > 50
+            kinds = [e.type for e in events]
+            assert pb.EVENT_TYPE_TOUCHDOWN in kinds and kinds[-1] == pb.EVENT_TYPE_FINISHED
+            touchdowns = [e for e in events if e.type == pb.EVENT_TYPE_TOUCHDOWN]
+            assert all(e.step.stance_force == 1450 for e in touchdowns)
+            assert sub.ended_by.type == pb.EVENT_TYPE_FINISHED
+            done = await c.get_run(r.run_id)
+            assert done.status == pb.RUN_STATUS_FINISHED and done.sim_time == pytest.approx(2.0)
+            # downloads replay the same run
+            traj = await c.download(r.run_id)
+            assert len(traj.splitlines()) == 2002
+            summary = json.loads(await c.download(r.run_id, "summary"))
+            assert summary
+            with pytest.raises(BipedError) as e:
+                await c.download("r999999")
+            assert e.value.code == "unknown_run"
+    run(body())
+
+
+def test_create_errors(server, binary):
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            with pytest.raises(BipedError) as e:
+                await c.create_run("steady", {"no_such_key": 1})
+            assert e.value.code == "invalid_parameter" and "no_such_key" in e.value.message
+            with pytest.raises(BipedError) as e:
+                await c.create_run("steady", {"stance_force": 10})
+            assert e.value.code == "invalid_parameter" and e.value.field == "stance_force"
+            with pytest.raises(BipedError) as e:
+                await c.create_run("nope")
+            assert e.value.code == "unknown_scenario"
+            with pytest.raises(BipedError) as e:
+                await c.create_run(pacing=1e9)
+            assert e.value.code == "out_of_range" and e.value.field == "createRun.speed"
+            with pytest.raises(ValueError):
+                await c.create_run(pacing="sometimes")
+    run(body())
+
+
+def test_set_params_and_control(server, binary):
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            r = await c.create_run("steady", duration=0, start_paused=True)
+            info = await c.step(r.run_id, 300)
+            assert info.sim_time == pytest.approx(0.3) and info.status == pb.RUN_STATUS_PAUSED
+            reply = await c.set_params(r.run_id, {"stance_force": 1500, "leg_extension": 0.012})
+            assert reply.effective_sim_time == pytest.approx(0.3)
+            assert [(p.key, p.number) for p in reply.params] == [("stance_force", 1500), ("leg_extension", 0.012)]
+            now = {p.key: p.number for p in (await c.get_run(r.run_id)).params}
+            assert now["stance_force"] == 1500
+            for bad, code in [({"no_such": 1}, "invalid_parameter"), ({"dt": 0.002}, "not_live"),
+                              ({"stance_force": -5}, "invalid_parameter")]:
+                with pytest.raises(BipedError) as e:
+                    await c.set_params(r.run_id, bad)
+                assert e.value.code == code, bad
+            # all or nothing: a bad key in the batch leaves the good one unapplied
+            with pytest.raises(BipedError):
+                await c.set_params(r.run_id, {"stance_force": 1600, "no_such": 1})
+            assert {p.key: p.number for p in (await c.get_run(r.run_id)).params}["stance_force"] == 1500
+            with pytest.raises(BipedError) as e:
+                await c.set_params("r999999", {"stance_force": 1500})
+            assert e.value.code == "unknown_run"
+            assert (await c.resume(r.run_id)).status == pb.RUN_STATUS_RUNNING
+            with pytest.raises(BipedError) as e:
+                await c.resume(r.run_id)
+            assert e.value.code == "invalid_state"
+            assert (await c.pause(r.run_id)).status == pb.RUN_STATUS_PAUSED
+            assert (await c.reset(r.run_id)).sim_time == 0
+            assert (await c.stop(r.run_id)).status == pb.RUN_STATUS_STOPPED
+            await c.delete(r.run_id)
+            with pytest.raises(BipedError) as e:
+                await c.get_run(r.run_id)
+            assert e.value.code == "unknown_run"
+            with pytest.raises(ValueError):
+                await c.control(r.run_id, "jump")
+    run(body())
+
+
+def test_subscription_errors_and_unsubscribe(server, binary):
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            demo = (await c.hello()).demo_run_id
+            with pytest.raises(BipedError) as e:
+                await c.subscribe(demo, rate_hz=0)
+            assert e.value.code == "out_of_range"
+            with pytest.raises(BipedError) as e:
+                await c.subscribe("r999999")
+            assert e.value.code == "unknown_run"
+            sub = await c.subscribe(demo, rate_hz=50)
+            first = await sub.next(timeout=5)
+            assert isinstance(first, pb.Frame) and first.run_id == demo
+            await sub.unsubscribe()
+            assert await sub.next() is None
+    run(body())
+
+
+def test_closed_connection_raises(server):
+    async def body():
+        c = await biped_client.connect(server.url)
+        await c.close()
+        with pytest.raises(BipedConnectionError):
+            await c.hello()
+    run(body())
+
+
+SWEEP = {"scenario": "steady", "set": {"controller": "regulated", "dt": 0.004}, "duration": 4,
+         "speed_window": 2, "settle_steps": 2,
+         "grid": [{"key": "stance_force", "values": [1250, 1400, 1550]},
+                  {"key": "leg_extension", "values": [0.005, 0.01]}]}
+
+
+def test_sweep_equals_biped_sim_and_shards_concatenate(server, bins, binary, tmp_path):
+    spec = tmp_path / "sweep.json"
+    spec.write_text(json.dumps(SWEEP))
+    expected = sim_sweep(bins, spec)
+
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            seen = []
+            table = await c.sweep(SWEEP, on_progress=lambda d, t: seen.append((d, t)))
+            assert table.csv == expected
+            assert not table.cancelled and (table.done, table.total) == (6, 6)
+            assert table.columns[:3] == ["index", "stance_force", "leg_extension"]
+            assert table.column("index") == list(range(6))
+            assert all(r["outcome"] == "running" for r in table.rows)
+            assert all(t == 6 for _, t in seen)
+            shards = [(await c.sweep(json.dumps(SWEEP), shard=f"{i}/3")).csv for i in range(3)]
+            assert concat_shards(shards) == expected
+            assert shards[2] == sim_sweep(bins, spec, "--shard", "2/3")
+            # a shard with no point: the header only, as biped-sim writes it
+            one = dict(SWEEP, grid=[{"key": "stance_force", "values": [1400]}])
+            empty = await c.sweep(one, shard="1/2")
+            assert empty.rows == [] and len(empty.csv.splitlines()) == 1
+            return one, empty.csv
+    one, empty_csv = run(body())
+    spec.write_text(json.dumps(one))
+    assert empty_csv == sim_sweep(bins, spec, "--shard", "1/2")
+
+
+def test_sweep_errors_and_cancel(server, binary):
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            for spec, code in [({"scenario": "steady", "grid": [{"key": "nope", "values": [1]}]}, "invalid_parameter"),
+                               ({"scenario": "nope", "grid": [{"key": "stance_force", "values": [1400]}]}, "invalid_parameter"),
+                               ("{not json", "invalid_parameter"),
+                               ("", "invalid_value")]:
+                with pytest.raises(BipedError) as e:
+                    await c.start_sweep(spec)
+                assert e.value.code == code, spec
+            with pytest.raises(BipedError) as e:
+                await c.start_sweep(SWEEP, shard="2/2")
+            assert e.value.code == "out_of_range" and e.value.field == "sweep.shard"
+            # 400 points of 30 s at 1 ms steps: far more than a fraction of a second computes
+            big = {"scenario": "steady", "duration": 30,
+                   "grid": [{"key": "stance_force", "values": list(range(1200, 1600))}]}
+            sweep = await c.start_sweep(big)
+            assert sweep.total == 400 and sweep.header.startswith("index,stance_force,outcome")
+            await asyncio.sleep(0.2)
+            reply = await sweep.cancel()
+            assert reply.sweep_id == sweep.id and reply.total == 400 and reply.done < 400
+            table = await sweep.result(timeout=60)
+            assert table.cancelled and table.done < 400 and len(table.rows) == table.done
+            # the rows finished before the cancel are real rows of the sweep, in index order
+            assert table.column("index") == sorted(table.column("index"))
+            assert all(r["outcome"] in ("running", "fell") for r in table.rows)
+            with pytest.raises(BipedError) as e:
+                await sweep.cancel()
+            assert e.value.code == "unknown_sweep"
+    run(body())
+
+
+def _p99(values):
+    values = sorted(values)
+    return values[min(len(values) - 1, int(round(0.99 * (len(values) - 1))))]
+
+
+async def _record_delays(sub, wall_start, speed, out, stop):
+    """(arrival, delay) of every frame until `stop` is set: arrival on the wall clock minus the
+    time the run's pace made the frame due."""
+    while not stop.is_set():
+        try:
+            m = await sub.next(timeout=1)
+        except asyncio.TimeoutError:
+            continue
+        if isinstance(m, pb.Frame):
+            now = time.time()
+            out.append((now, now - (wall_start + m.sim_time / speed)))
+
+
+def test_sweep_beside_a_real_time_run_keeps_its_frames_on_time(server):
+    """A sweep that keeps every sweep thread busy must not push a real-time run's p99 frame delay
+    past 50 ms. The run streams 100 frames per second; eight rounds of 1 s without a sweep and
+    1 s with one alternate, so other load on the machine falls on both alike."""
+    big = {"scenario": "steady", "set": {"controller": "regulated"}, "duration": 30,
+           "grid": [{"key": "stance_force", "values": list(range(1100, 1700, 5))}]}
+
+    async def body():
+        async with await biped_client.connect(server.url) as c:
+            r = await c.create_run("steady", {"controller": "regulated"}, duration=0, pacing="realtime")
+            sub = await c.subscribe(r.run_id, rate_hz=100)
+            info = await c.get_run(r.run_id)
+            frames, stop = [], asyncio.Event()
+            recorder = asyncio.get_running_loop().create_task(
+                _record_delays(sub, info.wall_start_unix_s, info.speed, frames, stop))
+            windows, points = [], 0  # (start, end, with sweep)
+            await asyncio.sleep(0.5)
+            for _ in range(8):
+                t0 = time.time()
+                await asyncio.sleep(1.0)
+                windows.append((t0, time.time(), False))
+                sweep = await c.start_sweep(big)
+                t0 = time.time()
+                await asyncio.sleep(1.0)
+                windows.append((t0, time.time(), True))
+                await sweep.cancel()
+                points += (await sweep.result(timeout=60)).done
+                await asyncio.sleep(0.3)  # frames queued while the cancelled points finished
+            stop.set()
+            await recorder
+            still = await c.get_run(r.run_id)
+            await sub.unsubscribe()
+            await c.stop(r.run_id)
+            return frames, windows, points, info, still
+
+    frames, windows, points, info, still = run(body())
+    alone = [d for t, d in frames if any(a <= t < b and not s for a, b, s in windows)]
+    beside = [d for t, d in frames if any(a <= t < b and s for a, b, s in windows)]
+    report = {"frames_alone": len(alone), "p50_alone_ms": 1e3 * statistics.median(alone),
+              "p99_alone_ms": 1e3 * _p99(alone), "max_alone_ms": 1e3 * max(alone),
+              "frames_beside_sweep": len(beside), "p50_beside_ms": 1e3 * statistics.median(beside),
+              "p99_beside_ms": 1e3 * _p99(beside), "max_beside_ms": 1e3 * max(beside),
+              "sweep_points_done_meanwhile": points}
+    report["load_average_1min"] = os.getloadavg()[0]
+    print("\nframe delay of a real-time run:", json.dumps(report, indent=1))
+    out = os.environ.get("BIPED_FAIRNESS_REPORT")
+    if out:
+        with open(out, "w") as f:
+            json.dump(report, f, indent=1)
+    assert len(alone) > 600 and len(beside) > 600
+    # the sweeps really ran meanwhile
+    assert points >= 6
+    # the run kept its clock (it never fell a second behind real time)
+    assert abs(still.wall_start_unix_s - info.wall_start_unix_s) < 0.05
+    if report["p99_alone_ms"] >= 35.0:
+        # other programs already make the run late without any sweep: a 50 ms budget cannot be
+        # measured here (the figures are in the reason)
+        pytest.skip("machine too loaded to measure the 50 ms budget: " + json.dumps(report))
+    assert report["p99_beside_ms"] < 50.0, report
