@@ -47,8 +47,9 @@ test("the page loads without console errors and shows the demo run moving, CM ma
   assert.notDeepEqual(shotA.bytes, shotB.bytes, "the drawn figure changes between two screenshots");
   await snap(page, "01-demo-page");
 
-  // what was drawn, frozen: a copy of the canvas and the frame it shows
-  const d = await page.evaluate(() => {
+  // what was drawn, frozen: a copy of the canvas and the frame it shows. Our own stream has the
+  // same frames (same rate, same grid) unless one was dropped for us: then freeze a later one.
+  const freeze = () => page.evaluate(() => {
     const canvas = document.querySelector("#pane-a canvas.figure");
     const copy = document.createElement("canvas");
     copy.width = canvas.width; copy.height = canvas.height;
@@ -56,12 +57,15 @@ test("the page loads without console errors and shows the demo run moving, CM ma
     window.__frozen = { copy, ratio: canvas.width / canvas.clientWidth };
     return { ...JSON.parse(canvas.dataset.drawn), cssWidth: canvas.clientWidth, cssHeight: canvas.clientHeight };
   });
+  const findFrame = (seq) => waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === seq), { what: `stream frame seq ${seq}`, timeoutMs: 2000 }).catch(() => null);
+  let d, frame;
+  for (let attempt = 0; attempt < 5 && !frame; attempt++) { d = await freeze(); frame = await findFrame(d.seq); }
+  assert.ok(frame, "the drawn frame is one of the stream's frames");
   const pixels = (points) => page.evaluate((points) => {
     const { copy, ratio } = window.__frozen;
     const ctx = copy.getContext("2d");
     return points.map(([x, y]) => Array.from(ctx.getImageData(Math.round(x * ratio), Math.round(y * ratio), 1, 1).data));
   }, points);
-  const frame = await waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === d.seq), { what: `stream frame seq ${d.seq}` });
   assert.ok(Math.abs(frame.simTime - d.simTime) < 1e-9, "the drawn frame is the stream's frame of that time");
   // where the stream's CM must be on screen: the camera centres it, at its height above the ground line
   const cmZ = frame.cm.z ?? 0;
@@ -82,8 +86,12 @@ test("the page loads without console errors and shows the demo run moving, CM ma
   assert.ok(first.steps >= 0);
 
   // in stance, the GRF arrow starts at the stream's stance foot and is as long as the force
-  const stance = await waitFor(async () => { const d = await drawn("a"); return d?.grfPx && d; }, { what: "a drawn stance frame" });
-  const stanceFrame = await waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === stance.seq), { what: "its stream frame" });
+  let stance, stanceFrame;
+  for (let attempt = 0; attempt < 5 && !stanceFrame; attempt++) {
+    stance = await waitFor(async () => { const x = await drawn("a"); return x?.grfPx && x; }, { what: "a drawn stance frame" });
+    stanceFrame = await findFrame(stance.seq);
+  }
+  assert.ok(stanceFrame, "the drawn stance frame is one of the stream's frames");
   const arrow = { x: stance.grfPx.to.x - stance.grfPx.from.x, y: stance.grfPx.from.y - stance.grfPx.to.y };
   const force = { x: stanceFrame.grf.x ?? 0, z: stanceFrame.grf.z ?? 0 };
   assert.ok(Math.abs(Math.hypot(arrow.x, arrow.y) * stance.grfPx.newtonsPerPx - Math.hypot(force.x, force.z)) < 2, "arrow length ∝ |GRF|");
