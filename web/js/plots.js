@@ -174,22 +174,25 @@ export class RunPlots {
 
   /** Called from requestAnimationFrame: hands the newest columns to uPlot. */
   render() {
-    if (!this.dirty) return;
+    // plots need not follow every animation frame: about 20 redraws a second read as live
+    const now = performance.now();
+    if (!this.dirty || now - (this.renderedAt ?? 0) < 50) return;
+    this.renderedAt = now;
     this.dirty = false;
-    const now = this.lastTime ?? 0;
+    const simNow = this.lastTime ?? 0;
     const velocity = this.velocity.cols;
     this.charts.velocity.batch(() => {
       this.charts.velocity.setData(velocity, false);
-      this.charts.velocity.setScale("x", { min: Math.max(0, now - 6), max: Math.max(6, now) });
+      this.charts.velocity.setScale("x", { min: Math.max(0, simNow - 6), max: Math.max(6, simNow) });
     });
     this.charts.eri.batch(() => {
       this.charts.eri.setData(this.eri.cols, false);
-      this.charts.eri.setScale("x", { min: Math.max(0, now - 30), max: Math.max(30, now) });
+      this.charts.eri.setScale("x", { min: Math.max(0, simNow - 30), max: Math.max(30, simNow) });
     });
     const order = this.grf.cols[0].map((_, i) => i).sort((a, b) => this.grf.cols[0][a] - this.grf.cols[0][b]);
     const legs = order.map((i) => this.grf.cols[0][i]);
     this.charts.grf.setData([legs, order.map((i) => this.grf.cols[1][i]), legs.slice()]);
-    const span = Math.max(now, 20);
+    const span = Math.max(simNow, 20);
     this.charts.speed.batch(() => {
       this.charts.speed.setData(this.speed.cols, false);
       this.charts.speed.setScale("x", { min: Math.max(0, span - 60), max: span });
