@@ -113,7 +113,11 @@ export class RunView {
     set("meanSpeed", `${fixed(run.meanSpeed, 3)} m/s`);
     const steps = this.frame?.steps ?? run.stepCount ?? 0;
     set("eri", steps > 0 ? fixed(this.frame?.eri ?? run.lastStep?.eri, 4) : "–");
-    const value = (key, unit) => (this.values.has(key) ? `${this.values.get(key)}${unit}` : "–");
+    const value = (key, unit) => {
+      if (!this.values.has(key)) return "–";
+      const v = this.values.get(key);
+      return `${typeof v === "number" ? Number(v.toPrecision(6)) : v}${unit}`;
+    };
     set("controller", value("controller", ""));
     set("stance_force", value("stance_force", " N"));
     set("leg_extension", value("leg_extension", " m"));
