@@ -9,7 +9,12 @@ Two runs go side by side, both at ten times real time:
   * controller=paper (the literal rules), with the paper's schedule: the same Δl changes and R
     raised by 5 % every 2 s from 4 to 18 s. Nothing regulates speed, so it keeps accelerating
     (docs/reproduction.md).
-Every change is sent with setParams while the run goes; the plot marks when each took effect."""
+Every change is sent with setParams while the run goes, triggered by the streamed frames; the
+plot marks when each took effect. The velocity plotted is the run's trajectory download (every
+1 ms tick, replayed by the server with the same live changes), so no streamed frame that a busy
+reader missed leaves a gap."""
+import csv
+import io
 import asyncio
 
 import _common
@@ -40,18 +45,19 @@ async def drive(c, controller):
                              start_paused=True)
     pending = schedule(controller)
     applied, t, vx = [], [], []
-    async with await c.subscribe(run.run_id, rate_hz=500) as sub:
+    async with await c.subscribe(run.run_id, rate_hz=200) as sub:
         await c.resume(run.run_id)
         async for m in sub:
             if not isinstance(m, pb.Frame):
                 continue
-            t.append(m.sim_time)
-            vx.append(m.cm_velocity.x)
             while pending and m.sim_time >= pending[0][0]:
                 due, params = pending.pop(0)
                 reply = await c.set_params(run.run_id, params)
                 applied.append((due, reply.effective_sim_time, params))
     info = await c.get_run(run.run_id)
+    for row in csv.DictReader(io.StringIO(await c.download(run.run_id))):
+        t.append(float(row["t"]))
+        vx.append(float(row["vx"]))
     return {"t": t, "vx": vx, "applied": applied, "info": info}
 
 
@@ -83,9 +89,8 @@ async def main(args):
     ax[0].axhline(3.0, color="0.5", lw=0.6, ls="--")
     ax[0].axhline(4.0, color="0.5", lw=0.6, ls="--")
     ax[0].set_ylabel("$v_x$ (m/s)")
-    ax[0].set_ylim(2, 9)
     ax[0].legend(loc="upper left", fontsize=8)
-    ax[1].set_ylabel("Δl in effect (cm)")
+    ax[1].set_ylabel("Δl in effect (cm)\n(both runs)")
     ax[1].set_ylim(0.5, 2.5)
     ax[1].set_xlabel("simulated time (s)")
     fig.suptitle("Acceleration 3 → 4 m/s with live Δl changes (Fig. 13): Δl 1 → 2 cm at 4 s, → 1.5 cm at 18 s",

@@ -46,7 +46,9 @@ async def main(args):
     ax[0].set_ylabel("settled speed: mean $v_x$ over the last 10 s (m/s)")
     ax[1].set_ylabel("ERI after the 10th step (mean ± sd)")
     ax[1].axhline(1.0, color="k", lw=0.6, ls="--")
-    fig.suptitle("R over 1400 N ± 25 % (Section VI.C): 30 s steady runs, every run stays up", fontsize=10)
+    fell = sum(r["outcome"] == "fell" for r in table.rows)
+    fig.suptitle("R over 1400 N ± 25 % (Section VI.C): 30 s steady runs, "
+                 + ("every run stays up" if fell == 0 else f"{fell} of {len(table.rows)} runs fell"), fontsize=10)
     fig.tight_layout()
     _common.save(fig, args.out)
 

@@ -2,8 +2,13 @@
 """The steady run (Section VIII.B, the paper's Fig. 11): released in flight at 3 m/s with
 R = 1400 N and Δl = 1 cm. Runs it twice side by side on the server, with the literal rules
 (controller=paper) and with the speed regulator (controller=regulated), streams both, and plots
-the CM's forward and vertical velocity and the ERI of every touchdown."""
+the CM's forward and vertical velocity and the ERI of every touchdown. The stream shows the
+runs as they go; the figure uses the runs' downloads (the trajectory at every 1 ms tick and the
+summary with every step), which a reader that falls behind the stream cannot miss."""
 import asyncio
+import csv
+import io
+import json
 
 import _common
 import matplotlib.pyplot as plt
@@ -12,25 +17,30 @@ import biped_client
 from biped_client import pb
 
 DURATION = 30.0
-SPEED = 10.0  # ten times real time: 3 s per run, 100 frames per simulated second at 1 kHz
+SPEED = 10.0  # ten times real time: 3 s per run
 
 
 async def record(c, controller):
     run = await c.create_run("steady", {"controller": controller}, duration=DURATION,
                              pacing=SPEED, start_paused=True)
-    t, vx, vz, steps = [], [], [], []
-    async with await c.subscribe(run.run_id, rate_hz=1000) as sub:
+    frames = 0
+    async with await c.subscribe(run.run_id, rate_hz=20) as sub:
         await c.resume(run.run_id)
         async for m in sub:
             if isinstance(m, pb.Frame):
-                t.append(m.sim_time)
-                vx.append(m.cm_velocity.x)
-                vz.append(m.cm_velocity.z)
-            elif m.type == pb.EVENT_TYPE_TOUCHDOWN:
-                steps.append((m.sim_time, m.step.eri))
-        missed = m.missed if isinstance(m, pb.Frame) else None
+                frames += 1
+                if frames % 20 == 0:
+                    print(f"  {controller}: t = {m.sim_time:5.1f} s, vx = {m.cm_velocity.x:.2f} m/s, "
+                          f"ERI {m.eri:.3f}, {m.steps} steps")
     info = await c.get_run(run.run_id)
-    return {"t": t, "vx": vx, "vz": vz, "steps": steps, "info": info, "missed": missed}
+    t, vx, vz = [], [], []
+    for row in csv.DictReader(io.StringIO(await c.download(run.run_id))):
+        t.append(float(row["t"]))
+        vx.append(float(row["vx"]))
+        vz.append(float(row["vz"]))
+    summary = json.loads(await c.download(run.run_id, "summary"))
+    steps = [(s["t_touchdown"], s["eri"]) for s in summary["steps"]]
+    return {"t": t, "vx": vx, "vz": vz, "steps": steps, "info": info}
 
 
 async def main(args):
@@ -41,7 +51,7 @@ async def main(args):
                               (regulated, "regulated (controller=regulated)", "tab:blue")]:
         info = rec["info"]
         print(f"{label}: {pb.RunStatus.Name(info.status)}, {info.step_count} steps, "
-              f"mean speed over the last 10 s {info.mean_speed:.3f} m/s, {len(rec['t'])} frames")
+              f"mean speed over the last 10 s {info.mean_speed:.3f} m/s, {len(rec['steps'])} steps")
         ax[0].plot(rec["t"], rec["vx"], lw=0.8, color=color,
                    label=f"{label}: {info.mean_speed:.2f} m/s over the last 10 s")
         ax[1].plot(rec["t"], rec["vz"], lw=0.8, color=color)
