@@ -344,6 +344,9 @@ test("after the server restarts, the page reconnects and shows the new server's 
   const before = await drawn("a");
   await waitFor(async () => { const d = await drawn("a"); return d && d.simTime !== before?.simTime && d.simTime > 0.3; }, { what: "drawing the new stream", timeoutMs: 20000 });
   assert.match(await text("#pane-a .pane-message"), /not on the server any more/);
+  // the compared pane showed the old server's demo run; the new server's run of that id is another run, and the pane says so
+  assert.equal(await page.locator("#pane-b").getAttribute("data-run-id"), demo);
+  assert.match(await text("#pane-b .pane-message"), new RegExp(`server restarted: ${demo} is a new run`));
   await snap(page, "08-reconnected");
   const unexpected = browser.consoleErrors.filter((m) => !/WebSocket connection to .* failed|ERR_CONNECTION_REFUSED/.test(m));
   assert.deepEqual(unexpected, [], "only the expected connection failures were logged while the server was down");

@@ -80,8 +80,18 @@ export class RunView {
     this.csvLink.setAttribute("download", `${runId}-trajectory.csv`);
     this.summaryLink.setAttribute("download", `${runId}-summary.json`);
     this.say("");
+    const shownUpTo = this.runId === runId ? (this.frame?.simTime ?? 0) : 0;
     const reply = await connection.request("subscribe", { runId, maxRateHz: FRAME_RATE_HZ });
     this.subscriptionId = reply.subscriptionId;
+    // run ids start again at r1 when the server restarts: the same id, earlier in time and not
+    // reset by anyone, is another run
+    if ((reply.run.simTime ?? 0) + 1e-9 < shownUpTo) {
+      this.plots.reset();
+      this.steer.clearNotes();
+      this.values.clear();
+      this.frame = null;
+      this.say(`The server restarted: ${runId} is a new run now (it was at t = ${shownUpTo.toFixed(1)} s).`, "info");
+    }
     this.setRun(reply.run);
     if (reply.run.lastStep && this.plots.eri.length === 0) this.plots.addTouchdown(reply.run.lastStep, null);
     return reply;
