@@ -103,12 +103,14 @@ def test_create_runs_to_its_end_and_records_csv(ctl, tmp_path):
     assert len(rows) > 50
     assert {r["phase"] for r in rows} == {"flight", "stance"}
     s = json.loads(summary.read_text())
-    assert s["steps"] if "steps" in s else s
+    assert s["scenario"] == "steady" and s["config"]["stance_force"] == 1450 and len(s["steps"]) >= 5
     # the recording agrees with the server's own trajectory download
     info = json.loads(ctl("get", run_id, check=EXIT_OK).stdout)
     assert info["status"] == "RUN_STATUS_FINISHED"
     traj = ctl("download", run_id, check=EXIT_OK).stdout.splitlines()
     assert len(traj) == 2002  # header and ticks 0..2000
+    downloaded = json.loads(ctl("download", run_id, "--summary", check=EXIT_OK).stdout)
+    assert downloaded == s and downloaded["outcome"] == "running" and downloaded["sim_time"] == 2.0
 
 
 def test_create_refusals(ctl):
@@ -268,3 +270,11 @@ def test_sweep_cancelled_by_another_client(ctl, tmp_path):
     finally:
         if sweeper.poll() is None:
             sweeper.kill()
+
+
+def test_token_and_environment(ctl, bins, server):
+    # the token goes out as a bearer header; biped-server accepts any
+    assert json.loads(ctl("--token", "s3cret", "hello", check=EXIT_OK).stdout)["schemaVersion"] == "biped.v1"
+    env = {"BIPED_URL": server.url, "BIPED_TOKEN": "s3cret", "PATH": "/usr/bin:/bin"}
+    p = subprocess.run([bins["bipedctl"], "list"], capture_output=True, text=True, env=env, timeout=30)
+    assert p.returncode == EXIT_OK and p.stdout.startswith("id\tstatus")
