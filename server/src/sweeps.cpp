@@ -50,10 +50,10 @@ struct Job {
 }  // namespace
 
 struct Sweeps::Impl {
-  Impl(const Config& c, SweepLimits l) : config(c), limits(l), model(std::make_shared<const Model>()) {}
+  explicit Impl(const Config& c) : config(c), limits(c.limits), model(std::make_shared<const Model>()) {}
 
   const Config& config;
-  SweepLimits limits;
+  const Limits& limits;
   std::shared_ptr<const Model> model;
 
   std::mutex mu;  // guards everything below and every Job's counters
@@ -65,9 +65,12 @@ struct Sweeps::Impl {
   std::vector<std::thread> threads;
 
   void start_threads() {
-    // one core fewer than the simulation workers: a sweep never takes every core from live runs
-    unsigned n = config.workers != 0 ? config.workers : std::thread::hardware_concurrency();
-    n = n > 1 ? n - 1 : 1;
+    // by default one fewer than the simulation workers: a sweep never takes every core
+    unsigned n = config.sweep_threads;
+    if (n == 0) {
+      n = config.workers != 0 ? config.workers : std::thread::hardware_concurrency();
+      n = n > 1 ? n - 1 : 1;
+    }
     for (unsigned i = 0; i < n; ++i) threads.emplace_back([this] { work(); });
   }
 
@@ -118,7 +121,7 @@ struct Sweeps::Impl {
       }
       const Clock::time_point now = Clock::now();
       if (!job->cancelled && job->done < job->mine.size() &&
-          seconds(now - job->last_progress) >= limits.progress_interval_s) {
+          seconds(now - job->last_progress) >= kSweepProgressInterval) {
         job->last_progress = now;
         v1::ServerMessage m;
         auto* p = m.mutable_sweep_progress();
@@ -172,8 +175,7 @@ struct Sweeps::Impl {
   }
 };
 
-Sweeps::Sweeps(const Config& config, SweepLimits limits)
-    : impl_(std::make_unique<Impl>(config, limits)) {
+Sweeps::Sweeps(const Config& config) : impl_(std::make_unique<Impl>(config)) {
   impl_->start_threads();
 }
 
@@ -214,9 +216,10 @@ v1::SweepStarted Sweeps::start(const v1::SweepRequest& req, Encoding encoding, s
   for (std::size_t i = 0; i < job->spec.points.size(); ++i) {
     if (job->spec.points[i].index % shards == shard) job->mine.push_back(i);
   }
-  if (job->mine.size() > m.limits.max_points) {
+  if (job->mine.size() > m.limits.max_sweep_points) {
     throw RequestError("out_of_range", "sweep: " + std::to_string(job->mine.size()) + " points, at most " +
-                                           std::to_string(m.limits.max_points) + " per sweep (split it with shards)",
+                                           std::to_string(m.limits.max_sweep_points) +
+                                           " per sweep (max-sweep-points; split it with shards)",
                        "sweep.specJson");
   }
   job->rows.resize(job->mine.size());
@@ -229,13 +232,13 @@ v1::SweepStarted Sweeps::start(const v1::SweepRequest& req, Encoding encoding, s
   if (m.stopping) throw RequestError("invalid_state", "the server is shutting down", "");
   std::uint32_t owned = 0;
   for (const auto& [id, j] : m.jobs) owned += j->owner == owner ? 1 : 0;
-  if (owned >= m.limits.max_per_connection) {
+  if (owned >= m.limits.max_sweeps_per_connection) {
     throw RequestError("too_many_sweeps", "this connection already runs " + std::to_string(owned) +
-                                              " sweeps (at most " + std::to_string(m.limits.max_per_connection) + ")");
+                                              " sweeps (max-sweeps-per-connection " + std::to_string(m.limits.max_sweeps_per_connection) + ")");
   }
   if (m.jobs.size() >= m.limits.max_sweeps) {
     throw RequestError("too_many_sweeps", "the server runs " + std::to_string(m.jobs.size()) +
-                                              " sweeps (at most " + std::to_string(m.limits.max_sweeps) + ")");
+                                              " sweeps (max-sweeps " + std::to_string(m.limits.max_sweeps) + ")");
   }
   job->id = std::to_string(m.next_id++);
   job->id.insert(0, 1, 'w');  // not "w" + ...: g++ 12 warns falsely about that temporary

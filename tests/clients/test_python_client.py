@@ -313,3 +313,30 @@ def test_sweep_beside_a_real_time_run_keeps_its_frames_on_time(server):
         # measured here (the figures are in the reason)
         pytest.skip("machine too loaded to measure the 50 ms budget: " + json.dumps(report))
     assert report["p99_beside_ms"] < 50.0, report
+
+
+def test_sweep_limits_are_configurable(bins):
+    from conftest import Server
+    s = Server(bins["server"], "--max-sweep-points", "3", "--max-sweeps-per-connection", "1",
+               "--sweep-threads", "1")
+    try:
+        async def body():
+            async with await biped_client.connect(s.url) as c:
+                with pytest.raises(BipedError) as e:
+                    await c.start_sweep(SWEEP)  # six points
+                assert e.value.code == "out_of_range" and "max-sweep-points" in e.value.message
+                assert (await c.sweep(SWEEP, shard="0/2")).done == 3
+                # three points of 60 s on one sweep thread: still running when the next request comes
+                slow = {"scenario": "steady", "duration": 60,
+                        "grid": [{"key": "stance_force", "values": [1300, 1400, 1500]}]}
+                first = await c.start_sweep(slow)
+                with pytest.raises(BipedError) as e:
+                    await c.start_sweep(slow)
+                assert e.value.code == "too_many_sweeps"
+                await first.cancel()
+                await first.result(timeout=60)
+                # a finished sweep no longer counts
+                assert (await c.sweep(SWEEP, shard="1/2")).done == 3
+        run(body())
+    finally:
+        s.stop()

@@ -36,6 +36,12 @@ struct Limits {
   std::uint32_t max_csv_rows = 2'000'000;
   /// Live parameter changes one run may log (its replay log stays bounded).
   std::uint32_t max_param_changes_per_run = 10000;
+  /// Points one sweep (or shard of a sweep) may have.
+  std::uint32_t max_sweep_points = 100000;
+  /// Unfinished sweeps one connection may own.
+  std::uint32_t max_sweeps_per_connection = 4;
+  /// Unfinished sweeps on the server.
+  std::uint32_t max_sweeps = 64;
   /// Ended runs stay listed and downloadable this long, s; a connection's unfinished runs are
   /// stopped when it closes.
   double run_retention_s = 300.0;
@@ -50,6 +56,8 @@ struct Config {
   unsigned workers = 0;
   /// Network threads.
   unsigned io_threads = 1;
+  /// Sweep threads, below live runs in priority; 0 means one fewer than the workers (at least 1).
+  unsigned sweep_threads = 0;
   std::string log_level = "info";
   /// Wall-clock period of the real-time pacer, ms.
   double tick_ms = 10.0;

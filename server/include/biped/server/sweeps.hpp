@@ -1,7 +1,8 @@
 #pragma once
 // Parameter sweeps on the server: a SweepRequest carries a sweep file (docs/sweeps.md); every
 // point runs with io::run_point, the function `biped-sim sweep` uses, so the table is the same
-// bytes. Points run as fast as possible on `workers - 1` sweep threads (at least one) in the
+// bytes. Points run as fast as possible on `sweep-threads` threads (default: one fewer than the
+// workers, at least one) in the
 // SCHED_IDLE class (or, where that is refused, at nice +kSweepNice): any simulation worker,
 // pacer or network thread that wakes preempts a sweep point at once, and one core's worth of
 // threads is always left to live runs, so a big sweep does not make real-time runs stutter.
@@ -27,24 +28,17 @@ class SweepSink {
   virtual void push_sweep(const v1::ServerMessage& message, Encoding encoding) = 0;
 };
 
-/// Named limits of the sweep service.
-struct SweepLimits {
-  /// Points one sweep may have (after sharding).
-  std::uint32_t max_points = 100000;
-  /// Unfinished sweeps one connection may own.
-  std::uint32_t max_per_connection = 4;
-  /// Unfinished sweeps on the server.
-  std::uint32_t max_sweeps = 64;
-  /// Shortest wall time between two progress messages of a sweep, s (the last always goes).
-  double progress_interval_s = 0.1;
-};
+/// Shortest wall time between two progress messages of a sweep, s (the last always goes).
+constexpr double kSweepProgressInterval = 0.1;
 
 /// Niceness added to sweep threads where SCHED_IDLE is refused (Linux: per thread).
 constexpr int kSweepNice = 10;
 
 class Sweeps {
  public:
-  Sweeps(const Config& config, SweepLimits limits = {});
+  /// Limits from config.limits (max-sweep-points, max-sweeps-per-connection, max-sweeps);
+  /// config.sweep_threads threads.
+  explicit Sweeps(const Config& config);
   ~Sweeps();
   Sweeps(const Sweeps&) = delete;
   Sweeps& operator=(const Sweeps&) = delete;
