@@ -590,6 +590,11 @@ void Manager::start() {
   if (m.config.demo_run) {
     v1::CreateRunRequest req;
     req.set_scenario("steady");
+    // the paper's steady 3 m/s run as it holds its speed: the literal rules drift faster
+    // (docs/reproduction.md), the regulated controller settles at 3.000 m/s
+    v1::ParamValue* controller = req.add_params();
+    controller->set_key("controller");
+    controller->set_text("regulated");
     req.set_duration_s(0.0);
     req.set_pacing(v1::PACING_REALTIME);
     const v1::CreateRunReply reply = create_run(req, 0);
