@@ -19,6 +19,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <future>
 #include <iostream>
 #include <memory>
@@ -48,6 +49,13 @@ struct Options {
   double warmup = 5.0;
   bool afap = false;  // as-fast-as-possible runs instead of real-time ones
 };
+
+// The number after `key` in a flat JSON text, 0 when absent (proto3 JSON omits zeros).
+double json_number(std::string_view text, std::string_view key) {
+  const auto at = text.find(key);
+  if (at == std::string_view::npos) return 0.0;
+  return std::strtod(std::string(text.substr(at + key.size(), 32)).c_str(), nullptr);
+}
 
 double unix_now() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -110,6 +118,18 @@ class Connection : public std::enable_shared_from_this<Connection> {
     if (ec) return fail("read", ec);
     const auto data = buffer_.data();
     const std::string_view bytes(static_cast<const char*>(data.data()), data.size());
+    // a JSON frame: read the two numbers needed by hand, so that the client's JSON parsing
+    // (protobuf's parser costs ~20 us a frame) does not become what is measured
+    if (!ws_.got_binary() && bytes.substr(0, 9) == "{\"frame\":") {
+      if (stats_.measuring) {
+        ++stats_.frames;
+        stats_.delays_ms.push_back((unix_now() - (wall_start_ + json_number(bytes, "\"simTime\":"))) * 1000.0);
+        stats_.missed_max = std::max<std::uint64_t>(stats_.missed_max,
+                                                    static_cast<std::uint64_t>(json_number(bytes, "\"missed\":")));
+      }
+      buffer_.consume(buffer_.size());
+      return do_read();
+    }
     if (!biped::server::decode(bytes, ws_.got_binary() ? Encoding::kBinary : Encoding::kJson, msg_)) {
       return fail("decode", {});
     }
