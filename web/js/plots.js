@@ -6,6 +6,15 @@
 // simulated time they took effect.
 import uPlot from "../vendor/uPlot.esm.js";
 
+/** A y range at least `min_span` wide around the data (and a default when there is none). */
+function paddedRange(minSpan) {
+  return (u, lo, hi) => {
+    if (!Number.isFinite(lo) || !Number.isFinite(hi)) return [0, 1];
+    const pad = Math.max(minSpan - (hi - lo), 0) / 2 + 0.05 * (hi - lo);
+    return [lo - pad, hi + pad];
+  };
+}
+
 const DEG = 180 / Math.PI;
 
 /** A growing set of columns with a cap; the oldest rows fall off. */
@@ -69,13 +78,15 @@ export class RunPlots {
                  { label: "vx", stroke: "#1f77b4", width: 1.5, value: number(3, " m/s") },
                  { label: "vz", stroke: "#e76f51", width: 1.5, value: number(3, " m/s") }],
         axes: [timeAxis, { label: "vx, vz (m/s)" }],
+        scales: { y: { range: paddedRange(0.25) } },
         plugins,
       }),
       eri: this.chart("eri", "ERI per step", {
         series: [{ label: "touchdown t (s)", value: number(3, " s") },
                  { label: "ERI", stroke: "#6a4c93", width: 1, points: { show: true, size: 6, fill: "#6a4c93" }, value: number(4) }],
         axes: [timeAxis, { label: "ERI" }],
-        scales: { y: { range: (u, lo, hi) => [Math.min(0.8, lo), Math.max(1.2, hi)] } },
+        scales: { y: { range: (u, lo, hi) => Number.isFinite(lo) && Number.isFinite(hi)
+          ? [Math.min(0.8, lo), Math.max(1.2, hi)] : [0.8, 1.2] } },
         plugins,
       }),
       grf: this.chart("grf", "GRF direction vs leg angle, stance", {
@@ -90,6 +101,8 @@ export class RunPlots {
                  { label: "stride speed", stroke: "#264653", width: 1.5, points: { show: true, size: 4 }, value: number(3, " m/s") },
                  { label: "target speed (regulated)", stroke: "#e9c46a", width: 2, dash: [6, 4], paths: uPlot.paths.stepped({ align: 1 }), value: number(2, " m/s") }],
         axes: [timeAxis, { label: "speed (m/s)" }],
+        // a regulated run holds its target to the millimetre per second: keep a visible span
+        scales: { y: { range: paddedRange(0.25) } },
         plugins,
       }),
     };
