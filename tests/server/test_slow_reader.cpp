@@ -46,7 +46,14 @@ TEST(SlowReader, KeepsMemoryBoundedAndOthersOnTime) {
   // the stalled reader is being dropped, not buffered
   EXPECT_GT(dropped_end, dropped_start);
   EXPECT_LE(max_queue, static_cast<double>(config.limits.send_budget_bytes + config.limits.control_queue_bytes));
+#if defined(__SANITIZE_ADDRESS__)
+  // AddressSanitizer quarantines freed memory, so resident memory says nothing of what the
+  // server keeps; the queue bound above is the check that holds in every build
+  (void)rss_start;
+  (void)rss_end;
+#else
   EXPECT_LT(rss_end - rss_start, 16.0 * 1024 * 1024);
+#endif
   // the good reader keeps (most of) its 50 Hz, with no gaps in its sequence beyond a few
   const double rate = static_cast<double>(log.frames.size()) / wall;
   EXPECT_GT(rate, 25.0) << log.frames.size() << " frames in " << wall << " s";
