@@ -15,5 +15,11 @@ foreach(suite bipedctl python_client)
            COMMAND ${BIPED_TEST_PYTHON} -m pytest -q -p no:cacheprovider
                    ${CMAKE_CURRENT_SOURCE_DIR}/test_${suite}.py
            WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
-  set_tests_properties(clients_${suite} PROPERTIES ENVIRONMENT "${_env}" TIMEOUT 300 LABELS clients)
+  # a sanitized server runs the suites several times slower
+  if(BIPED_SANITIZE)
+    set(_timeout 1500)
+  else()
+    set(_timeout 300)
+  endif()
+  set_tests_properties(clients_${suite} PROPERTIES ENVIRONMENT "${_env}" TIMEOUT ${_timeout} LABELS clients)
 endforeach()
