@@ -111,9 +111,12 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     ws_.set_option(websocket::stream_base::decorator([](websocket::response_type& res) {
       res.set(http::field::server, "biped-server");
     }));
-    // messages up to max_message_bytes are answered; larger ones are drained and refused with
-    // an error, and beyond this hard cap Beast closes the connection with 1009
-    ws_.read_message_max(std::uint64_t{limits_.max_message_bytes} * 16);
+    // Messages up to max_message_bytes are answered; larger ones are drained and refused with
+    // an error, and beyond hard_message_cap() the session closes the connection with 1009.
+    // The cap is enforced here rather than by Beast's read_message_max: Beast's own failure
+    // path tears the socket down without draining, so the peer's unsent bytes turn into a
+    // TCP reset that destroys the close frame before the client can read it.
+    ws_.read_message_max(0);
     ws_.auto_fragment(false);
     ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
   }
@@ -173,6 +176,8 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     do_read();
   }
 
+  std::uint64_t hard_message_cap() const { return std::uint64_t{limits_.max_message_bytes} * 16; }
+
   void do_read() {
     if (closing_ || read_paused_) return;
     reading_ = true;
@@ -186,15 +191,21 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
       if (ec == websocket::error::closed) {
         spdlog::info("connection {} closed by the client ({} {})", id_, ws_.reason().code,
                      std::string(ws_.reason().reason));
-      } else if (ec == websocket::error::message_too_big) {
-        spdlog::info("connection {} closed: a message beyond {} bytes", id_,
-                     std::uint64_t{limits_.max_message_bytes} * 16);
       } else {
         spdlog::info("connection {} read ended: {}", id_, ec.message());
       }
       return finish();
     }
     message_bytes_ += bytes;
+    if (message_bytes_ > hard_message_cap()) {
+      spdlog::info("connection {} closed: a message beyond {} bytes", id_, hard_message_cap());
+      server_.metrics.request_errors_total.fetch_add(1, std::memory_order_relaxed);
+      buffer_.clear();
+      close_code_ = websocket::close_code::too_big;
+      close_text_ = "message beyond " + std::to_string(hard_message_cap()) + " bytes";
+      closing_ = true;
+      return maybe_write();  // the close handshake drains the rest of the message
+    }
     if (message_bytes_ > limits_.max_message_bytes) {
       oversized_ = true;
       buffer_.clear();
@@ -458,7 +469,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
       if (closing_ && !close_sent_) {
         close_sent_ = true;
         writing_ = true;
-        ws_.async_close(websocket::close_reason(websocket::close_code::going_away, "server shutting down"),
+        ws_.async_close(websocket::close_reason(close_code_, close_text_),
                         beast::bind_front_handler(&WsSession::on_close, shared_from_this()));
       }
       return;
@@ -489,7 +500,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
 
   void on_close(beast::error_code ec) {
     writing_ = false;
-    spdlog::info("connection {} closed for shutdown{}", id_, ec ? " (" + ec.message() + ")" : "");
+    spdlog::info("connection {} closed ({}){}", id_, close_text_, ec ? " (" + ec.message() + ")" : "");
     // the pending read completes with `closed` and finishes the session
     if (!reading_) finish();
   }
@@ -530,6 +541,8 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   bool writing_ = false;
   bool closing_ = false;
   bool close_sent_ = false;
+  websocket::close_code close_code_ = websocket::close_code::going_away;
+  std::string close_text_ = "server shutting down";
   bool finished_ = false;
   std::deque<Outgoing> control_;
   std::size_t control_bytes_ = 0;

@@ -268,13 +268,13 @@ TEST(Api, BadInputsGetStructuredErrorsAndDisturbNoOne) {
     WsClient huge(server.port());
     try {
       huge.send(std::string(2 * 1024 * 1024, 'x'), false);
-    } catch (const std::exception&) {
-      // the server may close before the whole message is written
+    } catch (const std::exception& e) {
+      ADD_FAILURE() << "the server must drain the message and close cleanly: " << e.what();
     }
     while (huge.read(10s)) {
     }
     EXPECT_TRUE(huge.closed());
-    EXPECT_EQ(huge.close_code(), 1009);
+    EXPECT_EQ(huge.close_code(), 1009) << huge.read_error();
   }
   // the watcher kept streaming the demo run throughout, and the bad client's run is untouched
   StreamLog seen;

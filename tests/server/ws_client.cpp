@@ -86,6 +86,7 @@ std::optional<Received> WsClient::read(std::chrono::milliseconds timeout) {
 bool WsClient::closed() const { return impl_->is_closed; }
 int WsClient::close_code() const { return static_cast<int>(impl_->ws.reason().code); }
 std::string WsClient::close_reason() const { return std::string(impl_->ws.reason().reason); }
+std::string WsClient::read_error() const { return impl_->read_ec ? impl_->read_ec.message() : std::string(); }
 
 void WsClient::close() {
   beast::error_code ec;

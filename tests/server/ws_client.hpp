@@ -38,6 +38,8 @@ class WsClient {
   bool closed() const;
   /// The close code and reason the server sent (0 if none).
   int close_code() const;
+  // why the last read failed, empty when it did not
+  std::string read_error() const;
   std::string close_reason() const;
   void close();
 
