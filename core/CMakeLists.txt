@@ -24,4 +24,5 @@ target_link_libraries(biped_core_io PUBLIC biped::core nlohmann_json::nlohmann_j
 add_executable(biped-sim cli/biped_sim.cpp)
 find_package(Threads REQUIRED)
 target_link_libraries(biped-sim PRIVATE biped::core biped::core_io Threads::Threads biped_warnings)
+target_compile_definitions(biped-sim PRIVATE BIPED_VERSION="${PROJECT_VERSION}")
 install(TARGETS biped-sim RUNTIME DESTINATION bin)

@@ -1,9 +1,11 @@
 // biped-sim: runs the paper's scenarios from the command line.
 //
+//   biped-sim version
 //   biped-sim scenarios
 //   biped-sim params
 //   biped-sim run SCENARIO [--set key=value]... [--duration S] [--model FILE]
 //                          [--csv FILE] [--summary FILE] [--quiet]
+//   biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--describe]
 //
 // Exit codes: 0 success, 2 bad usage or bad input (the message names the key), 1 I/O failure.
 
@@ -38,12 +40,15 @@ struct IoError : std::runtime_error {
 };
 
 const char* kUsage =
-    "usage: biped-sim scenarios\n"
+    "usage: biped-sim version\n"
+    "       biped-sim scenarios\n"
     "       biped-sim params\n"
     "       biped-sim run SCENARIO [--set key=value]... [--duration S] [--model FILE]\n"
     "                              [--csv FILE] [--summary FILE] [--events] [--quiet]\n"
     "       biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--quiet]\n"
+    "                            [--describe]\n"
     "\n"
+    "  version     print the version of biped-sim\n"
     "  scenarios   list the scenarios (the paper's experiments)\n"
     "  params      list every parameter key with its unit, range and default\n"
     "  run         run a scenario and print a short summary\n"
@@ -57,7 +62,9 @@ const char* kUsage =
     "  sweep       run every point of a sweep file (docs/sweeps.md) and write its table as CSV\n"
     "    --shard i/N       only the points whose index is i modulo N (0 <= i < N)\n"
     "    --out FILE        the table (default: standard output)\n"
-    "    --jobs K          points computed in parallel (default 1)\n";
+    "    --jobs K          points computed in parallel (default 1)\n"
+    "    --describe        run nothing; print as JSON the version, the point count, the table's\n"
+    "                      header, every parameter of the base run and the model\n";
 
 struct RunOptions {
   std::string scenario;
@@ -257,11 +264,13 @@ int cmd_run(int argc, char** argv) {
 int cmd_sweep(int argc, char** argv) {
   std::string file, out_file, model_file, shard_text = "0/1";
   int jobs = 1;
-  bool quiet = false;
+  bool quiet = false, describe = false;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
     auto value = [&](const char* flag) { return flag_value(argc, argv, i, flag); };
-    if (a == "--shard") {
+    if (a == "--describe") {
+      describe = true;
+    } else if (a == "--shard") {
       shard_text = value("--shard");
     } else if (a == "--out") {
       out_file = value("--out");
@@ -293,6 +302,12 @@ int cmd_sweep(int argc, char** argv) {
   auto model = std::make_shared<const biped::Model>(
       model_file.empty() ? biped::Model() : biped::io::load_model_file(model_file));
   const biped::io::SweepSpec spec = biped::io::load_sweep_file(file, *model);
+  if (describe) {
+    nlohmann::ordered_json d = {{"biped_sim_version", BIPED_VERSION}};
+    d.update(biped::io::sweep_description(spec, *model));
+    std::cout << d.dump(2) << '\n';
+    return kExitOk;
+  }
   std::vector<const biped::io::SweepPoint*> mine;
   for (const auto& p : spec.points) {
     if (p.index % shards == shard) mine.push_back(&p);
@@ -353,6 +368,10 @@ int main(int argc, char** argv) {
     const std::string cmd = argv[1];
     if (cmd == "--help" || cmd == "-h" || cmd == "help") {
       std::cout << kUsage;
+      return kExitOk;
+    }
+    if (cmd == "version" || cmd == "--version") {
+      std::cout << "biped-sim " << BIPED_VERSION << '\n';
       return kExitOk;
     }
     if (cmd == "scenarios") return cmd_scenarios();

@@ -146,6 +146,24 @@ TEST(BipedSimCli, SweepWritesItsTableAndShardsAddUp) {
   expect_refused("sweep " + sweep + " --jobs 0", "jobs");
 }
 
+TEST(BipedSimCli, VersionAndSweepDescription) {
+  const Result v = run("version");
+  ASSERT_EQ(v.code, 0) << v.output;
+  EXPECT_EQ(v.output.rfind("biped-sim ", 0), 0u) << v.output;
+  const std::string sweep = testing::TempDir() + "/describe.json";
+  {
+    std::ofstream f(sweep);
+    f << R"({"scenario": "steady", "duration": 2, "grid": {"stance_force": [1200, 1400, 1600]}})";
+  }
+  const Result r = run("sweep " + sweep + " --describe");
+  ASSERT_EQ(r.code, 0) << r.output;
+  const nlohmann::json d = nlohmann::json::parse(r.output);
+  EXPECT_EQ("biped-sim " + d["biped_sim_version"].get<std::string>() + "\n", v.output);
+  EXPECT_EQ(d["points"], 3);
+  EXPECT_EQ(d["header"].get<std::string>().rfind("index,stance_force,outcome,", 0), 0u);
+  EXPECT_EQ(d["parameters"]["stance_force"].get<double>(), 1400.0);
+}
+
 TEST(BipedSimCli, UnwritableOutputIsAnIoError) {
   const Result r = run("run steady --duration 0.1 --csv /nonexistent-dir/x.csv");
   EXPECT_EQ(r.code, 1) << r.output;

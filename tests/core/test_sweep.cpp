@@ -7,6 +7,7 @@
 #include <memory>
 #include <string>
 
+#include "biped/io/model_json.hpp"
 #include "biped/io/sweep.hpp"
 
 namespace biped::io {
@@ -88,6 +89,26 @@ TEST(Sweep, ShardsConcatenateIntoTheWholeTable) {
   ASSERT_EQ(pieces.size(), whole.size());
   for (size_t i = 0; i < whole.size(); ++i) EXPECT_EQ(pieces[i].second, whole[i]);
   EXPECT_NE(whole[0].find(",running,"), std::string::npos) << whole[0];
+}
+
+TEST(Sweep, DescriptionRecordsEveryParameterOfTheBaseRun) {
+  const SweepSpec s = parse_sweep(
+      R"({"scenario": "steady", "duration": 3, "set": {"controller": "regulated", "dt": 0.004},
+          "grid": {"stance_force": [1100, 1400, 1700], "initial_speed": [2.8, 3.2]}})",
+      kModel);
+  const nlohmann::ordered_json d = sweep_description(s, kModel);
+  EXPECT_EQ(d["scenario"], "steady");
+  EXPECT_EQ(d["points"], 6);
+  EXPECT_EQ(d["header"], sweep_csv_header(s));
+  EXPECT_EQ(d["swept_keys"], (std::vector<std::string>{"stance_force", "initial_speed"}));
+  EXPECT_EQ(d["set"]["controller"], "regulated");
+  ASSERT_EQ(d["parameters"].size(), param_specs().size());
+  for (const ParamSpec& p : param_specs()) EXPECT_TRUE(d["parameters"].contains(p.key)) << p.key;
+  EXPECT_EQ(d["parameters"]["controller"], "regulated");
+  EXPECT_EQ(d["parameters"]["dt"].get<double>(), 0.004);
+  EXPECT_EQ(d["parameters"]["duration"].get<double>(), 3.0);
+  EXPECT_EQ(d["parameters"]["stance_force"].get<double>(), 1400.0);  // swept: the base value
+  EXPECT_EQ(d["model"].size(), nlohmann::json(model_params_to_json(kModel.params())).size());
 }
 
 }  // namespace

@@ -5,6 +5,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "biped/io/model_json.hpp"
 #include "biped/io/run_record.hpp"
 #include "biped/scenario.hpp"
 
@@ -300,6 +301,35 @@ nlohmann::json sweep_row_json(const SweepRow& r) {
           {"vz_i", n(r.touchdown_vz)},
           {"max_grf_leg_angle", n(r.max_grf_leg_angle)},
           {"max_friction_ratio", n(r.max_friction_ratio)}};
+}
+
+nlohmann::ordered_json sweep_description(const SweepSpec& spec, const Model& model) {
+  RunConfig base = find_scenario(spec.scenario).config;
+  for (const auto& [k, v] : spec.fixed) set_param(base, model, k, std::string_view(v));
+  base.duration = spec.duration;
+  ordered parameters = ordered::object();
+  // numbers as JSON numbers: their shortest text reads back to the same double
+  for (const ParamSpec& p : param_specs()) {
+    if (p.kind == ParamKind::kChoice) {
+      parameters[p.key] = get_param_text(base, p.key);
+    } else {
+      parameters[p.key] = get_param(base, p.key);
+    }
+  }
+  ordered fixed = ordered::object();
+  for (const auto& [k, v] : spec.fixed) fixed[k] = v;
+  ordered d;
+  d["scenario"] = spec.scenario;
+  d["duration"] = spec.duration;
+  d["speed_window"] = spec.speed_window;
+  d["settle_steps"] = spec.settle_steps;
+  d["points"] = spec.points.size();
+  d["swept_keys"] = spec.keys;
+  d["header"] = sweep_csv_header(spec);
+  d["set"] = fixed;
+  d["parameters"] = parameters;
+  d["model"] = model_params_to_json(model.params());
+  return d;
 }
 
 std::pair<int, int> parse_shard(const std::string& text) {

@@ -76,6 +76,12 @@ std::string sweep_csv_header(const SweepSpec& spec);
 std::string sweep_csv_row(const SweepRow& row);
 nlohmann::json sweep_row_json(const SweepRow& row);
 
+/// What a sweep computes, without running it: scenario, duration, statistics settings, the point
+/// count and the table's header, every parameter of the base run (the scenario with the sweep's
+/// fixed overrides; swept keys show their base value) and the model. A results table kept with
+/// this says exactly what produced it.
+nlohmann::ordered_json sweep_description(const SweepSpec& spec, const Model& model);
+
 /// Parses "i/N" (0 <= i < N); throws InvalidParameter("shard") otherwise.
 std::pair<int, int> parse_shard(const std::string& text);
 
