@@ -10,8 +10,8 @@
 #      single-process biped-sim sweep, byte for byte;
 #   2. one array task cancelled mid-run leaves no part, its merge never runs, a merge by hand
 #      refuses naming the missing part, and --retry resubmits only that task and gives the same table;
-#   3. damaged parts (a changed byte, a short part with a matching checksum, a lost checksum) are
-#      refused by name, and --retry recomputes exactly those.
+#   3. damaged parts (a changed byte; rows out of order or a row lost, with a matching checksum; a
+#      lost checksum) are refused by name, and --retry recomputes exactly those.
 # Prints the throughput of the single process and of the array. SLURM_TEST_DURATION sets the
 # simulated seconds of each point (default 600: each task runs for seconds, so it can be cancelled
 # while running); SLURM_TEST_KEEP=1 keeps the temporary directory.
@@ -223,6 +223,8 @@ assert len(m["parameters"]) == len(subprocess.run([sys.argv[2], "params"], captu
                                                   text=True).stdout.splitlines())
 EOF
 echo "   results.csv equals the single-process table; manifest.json records version and parameters"
+rc=0; "$launcher" "$tmp/sweep.json" --tasks 8 --out "$tmp/run1" --biped-sim "$sim" 2>/dev/null || rc=$?
+[ "$rc" -eq 2 ] || fail "a second launch into run1 exited $rc, expected 2 (the folder holds a sweep)"
 
 # --- 2. a task cancelled mid-run, then --retry --------------------------------------------------
 step "array with task 3 cancelled while it runs"
@@ -235,7 +237,9 @@ for _ in $(seq 600); do
   sleep 0.05
 done
 [ "$state" = RUNNING ] || fail "task ${array}_3 is $state, not running, when it should be cancelled"
-sleep 0.5
+log=$tmp/run2/logs/task-3-job-$array.out
+for _ in $(seq 600); do grep -q "^task 3: shard 3/8 started" "$log" 2>/dev/null && break; sleep 0.05; done
+sleep 0.3  # biped-sim is computing the shard now
 scancel "${array}_3"
 wait_array "$array"
 state=$(job_state "${array}_3")
@@ -274,14 +278,21 @@ p6 = os.path.join(d, "part-6.csv")
 lines = open(p6, "rb").read().split(b"\n")
 open(p6, "wb").write(b"\n".join(lines[:-2]) + b"\n")
 open(p6 + ".sha256", "w").write("%s  part-6.csv\n" % hashlib.sha256(open(p6, "rb").read()).hexdigest())
+# part 4: its first two rows swapped, with a matching checksum
+p4 = os.path.join(d, "part-4.csv")
+lines = open(p4, "rb").read().split(b"\n")
+lines[1], lines[2] = lines[2], lines[1]
+open(p4, "wb").write(b"\n".join(lines))
+open(p4 + ".sha256", "w").write("%s  part-4.csv\n" % hashlib.sha256(open(p4, "rb").read()).hexdigest())
 # part 2: its checksum lost
 os.unlink(os.path.join(d, "part-2.csv.sha256"))
 EOF
-expect_refusal "$tmp/run3" "part-2.csv is damaged: no checksum" "part-5.csv is damaged: its SHA-256" \
+expect_refusal "$tmp/run3" "part-2.csv is damaged: no checksum" \
+  "part-4.csv is damaged: row 1 has index '12', expected 4" "part-5.csv is damaged: its SHA-256" \
   "part-6.csv is damaged: 7 rows, expected 8"
 out=$("$launcher" --retry "$tmp/run3")
 echo "$out" | sed 's/^/   /'
-grep -q "^array job [0-9]*: tasks 2,5-6 of 8" <<<"$out" || fail "--retry did not resubmit tasks 2, 5, 6: $out"
+grep -q "^array job [0-9]*: tasks 2,4-6 of 8" <<<"$out" || fail "--retry did not resubmit tasks 2, 4, 5, 6: $out"
 state=$(wait_job "$(job_id merge "$out")")
 [ "$state" = COMPLETED ] || fail "the retry's merge ended $state"
 cmp "$tmp/single.csv" "$tmp/run3/results.csv" || fail "run3/results.csv after --retry differs"
