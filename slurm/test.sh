@@ -142,7 +142,8 @@ done
 job_state() {
   local s
   s=$(scontrol -o show job "$1" 2>/dev/null | grep -o 'JobState=[A-Z_]*' | head -n 1) || true
-  echo "${s#JobState=}" | sed 's/^$/GONE/'
+  s=${s#JobState=}
+  echo "${s:-GONE}"
 }
 
 # waits until job $1 has ended (not pending, configuring or running); prints its final state
@@ -166,6 +167,8 @@ wait_array() {
 
 # job ids from the launcher's output ("array job 12: ...", "merge job 13: ...")
 job_id() { sed -n "s/^$1 job \([0-9]*\):.*/\1/p" <<<"$2"; }
+
+indent() { while IFS= read -r line; do echo "   $line"; done <<<"$1"; }
 
 expect_refusal() {  # expect_refusal DIR TEXT...: the merge of DIR fails and names each TEXT
   local out rc=0 text
@@ -201,13 +204,21 @@ grep -qF -- "--array 0-7" <<<"$dry" || fail "dry run shows no 0-7 array: $dry"
 [ ! -e "$tmp/dry" ] || fail "dry run created its output folder"
 [ -z "$(squeue -h -o %i)" ] || fail "dry run submitted a job"
 
+step "a bad sweep is refused on the submit host, naming the point and key"
+echo '{"scenario": "steady", "grid": {"stance_force": [1400, 500]}}' > "$tmp/bad.json"
+rc=0; out=$("$launcher" "$tmp/bad.json" --tasks 2 --out "$tmp/bad" --biped-sim "$sim" 2>&1) || rc=$?
+[ "$rc" -eq 2 ] || fail "a bad sweep exited $rc, expected 2: $out"
+grep -qF "point 1: stance_force" <<<"$out" || fail "the refusal does not name the point: $out"
+[ ! -e "$tmp/bad" ] || fail "a bad sweep created its folder"
+[ -z "$(squeue -h -o %i)" ] || fail "a bad sweep submitted a job"
+
 # --- 1. the 8-task array equals the single process ----------------------------------------------
 step "8-task array and its merge"
 t0=$(now)
 out=$("$launcher" "$tmp/sweep.json" --tasks 8 --out "$tmp/run1" --biped-sim "$sim")
-echo "$out" | sed 's/^/   /'
+indent "$out"
 array=$(job_id array "$out"); merge=$(job_id merge "$out")
-[ -n "$array" ] && [ -n "$merge" ] || fail "no job ids in: $out"
+if [ -z "$array" ] || [ -z "$merge" ]; then fail "no job ids in: $out"; fi
 state=$(wait_job "$merge")
 array_s=$(elapsed "$t0")
 [ "$state" = COMPLETED ] || fail "merge job $merge ended $state"
@@ -229,7 +240,7 @@ rc=0; "$launcher" "$tmp/sweep.json" --tasks 8 --out "$tmp/run1" --biped-sim "$si
 # --- 2. a task cancelled mid-run, then --retry --------------------------------------------------
 step "array with task 3 cancelled while it runs"
 out=$("$launcher" "$tmp/sweep.json" --tasks 8 --out "$tmp/run2" --biped-sim "$sim")
-echo "$out" | sed 's/^/   /'
+indent "$out"
 array=$(job_id array "$out"); merge=$(job_id merge "$out")
 for _ in $(seq 600); do
   state=$(job_state "${array}_3")
@@ -253,7 +264,7 @@ echo "   task 3 cancelled, merge job $merge $state, no results.csv"
 expect_refusal "$tmp/run2" "part-3.csv is missing"
 
 out=$("$launcher" --retry "$tmp/run2")
-echo "$out" | sed 's/^/   /'
+indent "$out"
 grep -q "^array job [0-9]*: tasks 3 of 8" <<<"$out" || fail "--retry did not resubmit exactly task 3: $out"
 state=$(wait_job "$(job_id merge "$out")")
 [ "$state" = COMPLETED ] || fail "the retry's merge ended $state"
@@ -291,7 +302,7 @@ expect_refusal "$tmp/run3" "part-2.csv is damaged: no checksum" \
   "part-4.csv is damaged: row 1 has index '12', expected 4" "part-5.csv is damaged: its SHA-256" \
   "part-6.csv is damaged: 7 rows, expected 8"
 out=$("$launcher" --retry "$tmp/run3")
-echo "$out" | sed 's/^/   /'
+indent "$out"
 grep -q "^array job [0-9]*: tasks 2,4-6 of 8" <<<"$out" || fail "--retry did not resubmit tasks 2, 4, 5, 6: $out"
 state=$(wait_job "$(job_id merge "$out")")
 [ "$state" = COMPLETED ] || fail "the retry's merge ended $state"
