@@ -50,7 +50,9 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
     double swing_length = p.retract_length;
     if (p.mode == ControllerMode::kRegulated) {
       // ground clearance: shorten the swing leg when the hip sinks
-      const double c = std::max(std::cos(q[angle_index(w)]), 0.2);
+      double sw = 0.0, cw = 0.0;
+      sin_cos(q[angle_index(w)], sw, cw);
+      const double c = std::max(cw, 0.2);
       const double clear_length = (q[kZ] - p.ground_clearance) / c;
       swing_length = std::clamp(clear_length, model.params().min_leg_length + 0.02,
                                 p.retract_length);

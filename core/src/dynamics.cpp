@@ -10,11 +10,62 @@ constexpr int kRest = 2;
 
 Vec2 leg_axis(const VecQ& q, int leg) {
   // unit vector from hip to foot
-  const double a = q[angle_index(leg)];
-  return {std::sin(a), -std::cos(a)};
+  double s = 0.0, c = 0.0;
+  sin_cos(q[angle_index(leg)], s, c);
+  return {s, -c};
+}
+
+// fdlibm's kernels for |r| <= pi/4 (k_sin.c, k_cos.c), without the tail of the reduced argument
+inline double kernel_sin(double x) {
+  constexpr double S1 = -1.66666666666666324348e-01, S2 = 8.33333333332248946124e-03,
+                   S3 = -1.98412698298579493134e-04, S4 = 2.75573137070700676789e-06,
+                   S5 = -2.50507602534068634195e-08, S6 = 1.58969099521155010221e-10;
+  const double z = x * x;
+  const double v = z * x;
+  const double r = S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)));
+  return x + v * (S1 + z * r);
+}
+
+inline double kernel_cos(double x) {
+  constexpr double C1 = 4.16666666666666019037e-02, C2 = -1.38888888888741095749e-03,
+                   C3 = 2.48015872894767294178e-05, C4 = -2.75573143513906633035e-07,
+                   C5 = 2.08757232129817482790e-09, C6 = -1.13596475577881948265e-11;
+  const double z = x * x;
+  const double w = z * z;
+  const double r = z * (C1 + z * (C2 + z * C3)) + w * w * (C4 + z * (C5 + z * C6));
+  const double hz = 0.5 * z;
+  const double one_minus = 1.0 - hz;
+  return one_minus + (((1.0 - one_minus) - hz) + z * r);
 }
 
 }  // namespace
+
+void sin_cos(double x, double& s, double& c) noexcept {
+  if (!(std::fabs(x) < 1048576.0)) {  // also NaN
+    s = std::sin(x);
+    c = std::cos(x);
+    return;
+  }
+  // x = n pi/2 + r, |r| <= pi/4: Cody-Waite reduction (fdlibm's e_rem_pio2.c, medium case)
+  // with pi/2 split in 33-bit pieces, so that n times a piece is exact for |n| < 2^20 and r
+  // keeps its relative accuracy next to the zeros
+  constexpr double kTwoOverPi = 6.36619772367581382433e-01;
+  constexpr double kPio2_1 = 1.57079632673412561417e+00;   // first 33 bits of pi/2
+  constexpr double kPio2_2 = 6.07710050630396597660e-11;   // next 33 bits
+  constexpr double kPio2_2t = 2.02226624879595063154e-21;  // pi/2 - (kPio2_1 + kPio2_2)
+  const double n = std::nearbyint(x * kTwoOverPi);
+  const double t = x - n * kPio2_1;
+  const double w = n * kPio2_2;
+  const double hi = t - w;
+  const double r = hi - (n * kPio2_2t - ((t - hi) - w));
+  const double sr = kernel_sin(r), cr = kernel_cos(r);
+  switch (static_cast<long>(n) & 3) {
+    case 0: s = sr; c = cr; break;
+    case 1: s = cr; c = -sr; break;
+    case 2: s = -sr; c = -cr; break;
+    default: s = -cr; c = sr; break;
+  }
+}
 
 VecQ Actuation::generalized() const {
   VecQ f = VecQ::Zero();
@@ -26,11 +77,11 @@ VecQ Actuation::generalized() const {
   return f;
 }
 
-Trig::Trig(const VecQ& q)
-    : s_pitch(std::sin(q[kPitch])),
-      c_pitch(std::cos(q[kPitch])),
-      s{std::sin(q[kAngle0]), std::sin(q[kAngle1])},
-      c{std::cos(q[kAngle0]), std::cos(q[kAngle1])} {}
+Trig::Trig(const VecQ& q) {
+  sin_cos(q[kPitch], s_pitch, c_pitch);
+  sin_cos(q[kAngle0], s[0], c[0]);
+  sin_cos(q[kAngle1], s[1], c[1]);
+}
 
 MassMatrix mass_matrix(const Model& model, const VecQ& q) { return mass_matrix(model, q, Trig(q)); }
 
@@ -52,23 +103,56 @@ MassMatrix mass_matrix(const Model& model, const VecQ& q, const Trig& trig) {
     m.diag[3 + i] = p.foot_mass;
     m.coupling.row(3 + i) << p.foot_mass * s, -p.foot_mass * c;
   }
-  // Schur complement of the diagonal block: S = m I - B^T D^-1 B
-  Mat2 s = m.total_mass * Mat2::Identity();
+  // Schur complement of the diagonal block: S = m I - B^T D^-1 B, a symmetric 2x2
+  double s00 = m.total_mass, s01 = 0.0, s11 = m.total_mass;
+  m.diag_inv[0] = model.pitch_inertia_inverse();
+  m.diag_inv[1] = 1.0 / m.diag[1];
+  m.diag_inv[2] = 1.0 / m.diag[2];
+  m.diag_inv[3] = m.diag_inv[4] = model.foot_mass_inverse();
   for (int k = 0; k < 5; ++k) {
-    s -= m.coupling.row(k).transpose() * m.coupling.row(k) / m.diag[k];
+    const double d_inv = m.diag_inv[k];
+    const double b0 = m.coupling(k, 0), b1 = m.coupling(k, 1);
+    s00 -= b0 * b0 * d_inv;
+    s01 -= b0 * b1 * d_inv;
+    s11 -= b1 * b1 * d_inv;
   }
-  m.schur_inverse = s.inverse();
+  const double det_inv = 1.0 / (s00 * s11 - s01 * s01);
+  m.schur_inverse << s11 * det_inv, -s01 * det_inv, -s01 * det_inv, s00 * det_inv;
   return m;
 }
 
+namespace {
+
+// Block elimination of the arrow-shaped system for one right-hand side column.
+template <class In, class Out>
+void solve_column(const MassMatrix& m, const In& f, Out&& a) {
+  double r0 = f[kX], r1 = f[kZ];
+  for (int k = 0; k < 5; ++k) {
+    const double d_inv_f = f[kRest + k] * m.diag_inv[k];
+    r0 -= m.coupling(k, 0) * d_inv_f;
+    r1 -= m.coupling(k, 1) * d_inv_f;
+  }
+  const double a0 = m.schur_inverse(0, 0) * r0 + m.schur_inverse(0, 1) * r1;
+  const double a1 = m.schur_inverse(1, 0) * r0 + m.schur_inverse(1, 1) * r1;
+  a[kX] = a0;
+  a[kZ] = a1;
+  for (int k = 0; k < 5; ++k) {
+    a[kRest + k] = (f[kRest + k] - m.coupling(k, 0) * a0 - m.coupling(k, 1) * a1) * m.diag_inv[k];
+  }
+}
+
+}  // namespace
+
 VecQ MassMatrix::solve(const VecQ& f) const {
-  const Vec2 f_base = f.head<2>();
-  const Eigen::Matrix<double, 5, 1> f_rest = f.tail<5>();
-  const Eigen::Matrix<double, 5, 1> d_inv_f = f_rest.cwiseQuotient(diag);
-  const Vec2 a_base = schur_inverse * (f_base - coupling.transpose() * d_inv_f);
   VecQ a;
-  a.head<2>() = a_base;
-  a.tail<5>() = (f_rest - coupling * a_base).cwiseQuotient(diag);
+  solve_column(*this, f, a);
+  return a;
+}
+
+Eigen::Matrix<double, kDof, 2> MassMatrix::solve(const Eigen::Matrix<double, kDof, 2>& f) const {
+  Eigen::Matrix<double, kDof, 2> a;
+  solve_column(*this, f.col(0), a.col(0));
+  solve_column(*this, f.col(1), a.col(1));
   return a;
 }
 
@@ -148,7 +232,9 @@ Vec2 foot_bias_acceleration(const VecQ& q, const VecQ& qd, int leg) {
 Vec2 cm_position(const Model& model, const VecQ& q) {
   const ModelParams& p = model.params();
   Vec2 sum = model.total_mass() * Vec2(q[kX], q[kZ]);
-  sum += p.torso_mass * p.torso_cm_distance * Vec2(-std::sin(q[kPitch]), std::cos(q[kPitch]));
+  double sa = 0.0, ca = 0.0;
+  sin_cos(q[kPitch], sa, ca);
+  sum += p.torso_mass * p.torso_cm_distance * Vec2(-sa, ca);
   for (int i = 0; i < 2; ++i) {
     sum += (p.leg_mass * p.leg_cm_distance + p.foot_mass * q[length_index(i)]) * leg_axis(q, i);
   }
@@ -209,9 +295,7 @@ Accel solve_dynamics(const MassMatrix& m, const VecQ& q, const VecQ& qd, const V
   // KKT by Schur complement: qdd = a0 + Y lambda, with J qdd + Jdot qd = 0
   const FootJacobian j = foot_jacobian(q, leg, trig);
   const Vec2 jdot_qd = foot_bias_acceleration(q, qd, leg, trig);
-  Eigen::Matrix<double, kDof, 2> y;
-  y.col(0) = m.solve(j.row(0).transpose());
-  y.col(1) = m.solve(j.row(1).transpose());
+  const Eigen::Matrix<double, kDof, 2> y = m.solve(Eigen::Matrix<double, kDof, 2>(j.transpose()));
   const Mat2 wmat = j * y;
   const Vec2 lambda = wmat.inverse() * (-jdot_qd - j * a0);
   return {a0 + y * lambda, lambda};
@@ -236,9 +320,7 @@ Impact touchdown_impact(const Model& model, const VecQ& q, const VecQ& qd, int l
   // a purely tangential impulse that stops the slide, after which the foot separates.
   const MassMatrix m = mass_matrix(model, q);
   const FootJacobian j = foot_jacobian(q, leg);
-  Eigen::Matrix<double, kDof, 2> y;
-  y.col(0) = m.solve(j.row(0).transpose());
-  y.col(1) = m.solve(j.row(1).transpose());
+  const Eigen::Matrix<double, kDof, 2> y = m.solve(Eigen::Matrix<double, kDof, 2>(j.transpose()));
   const Mat2 w = j * y;  // inverse of the foot's apparent mass
   const Vec2 v = j * qd;
   Impact out;

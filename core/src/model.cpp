@@ -35,6 +35,8 @@ Model::Model(const ModelParams& p) : p_(p) {
                            "must lie strictly between min_leg_length and max_leg_length");
   }
   total_mass_ = p.torso_mass + 2.0 * (p.leg_mass + p.foot_mass);
+  pitch_inertia_inverse_ = 1.0 / (p.torso_inertia + p.torso_mass * p.torso_cm_distance * p.torso_cm_distance);
+  foot_mass_inverse_ = 1.0 / p.foot_mass;
 }
 
 }  // namespace biped

@@ -328,11 +328,10 @@ void Simulation::project_onto_stance(Y& y) const {
   q[kX] -= e.x();
   q[kZ] -= e.y();
   // velocity: the kinetic-energy-metric projection onto J qd = 0
-  const MassMatrix m = mass_matrix(*model_, q);
-  const FootJacobian j = foot_jacobian(q, s);
-  Eigen::Matrix<double, kDof, 2> w_inv_jt;
-  w_inv_jt.col(0) = m.solve(j.row(0).transpose());
-  w_inv_jt.col(1) = m.solve(j.row(1).transpose());
+  const Trig trig(q);  // the shift moved the hip only: the angles are those of y
+  const MassMatrix m = mass_matrix(*model_, q, trig);
+  const FootJacobian j = foot_jacobian(q, s, trig);
+  const Eigen::Matrix<double, kDof, 2> w_inv_jt = m.solve(Eigen::Matrix<double, kDof, 2>(j.transpose()));
   const Mat2 w = j * w_inv_jt;
   const VecQ qd = y.qd();
   y.v.head<kDof>() = q;

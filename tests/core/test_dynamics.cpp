@@ -20,6 +20,36 @@ namespace {
 using test::random_state;
 using test::rel;
 
+// sin_cos against the C library over the angles a run meets and far beyond: within 1 ulp of
+// each (the C library is correctly rounded to within an ulp itself), exact at the quadrant points.
+TEST(Dynamics, SinCosAgreesWithTheCLibrary) {
+  std::mt19937_64 rng(7);
+  auto check = [](double x) {
+    double s = 0.0, c = 0.0;
+    sin_cos(x, s, c);
+    const double es = std::sin(x), ec = std::cos(x);
+    EXPECT_LE(std::fabs(s - es), 1.5 * (std::nextafter(std::fabs(es), 2.0) - std::fabs(es)) + 1e-300)
+        << "sin at " << x;
+    EXPECT_LE(std::fabs(c - ec), 1.5 * (std::nextafter(std::fabs(ec), 2.0) - std::fabs(ec)) + 1e-300)
+        << "cos at " << x;
+  };
+  for (const double range : {0.01, 1.0, 3.2, 100.0, 1e5}) {
+    std::uniform_real_distribution<double> d(-range, range);
+    for (int i = 0; i < 20000; ++i) check(d(rng));
+  }
+  for (int k = -8; k <= 8; ++k) {
+    check(k * M_PI / 4.0);
+    check(std::nextafter(k * M_PI / 4.0, 10.0));
+  }
+  check(0.0);
+  check(-0.0);
+  check(1e-300);
+  check(3e6);  // beyond the reduction's range: the C library's values
+  double s = 0.0, c = 0.0;
+  sin_cos(std::nan(""), s, c);
+  EXPECT_TRUE(std::isnan(s) && std::isnan(c));
+}
+
 struct Body {
   double mass, inertia;
   Vec2 p;

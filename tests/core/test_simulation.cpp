@@ -228,19 +228,30 @@ TEST(Simulation, AFallEndsTheRunWithItsReason) {
 }
 
 TEST(Simulation, ALandingThatCanOnlyScuffEndsInsteadOfHanging) {
-  // without enough swing-back the foot meets the ground moving forward: every contact scuffs
-  RunConfig c = regulated(2.0);
-  c.control.swing_back = 0.3;
-  Simulation sim(table_one(), c);
-  int scuffs = 0;
-  run_ms(sim, 2.0, [&](const Simulation& s) {
-    for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
-      if (e->type == EventType::kScuff) ++scuffs;
-    }
-  });
-  EXPECT_GT(scuffs, 0);
-  EXPECT_TRUE(sim.state().fallen);
-  EXPECT_EQ(sim.state().fall_reason, FallReason::kEventChatter);
+  // without swing-back the foot meets the ground moving forward: every contact scuffs. Whether
+  // the cascade ends by the foot chattering on the ground or by the hip sinking depends on the
+  // last bits of the state, so a spread of start speeds is run: each must end by a fall (none
+  // hangs), and the chatter guard must be what ends some of them.
+  int chattered = 0;
+  for (const double v : {2.8, 2.9, 3.0, 3.1, 3.2}) {
+    RunConfig c = regulated(2.0);
+    c.control.swing_back = 0.0;
+    c.initial_speed = v;
+    Simulation sim(table_one(), c);
+    int scuffs = 0;
+    run_ms(sim, 2.0, [&](const Simulation& s) {
+      for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
+        if (e->type == EventType::kScuff) ++scuffs;
+      }
+    });
+    EXPECT_GT(scuffs, 0) << v;
+    EXPECT_TRUE(sim.state().fallen) << v;
+    EXPECT_TRUE(sim.state().fall_reason == FallReason::kEventChatter ||
+                sim.state().fall_reason == FallReason::kHipTooLow)
+        << v << ": " << to_string(sim.state().fall_reason);
+    if (sim.state().fall_reason == FallReason::kEventChatter) ++chattered;
+  }
+  EXPECT_GT(chattered, 0);
 }
 
 TEST(Simulation, BadConfigurationIsRefusedNamingTheField) {

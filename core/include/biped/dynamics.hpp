@@ -51,6 +51,8 @@ struct MassMatrix {
   double total_mass = 0.0;
   /// Diagonal of the 5x5 block (pitch, angle_0, angle_1, length_0, length_1).
   Eigen::Matrix<double, 5, 1> diag;
+  /// Its reciprocals: a solve multiplies instead of dividing.
+  Eigen::Matrix<double, 5, 1> diag_inv;
   /// Coupling of those 5 coordinates with the hip translation (x, z).
   Eigen::Matrix<double, 5, 2> coupling;
   /// Inverse of the Schur complement m I - B^T D^-1 B.
@@ -58,9 +60,17 @@ struct MassMatrix {
 
   /// Solves M a = f.
   VecQ solve(const VecQ& f) const;
+  /// Solves M A = F for two right-hand sides at once.
+  Eigen::Matrix<double, kDof, 2> solve(const Eigen::Matrix<double, kDof, 2>& f) const;
   /// The full 7x7 matrix (for tests and diagnostics).
   MatQ dense() const;
 };
+
+/// sin(x) and cos(x) together, within 1 ulp of the correctly rounded values for |x| < 2^20,
+/// branch-light and inlinable so that the three body angles of an evaluation are computed
+/// side by side (the C library's sincos was a quarter of a step's time). Larger |x| fall back
+/// to std::sin and std::cos.
+void sin_cos(double x, double& s, double& c) noexcept;
 
 /// Sines and cosines of the three body angles, computed once per evaluation.
 struct Trig {

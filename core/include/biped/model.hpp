@@ -57,10 +57,16 @@ class Model {
   double total_mass() const noexcept { return total_mass_; }
   /// Whole-body weight m g, N.
   double weight() const noexcept { return total_mass_ * p_.gravity; }
+  /// 1 / (torso inertia about the hip), the constant pitch entry of the inverse mass diagonal.
+  double pitch_inertia_inverse() const noexcept { return pitch_inertia_inverse_; }
+  /// 1 / foot mass.
+  double foot_mass_inverse() const noexcept { return foot_mass_inverse_; }
 
  private:
   ModelParams p_;
   double total_mass_;
+  double pitch_inertia_inverse_;
+  double foot_mass_inverse_;
 };
 
 }  // namespace biped
