@@ -33,9 +33,19 @@ def ok(msg):
 
 
 def load(path):
+    # kubectl prints one JSON object after another (or a List)
     with open(path, encoding="utf-8") as f:
-        doc = json.load(f)
-    return doc["items"] if doc.get("kind") == "List" else [doc]
+        text = f.read()
+    decoder = json.JSONDecoder()
+    items, pos = [], 0
+    while True:
+        while pos < len(text) and text[pos].isspace():
+            pos += 1
+        if pos == len(text):
+            break
+        doc, pos = decoder.raw_decode(text, pos)
+        items += doc["items"] if doc.get("kind") == "List" else [doc]
+    return items
 
 
 def one(items, kind, name=None):
@@ -183,7 +193,7 @@ def pod_run(manifest_path, job_name, index, configmap_dir, volume_dir, image):
     psc = pod.get("securityContext", {})
     args = ["--rm", "--network=none", "--read-only", "--tmpfs", "/tmp",
             f"--user={psc['runAsUser']}:{psc['runAsGroup']}", "--cap-drop=ALL",
-            "--security-opt=no-new-privileges"]
+            "--security-opt=no-new-privileges", "--health-cmd=none"]
     for k, v in env.items():
         args += ["--env", f"{k}={v}"]
     volumes = {v["name"]: v for v in pod.get("volumes", [])}

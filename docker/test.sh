@@ -261,7 +261,7 @@ if command -v kubectl >/dev/null; then
     "$work/configmap" "$work/results" "$image" > "$work/pod.args"
   mapfile -d '' pod_args < "$work/pod.args"
   podman run "${pod_args[@]}" > "$work/gathered.csv" || die "the gather Job failed"
-  podman run --rm --network=none --read-only -v "$work/configmap:/sweep:ro" "$image" \
+  podman run --rm --network=none --read-only --health-cmd=none -v "$work/configmap:/sweep:ro" "$image" \
     biped-sim sweep /sweep/sweep.json --jobs 2 --quiet > "$work/whole.csv" || die "the unsharded sweep failed"
   cmp -s "$work/gathered.csv" "$work/whole.csv" ||
     { diff "$work/gathered.csv" "$work/whole.csv" | head; die "the gathered shards differ from the unsharded sweep"; }
