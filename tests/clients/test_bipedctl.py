@@ -173,11 +173,22 @@ def test_live_control_of_a_run(ctl):
 
 
 def test_follow_until_the_run_ends_with_events(ctl, tmp_path):
-    owner = ctl.popen("create", "steady", "--speed", "4", "--duration", "1.5")
+    # created paused and resumed once the follower is subscribed, so that a slow
+    # machine (sanitizers) cannot let the run pass its touchdowns before the follower joins
+    owner = ctl.popen("create", "steady", "--speed", "4", "--duration", "1.5", "--paused")
+    follower = None
     try:
         run_id = owner.stdout.readline().strip()
         out = tmp_path / "f.csv"
-        p = ctl("follow", run_id, "--rate", "40", "--csv", str(out), "--events", check=EXIT_OK)
+        follower = ctl.popen("follow", run_id, "--rate", "40", "--csv", str(out), "--events")
+        deadline = time.time() + 60
+        while time.time() < deadline and json.loads(ctl("get", run_id, check=EXIT_OK).stdout).get("subscribers", 0) < 1:
+            assert follower.poll() is None, follower.stderr.read()
+            time.sleep(0.05)
+        ctl("resume", run_id, check=EXIT_OK)
+        _, stderr = follower.communicate(timeout=120)
+        p = subprocess.CompletedProcess(follower.args, follower.returncode, "", stderr)
+        assert p.returncode == EXIT_OK, stderr
         rows = list(csv.DictReader(io.StringIO(out.read_text())))
         # 40 frames per wall second at 4x: every 0.1 s of simulated time, so the end is on the grid
         assert float(rows[-1]["sim_time"]) == pytest.approx(1.5)
@@ -186,8 +197,9 @@ def test_follow_until_the_run_ends_with_events(ctl, tmp_path):
         assert events[-1].startswith("event FINISHED")
         assert owner.wait(timeout=20) == EXIT_OK
     finally:
-        if owner.poll() is None:
-            owner.kill()
+        for proc in (owner, follower):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
 
 
 def test_follow_for_wall_seconds(ctl):
