@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
+#include <limits>
 #include <map>
 #include <mutex>
 #include <sstream>
@@ -353,11 +354,18 @@ struct Manager::Impl {
                              std::chrono::duration<double>(static_cast<double>(target) *
                                                            kTickSeconds / r.speed));
         metrics.pacer_lag_total.fetch_add(1, std::memory_order_relaxed);
-        if (!r.lag_logged) {
+        // one line per run at most, and at most one line every 5 s for the whole server: an
+        // overloaded machine slips every run at once
+        const std::int64_t now_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                                        now.time_since_epoch()).count();
+        std::int64_t last = last_lag_log_ns.load(std::memory_order_relaxed);
+        if (!r.lag_logged && now_ns - last > 5'000'000'000 &&
+            last_lag_log_ns.compare_exchange_strong(last, now_ns)) {
           r.lag_logged = true;
           spdlog::warn("run {} fell more than {} ms behind real time at t={:.3f}; its clock slips "
-                       "(biped_pacer_lag_total counts every slip)",
-                       r.id, kMaxCatchUpTicks, r.sim->state().t);
+                       "({} slips so far over all runs; biped_pacer_lag_total counts them)",
+                       r.id, kMaxCatchUpTicks, r.sim->state().t,
+                       metrics.pacer_lag_total.load(std::memory_order_relaxed));
         }
       }
     }
@@ -372,6 +380,7 @@ struct Manager::Impl {
   }
 
   std::atomic<bool> stopping_flag{false};
+  std::atomic<std::int64_t> last_lag_log_ns{std::numeric_limits<std::int64_t>::min() / 2};
 
   void pace_loop() {
     const auto period = std::chrono::duration_cast<Clock::duration>(

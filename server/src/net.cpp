@@ -62,7 +62,10 @@ struct Server::Impl {
   // declared after everything a session touches: destroying the io_context destroys the
   // sessions still queued in it
   asio::io_context ioc;
-  tcp::acceptor acceptor{ioc};
+  // the listener's own strand: accepts, shutdown and its polling never run concurrently,
+  // however many io threads there are
+  asio::strand<asio::io_context::executor_type> listener_strand{asio::make_strand(ioc)};
+  tcp::acceptor acceptor{listener_strand};
   std::uint16_t bound_port = 0;
 
   void add_session(std::uint64_t id, const std::shared_ptr<Closable>& s) {
@@ -78,7 +81,7 @@ struct Server::Impl {
   void on_accept(beast::error_code ec, tcp::socket socket);
   void begin_shutdown();
   void poll_shutdown();
-  asio::steady_timer shutdown_timer{ioc};
+  asio::steady_timer shutdown_timer{listener_strand};
   std::chrono::steady_clock::time_point shutdown_deadline;
 };
 
@@ -772,7 +775,7 @@ void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
 void Server::Impl::begin_shutdown() {
   if (shutting_down.exchange(true)) return;
   spdlog::info("shutting down: {} connections open", metrics.connections.load());
-  asio::post(ioc, [this] {
+  asio::post(listener_strand, [this] {
     accepting = false;
     beast::error_code ignored;
     acceptor.close(ignored);

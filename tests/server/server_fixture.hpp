@@ -16,6 +16,7 @@ inline server::Config test_config() {
   c.port = 0;
   c.web_root = BIPED_TEST_WEB_ROOT;
   c.workers = 2;
+  c.io_threads = 2;  // sessions on strands over several threads: what ThreadSanitizer checks
   c.log_level = "warn";
   return c;
 }
