@@ -193,7 +193,7 @@ def pod_run(manifest_path, job_name, index, configmap_dir, volume_dir, image):
     psc = pod.get("securityContext", {})
     args = ["--rm", "--network=none", "--read-only", "--tmpfs", "/tmp",
             f"--user={psc['runAsUser']}:{psc['runAsGroup']}", "--cap-drop=ALL",
-            "--security-opt=no-new-privileges", "--health-cmd=none"]
+            "--security-opt=no-new-privileges", "--no-healthcheck"]
     for k, v in env.items():
         args += ["--env", f"{k}={v}"]
     volumes = {v["name"]: v for v in pod.get("volumes", [])}

@@ -158,9 +158,11 @@ podman image inspect --format '{{json .Config.Healthcheck}}' "$image" | grep -q 
 # ---- run it as the Deployment does, on a free port of the host network
 port=$(/usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 shutdown_timeout=5
+# (podman's complaint that it cannot start systemd timers for the health check is kept out of
+# the output: the check is run on demand below)
 podman run -d --name "$ctr" --network=host --read-only --tmpfs /tmp --cap-drop=ALL \
   --security-opt=no-new-privileges -e BIPED_PORT="$port" -e BIPED_SHUTDOWN_TIMEOUT="$shutdown_timeout" \
-  "$image" >/dev/null
+  "$image" >/dev/null 2>"$work/run.err" || { cat "$work/run.err"; die "podman run failed"; }
 say "container $ctr on port $port"
 healthy=""
 for _ in $(seq 1 60); do
@@ -235,9 +237,10 @@ if command -v kubectl >/dev/null; then
   for f in server sweep; do
     kubectl annotate --local -f "$work/$f.yaml" -o json biped.check/decoded=true > "$work/$f.json"
   done
-  kubectl annotate --local -f docker/k8s/sweep/gather-job.yaml -o json biped.check/decoded=true > "$work/gather.json"
+  kubectl kustomize docker/k8s/sweep/gather |
+    kubectl annotate --local -f - -o json biped.check/decoded=true > "$work/gather.json"
   kubectl annotate --local -f docker/k8s/ingress.yaml -o json biped.check/decoded=true >/dev/null
-  say "Kubernetes: kubectl kustomize docker/k8s and docker/k8s/sweep render; every object decodes"
+  say "Kubernetes: kubectl kustomize docker/k8s, docker/k8s/sweep and docker/k8s/sweep/gather render; every object decodes"
   /usr/bin/python3 docker/k8s_facts.py check "$work/server.json" "$work/sweep.json" "$work/gather.json" "$user"
   /usr/bin/python3 docker/k8s_facts.py probes "$work/server.json" | while read -r path probe_port; do
     [ "$probe_port" = 8080 ] || die "a probe asks port $probe_port, the image listens on 8080"
@@ -261,7 +264,7 @@ if command -v kubectl >/dev/null; then
     "$work/configmap" "$work/results" "$image" > "$work/pod.args"
   mapfile -d '' pod_args < "$work/pod.args"
   podman run "${pod_args[@]}" > "$work/gathered.csv" || die "the gather Job failed"
-  podman run --rm --network=none --read-only --health-cmd=none -v "$work/configmap:/sweep:ro" "$image" \
+  podman run --rm --network=none --read-only --no-healthcheck -v "$work/configmap:/sweep:ro" "$image" \
     biped-sim sweep /sweep/sweep.json --jobs 2 --quiet > "$work/whole.csv" || die "the unsharded sweep failed"
   cmp -s "$work/gathered.csv" "$work/whole.csv" ||
     { diff "$work/gathered.csv" "$work/whole.csv" | head; die "the gathered shards differ from the unsharded sweep"; }

@@ -1,6 +1,6 @@
 # Joins the shards once biped-sweep is complete, into /results/results.csv and its log:
 #   kubectl wait --for=condition=complete job/biped-sweep --timeout=1h
-#   kubectl apply -f docker/k8s/sweep/gather-job.yaml
+#   kubectl apply -k docker/k8s/sweep/gather
 #   kubectl wait --for=condition=complete job/biped-sweep-gather
 #   kubectl logs job/biped-sweep-gather > results.csv
 # The table is the one an unsharded `biped-sim sweep` writes: the first header, then every
@@ -29,7 +29,7 @@ spec:
           type: RuntimeDefault
       containers:
         - name: gather
-          image: biped-server:latest
+          image: biped-server
           imagePullPolicy: IfNotPresent
           env:
             - name: SHARDS
