@@ -1,5 +1,6 @@
 #include "biped/server/config.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <functional>
@@ -98,7 +99,7 @@ const std::vector<Option>& options() {
       uint_option("port", "TCP port (0: any free port)", &Config::port, 0, 65535),
       string_option("web-root", "folder of the static viewer", &Config::web_root),
       uint_option("workers", "simulation worker threads (0: one per core)", &Config::workers, 0, 256),
-      uint_option("io-threads", "network threads", &Config::io_threads, 1, 64),
+      uint_option("io-threads", "network threads (0: max(2, cores / 2))", &Config::io_threads, 0, 64),
       uint_option("sweep-threads", "sweep threads below live runs in priority (0: workers - 1)",
                   &Config::sweep_threads, 0, 256),
       string_option("log-level", "trace, debug, info, warn, error, off", &Config::log_level),
@@ -192,6 +193,7 @@ Config parse_config(const std::vector<std::string>& args, bool& help) {
     found->set(config, value);
   }
   if (config.workers == 0) config.workers = std::max(1u, std::thread::hardware_concurrency());
+  if (config.io_threads == 0) config.io_threads = std::max(2u, std::thread::hardware_concurrency() / 2);
   return config;
 }
 

@@ -21,6 +21,7 @@
 #include "biped/io/run_record.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
+#include "thread_name.hpp"
 
 namespace biped::server {
 namespace {
@@ -336,6 +337,8 @@ struct Manager::Impl {
   }
 
   void service(Run& r) {
+    thread_local const bool named = (name_this_thread("biped-worker"), true);
+    (void)named;
     std::lock_guard lock(r.mu);
     if (r.deleted || r.status != v1::RUN_STATUS_RUNNING) {
       r.scheduled = false;
@@ -595,7 +598,10 @@ Manager::~Manager() { stop(); }
 void Manager::start() {
   Impl& m = *impl_;
   m.pool = std::make_unique<boost::asio::thread_pool>(m.config.workers);
-  m.pacer = std::thread([&m] { m.pace_loop(); });
+  m.pacer = std::thread([&m] {
+    name_this_thread("biped-pacer");
+    m.pace_loop();
+  });
   if (m.config.demo_run) {
     v1::CreateRunRequest req;
     req.set_scenario("steady");

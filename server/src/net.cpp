@@ -16,6 +16,7 @@
 #include <boost/beast/websocket.hpp>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <deque>
 #include <fstream>
 #include <list>
@@ -31,6 +32,7 @@
 #include "biped/server/server.hpp"
 #include "biped/server/static_files.hpp"
 #include "biped/server/sweeps.hpp"
+#include "thread_name.hpp"
 
 namespace biped::server {
 namespace asio = boost::asio;
@@ -47,7 +49,13 @@ class Closable {
 };
 
 struct Server::Impl {
-  explicit Impl(Config c) : config(std::move(c)), manager(config, metrics), sweeps(config) {}
+  explicit Impl(Config c) : config(std::move(c)), manager(config, metrics), sweeps(config) {
+    if (config.io_threads == 0) config.io_threads = std::max(2u, std::thread::hardware_concurrency() / 2);
+    for (unsigned i = 1; i < config.io_threads; ++i) {
+      session_contexts.push_back(std::make_unique<asio::io_context>(1));
+      session_work.push_back(asio::make_work_guard(*session_contexts.back()));
+    }
+  }
 
   Config config;
   Metrics metrics;
@@ -62,6 +70,12 @@ struct Server::Impl {
   // declared after everything a session touches: destroying the io_context destroys the
   // sessions still queued in it
   asio::io_context ioc;
+  // One io_context per further io thread; connections are dealt round-robin over `ioc` and
+  // these, so each connection's handlers stay on one thread (a shared io_context run by several
+  // threads kept most of the work on one of them: a completed write continues on its thread).
+  std::vector<std::unique_ptr<asio::io_context>> session_contexts;
+  std::vector<asio::executor_work_guard<asio::io_context::executor_type>> session_work;
+  unsigned next_context = 0;  // on the listener strand
   // the listener's own strand: accepts, shutdown and its polling never run concurrently,
   // however many io threads there are
   asio::strand<asio::io_context::executor_type> listener_strand{asio::make_strand(ioc)};
@@ -746,7 +760,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
 // ---- listener and server ----------------------------------------------------------------------
 
 void Server::Impl::do_accept() {
-  acceptor.async_accept(asio::make_strand(ioc), beast::bind_front_handler(&Impl::on_accept, this));
+  const unsigned pick = next_context++ % (1 + static_cast<unsigned>(session_contexts.size()));
+  asio::io_context& context = pick == 0 ? ioc : *session_contexts[pick - 1];
+  acceptor.async_accept(asio::make_strand(context), beast::bind_front_handler(&Impl::on_accept, this));
 }
 
 void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
@@ -763,6 +779,8 @@ void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
     metrics.connections.fetch_add(1, std::memory_order_relaxed);
     metrics.connections_total.fetch_add(1, std::memory_order_relaxed);
     beast::error_code ignored;
+    // frames and events are small and due now: no Nagle wait for the previous one's ACK
+    socket.set_option(tcp::no_delay(true), ignored);
     const auto remote = socket.remote_endpoint(ignored);
     spdlog::debug("connection {} from {}:{}", id, remote.address().to_string(), remote.port());
     auto session = std::make_shared<HttpSession>(*this, id, std::move(socket));
@@ -858,8 +876,16 @@ void Server::run(bool handle_signals) {
     });
   }
   std::vector<std::thread> threads;
-  for (unsigned i = 1; i < s.config.io_threads; ++i) threads.emplace_back([&s] { s.ioc.run(); });
+  for (auto& context : s.session_contexts) {
+    threads.emplace_back([&context] {
+      name_this_thread("biped-io");
+      context->run();
+    });
+  }
   s.ioc.run();
+  // the shutdown has closed every session (or given up on them): let the other contexts end
+  for (auto& work : s.session_work) work.reset();
+  for (auto& context : s.session_contexts) context->stop();
   for (auto& t : threads) t.join();
 }
 

@@ -20,6 +20,7 @@
 
 #include "biped/io/sweep.hpp"
 #include "biped/server/manager.hpp"
+#include "thread_name.hpp"
 
 namespace biped::server {
 namespace {
@@ -71,7 +72,12 @@ struct Sweeps::Impl {
       n = config.workers != 0 ? config.workers : std::thread::hardware_concurrency();
       n = n > 1 ? n - 1 : 1;
     }
-    for (unsigned i = 0; i < n; ++i) threads.emplace_back([this] { work(); });
+    for (unsigned i = 0; i < n; ++i) {
+      threads.emplace_back([this] {
+        name_this_thread("biped-sweep");
+        work();
+      });
+    }
   }
 
   static void lower_priority() {

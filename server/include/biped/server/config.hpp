@@ -54,8 +54,8 @@ struct Config {
   std::string web_root = "web";
   /// Simulation worker threads; 0 means one per core.
   unsigned workers = 0;
-  /// Network threads.
-  unsigned io_threads = 1;
+  /// Network threads, each with its own connections; 0 means max(2, cores / 2).
+  unsigned io_threads = 0;
   /// Sweep threads, below live runs in priority; 0 means one fewer than the workers (at least 1).
   unsigned sweep_threads = 0;
   std::string log_level = "info";
