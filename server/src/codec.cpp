@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <unordered_map>
 
 #include <google/protobuf/util/json_util.h>
 #include <nlohmann/json.hpp>
@@ -348,10 +349,209 @@ bool decode_client(std::string_view data, Encoding encoding, v1::ClientMessage& 
   return true;
 }
 
+namespace {
+
+// ---- proto3 JSON by reflection ------------------------------------------------------------
+// protobuf's printer (util::MessageToJsonString) resolves the message's types anew on every
+// call: about 100 us for an event with its step metrics, most of the cost of a stream. This
+// writer walks the message by reflection and writes the canonical mapping directly (json_name
+// keys, defaults omitted, enums by name, 64-bit integers as strings, NaN and infinities as
+// strings, bytes in base64). Messages with maps or well-known types go to protobuf's printer.
+
+bool reflective_json_supported(const pb::Descriptor* d, int depth = 0) {
+  if (depth > 16 || d->file()->package() == "google.protobuf") return false;
+  for (int i = 0; i < d->field_count(); ++i) {
+    const pb::FieldDescriptor* f = d->field(i);
+    if (f->is_map()) return false;
+    if (f->cpp_type() == pb::FieldDescriptor::CPPTYPE_MESSAGE &&
+        f->message_type() != d && !reflective_json_supported(f->message_type(), depth + 1)) {
+      return false;
+    }
+  }
+  return true;
+}
+
+void put_json_string(std::string& out, const std::string& v) {
+  out += '"';
+  for (const char ch : v) {
+    const auto c = static_cast<unsigned char>(ch);
+    switch (c) {
+      case '"': out += "\\\""; break;
+      case '\\': out += "\\\\"; break;
+      case '\n': out += "\\n"; break;
+      case '\r': out += "\\r"; break;
+      case '\t': out += "\\t"; break;
+      case '\b': out += "\\b"; break;
+      case '\f': out += "\\f"; break;
+      default:
+        if (c < 0x20) {
+          static const char kHex[] = "0123456789abcdef";
+          out += "\\u00";
+          out += kHex[c >> 4];
+          out += kHex[c & 15];
+        } else {
+          out += ch;  // strings in a parsed or built message are valid UTF-8
+        }
+    }
+  }
+  out += '"';
+}
+
+void put_base64(std::string& out, const std::string& v) {
+  static const char kAlphabet[] = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  out += '"';
+  size_t i = 0;
+  for (; i + 2 < v.size(); i += 3) {
+    const unsigned n = (static_cast<unsigned char>(v[i]) << 16) |
+                       (static_cast<unsigned char>(v[i + 1]) << 8) | static_cast<unsigned char>(v[i + 2]);
+    out += kAlphabet[(n >> 18) & 63];
+    out += kAlphabet[(n >> 12) & 63];
+    out += kAlphabet[(n >> 6) & 63];
+    out += kAlphabet[n & 63];
+  }
+  if (i + 1 == v.size()) {
+    const unsigned n = static_cast<unsigned char>(v[i]) << 16;
+    out += kAlphabet[(n >> 18) & 63];
+    out += kAlphabet[(n >> 12) & 63];
+    out += "==";
+  } else if (i + 2 == v.size()) {
+    const unsigned n = (static_cast<unsigned char>(v[i]) << 16) | (static_cast<unsigned char>(v[i + 1]) << 8);
+    out += kAlphabet[(n >> 18) & 63];
+    out += kAlphabet[(n >> 12) & 63];
+    out += kAlphabet[(n >> 6) & 63];
+    out += '=';
+  }
+  out += '"';
+}
+
+void put_float(std::string& out, float v) {
+  if (std::isnan(v)) {
+    out += "\"NaN\"";
+  } else if (std::isinf(v)) {
+    out += v > 0 ? "\"Infinity\"" : "\"-Infinity\"";
+  } else {
+    char buf[32];
+    const auto res = std::to_chars(buf, buf + sizeof buf, v);
+    out.append(buf, res.ptr);
+  }
+}
+
+void write_json_message(std::string& out, const pb::Message& m);
+
+// One value of `f`: element `index` when the field is repeated, else the single value.
+void write_json_value(std::string& out, const pb::Message& m, const pb::FieldDescriptor* f, int index) {
+  const pb::Reflection* r = m.GetReflection();
+  const bool rep = f->is_repeated();
+  switch (f->cpp_type()) {
+    case pb::FieldDescriptor::CPPTYPE_DOUBLE:
+      put_number(out, rep ? r->GetRepeatedDouble(m, f, index) : r->GetDouble(m, f));
+      break;
+    case pb::FieldDescriptor::CPPTYPE_FLOAT:
+      put_float(out, rep ? r->GetRepeatedFloat(m, f, index) : r->GetFloat(m, f));
+      break;
+    case pb::FieldDescriptor::CPPTYPE_INT32:
+      put_integer(out, rep ? r->GetRepeatedInt32(m, f, index) : r->GetInt32(m, f));
+      break;
+    case pb::FieldDescriptor::CPPTYPE_UINT32:
+      put_integer(out, rep ? r->GetRepeatedUInt32(m, f, index) : r->GetUInt32(m, f));
+      break;
+    case pb::FieldDescriptor::CPPTYPE_INT64:
+      out += '"';
+      put_integer(out, rep ? r->GetRepeatedInt64(m, f, index) : r->GetInt64(m, f));
+      out += '"';
+      break;
+    case pb::FieldDescriptor::CPPTYPE_UINT64: {
+      const std::uint64_t v = rep ? r->GetRepeatedUInt64(m, f, index) : r->GetUInt64(m, f);
+      char buf[24];
+      const auto res = std::to_chars(buf, buf + sizeof buf, v);
+      out += '"';
+      out.append(buf, res.ptr);
+      out += '"';
+      break;
+    }
+    case pb::FieldDescriptor::CPPTYPE_BOOL:
+      out += (rep ? r->GetRepeatedBool(m, f, index) : r->GetBool(m, f)) ? "true" : "false";
+      break;
+    case pb::FieldDescriptor::CPPTYPE_STRING: {
+      std::string scratch;
+      const std::string& v = rep ? r->GetRepeatedStringReference(m, f, index, &scratch)
+                                 : r->GetStringReference(m, f, &scratch);
+      if (f->type() == pb::FieldDescriptor::TYPE_BYTES) {
+        put_base64(out, v);
+      } else {
+        put_json_string(out, v);
+      }
+      break;
+    }
+    case pb::FieldDescriptor::CPPTYPE_ENUM: {
+      const int v = rep ? r->GetRepeatedEnumValue(m, f, index) : r->GetEnumValue(m, f);
+      const pb::EnumValueDescriptor* e = f->enum_type()->FindValueByNumber(v);
+      if (e != nullptr) {
+        put_json_string(out, e->name());
+      } else {
+        put_integer(out, v);
+      }
+      break;
+    }
+    case pb::FieldDescriptor::CPPTYPE_MESSAGE:
+      write_json_message(out, rep ? r->GetRepeatedMessage(m, f, index) : r->GetMessage(m, f));
+      break;
+  }
+}
+
+void write_json_message(std::string& out, const pb::Message& m) {
+  const pb::Descriptor* d = m.GetDescriptor();
+  const pb::Reflection* r = m.GetReflection();
+  out += '{';
+  bool first = true;
+  for (int i = 0; i < d->field_count(); ++i) {
+    const pb::FieldDescriptor* f = d->field(i);
+    // HasField is false for a proto3 scalar at its default (bitwise, so -0.0 is printed), and
+    // for an unset message or oneof member: exactly what the mapping omits
+    const int n = f->is_repeated() ? r->FieldSize(m, f) : (r->HasField(m, f) ? 1 : 0);
+    if (n == 0) continue;
+    if (!first) out += ',';
+    first = false;
+    out += '"';
+    out += f->json_name();
+    out += "\":";
+    if (f->is_repeated()) {
+      out += '[';
+      for (int k = 0; k < n; ++k) {
+        if (k > 0) out += ',';
+        write_json_value(out, m, f, k);
+      }
+      out += ']';
+    } else {
+      write_json_value(out, m, f, -1);
+    }
+  }
+  out += '}';
+}
+
+// reflective_json_supported, remembered per message type
+bool json_by_reflection(const pb::Descriptor* d) {
+  thread_local std::unordered_map<const pb::Descriptor*, bool> known;
+  const auto it = known.find(d);
+  if (it != known.end()) return it->second;
+  return known[d] = reflective_json_supported(d);
+}
+
+}  // namespace
+
+std::string encode_json_by_reflection(const pb::Message& message) {
+  std::string out;
+  out.reserve(256);
+  write_json_message(out, message);
+  return out;
+}
+
 std::string encode(const pb::Message& message, Encoding encoding) {
   std::string out;
   if (encoding == Encoding::kBinary) {
     message.SerializeToString(&out);
+  } else if (json_by_reflection(message.GetDescriptor())) {
+    out = encode_json_by_reflection(message);
   } else {
     pb::util::JsonPrintOptions options;
     (void)pb::util::MessageToJsonString(message, &out, options);

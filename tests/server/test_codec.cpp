@@ -6,6 +6,7 @@
 #include <google/protobuf/util/message_differencer.h>
 
 #include <cmath>
+#include <limits>
 #include <memory>
 
 #include "biped/scenario.hpp"
@@ -155,6 +156,69 @@ void round_trip_every_body() {
       EXPECT_TRUE(pb::util::MessageDifferencer::Equals(m, back)) << body->field(i)->name();
     }
   }
+}
+
+// The reflective JSON writer against protobuf's own printer: for every body of both envelopes,
+// filled and empty, both texts parse to the same message.
+template <typename Envelope>
+void reflective_json_matches_protobuf() {
+  const pb::OneofDescriptor* body = Envelope::descriptor()->FindOneofByName("body");
+  ASSERT_NE(body, nullptr);
+  for (int i = 0; i < body->field_count(); ++i) {
+    for (int depth : {0, 3}) {
+      Envelope m;
+      m.set_request_id("req-" + std::to_string(i));
+      pb::Message* inner = m.GetReflection()->MutableMessage(&m, body->field(i));
+      if (depth > 0) fill(*inner, depth);
+      std::string theirs;
+      ASSERT_TRUE(pb::util::MessageToJsonString(m, &theirs).ok());
+      const std::string ours = encode_json_by_reflection(m);
+      Envelope a, b;
+      ASSERT_TRUE(pb::util::JsonStringToMessage(ours, &a).ok()) << ours;
+      ASSERT_TRUE(pb::util::JsonStringToMessage(theirs, &b).ok()) << theirs;
+      EXPECT_TRUE(pb::util::MessageDifferencer::Equals(a, m)) << ours;
+      EXPECT_TRUE(pb::util::MessageDifferencer::Equals(a, b)) << ours << "\n" << theirs;
+    }
+  }
+}
+
+TEST(Schema, ReflectiveJsonIsTheProtobufMappingForEveryMessage) {
+  reflective_json_matches_protobuf<v1::ClientMessage>();
+  reflective_json_matches_protobuf<v1::ServerMessage>();
+}
+
+TEST(Schema, ReflectiveJsonEscapesStringsAndSpellsNonFiniteNumbers) {
+  v1::ServerMessage m;
+  m.set_request_id(std::string("q\"\\\n\r\t\b\f\x01\x1f <>&/ \xc3\xa9 \xe2\x82\xac", 26));
+  v1::Event* e = m.mutable_event();
+  e->set_sim_time(std::numeric_limits<double>::quiet_NaN());
+  e->set_value(-std::numeric_limits<double>::infinity());
+  e->mutable_step()->set_eri(std::numeric_limits<double>::infinity());
+  e->mutable_step()->set_eta(-0.0);
+  e->mutable_step()->set_vx_i(5e-324);
+  e->mutable_step()->set_vz_i(1.7976931348623157e308);
+  e->set_type(v1::EVENT_TYPE_TOUCHDOWN);
+  e->set_leg(-1);
+  const std::string ours = encode_json_by_reflection(m);
+  EXPECT_NE(ours.find("\"simTime\":\"NaN\""), std::string::npos) << ours;
+  EXPECT_NE(ours.find("\"value\":\"-Infinity\""), std::string::npos) << ours;
+  EXPECT_NE(ours.find("\"type\":\"EVENT_TYPE_TOUCHDOWN\""), std::string::npos) << ours;
+  v1::ServerMessage back;
+  ASSERT_TRUE(pb::util::JsonStringToMessage(ours, &back).ok()) << ours;
+  EXPECT_EQ(back.request_id(), m.request_id());
+  EXPECT_TRUE(std::isnan(back.event().sim_time()));
+  EXPECT_EQ(back.event().value(), -std::numeric_limits<double>::infinity());
+  EXPECT_EQ(back.event().step().eri(), std::numeric_limits<double>::infinity());
+  EXPECT_EQ(back.event().step().eta(), 0.0);
+  std::string theirs;
+  ASSERT_TRUE(pb::util::MessageToJsonString(m, &theirs).ok());
+  v1::ServerMessage via_protobuf;
+  ASSERT_TRUE(pb::util::JsonStringToMessage(theirs, &via_protobuf).ok());
+  EXPECT_EQ(via_protobuf.request_id(), back.request_id());
+  EXPECT_EQ(via_protobuf.event().step().vx_i(), back.event().step().vx_i());
+  EXPECT_EQ(back.event().step().vx_i(), 5e-324);
+  EXPECT_EQ(back.event().step().vz_i(), 1.7976931348623157e308);
+  EXPECT_EQ(back.event().leg(), -1);
 }
 
 TEST(Schema, EveryClientMessageRoundTripsInBothEncodings) { round_trip_every_body<v1::ClientMessage>(); }

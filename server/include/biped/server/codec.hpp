@@ -35,6 +35,9 @@ bool decode_client(std::string_view data, Encoding encoding, v1::ClientMessage& 
                    CodecError& err, std::string& request_id);
 
 std::string encode(const google::protobuf::Message& message, Encoding encoding);
+/// The canonical proto3 JSON of `message` written by reflection (what encode() uses for
+/// messages without maps or well-known types; protobuf's own printer is far slower).
+std::string encode_json_by_reflection(const google::protobuf::Message& message);
 /// Parses a server (or any) message; for clients and tests. Returns false with `error` set.
 bool decode(std::string_view data, Encoding encoding, google::protobuf::Message& out,
             std::string* error = nullptr);
