@@ -210,7 +210,9 @@ test("pause, step, resume, stop from the buttons act on the server; downloads an
   await page.click('#pane-a button[data-action="reset"]');
   await waitFor(async () => (await api.getRun(createdRunId)).simTime < 1, { what: "reset to t = 0" });
   await waitFor(async () => { const d = await drawn("a"); return d && d.simTime < 1; }, { what: "the pane to show the reset run" });
-  assert.ok(JSON.parse((await plotData("a", "velocity", "mark-times")) || "[]").length === 0, "a reset forgets the live changes and their marks");
+  // the plots redraw on the next animation frame after the reset event
+  await waitFor(async () => JSON.parse((await plotData("a", "velocity", "mark-times")) || "[]").length === 0,
+    { what: "a reset to forget the live changes and their marks" });
   const csvHref = await page.locator('#pane-a a[data-download="csv"]').getAttribute("href");
   const summaryHref = await page.locator('#pane-a a[data-download="summary"]').getAttribute("href");
   const csv = await page.request.get(new URL(csvHref, server.url).href);
@@ -256,7 +258,9 @@ test("a run that falls shows its status and the fall reason the server gives", a
   await page.fill('#start-form .param-row[data-key="stance_force"] input', "");
   await page.selectOption('#start-form .param-row[data-key="controller"] select', "paper");
   await page.fill('#start-form .param-row[data-key="swing_back"] input', "0");
-  await page.selectOption("#start-form select[name=pacing]", "PACING_AS_FAST_AS_POSSIBLE");
+  // real time: an as-fast-as-possible run outruns any reader by design (its stream skips frames
+  // and counts them as missed), and this test counts every frame
+  await page.selectOption("#start-form select[name=pacing]", "PACING_REALTIME");
   await page.selectOption("#start-form select[name=target]", "a");
   await page.click("#start-form button[type=submit]");
   const status = await waitFor(async () => { const t = await text("#start-form .form-status"); return /started r\d+/.test(t) && t; }, { what: "started" });
