@@ -238,7 +238,9 @@ bool is_default(double v) {
   return bits == 0;
 }
 
-void put_number(std::string& out, double v) {
+// Shortest round-trip digits; NaN and the infinities as the mapping's strings.
+template <typename Real>
+void put_number(std::string& out, Real v) {
   if (std::isnan(v)) {
     out += "\"NaN\"";
   } else if (std::isinf(v)) {
@@ -424,18 +426,6 @@ void put_base64(std::string& out, const std::string& v) {
   out += '"';
 }
 
-void put_float(std::string& out, float v) {
-  if (std::isnan(v)) {
-    out += "\"NaN\"";
-  } else if (std::isinf(v)) {
-    out += v > 0 ? "\"Infinity\"" : "\"-Infinity\"";
-  } else {
-    char buf[32];
-    const auto res = std::to_chars(buf, buf + sizeof buf, v);
-    out.append(buf, res.ptr);
-  }
-}
-
 void write_json_message(std::string& out, const pb::Message& m);
 
 // One value of `f`: element `index` when the field is repeated, else the single value.
@@ -447,7 +437,7 @@ void write_json_value(std::string& out, const pb::Message& m, const pb::FieldDes
       put_number(out, rep ? r->GetRepeatedDouble(m, f, index) : r->GetDouble(m, f));
       break;
     case pb::FieldDescriptor::CPPTYPE_FLOAT:
-      put_float(out, rep ? r->GetRepeatedFloat(m, f, index) : r->GetFloat(m, f));
+      put_number(out, rep ? r->GetRepeatedFloat(m, f, index) : r->GetFloat(m, f));
       break;
     case pb::FieldDescriptor::CPPTYPE_INT32:
       put_integer(out, rep ? r->GetRepeatedInt32(m, f, index) : r->GetInt32(m, f));
