@@ -67,14 +67,15 @@ struct Server::Impl {
   std::atomic<std::uint64_t> next_connection{1};
   std::mutex sessions_mu;
   std::map<std::uint64_t, std::weak_ptr<Closable>> sessions;
-  // declared after everything a session touches: destroying the io_context destroys the
-  // sessions still queued in it
-  asio::io_context ioc;
+  // The io_contexts are declared after everything a session touches: destroying one destroys
+  // the sessions still queued in it.
   // One io_context per further io thread; connections are dealt round-robin over `ioc` and
   // these, so each connection's handlers stay on one thread (a shared io_context run by several
   // threads kept most of the work on one of them: a completed write continues on its thread).
+  // Declared before `ioc`, so they outlive it: a pending accept in `ioc` holds a socket of one.
   std::vector<std::unique_ptr<asio::io_context>> session_contexts;
   std::vector<asio::executor_work_guard<asio::io_context::executor_type>> session_work;
+  asio::io_context ioc;
   unsigned next_context = 0;  // on the listener strand
   // the listener's own strand: accepts, shutdown and its polling never run concurrently,
   // however many io threads there are

@@ -189,7 +189,8 @@ TEST(Schema, ReflectiveJsonIsTheProtobufMappingForEveryMessage) {
 
 TEST(Schema, ReflectiveJsonEscapesStringsAndSpellsNonFiniteNumbers) {
   v1::ServerMessage m;
-  m.set_request_id(std::string("q\"\\\n\r\t\b\f\x01\x1f <>&/ \xc3\xa9 \xe2\x82\xac", 26));
+  const char request_id[] = "q\"\\\n\r\t\b\f\x01\x1f <>&/ \xc3\xa9 \xe2\x82\xac";
+  m.set_request_id(std::string(request_id, sizeof request_id - 1));
   v1::Event* e = m.mutable_event();
   e->set_sim_time(std::numeric_limits<double>::quiet_NaN());
   e->set_value(-std::numeric_limits<double>::infinity());
