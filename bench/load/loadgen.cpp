@@ -130,6 +130,12 @@ class Connection : public std::enable_shared_from_this<Connection> {
       buffer_.consume(buffer_.size());
       return do_read();
     }
+    // a JSON event: counted by the server, not parsed here (protobuf's JSON parser would make
+    // the load generator, not the server, what is measured)
+    if (!ws_.got_binary() && bytes.substr(0, 9) == "{\"event\":") {
+      buffer_.consume(buffer_.size());
+      return do_read();
+    }
     if (!biped::server::decode(bytes, ws_.got_binary() ? Encoding::kBinary : Encoding::kJson, msg_)) {
       return fail("decode", {});
     }
