@@ -237,6 +237,19 @@ echo "   results.csv equals the single-process table; manifest.json records vers
 rc=0; "$launcher" "$tmp/sweep.json" --tasks 8 --out "$tmp/run1" --biped-sim "$sim" 2>/dev/null || rc=$?
 [ "$rc" -eq 2 ] || fail "a second launch into run1 exited $rc, expected 2 (the folder holds a sweep)"
 
+# --retry DIR must resubmit exactly TASKS (as the launcher prints them) and, after its merge,
+# give the single-process table
+retry_and_compare() {  # run folder under $tmp, tasks
+  local out state
+  out=$("$launcher" --retry "$tmp/$1")
+  indent "$out"
+  grep -q "^array job [0-9]*: tasks $2 of 8" <<<"$out" || fail "--retry did not resubmit exactly tasks $2: $out"
+  state=$(wait_job "$(job_id merge "$out")")
+  [ "$state" = COMPLETED ] || fail "the retry's merge ended $state"
+  cmp "$tmp/single.csv" "$tmp/$1/results.csv" || fail "$1/results.csv after --retry differs"
+  echo "   after --retry results.csv equals the single-process table"
+}
+
 # --- 2. a task cancelled mid-run, then --retry --------------------------------------------------
 step "array with task 3 cancelled while it runs"
 out=$("$launcher" "$tmp/sweep.json" --tasks 8 --out "$tmp/run2" --biped-sim "$sim")
@@ -263,13 +276,7 @@ state=$(wait_job "$merge")
 echo "   task 3 cancelled, merge job $merge $state, no results.csv"
 expect_refusal "$tmp/run2" "part-3.csv is missing"
 
-out=$("$launcher" --retry "$tmp/run2")
-indent "$out"
-grep -q "^array job [0-9]*: tasks 3 of 8" <<<"$out" || fail "--retry did not resubmit exactly task 3: $out"
-state=$(wait_job "$(job_id merge "$out")")
-[ "$state" = COMPLETED ] || fail "the retry's merge ended $state"
-cmp "$tmp/single.csv" "$tmp/run2/results.csv" || fail "run2/results.csv after --retry differs"
-echo "   after --retry results.csv equals the single-process table"
+retry_and_compare run2 "3"
 
 # --- 3. damaged parts are refused by name and recomputed by --retry -----------------------------
 step "damaged parts"
@@ -301,13 +308,7 @@ EOF
 expect_refusal "$tmp/run3" "part-2.csv is damaged: no checksum" \
   "part-4.csv is damaged: row 1 has index '12', expected 4" "part-5.csv is damaged: its SHA-256" \
   "part-6.csv is damaged: 7 rows, expected 8"
-out=$("$launcher" --retry "$tmp/run3")
-indent "$out"
-grep -q "^array job [0-9]*: tasks 2,4-6 of 8" <<<"$out" || fail "--retry did not resubmit tasks 2, 4, 5, 6: $out"
-state=$(wait_job "$(job_id merge "$out")")
-[ "$state" = COMPLETED ] || fail "the retry's merge ended $state"
-cmp "$tmp/single.csv" "$tmp/run3/results.csv" || fail "run3/results.csv after --retry differs"
-echo "   after --retry results.csv equals the single-process table"
+retry_and_compare run3 "2,4-6"
 
 awk -v n=$points -v s="$single_s" -v a="$array_s" -v c="$cpus" 'BEGIN {
   printf "throughput, %d points of the test sweep: single process %.1f points/s (%.2f s); 8-task array on %d CPUs %.1f points/s (%.2f s, submit to merged)\n", n, n / s, s, c, n / a, a }'
