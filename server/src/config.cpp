@@ -193,8 +193,12 @@ Config parse_config(const std::vector<std::string>& args, bool& help) {
     found->set(config, value);
   }
   if (config.workers == 0) config.workers = std::max(1u, std::thread::hardware_concurrency());
-  if (config.io_threads == 0) config.io_threads = std::max(2u, std::thread::hardware_concurrency() / 2);
+  config.io_threads = resolved_io_threads(config.io_threads);
   return config;
+}
+
+unsigned resolved_io_threads(unsigned io_threads) {
+  return io_threads != 0 ? io_threads : std::max(2u, std::thread::hardware_concurrency() / 2);
 }
 
 std::string config_help() {

@@ -50,7 +50,7 @@ class Closable {
 
 struct Server::Impl {
   explicit Impl(Config c) : config(std::move(c)), manager(config, metrics), sweeps(config) {
-    if (config.io_threads == 0) config.io_threads = std::max(2u, std::thread::hardware_concurrency() / 2);
+    config.io_threads = resolved_io_threads(config.io_threads);
     for (unsigned i = 1; i < config.io_threads; ++i) {
       session_contexts.push_back(std::make_unique<asio::io_context>(1));
       session_work.push_back(asio::make_work_guard(*session_contexts.back()));

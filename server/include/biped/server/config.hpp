@@ -82,4 +82,7 @@ Config parse_config(const std::vector<std::string>& args, bool& help);
 /// The --help text: every flag, its variable and its default.
 std::string config_help();
 
+/// `io_threads` as given, or for 0 the default: max(2, cores / 2).
+unsigned resolved_io_threads(unsigned io_threads);
+
 }  // namespace biped::server
