@@ -150,9 +150,9 @@ user=$(podman image inspect --format '{{.Config.User}}' "$image")
 say "image $image: ${size_mb} MB, user $user, built in ${build_s} s"
 [ "$size_mb" -lt 150 ] || echo "docker/test.sh: note: the image is ${size_mb} MB, above the 150 MB aim"
 [[ $user =~ ^[1-9][0-9]*:[0-9]+$ ]] || die "the image's user is '$user', expected a non-root UID:GID"
-podman image inspect --format '{{json .Config.Env}}' "$image" | grep -q '"BIPED_BIND=0.0.0.0"' ||
+grep -q '"BIPED_BIND=0.0.0.0"' <<<"$(podman image inspect --format '{{json .Config.Env}}' "$image")" ||
   die "the image does not set BIPED_BIND=0.0.0.0"
-podman image inspect --format '{{json .Config.Healthcheck}}' "$image" | grep -q biped-healthcheck ||
+grep -q biped-healthcheck <<<"$(podman image inspect --format '{{json .Config.Healthcheck}}' "$image")" ||
   die "the image has no HEALTHCHECK"
 
 # ---- run it as the Deployment does, on a free port of the host network
@@ -302,7 +302,11 @@ wait "$client_pid" || true
 client_pid=""
 [ "$code" = 0 ] || { podman logs "$ctr" | tail -20; die "exit code $code after SIGTERM, expected 0"; }
 grep -q "1001" "$work/follow.err" || die "the connected client was not closed with 1001: $(cat "$work/follow.err")"
-podman logs "$ctr" 2>&1 | grep -q "shutting down" || die "the server's log does not show the shutdown"
+# (the log is read whole first: `podman logs | grep -q` fails under pipefail when grep stops
+# reading before podman has written everything)
+podman logs "$ctr" > "$work/server.log" 2>&1 || true
+grep -q "shutting down" "$work/server.log" ||
+  { tail -20 "$work/server.log"; die "the server's log does not show the shutdown"; }
 say "SIGTERM: exit code 0 after ${term_ms} ms; the connected client was closed: $(tr '\n' ' ' < "$work/follow.err")"
 
 total_s=$(( $(date +%s) - t_start ))
