@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <fstream>
 #include <functional>
 #include <sstream>
 #include <thread>
@@ -79,6 +80,12 @@ Option string_option(const char* flag, const char* help, std::string Config::*me
           [=](const Config& c) { return c.*member; }};
 }
 
+// Like string_option, but help never shows the value.
+Option secret_option(const char* flag, const char* help, std::string Config::*member) {
+  return {flag, help, [=](Config& c, const std::string& v) { c.*member = v; },
+          [=](const Config& c) { return std::string((c.*member).empty() ? "" : "(set)"); }};
+}
+
 Option bool_option(const char* flag, const char* help, bool Config::*member) {
   return {flag, help,
           [=](Config& c, const std::string& v) {
@@ -108,6 +115,22 @@ const std::vector<Option>& options() {
                   &Config::afap_chunk_ticks, 1, 100000),
       bool_option("demo-run", "keep a real-time steady demo run going", &Config::demo_run),
       string_option("port-file", "write the bound port to this file", &Config::port_file),
+      secret_option("token", "access token clients must present", &Config::token),
+      {"token-file", "read the access token from this file (first line)",
+       [](Config& c, const std::string& path) {
+         std::ifstream in(path);
+         std::string line;
+         if (!in || !std::getline(in, line)) throw ConfigError("--token-file: cannot read '" + path + "'");
+         while (!line.empty() && (line.back() == '\r' || line.back() == ' ')) line.pop_back();
+         if (line.empty()) throw ConfigError("--token-file: '" + path + "' has an empty first line");
+         c.token = line;
+       },
+       [](const Config&) { return std::string(); }},
+      string_option("allowed-origins",
+                    "origins allowed to open a WebSocket, comma-separated, * for any (none: same origin)",
+                    &Config::allowed_origins),
+      string_option("data-dir", "folder where runs are recorded and found again after a restart",
+                    &Config::data_dir),
       double_option("shutdown-timeout", "longest wait for clients on SIGTERM, s",
                     &Config::shutdown_timeout_s, 0, 600),
       limit_option("max-message-bytes", "largest WebSocket message read, bytes",
@@ -148,6 +171,12 @@ const std::vector<Option>& options() {
       limit_option("max-sweeps", "unfinished sweeps on the server", &Limits::max_sweeps, 0, 1e6),
       limit_option("run-retention", "ended runs stay downloadable this long, s",
                    &Limits::run_retention_s, 0, 1e7),
+      limit_option("max-requests-per-s", "requests one connection may send per second, sustained",
+                   &Limits::max_requests_per_s, 0.1, 1e6),
+      limit_option("request-burst", "requests one connection may send at once above the rate",
+                   &Limits::request_burst, 1, 1e6),
+      limit_option("http-header-timeout", "longest time to receive an HTTP request's headers, s",
+                   &Limits::http_header_timeout_s, 0.1, 3600),
   };
   return list;
 }
@@ -191,6 +220,15 @@ Config parse_config(const std::vector<std::string>& args, bool& help) {
       value = args[++i];
     }
     found->set(config, value);
+  }
+  if (!config.token.empty()) {
+    const bool ok_chars = std::all_of(config.token.begin(), config.token.end(), [](char ch) {
+      return std::isalnum(static_cast<unsigned char>(ch)) || ch == '.' || ch == '_' || ch == '~' || ch == '-';
+    });
+    // (the token travels in a header, a WebSocket subprotocol and a query string: keep to the
+    // characters all three carry unchanged)
+    if (!ok_chars || config.token.size() < 8 || config.token.size() > 256)
+      throw ConfigError("--token: expected 8 to 256 characters of A-Z a-z 0-9 . _ ~ -");
   }
   if (config.workers == 0) config.workers = std::max(1u, std::thread::hardware_concurrency());
   config.io_threads = resolved_io_threads(config.io_threads);

@@ -45,6 +45,12 @@ struct Limits {
   /// Ended runs stay listed and downloadable this long, s; a connection's unfinished runs are
   /// stopped when it closes.
   double run_retention_s = 300.0;
+  /// Requests (WebSocket messages) one connection may send per second, sustained; a burst of
+  /// `request_burst` is allowed. Beyond it a request gets a rate_limited error and is not run.
+  double max_requests_per_s = 200.0;
+  std::uint32_t request_burst = 400;
+  /// Longest time an HTTP client may take to send a request's headers, s (slow senders are cut).
+  double http_header_timeout_s = 10.0;
 };
 
 struct Config {
@@ -69,6 +75,14 @@ struct Config {
   std::string port_file;
   /// Longest wait for clients to close on SIGTERM/SIGINT, s.
   double shutdown_timeout_s = 5.0;
+  /// When set, every WebSocket upgrade, download and API request must present it (Bearer
+  /// header, `bearer.<token>` subprotocol or `token` query parameter); never logged.
+  std::string token;
+  /// Origins allowed to open a WebSocket, comma-separated ("*": any). Empty: only the page's
+  /// own origin (the Host the request was sent to). A request without Origin (a script) is let in.
+  std::string allowed_origins;
+  /// When set, each run is recorded here as it happens and old runs are listed after a restart.
+  std::string data_dir;
   Limits limits;
 };
 
