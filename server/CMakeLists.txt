@@ -5,11 +5,13 @@ find_package(fmt REQUIRED)
 find_package(Threads REQUIRED)
 
 add_library(biped_server
+  src/access.cpp
   src/codec.cpp
   src/config.cpp
   src/manager.cpp
   src/metrics.cpp
   src/net.cpp
+  src/recording.cpp
   src/static_files.cpp
   src/sweeps.cpp)
 add_library(biped::server ALIAS biped_server)

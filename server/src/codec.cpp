@@ -1,5 +1,6 @@
 #include "biped/server/codec.hpp"
 
+#include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <cstdlib>
@@ -308,6 +309,63 @@ void put_varint(std::string& out, std::uint64_t v) {
 
 }  // namespace
 
+namespace {
+
+// JSON the decoder refuses before looking at its fields: a key twice in one object (which
+// value counts would be a guess) and nesting deeper than any message of the schema needs.
+constexpr int kMaxJsonDepth = 32;
+
+struct JsonShapeError {
+  std::string code, message, field;
+};
+
+Json parse_strict_json(std::string_view data) {
+  struct Level {
+    bool object;
+    std::vector<std::string> keys;
+  };
+  std::vector<Level> levels;
+  auto path = [&levels](const std::string& last) {
+    std::string out;
+    for (const Level& l : levels) {
+      if (l.object && !l.keys.empty() && &l != &levels.back()) out = join(out, l.keys.back());
+    }
+    return join(out, last);
+  };
+  return Json::parse(data.begin(), data.end(), [&](int depth, Json::parse_event_t event, Json& parsed) {
+    switch (event) {
+      case Json::parse_event_t::object_start:
+      case Json::parse_event_t::array_start:
+        if (depth >= kMaxJsonDepth) {
+          throw JsonShapeError{"too_deep",
+                               "the message nests objects and arrays deeper than " +
+                                   std::to_string(kMaxJsonDepth) + " levels",
+                               ""};
+        }
+        levels.push_back({event == Json::parse_event_t::object_start, {}});
+        break;
+      case Json::parse_event_t::object_end:
+      case Json::parse_event_t::array_end:
+        if (!levels.empty()) levels.pop_back();
+        break;
+      case Json::parse_event_t::key: {
+        const std::string& key = parsed.get_ref<const std::string&>();
+        Level& level = levels.back();
+        if (std::find(level.keys.begin(), level.keys.end(), key) != level.keys.end()) {
+          const std::string field = path(key);
+          throw JsonShapeError{"duplicate_key", "'" + field + "' appears twice in one object", field};
+        }
+        level.keys.push_back(key);
+        break;
+      }
+      case Json::parse_event_t::value: break;
+    }
+    return true;
+  });
+}
+
+}  // namespace
+
 bool decode_client(std::string_view data, Encoding encoding, v1::ClientMessage& out,
                    CodecError& err, std::string& request_id) {
   out.Clear();
@@ -321,7 +379,9 @@ bool decode_client(std::string_view data, Encoding encoding, v1::ClientMessage& 
   } else {
     Json j;
     try {
-      j = Json::parse(data.begin(), data.end());
+      j = parse_strict_json(data);
+    } catch (const JsonShapeError& e) {
+      return fail(err, e.code, e.message, e.field);
     } catch (const Json::out_of_range& e) {
       return fail(err, "invalid_value", std::string("a number is out of range: ") + e.what(), "");
     } catch (const Json::exception& e) {

@@ -1,5 +1,7 @@
 #include "biped/server/config.hpp"
 
+#include "biped/server/access.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
@@ -229,6 +231,11 @@ Config parse_config(const std::vector<std::string>& args, bool& help) {
     // characters all three carry unchanged)
     if (!ok_chars || config.token.size() < 8 || config.token.size() > 256)
       throw ConfigError("--token: expected 8 to 256 characters of A-Z a-z 0-9 . _ ~ -");
+  }
+  try {
+    OriginPolicy policy(config.allowed_origins);
+  } catch (const std::invalid_argument& e) {
+    throw ConfigError(std::string("--allowed-origins: ") + e.what());
   }
   if (config.workers == 0) config.workers = std::max(1u, std::thread::hardware_concurrency());
   config.io_threads = resolved_io_threads(config.io_threads);

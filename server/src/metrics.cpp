@@ -67,6 +67,11 @@ std::string Metrics::prometheus() const {
   put(out, "biped_requests_total", "counter", "WebSocket requests handled.", v(requests_total));
   put(out, "biped_request_errors_total", "counter", "WebSocket requests refused with an error.",
       v(request_errors_total));
+  put(out, "biped_requests_refused_total", "counter",
+      "HTTP requests and WebSocket upgrades refused for a missing token or a foreign origin.",
+      v(requests_refused_total));
+  put(out, "biped_requests_rate_limited_total", "counter",
+      "WebSocket requests refused because the connection sent too many.", v(requests_rate_limited_total));
   put(out, "biped_http_requests_total", "counter", "HTTP requests handled.", v(http_requests_total));
   put(out, "biped_pacer_lag_total", "counter",
       "Times a real-time run fell more than a second behind and let its clock slip.",

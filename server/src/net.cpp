@@ -17,15 +17,18 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <array>
 #include <deque>
 #include <fstream>
 #include <list>
 #include <map>
 #include <mutex>
 #include <optional>
+#include <sstream>
 #include <thread>
 #include <vector>
 
+#include "biped/server/access.hpp"
 #include "biped/server/codec.hpp"
 #include "biped/server/manager.hpp"
 #include "biped/server/metrics.hpp"
@@ -49,7 +52,8 @@ class Closable {
 };
 
 struct Server::Impl {
-  explicit Impl(Config c) : config(std::move(c)), manager(config, metrics), sweeps(config) {
+  explicit Impl(Config c)
+      : config(std::move(c)), origins(config.allowed_origins), manager(config, metrics), sweeps(config) {
     config.io_threads = resolved_io_threads(config.io_threads);
     for (unsigned i = 1; i < config.io_threads; ++i) {
       session_contexts.push_back(std::make_unique<asio::io_context>(1));
@@ -58,6 +62,7 @@ struct Server::Impl {
   }
 
   Config config;
+  OriginPolicy origins;
   Metrics metrics;
   Manager manager;
   Sweeps sweeps;
@@ -126,8 +131,15 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     t.idle_timeout = std::chrono::milliseconds(static_cast<long>(limits_.idle_timeout_s * 1000));
     t.keep_alive_pings = true;
     ws_.set_option(t);
-    ws_.set_option(websocket::stream_base::decorator([](websocket::response_type& res) {
+    // a browser that offers subprotocols (the viewer: biped.v1 and bearer.<token>) fails the
+    // handshake unless one is selected; the token one is never echoed
+    bool offers_biped = false;
+    for (const std::string_view p : offered_subprotocols(req[http::field::sec_websocket_protocol])) {
+      offers_biped |= p == kSubprotocol;
+    }
+    ws_.set_option(websocket::stream_base::decorator([offers_biped](websocket::response_type& res) {
       res.set(http::field::server, "biped-server");
+      if (offers_biped) res.set(http::field::sec_websocket_protocol, kSubprotocol);
     }));
     // Messages up to max_message_bytes are answered; larger ones are drained and refused with
     // an error, and beyond hard_message_cap() the session closes the connection with 1009.
@@ -257,7 +269,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   // ---- requests ----
 
   void reply_error(const std::string& request_id, Encoding enc, const std::string& code,
-                   const std::string& message, const std::string& field) {
+                   const std::string& message, const std::string& field, bool log = true) {
     v1::ServerMessage reply;
     reply.set_request_id(request_id);
     auto* e = reply.mutable_error();
@@ -265,7 +277,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     e->set_message(message);
     e->set_field(field);
     server_.metrics.request_errors_total.fetch_add(1, std::memory_order_relaxed);
-    spdlog::info("connection {} request '{}' refused: {} {}", id_, request_id, code, message);
+    if (log) spdlog::info("connection {} request '{}' refused: {} {}", id_, request_id, code, message);
     send_control(reply, enc);
   }
 
@@ -274,9 +286,20 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     v1::ClientMessage msg;
     CodecError err;
     std::string request_id;
-    if (!decode_client(data, enc, msg, err, request_id)) {
-      return reply_error(request_id, enc, err.code, err.message, err.field);
+    const bool decoded = decode_client(data, enc, msg, err, request_id);
+    if (!take_request_token()) {  // bad requests count too
+      server_.metrics.requests_rate_limited_total.fetch_add(1, std::memory_order_relaxed);
+      std::ostringstream text;
+      text << "more than " << limits_.max_requests_per_s << " requests/s (max-requests-per-s, burst "
+           << limits_.request_burst << "): this request was not carried out; send it again later";
+      // logged once per refused burst, not once per request
+      const bool first = !rate_limited_;
+      rate_limited_ = true;
+      if (first) spdlog::warn("connection {} rate limited: {}", id_, text.str());
+      return reply_error(request_id, enc, "rate_limited", text.str(), "", false);
     }
+    rate_limited_ = false;
+    if (!decoded) return reply_error(request_id, enc, err.code, err.message, err.field);
     v1::ServerMessage reply;
     reply.set_request_id(msg.request_id());
     try {
@@ -315,6 +338,17 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
       return reply_error(msg.request_id(), enc, "internal", std::string("the server failed: ") + e.what(), "");
     }
     send_control(reply, enc);
+  }
+
+  bool take_request_token() {
+    const auto now = std::chrono::steady_clock::now();
+    const double elapsed = std::chrono::duration<double>(now - request_refill_).count();
+    request_refill_ = now;
+    request_tokens_ = std::min(static_cast<double>(limits_.request_burst),
+                               request_tokens_ + elapsed * limits_.max_requests_per_s);
+    if (request_tokens_ < 1.0) return false;
+    request_tokens_ -= 1.0;
+    return true;
   }
 
   void subscribe(const v1::SubscribeRequest& req, Encoding enc, v1::ServerMessage& reply) {
@@ -567,6 +601,10 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   std::size_t stream_bytes_ = 0;
   std::map<std::uint64_t, Subscription> subs_;
   std::deque<std::uint64_t> ready_;
+  // token bucket of the request rate limit
+  double request_tokens_ = static_cast<double>(limits_.request_burst);
+  std::chrono::steady_clock::time_point request_refill_ = std::chrono::steady_clock::now();
+  bool rate_limited_ = false;
   std::string current_;
   bool current_binary_ = false;
   Kind current_kind_ = Kind::kControl;
@@ -600,7 +638,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
     parser_.emplace();
     parser_->header_limit(server_.config.limits.max_http_header_bytes);
     parser_->body_limit(16 * 1024);
-    stream_.expires_after(std::chrono::seconds(30));
+    // the whole request (headers and the small body) must arrive within the header timeout:
+    // a client sending a byte now and then (slowloris) is cut off
+    stream_.expires_after(
+        std::chrono::milliseconds(static_cast<long>(server_.config.limits.http_header_timeout_s * 1000)));
     http::async_read(stream_, buffer_, *parser_, beast::bind_front_handler(&HttpSession::on_read, shared_from_this()));
   }
 
@@ -610,9 +651,21 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
     }
     if (ec) {
       spdlog::info("connection {} bad HTTP request: {}", id_, ec.message());
-      http::response<http::string_body> res{http::status::bad_request, 11};
-      res.set(http::field::content_type, "text/plain");
-      res.body() = "bad request: " + ec.message() + "\n";
+      http::status status = http::status::bad_request;
+      std::string text = "bad request: " + ec.message();
+      if (ec == http::error::header_limit) {
+        status = http::status::request_header_fields_too_large;
+        text = "the request's headers exceed " + std::to_string(server_.config.limits.max_http_header_bytes) +
+               " bytes (max-http-header-bytes)";
+      } else if (ec == http::error::body_limit) {
+        status = http::status::payload_too_large;
+        text = "the request's body exceeds 16384 bytes";
+      }
+      http::response<http::string_body> res{status, 11};
+      res.set(http::field::server, "biped-server");
+      res.set(http::field::content_type, "text/plain; charset=utf-8");
+      res.body() = text + "\n";
+      res.prepare_payload();
       res.keep_alive(false);
       return send(std::move(res));
     }
@@ -623,6 +676,18 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
       if (target != "/ws" && !starts_with(target, "/ws?")) {
         return send(text_response(req, http::status::not_found, "WebSocket is served at /ws\n"));
       }
+      if (!authorized(req)) return refuse_unauthorized(req);
+      const std::string_view origin = req[http::field::origin];
+      if (!server_.origins.allows(origin, req[http::field::host])) {
+        server_.metrics.requests_refused_total.fetch_add(1, std::memory_order_relaxed);
+        spdlog::warn("connection {} WebSocket from origin '{}' refused (allowed-origins)", id_,
+                     std::string(origin.substr(0, 200)));
+        auto res = text_response(req, http::status::forbidden,
+                                 "origin '" + std::string(origin.substr(0, 200)) +
+                                     "' may not open a WebSocket here (allowed-origins)\n");
+        res.keep_alive(false);
+        return send(std::move(res));
+      }
       stream_.expires_never();
       auto ws = std::make_shared<WsSession>(server_, id_, std::move(stream_));
       server_.add_session(id_, ws);
@@ -631,6 +696,25 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
       return;
     }
     route(std::move(req));
+  }
+
+  bool authorized(const http::request<http::string_body>& req) const {
+    const std::string_view target(req.target().data(), req.target().size());
+    return token_presented({req[http::field::authorization], req[http::field::sec_websocket_protocol], target},
+                           server_.config.token);
+  }
+
+  void refuse_unauthorized(const http::request<http::string_body>& req) {
+    server_.metrics.requests_refused_total.fetch_add(1, std::memory_order_relaxed);
+    const std::string_view target(req.target().data(), req.target().size());
+    spdlog::warn("connection {} {} {} refused: no valid access token", id_, std::string(req.method_string()),
+                 redact_target(target.substr(0, 200)));
+    auto res = text_response(req, http::status::unauthorized,
+                             "a valid access token is required: send 'Authorization: Bearer <token>', "
+                             "offer the WebSocket subprotocol 'bearer.<token>', or add '?token=<token>'\n");
+    res.set(http::field::www_authenticate, "Bearer realm=\"biped\"");
+    res.keep_alive(false);
+    send(std::move(res));
   }
 
   template <typename Body = http::string_body>
@@ -659,6 +743,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
       return send(text_response(req, ready ? http::status::ok : http::status::service_unavailable,
                                 ready ? "ready\n" : "not ready\n"));
     }
+    // the viewer's files and the probes are open; the API and downloads need the token
+    const bool api = path == "/metrics" || starts_with(path, "/runs/");
+    if (api && !authorized(req)) return refuse_unauthorized(req);
     if (path == "/metrics") {
       return send(text_response(req, http::status::ok, server_.metrics.prometheus(),
                                 "text/plain; version=0.0.4"));
@@ -703,7 +790,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
     const std::string_view target(req.target().data(), req.target().size());
     const StaticResult r = resolve_static(server_.web_root, target);
     if (r.status != 200) {
-      spdlog::info("connection {} static {} refused: {} {}", id_, std::string(target), r.status, r.reason);
+      spdlog::info("connection {} static {} refused: {} {}", id_, redact_target(target.substr(0, 200)), r.status,
+                   r.reason);
       return send(text_response(req, static_cast<http::status>(r.status), r.reason + "\n"));
     }
     std::ifstream in(r.file, std::ios::binary);
@@ -758,6 +846,52 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
 
 }  // namespace
 
+namespace {
+
+// A connection beyond max-connections: told so in a short 503, then closed once the client has
+// closed too (or after 2 s), so that its request still in flight does not turn into a reset
+// that destroys the answer.
+class Refusal : public std::enable_shared_from_this<Refusal> {
+ public:
+  explicit Refusal(tcp::socket&& socket) : socket_(std::move(socket)), timer_(socket_.get_executor()) {}
+
+  void run() {
+    static const std::string kText =
+        "HTTP/1.1 503 Service Unavailable\r\nServer: biped-server\r\nContent-Type: text/plain; "
+        "charset=utf-8\r\nContent-Length: 45\r\nRetry-After: 1\r\nConnection: close\r\n\r\n"
+        "too many connections open (max-connections)\n";
+    timer_.expires_after(std::chrono::seconds(2));
+    timer_.async_wait([self = shared_from_this()](beast::error_code ec) {
+      if (!ec) self->close();
+    });
+    asio::async_write(socket_, asio::buffer(kText), [self = shared_from_this()](beast::error_code ec, std::size_t) {
+      if (ec) return self->close();
+      beast::error_code ignored;
+      self->socket_.shutdown(tcp::socket::shutdown_send, ignored);
+      self->drain();
+    });
+  }
+
+ private:
+  void drain() {
+    socket_.async_read_some(asio::buffer(scratch_), [self = shared_from_this()](beast::error_code ec, std::size_t) {
+      if (ec) return self->close();
+      self->drain();
+    });
+  }
+  void close() {
+    beast::error_code ignored;
+    timer_.cancel();
+    socket_.close(ignored);
+  }
+
+  tcp::socket socket_;
+  asio::steady_timer timer_;
+  std::array<char, 512> scratch_{};
+};
+
+}  // namespace
+
 // ---- listener and server ----------------------------------------------------------------------
 
 void Server::Impl::do_accept() {
@@ -773,8 +907,7 @@ void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
   } else if (metrics.connections.load() >= static_cast<std::int64_t>(config.limits.max_connections)) {
     metrics.connections_refused_total.fetch_add(1, std::memory_order_relaxed);
     spdlog::warn("connection refused: {} open (max-connections)", metrics.connections.load());
-    beast::error_code ignored;
-    socket.close(ignored);
+    std::make_shared<Refusal>(std::move(socket))->run();
   } else {
     const std::uint64_t id = next_connection.fetch_add(1);
     metrics.connections.fetch_add(1, std::memory_order_relaxed);
@@ -855,8 +988,10 @@ void Server::start() {
   s.manager.start();
   s.accepting = true;
   s.do_accept();
-  spdlog::info("listening on {}:{} (web root {}, {} io threads)", s.config.bind_address, port(),
-               s.web_root.string(), s.config.io_threads);
+  spdlog::info("listening on {}:{} (web root {}, {} io threads; access token {}; WebSocket origins: {})",
+               s.config.bind_address, port(), s.web_root.string(), s.config.io_threads,
+               s.config.token.empty() ? "not required" : "required",
+               s.config.allowed_origins.empty() ? "same origin" : s.config.allowed_origins);
   if (!s.config.port_file.empty()) {
     std::ofstream out(s.config.port_file + ".tmp");
     out << port() << '\n';

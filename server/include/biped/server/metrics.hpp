@@ -25,6 +25,8 @@ struct Metrics {
   std::atomic<std::int64_t> queue_bytes{0};
   std::atomic<std::uint64_t> requests_total{0};
   std::atomic<std::uint64_t> request_errors_total{0};
+  std::atomic<std::uint64_t> requests_refused_total{0};
+  std::atomic<std::uint64_t> requests_rate_limited_total{0};
   std::atomic<std::uint64_t> http_requests_total{0};
   std::atomic<std::uint64_t> pacer_lag_total{0};
   /// Simulated ms stepped per wall second over the last second, all runs.
