@@ -5,6 +5,8 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <iomanip>
+#include <sstream>
 #include <unordered_map>
 
 #include <google/protobuf/util/json_util.h>
@@ -137,13 +139,36 @@ bool check_json_value(const Json& j, const pb::FieldDescriptor* f, const std::st
     case pb::FieldDescriptor::CPPTYPE_INT64:
     case pb::FieldDescriptor::CPPTYPE_UINT32:
     case pb::FieldDescriptor::CPPTYPE_UINT64:
-      if (j.is_number_integer() || j.is_number_unsigned() || j.is_string()) return true;
-      if (j.is_number_float()) {
-        const double v = j.get<double>();
-        if (std::isfinite(v) && v == std::floor(v)) return true;
+    {
+      double v = 0.0;
+      if (j.is_number()) {
+        v = j.get<double>();
+      } else if (j.is_string()) {  // proto3 JSON allows an integer in a string
+        const auto& text = j.get_ref<const std::string&>();
+        char* end = nullptr;
+        v = std::strtod(text.c_str(), &end);
+        if (text.empty() || *end != '\0') {
+          return fail(err, "wrong_type", path + ": expected an integer, got the string \"" + text + "\"", path);
+        }
+      } else {
+        return wrong("an integer");
+      }
+      if (!std::isfinite(v) || v != std::floor(v)) {
         return fail(err, "wrong_type", path + ": expected an integer, got " + j.dump(), path);
       }
-      return wrong("an integer");
+      const auto type = f->cpp_type();
+      const bool is_unsigned = type == pb::FieldDescriptor::CPPTYPE_UINT32 || type == pb::FieldDescriptor::CPPTYPE_UINT64;
+      const bool wide = type == pb::FieldDescriptor::CPPTYPE_INT64 || type == pb::FieldDescriptor::CPPTYPE_UINT64;
+      const double lo = is_unsigned ? 0.0 : (wide ? -9223372036854775808.0 : -2147483648.0);
+      const double hi = is_unsigned ? (wide ? 18446744073709551615.0 : 4294967295.0)
+                                    : (wide ? 9223372036854775807.0 : 2147483647.0);
+      if (v < lo || v > hi) {
+        std::ostringstream range;
+        range << std::fixed << std::setprecision(0) << "[" << lo << ", " << hi << "]";
+        return fail(err, "invalid_value", path + ": must be an integer in " + range.str() + ", got " + j.dump(), path);
+      }
+      return true;
+    }
     case pb::FieldDescriptor::CPPTYPE_BOOL:
       return j.is_boolean() ? true : wrong("true or false");
     case pb::FieldDescriptor::CPPTYPE_STRING:
@@ -319,7 +344,9 @@ struct JsonShapeError {
   std::string code, message, field;
 };
 
-Json parse_strict_json(std::string_view data) {
+// `request_id` gets the top-level requestId as soon as it is read, so that an error about the
+// rest of the message can still name its request.
+Json parse_strict_json(std::string_view data, std::string& request_id) {
   struct Level {
     bool object;
     std::vector<std::string> keys;
@@ -358,7 +385,13 @@ Json parse_strict_json(std::string_view data) {
         level.keys.push_back(key);
         break;
       }
-      case Json::parse_event_t::value: break;
+      case Json::parse_event_t::value:
+        if (levels.size() == 1 && levels.back().object && !levels.back().keys.empty() && parsed.is_string() &&
+            (levels.back().keys.back() == "requestId" || levels.back().keys.back() == "request_id") &&
+            request_id.empty()) {
+          request_id = parsed.get<std::string>();
+        }
+        break;
     }
     return true;
   });
@@ -379,7 +412,7 @@ bool decode_client(std::string_view data, Encoding encoding, v1::ClientMessage& 
   } else {
     Json j;
     try {
-      j = parse_strict_json(data);
+      j = parse_strict_json(data, request_id);
     } catch (const JsonShapeError& e) {
       return fail(err, e.code, e.message, e.field);
     } catch (const Json::out_of_range& e) {
