@@ -108,6 +108,10 @@ WsConnection::WsConnection(const Url& url, const std::string& token,
     std::string why = ec ? ec.message() : std::string("timed out");
     if (response.result_int() != 0 && response.result_int() != 101) {
       why = "HTTP " + std::to_string(response.result_int()) + " " + std::string(response.reason());
+      std::string body = response.body().substr(0, 300);
+      while (!body.empty() && (body.back() == '\n' || body.back() == '\r')) body.pop_back();
+      if (!body.empty()) why += ": " + body;
+      if (response.result_int() == 401) why += token.empty() ? " (pass --token or set BIPED_TOKEN)" : " (the token was refused)";
     }
     throw ConnectionError("cannot open the WebSocket at " + m.where + url.target + ": " + why);
   }

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from conftest import concat_shards, sim_sweep
+from conftest import Server, concat_shards, sim_sweep
 
 EXIT_OK, EXIT_IO, EXIT_USAGE, EXIT_CONNECTION, EXIT_REFUSED, EXIT_NOT_FOUND, EXIT_FELL, EXIT_CANCELLED = range(8)
 
@@ -285,8 +285,31 @@ def test_sweep_cancelled_by_another_client(ctl, tmp_path):
 
 
 def test_token_and_environment(ctl, bins, server):
-    # the token goes out as a bearer header; biped-server accepts any
-    assert json.loads(ctl("--token", "s3cret", "hello", check=EXIT_OK).stdout)["schemaVersion"] == "biped.v1"
-    env = {"BIPED_URL": server.url, "BIPED_TOKEN": "s3cret", "PATH": "/usr/bin:/bin"}
+    # a server without a token ignores one sent
+    assert json.loads(ctl("--token", "s3cret-token", "hello", check=EXIT_OK).stdout)["schemaVersion"] == "biped.v1"
+    env = {"BIPED_URL": server.url, "BIPED_TOKEN": "s3cret-token", "PATH": "/usr/bin:/bin"}
     p = subprocess.run([bins["bipedctl"], "list"], capture_output=True, text=True, env=env, timeout=30)
     assert p.returncode == EXIT_OK and p.stdout.startswith("id\tstatus")
+
+
+def test_a_token_protected_server(bins):
+    guarded = Server(bins["server"], "--token", "s3cret-token")
+    try:
+        def run(*args):
+            return subprocess.run([bins["bipedctl"], "--url", guarded.url, *args], capture_output=True, text=True,
+                                  timeout=60)
+        # without it, or with a wrong one: a connection error that says why
+        p = run("hello")
+        assert p.returncode == EXIT_CONNECTION and "401" in p.stderr and "--token" in p.stderr, p.stderr
+        p = run("--token", "wrong-token", "list")
+        assert p.returncode == EXIT_CONNECTION and "refused" in p.stderr, p.stderr
+        # with it: the API and the downloads work
+        p = run("--token", "s3cret-token", "create", "steady", "--duration", "0.5", "--afap")
+        assert p.returncode == EXIT_OK, p.stderr
+        run_id = p.stdout.splitlines()[0]
+        p = run("--token", "s3cret-token", "download", run_id)
+        assert p.returncode == EXIT_OK and p.stdout.startswith("t,x,z"), p.stderr
+        p = run("download", run_id)
+        assert p.returncode != EXIT_OK and "401" in p.stderr, p.stderr
+    finally:
+        guarded.stop()
