@@ -7,3 +7,6 @@ target_compile_definitions(biped-load PRIVATE BOOST_BEAST_USE_STD_STRING_VIEW BO
 
 add_executable(bench_frame_encode frame_encode_bench.cpp)
 target_link_libraries(bench_frame_encode PRIVATE biped::server benchmark::benchmark biped_warnings)
+
+add_executable(bench_recording recording_bench.cpp)
+target_link_libraries(bench_recording PRIVATE biped::server benchmark::benchmark biped_warnings)

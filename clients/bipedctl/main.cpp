@@ -220,7 +220,8 @@ std::string short_name(const std::string& enum_name, const std::string& prefix) 
 }
 
 bool run_ended(v1::RunStatus s) {
-  return s == v1::RUN_STATUS_FINISHED || s == v1::RUN_STATUS_FALLEN || s == v1::RUN_STATUS_STOPPED;
+  return s == v1::RUN_STATUS_FINISHED || s == v1::RUN_STATUS_FALLEN || s == v1::RUN_STATUS_STOPPED ||
+         s == v1::RUN_STATUS_INTERRUPTED;
 }
 
 std::string to_json(const google::protobuf::Message& m) {

@@ -6,10 +6,12 @@
 #include <boost/asio/thread_pool.hpp>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
+#include <filesystem>
 #include <limits>
 #include <map>
 #include <mutex>
@@ -20,6 +22,7 @@
 
 #include "biped/io/run_record.hpp"
 #include "biped/scenario.hpp"
+#include "biped/server/recording.hpp"
 #include "biped/simulation.hpp"
 #include "thread_name.hpp"
 
@@ -37,14 +40,8 @@ double unix_now() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
-// A live parameter change, applied after the run reached `tick`.
-struct Change {
-  long tick = 0;
-  std::string key;
-  bool is_text = false;
-  std::string text;
-  double number = 0.0;
-};
+// A live parameter change, applied after the run reached `tick` (at simulated time `t`).
+using Change = recording::RecordedChange;
 
 struct Subscriber {
   std::uint64_t id = 0;
@@ -77,6 +74,9 @@ struct Run {
   std::vector<Subscriber> subs;
   bool deleted = false;
   bool lag_logged = false;
+  // the run's recording in --data-dir (kept after the run ends: a reset appends to it)
+  std::unique_ptr<recording::Writer> rec;
+  std::filesystem::path file;  // empty: not recorded
 
   std::weak_ptr<Run> self;
   std::atomic<bool> scheduled{false};  // a service job is queued or running
@@ -84,8 +84,22 @@ struct Run {
 };
 
 bool ended(v1::RunStatus s) {
-  return s == v1::RUN_STATUS_FINISHED || s == v1::RUN_STATUS_FALLEN || s == v1::RUN_STATUS_STOPPED;
+  return s == v1::RUN_STATUS_FINISHED || s == v1::RUN_STATUS_FALLEN || s == v1::RUN_STATUS_STOPPED ||
+         s == v1::RUN_STATUS_INTERRUPTED;
 }
+
+// A run recorded by an earlier server (or one of this server's recorded runs after its
+// retention): listed and downloadable from its file, no longer in memory.
+struct ArchivedRun {
+  v1::RunInfo info;  // with params
+  std::filesystem::path file;
+  long end_tick = 0;   // the tick the run reached (its last row, or its end record's)
+};
+
+// Outcome of a recorded run whose file has no end record: the server never closed it.
+constexpr const char* kCrashOutcome = "server_crashed";
+// Outcome of a run that was still going when its server shut down cleanly.
+constexpr const char* kShutdownOutcome = "server_shutdown";
 
 v1::EventType event_type(EventType t) {
   switch (t) {
@@ -133,6 +147,21 @@ void apply_change(Simulation& sim, const Change& c) {
   }
 }
 
+// Replays a run on the 1 ms grid up to `end_tick` with its live changes; `on_tick` sees the
+// state at every tick 0..end_tick and may stop the replay by returning false.
+template <typename OnTick>
+void replay(Simulation& sim, const std::vector<Change>& changes, long end_tick, io::StepLog& log,
+            OnTick&& on_tick) {
+  size_t next = 0;
+  for (long k = 0;; ++k) {
+    if (!on_tick(k, sim)) return;
+    if (k >= end_tick) return;
+    while (next < changes.size() && changes[next].tick == k) apply_change(sim, changes[next++]);
+    sim.advance_to(static_cast<double>(k + 1) * kTickSeconds);
+    log.collect(sim);
+  }
+}
+
 // Sets a configuration key from a ParamValue; `path` names the field in errors.
 void set_from(RunConfig& config, const Model& model, const v1::ParamValue& p,
               const std::string& path) {
@@ -148,6 +177,64 @@ void set_from(RunConfig& config, const Model& model, const v1::ParamValue& p,
   } catch (const InvalidParameter& e) {
     throw RequestError("invalid_parameter", e.what(), e.field());
   }
+}
+
+// What a creation request resolves to: its scenario, configuration and schedule.
+struct Resolved {
+  const Scenario* scenario = nullptr;
+  RunConfig config;
+  std::vector<ScheduledChange> schedule;
+};
+
+Resolved resolve(const v1::CreateRunRequest& req, const Model& model) {
+  Resolved out;
+  const std::string scenario_name = req.scenario().empty() ? "steady" : req.scenario();
+  try {
+    out.scenario = &find_scenario(scenario_name);
+  } catch (const InvalidParameter& e) {
+    throw RequestError("unknown_scenario", e.what(), "createRun.scenario");
+  }
+  out.config = out.scenario->config;
+  for (int i = 0; i < req.params_size(); ++i) {
+    set_from(out.config, model, req.params(i), "createRun.params[" + std::to_string(i) + "]");
+  }
+  try {
+    if (!req.integrator().empty()) biped::set_param(out.config, model, "integrator", req.integrator());
+    if (req.has_duration_s()) biped::set_param(out.config, model, "duration", req.duration_s());
+    validate(out.config, model);
+  } catch (const InvalidParameter& e) {
+    throw RequestError("invalid_parameter", e.what(), e.field());
+  }
+  out.schedule = scenario_schedule(*out.scenario, out.config);
+  return out;
+}
+
+// Every parameter's value in `config`, as RunInfo lists them.
+void add_params(const RunConfig& config, v1::RunInfo& out) {
+  for (const ParamSpec& spec : param_specs()) {
+    v1::ParamValue* p = out.add_params();
+    p->set_key(spec.key);
+    if (spec.kind == ParamKind::kChoice) {
+      p->set_text(get_param_text(config, spec.key));
+    } else {
+      p->set_number(get_param(config, spec.key));
+    }
+  }
+}
+
+std::string file_name(const std::string& run_id) {
+  return run_id + std::string(recording::kExtension);
+}
+
+// The number of a run id "r<N>", or 0 when it is not one.
+std::uint64_t run_number(const std::string& id) {
+  if (id.size() < 2 || id[0] != 'r' || id.size() > 20) return 0;
+  std::uint64_t n = 0;
+  for (size_t i = 1; i < id.size(); ++i) {
+    if (id[i] < '0' || id[i] > '9') return 0;
+    n = n * 10 + static_cast<std::uint64_t>(id[i] - '0');
+  }
+  return n;
 }
 
 }  // namespace
@@ -167,17 +254,318 @@ struct Manager::Impl {
   mutable std::mutex table_mu;  // guards the maps below; taken before any Run::mu
   std::map<std::string, std::shared_ptr<Run>> runs;
   std::unordered_map<std::string, std::string> client_keys;
+  // recorded runs no longer in memory: from earlier servers, or past their retention
+  std::map<std::string, ArchivedRun> archive;
   std::uint64_t next_run = 1;
   std::string demo_id;
   std::atomic<std::uint64_t> next_subscription{1};
+  std::filesystem::path data_dir;  // empty: nothing is recorded
 
   std::shared_ptr<Run> find(const std::string& id) const {
     std::lock_guard lock(table_mu);
     auto it = runs.find(id);
     if (it == runs.end()) {
+      if (auto a = archive.find(id); a != archive.end()) {
+        throw RequestError("invalid_state",
+                           "run " + id + " is " + v1::RunStatus_Name(a->second.info.status()) +
+                               " and kept only as a recording: getRun, listRuns, its downloads and "
+                               "controlRun DELETE apply",
+                           "runId");
+      }
       throw RequestError("unknown_run", "no run '" + id + "' (list them with listRuns)", "runId");
     }
     return it->second;
+  }
+
+  // ---- recording (Run::mu held) ----
+
+  void start_recording(Run& r, const v1::CreateRunRequest& req) {
+    nlohmann::json header = {
+        {"format", 1},
+        {"run_id", r.id},
+        {"created_unix_s", unix_now()},
+        {"request", nlohmann::json::parse(encode(req, Encoding::kJson))},
+        {"scenario", r.scenario},
+        {"pacing", v1::Pacing_Name(r.pacing)},
+        {"speed", r.speed},
+        {"duration_s", r.config.duration},
+        {"config", io::config_json(r.config)},
+    };
+    const std::filesystem::path file = data_dir / file_name(r.id);
+    try {
+      r.rec = std::make_unique<recording::Writer>(file, header, r.sim->frame(),
+                                                  r.sim->state().memory.lead_leg);
+      r.rec->set_max_rows(static_cast<long>(config.limits.max_csv_rows));
+      r.file = file;
+    } catch (const std::exception& e) {
+      r.rec.reset();
+      spdlog::error("run {} is not recorded: {}", r.id, e.what());
+    }
+  }
+
+  void record_end(Run& r, v1::RunStatus status, const std::string& outcome) {
+    nlohmann::json j = {
+        {"status", v1::RunStatus_Name(status)},
+        {"outcome", outcome},
+        {"tick", r.tick},
+        {"t", r.sim->state().t},
+        {"step_count", r.sim->step_count()},
+        {"mean_speed", r.sim->mean_speed(10.0)},
+        {"ended_unix_s", unix_now()},
+        {"config", io::config_json(r.sim->config())},
+    };
+    if (r.sim->last_step().index >= 0 && r.sim->step_count() > 0) {
+      j["last_step"] = io::step_to_json(r.sim->last_step());
+    }
+    r.rec->end(j);
+  }
+
+  static void delete_recording(const std::filesystem::path& file, const std::string& id) {
+    std::error_code ec;
+    std::filesystem::remove(file, ec);
+    if (ec) spdlog::warn("run {}: cannot delete its recording {}: {}", id, file.string(), ec.message());
+  }
+
+  // An ended recorded run as the archive keeps it (Run::mu held).
+  ArchivedRun archived(Run& r) const {
+    ArchivedRun a;
+    info(r, a.info, true);
+    a.info.set_subscribers(0);
+    a.file = r.file;
+    a.end_tick = r.tick;
+    return a;
+  }
+
+  // ---- recordings of earlier servers ----
+
+  static std::string text_of(const nlohmann::json& j, const char* key) {
+    const auto it = j.find(key);
+    return it != j.end() && it->is_string() ? it->get<std::string>() : std::string();
+  }
+  static double number_of(const nlohmann::json& j, const char* key, double fallback) {
+    const auto it = j.find(key);
+    return it != j.end() && it->is_number() ? it->get<double>() : fallback;
+  }
+  static long end_tick_of(const recording::Recording& rec) {
+    const long last_row = std::max(0L, rec.row_count - 1);
+    if (!rec.end.is_object()) return last_row;
+    const auto it = rec.end.find("tick");
+    return it != rec.end.end() && it->is_number_integer() ? it->get<long>() : last_row;
+  }
+  static bool request_of(const nlohmann::json& header, v1::CreateRunRequest& out) {
+    const auto it = header.find("request");
+    return it != header.end() && it->is_object() && decode(it->dump(), Encoding::kJson, out);
+  }
+
+  // The parameters a recorded run ended with: its end record's, or (cut short) its request's
+  // with the scheduled and live changes up to where the recording stops.
+  bool recorded_config(const recording::Recording& rec, double t_end, RunConfig& out) const {
+    v1::CreateRunRequest req;
+    if (!request_of(rec.header, req)) return false;
+    Resolved resolved;
+    try {
+      resolved = resolve(req, *model);
+    } catch (const RequestError&) {
+      return false;
+    }
+    out = resolved.config;
+    const auto set = [&](const std::string& key, const nlohmann::json& v) {
+      try {
+        if (v.is_string()) biped::set_param(out, *model, key, v.get<std::string>());
+        if (v.is_number()) biped::set_param(out, *model, key, v.get<double>());
+      } catch (const InvalidParameter&) {
+        // a key this build no longer knows: the request's value stays
+      }
+    };
+    if (const auto cfg = rec.end.is_object() ? rec.end.find("config") : rec.end.end();
+        rec.end.is_object() && cfg != rec.end.end() && cfg->is_object()) {
+      for (const auto& [key, v] : cfg->items()) set(key, v);
+      return true;
+    }
+    struct Timed {
+      double t;
+      std::string key;
+      nlohmann::json value;
+    };
+    std::vector<Timed> timed;
+    for (const ScheduledChange& c : resolved.schedule) {
+      if (c.t <= t_end) timed.push_back({c.t, c.key, c.value});
+    }
+    for (const Change& c : rec.changes) {
+      timed.push_back({c.t, c.key, c.is_text ? nlohmann::json(c.text) : nlohmann::json(c.number)});
+    }
+    std::stable_sort(timed.begin(), timed.end(), [](const Timed& a, const Timed& b) { return a.t < b.t; });
+    for (const Timed& c : timed) set(c.key, c.value);
+    return true;
+  }
+
+  ArchivedRun from_recording(const std::string& id, const std::filesystem::path& file,
+                             const recording::Recording& rec) const {
+    ArchivedRun a;
+    a.file = file;
+    a.end_tick = end_tick_of(rec);
+    v1::RunInfo& out = a.info;
+    const nlohmann::json& h = rec.header;
+    out.set_run_id(id);
+    out.set_scenario(text_of(h, "scenario"));
+    v1::Pacing pacing = v1::PACING_REALTIME;
+    v1::Pacing_Parse(text_of(h, "pacing"), &pacing);
+    out.set_pacing(pacing);
+    out.set_speed(number_of(h, "speed", 1.0));
+    out.set_duration_s(number_of(h, "duration_s", 0.0));
+    if (pacing != v1::PACING_AS_FAST_AS_POSSIBLE) out.set_wall_start_unix_s(number_of(h, "created_unix_s", 0.0));
+    const bool has_end = rec.end.is_object();
+    v1::RunStatus status = v1::RUN_STATUS_INTERRUPTED;
+    if (has_end && !v1::RunStatus_Parse(text_of(rec.end, "status"), &status)) {
+      status = v1::RUN_STATUS_INTERRUPTED;
+    }
+    out.set_status(status);
+    out.set_outcome(has_end ? text_of(rec.end, "outcome")
+                            : (rec.damage.empty() ? kCrashOutcome : "recording_damaged"));
+    const double t_rows = rec.last_row ? rec.last_row->t() : 0.0;
+    const double t_end = has_end ? number_of(rec.end, "t", t_rows) : t_rows;
+    out.set_sim_time(t_end);
+    out.set_step_count(has_end ? static_cast<std::uint32_t>(number_of(rec.end, "step_count", rec.step_count))
+                               : rec.step_count);
+    if (has_end && rec.end.contains("last_step")) {
+      to_proto(recording::step_from_json(rec.end["last_step"]), *out.mutable_last_step());
+    } else if (rec.last_step) {
+      to_proto(*rec.last_step, *out.mutable_last_step());
+    }
+    out.set_mean_speed(has_end ? number_of(rec.end, "mean_speed", rec.mean_speed) : rec.mean_speed);
+    out.set_recorded(true);
+    if (!rec.damage.empty()) out.set_damage(file.filename().string() + ": " + rec.damage);
+    RunConfig final_config;
+    if (recorded_config(rec, t_end, final_config)) {
+      add_params(final_config, out);
+    } else {
+      spdlog::warn("recording {}: its request cannot be resolved by this build; run {} is listed "
+                   "without parameters and its summary cannot be replayed", file.string(), id);
+    }
+    return a;
+  }
+
+  // Lists the recordings in data_dir; new run ids start after the highest one found.
+  void load_archive() {
+    const auto started = Clock::now();
+    std::error_code ec;
+    std::filesystem::create_directories(data_dir, ec);
+    if (ec) throw std::runtime_error("--data-dir " + data_dir.string() + ": " + ec.message());
+    std::vector<std::filesystem::path> files;
+    for (std::filesystem::directory_iterator it(data_dir, ec), end; !ec && it != end; it.increment(ec)) {
+      if (it->path().extension() == recording::kExtension) files.push_back(it->path());
+    }
+    if (ec) throw std::runtime_error("--data-dir " + data_dir.string() + ": cannot list it: " + ec.message());
+    std::sort(files.begin(), files.end());
+    size_t damaged = 0, skipped = 0;
+    for (const auto& file : files) {
+      const std::string id = file.stem().string();
+      const std::uint64_t number = run_number(id);
+      if (number == 0) {
+        spdlog::warn("recording {}: not named after a run id (r<N>{}): ignored", file.string(),
+                     recording::kExtension);
+        ++skipped;
+        continue;
+      }
+      next_run = std::max(next_run, number + 1);
+      const recording::Recording rec = recording::read(file, false);
+      if (rec.header.is_null()) {
+        spdlog::warn("recording {}: skipped, no header could be read: {}", file.string(), rec.damage);
+        ++skipped;
+        continue;
+      }
+      if (text_of(rec.header, "run_id") != id) {
+        spdlog::warn("recording {}: skipped, its header names run '{}'", file.string(),
+                     text_of(rec.header, "run_id"));
+        ++skipped;
+        continue;
+      }
+      if (!rec.damage.empty()) {
+        ++damaged;
+        spdlog::warn("recording {}: damaged: {}; run {} keeps the {} records before it ({} rows, t={:.3f})",
+                     file.string(), rec.damage, id, rec.records, rec.row_count,
+                     rec.last_row ? rec.last_row->t() : 0.0);
+      }
+      try {
+        archive[id] = from_recording(id, file, rec);
+      } catch (const std::exception& e) {
+        spdlog::warn("recording {}: skipped: {}", file.string(), e.what());
+        ++skipped;
+      }
+    }
+    spdlog::info("data dir {}: {} recorded runs listed ({} damaged), {} files skipped, in {:.3f} s; "
+                 "new runs start at r{}", data_dir.string(), archive.size(), damaged, skipped,
+                 seconds(Clock::now() - started), next_run);
+  }
+
+  // Serves a download of an archived run from its file: the trajectory as recorded; the
+  // summary by replaying the recorded request and changes, checked row by row against it.
+  void download_archived(const std::string& id, const ArchivedRun& a, DownloadKind kind,
+                         std::function<void(Download)> done) {
+    if (a.end_tick + 1 > static_cast<long>(config.limits.max_csv_rows)) {
+      done({413, "text/plain", "the run has " + std::to_string(a.end_tick + 1) +
+                                   " ticks, more than max-csv-rows " +
+                                   std::to_string(config.limits.max_csv_rows) + "\n"});
+      return;
+    }
+    boost::asio::post(*pool, [this, id, file = a.file, kind, done = std::move(done)] {
+      Download out;
+      out.status = 500;
+      out.content_type = "text/plain";
+      try {
+        const recording::Recording rec = recording::read(file, true);
+        if (rec.header.is_null()) {
+          out.body = "the recording of run " + id + " cannot be read: " + rec.damage + "\n";
+        } else if (kind == DownloadKind::kTrajectoryCsv) {
+          out.body.reserve((rec.rows.size() + 1) * 200);
+          out.body += io::csv_header();
+          out.body += '\n';
+          for (const recording::Row& row : rec.rows) {
+            out.body += row.csv();
+            out.body += '\n';
+          }
+          out.status = 200;
+          out.content_type = "text/csv";
+        } else {
+          out.body = replayed_summary(id, rec, out.status);
+          if (out.status == 200) out.content_type = "application/json";
+        }
+      } catch (const std::exception& e) {
+        out.status = 500;
+        out.body = std::string("replay failed: ") + e.what() + "\n";
+      }
+      done(std::move(out));
+    });
+  }
+
+  std::string replayed_summary(const std::string& id, const recording::Recording& rec, int& status) const {
+    v1::CreateRunRequest req;
+    if (!request_of(rec.header, req)) {
+      status = 500;
+      return "the recording of run " + id + " holds no request to replay\n";
+    }
+    const Resolved resolved = resolve(req, *model);
+    Simulation sim(model, resolved.config, resolved.schedule);
+    io::StepLog log;
+    long differs = -1;
+    replay(sim, rec.changes, end_tick_of(rec), log, [&](long k, const Simulation& s) {
+      const auto row = static_cast<size_t>(k);
+      if (row < rec.rows.size() &&
+          !(recording::Row::from(s.frame(), s.state().memory.lead_leg) == rec.rows[row])) {
+        differs = k;
+        return false;
+      }
+      return true;
+    });
+    if (differs >= 0) {
+      spdlog::warn("run {}: the replay of its recording differs at tick {} (a recording of another "
+                   "build?)", id, differs);
+      status = 500;
+      return "the replay of run " + id + " differs from its recording at tick " + std::to_string(differs) +
+             " (t=" + std::to_string(static_cast<double>(differs) * kTickSeconds) + " s)\n";
+    }
+    status = 200;
+    return io::summary_json(sim, log.steps(), resolved.scenario->name).dump(2) + "\n";
   }
 
   // ---- state changes (Run::mu held) ----
@@ -186,9 +574,17 @@ struct Manager::Impl {
     const bool was = r.status == v1::RUN_STATUS_RUNNING;
     const bool now = s == v1::RUN_STATUS_RUNNING;
     if (was != now) metrics.runs_active.fetch_add(now ? 1 : -1, std::memory_order_relaxed);
-    if (!ended(r.status) && ended(s)) r.ended_at = Clock::now();
+    const bool ending = !ended(r.status) && ended(s);
+    if (ending) r.ended_at = Clock::now();
     r.status = s;
     r.paced_running.store(now && !r.afap);
+    if (r.rec) {
+      if (ending) {
+        record_end(r, s, r.outcome);
+      } else if (s == v1::RUN_STATUS_PAUSED) {
+        r.rec->flush();  // a paused run keeps no rows in memory
+      }
+    }
   }
 
   void broadcast(Run& r, v1::Event& e) {
@@ -216,11 +612,13 @@ struct Manager::Impl {
     return std::make_shared<const std::string>(encode_frame_body(f, r.id, enc));
   }
 
-  // Frames due at the current tick, encoded at most once per encoding.
-  void publish_frames(Run& r) {
+  // Frames due at the current tick, encoded at most once per encoding; `current` is the tick's
+  // frame when the caller has it already.
+  void publish_frames(Run& r, const Frame* current) {
     std::shared_ptr<const std::string> bodies[2];
     Frame frame;
-    bool have_frame = false;
+    bool have_frame = current != nullptr;
+    if (current != nullptr) frame = *current;
     for (size_t i = 0; i < r.subs.size();) {
       Subscriber& s = r.subs[i];
       if (r.tick % s.every != 0) {
@@ -269,9 +667,21 @@ struct Manager::Impl {
     }
     // the frame at the end of the tick goes out before the tick's events, so that a reader
     // stopping at a run's last event (finished, fall) has seen its last frame
-    publish_frames(r);
+    if (r.rec) {
+      const Frame frame = r.sim->frame();
+      r.rec->row(frame, r.sim->state().memory.lead_leg);
+      publish_frames(r, &frame);
+    } else {
+      publish_frames(r, nullptr);
+    }
+    bool recorded_step = false;
     for (const Event* e = r.sim->events_begin(); e != r.sim->events_end(); ++e) {
       if (e->type == EventType::kTouchdown) metrics.steps_total.fetch_add(1, std::memory_order_relaxed);
+      if (r.rec && (e->type == EventType::kTouchdown || e->type == EventType::kLiftoff ||
+                    e->type == EventType::kStepComplete)) {
+        r.rec->step(to_string(e->type), r.tick, e->t, e->step);
+        recorded_step = true;
+      }
       if (r.subs.empty()) continue;
       v1::Event out;
       out.set_type(event_type(e->type));
@@ -288,6 +698,8 @@ struct Manager::Impl {
       }
       broadcast(r, out);
     }
+    // every step metric reaches the kernel at once, with the rows before it
+    if (recorded_step) r.rec->flush();
     if (r.sim->done()) {
       const State& s = r.sim->state();
       if (s.fallen) {
@@ -313,6 +725,7 @@ struct Manager::Impl {
     r.changes.clear();
     r.outcome.clear();
     r.origin = Clock::now();
+    if (r.rec) r.rec->reset(r.sim->frame(), r.sim->state().memory.lead_leg);
     if (ended(r.status)) set_status(r, v1::RUN_STATUS_RUNNING);
     broadcast_state(r, v1::EVENT_TYPE_RESET);
     for (const Subscriber& s : r.subs) push_snapshot(r, s);
@@ -446,17 +859,25 @@ struct Manager::Impl {
       }
     }
     for (auto& run : expired) {
-      spdlog::info("run {} expired after {:.0f} s of retention", run->id, config.limits.run_retention_s);
-      remove(*run);
+      const bool recorded = !run->file.empty();
+      spdlog::info("run {} expired after {:.0f} s of retention{}", run->id, config.limits.run_retention_s,
+                   recorded ? "; it stays listed from its recording" : "");
+      remove(*run, true);
     }
   }
 
-  void remove(Run& r) {
+  // Takes a run out of memory. A recorded run stays listed from its file when
+  // `keep_recording`; otherwise its file is deleted too.
+  void remove(Run& r, bool keep_recording) {
     {
       std::lock_guard lock(table_mu);
       if (runs.erase(r.id) == 0) return;
       if (!r.client_key.empty()) client_keys.erase(r.client_key);
       metrics.runs.fetch_sub(1, std::memory_order_relaxed);
+      if (keep_recording && !r.file.empty()) {
+        std::lock_guard run_lock(r.mu);
+        archive[r.id] = archived(r);
+      }
     }
     std::lock_guard lock(r.mu);
     set_status(r, ended(r.status) ? r.status : v1::RUN_STATUS_STOPPED);
@@ -464,6 +885,10 @@ struct Manager::Impl {
     metrics.subscriptions.fetch_sub(static_cast<std::int64_t>(r.subs.size()), std::memory_order_relaxed);
     r.subs.clear();
     r.deleted = true;
+    if (!r.file.empty()) {
+      r.rec.reset();
+      if (!keep_recording) delete_recording(r.file, r.id);
+    }
   }
 
   void info(Run& r, v1::RunInfo& out, bool with_params) const {
@@ -483,17 +908,14 @@ struct Manager::Impl {
     out.set_mean_speed(r.sim->mean_speed(10.0));
     if (!r.afap) out.set_wall_start_unix_s(unix_now() - seconds(Clock::now() - r.origin));
     out.set_subscribers(static_cast<std::uint32_t>(r.subs.size()));
-    if (with_params) {
-      for (const ParamSpec& spec : param_specs()) {
-        v1::ParamValue* p = out.add_params();
-        p->set_key(spec.key);
-        if (spec.kind == ParamKind::kChoice) {
-          p->set_text(get_param_text(r.sim->config(), spec.key));
-        } else {
-          p->set_number(get_param(r.sim->config(), spec.key));
-        }
+    if (!r.file.empty()) {
+      out.set_recorded(true);
+      if (r.rec && r.rec->failed()) {
+        out.set_damage(r.file.filename().string() + ": writing failed after " +
+                       std::to_string(r.rec->rows_recorded()) + " rows (see the server log)");
       }
     }
+    if (with_params) add_params(r.sim->config(), out);
   }
 
   v1::RunInfo info(Run& r, bool with_params) const {
@@ -505,25 +927,10 @@ struct Manager::Impl {
   std::shared_ptr<Run> make_run(const v1::CreateRunRequest& req, std::uint64_t owner) {
     auto run = std::make_shared<Run>();
     run->self = run;
-    const std::string scenario_name = req.scenario().empty() ? "steady" : req.scenario();
-    const Scenario* sc = nullptr;
-    try {
-      sc = &find_scenario(scenario_name);
-    } catch (const InvalidParameter& e) {
-      throw RequestError("unknown_scenario", e.what(), "createRun.scenario");
-    }
-    run->scenario = sc->name;
-    run->config = sc->config;
-    for (int i = 0; i < req.params_size(); ++i) {
-      set_from(run->config, *model, req.params(i), "createRun.params[" + std::to_string(i) + "]");
-    }
-    try {
-      if (!req.integrator().empty()) biped::set_param(run->config, *model, "integrator", req.integrator());
-      if (req.has_duration_s()) biped::set_param(run->config, *model, "duration", req.duration_s());
-      validate(run->config, *model);
-    } catch (const InvalidParameter& e) {
-      throw RequestError("invalid_parameter", e.what(), e.field());
-    }
+    Resolved resolved = resolve(req, *model);
+    run->scenario = resolved.scenario->name;
+    run->config = resolved.config;
+    run->schedule = std::move(resolved.schedule);
     switch (req.pacing()) {
       case v1::PACING_UNSPECIFIED:
       case v1::PACING_REALTIME: run->pacing = v1::PACING_REALTIME; break;
@@ -551,7 +958,6 @@ struct Manager::Impl {
                          "createRun.speed: only PACING_MULTIPLE takes a speed (use it for xN)",
                          "createRun.speed");
     }
-    run->schedule = scenario_schedule(*sc, run->config);
     try {
       run->sim = std::make_unique<Simulation>(model, run->config, run->schedule);
     } catch (const InvalidParameter& e) {
@@ -585,7 +991,13 @@ struct Manager::Impl {
     metrics.subscriptions.fetch_sub(static_cast<std::int64_t>(oldest->subs.size()), std::memory_order_relaxed);
     oldest->subs.clear();
     oldest->deleted = true;
-    spdlog::info("run {} forgotten to make room (max-runs {})", oldest->id, config.limits.max_runs);
+    const bool recorded = !oldest->file.empty();
+    if (recorded) {
+      archive[oldest->id] = archived(*oldest);
+      oldest->rec.reset();
+    }
+    spdlog::info("run {} forgotten to make room (max-runs {}){}", oldest->id, config.limits.max_runs,
+                 recorded ? "; it stays listed from its recording" : "");
     return true;
   }
 };
@@ -597,6 +1009,10 @@ Manager::~Manager() { stop(); }
 
 void Manager::start() {
   Impl& m = *impl_;
+  if (!m.config.data_dir.empty()) {
+    m.data_dir = m.config.data_dir;
+    m.load_archive();
+  }
   m.pool = std::make_unique<boost::asio::thread_pool>(m.config.workers);
   m.pacer = std::thread([&m] {
     name_this_thread("biped-pacer");
@@ -634,6 +1050,14 @@ void Manager::stop() {
     m.pool->stop();
     m.pool->join();
   }
+  // nothing steps any more: close every recording, a run still going marked as interrupted
+  std::lock_guard lock(m.table_mu);
+  for (auto& [id, run] : m.runs) {
+    std::lock_guard run_lock(run->mu);
+    if (!run->rec) continue;
+    if (!ended(run->status)) m.record_end(*run, v1::RUN_STATUS_INTERRUPTED, kShutdownOutcome);
+    run->rec.reset();
+  }
 }
 
 v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uint64_t owner) {
@@ -654,8 +1078,9 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
     }
   }
   std::shared_ptr<Run> run = m.make_run(req, owner);
+  std::unique_lock<std::mutex> lock;
   {
-    std::lock_guard lock(m.table_mu);
+    std::lock_guard table_lock(m.table_mu);
     if (!req.client_key().empty() && m.client_keys.count(req.client_key()) != 0) {
       // the same key won a race a moment ago
       auto& existing = m.runs.at(m.client_keys[req.client_key()]);
@@ -684,12 +1109,15 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
                                             std::to_string(m.config.limits.max_runs) + ")");
     }
     run->id = "r" + std::to_string(m.next_run++);
+    // held until the recording has its first row: the pacer may find the run at once
+    lock = std::unique_lock(run->mu);
     m.runs[run->id] = run;
     if (!run->client_key.empty()) m.client_keys[run->client_key] = run->id;
     m.metrics.runs.fetch_add(1, std::memory_order_relaxed);
     m.metrics.runs_created_total.fetch_add(1, std::memory_order_relaxed);
   }
-  std::lock_guard lock(run->mu);
+  // the demo run (owner 0) runs forever and is not recorded
+  if (!m.data_dir.empty() && owner != 0) m.start_recording(*run, req);
   if (run->status == v1::RUN_STATUS_RUNNING) m.metrics.runs_active.fetch_add(1, std::memory_order_relaxed);
   spdlog::info("run {} created by connection {}: scenario {}, {} overrides, duration {} s, pacing {} x{}",
                run->id, owner, run->scenario, req.params_size(), run->config.duration,
@@ -707,10 +1135,25 @@ v1::ListRunsReply Manager::list_runs() const {
     std::lock_guard run_lock(run->mu);
     m.info(*run, *reply.add_runs(), false);
   }
+  for (auto& [id, a] : m.archive) {
+    v1::RunInfo* info = reply.add_runs();
+    *info = a.info;
+    info->clear_params();
+  }
+  // in the order they were created
+  std::stable_sort(reply.mutable_runs()->begin(), reply.mutable_runs()->end(),
+                   [](const v1::RunInfo& a, const v1::RunInfo& b) {
+                     return run_number(a.run_id()) < run_number(b.run_id());
+                   });
   return reply;
 }
 
 v1::RunInfo Manager::get_run(const std::string& run_id) const {
+  {
+    std::lock_guard lock(impl_->table_mu);
+    auto it = impl_->archive.find(run_id);
+    if (it != impl_->archive.end()) return it->second.info;
+  }
   auto run = impl_->find(run_id);
   std::lock_guard lock(run->mu);
   return impl_->info(*run, true);
@@ -718,6 +1161,20 @@ v1::RunInfo Manager::get_run(const std::string& run_id) const {
 
 v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
   Impl& m = *impl_;
+  if (req.action() == v1::CONTROL_ACTION_DELETE) {
+    // a run kept only as a recording: deleting it deletes its file
+    std::unique_lock lock(m.table_mu);
+    auto it = m.archive.find(req.run_id());
+    if (it != m.archive.end()) {
+      ArchivedRun a = std::move(it->second);
+      m.archive.erase(it);
+      lock.unlock();
+      Impl::delete_recording(a.file, req.run_id());
+      spdlog::info("run {} deleted with its recording", req.run_id());
+      a.info.clear_params();
+      return a.info;
+    }
+  }
   auto run = m.find(req.run_id());
   if (req.action() == v1::CONTROL_ACTION_DELETE) {
     if (run->demo) throw RequestError("invalid_state", "the demo run cannot be deleted", "controlRun.action");
@@ -726,8 +1183,8 @@ v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
       std::lock_guard lock(run->mu);
       last = m.info(*run, false);
     }
-    m.remove(*run);
-    spdlog::info("run {} deleted", run->id);
+    m.remove(*run, false);
+    spdlog::info("run {} deleted{}", run->id, last.recorded() ? " with its recording" : "");
     return last;
   }
   std::lock_guard lock(run->mu);
@@ -819,6 +1276,7 @@ v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req) {
     set_from(trial, *m.model, p, path);
     Change c;
     c.tick = r.tick;
+    c.t = r.sim->state().t;
     c.key = p.key();
     c.is_text = p.value_case() == v1::ParamValue::kText;
     c.text = p.text();
@@ -841,6 +1299,7 @@ v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req) {
       throw RequestError("invalid_parameter", e.what(), e.field());
     }
     r.changes.push_back(c);
+    if (r.rec) r.rec->change(c);
     v1::ParamValue* p = reply.add_params();
     p->set_key(c.key);
     const ParamSpec* spec = find_param(c.key);
@@ -936,6 +1395,16 @@ void Manager::connection_closed(std::uint64_t owner) {
 void Manager::download(const std::string& run_id, DownloadKind kind,
                        std::function<void(Download)> done) {
   Impl& m = *impl_;
+  {
+    std::unique_lock lock(m.table_mu);
+    auto it = m.archive.find(run_id);
+    if (it != m.archive.end()) {
+      const ArchivedRun a = it->second;
+      lock.unlock();
+      m.download_archived(run_id, a, kind, std::move(done));
+      return;
+    }
+  }
   auto run = m.find(run_id);
   // what defines the trajectory so far: the request, the change log and the tick reached
   struct Replay {
@@ -945,53 +1414,47 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
     long end_tick = 0;
     std::string scenario;
   };
-  auto replay = std::make_shared<Replay>();
+  auto plan = std::make_shared<Replay>();
   {
     std::lock_guard lock(run->mu);
-    replay->config = run->config;
-    replay->schedule = run->schedule;
-    replay->changes = run->changes;
-    replay->end_tick = run->tick;
-    replay->scenario = run->scenario;
+    plan->config = run->config;
+    plan->schedule = run->schedule;
+    plan->changes = run->changes;
+    plan->end_tick = run->tick;
+    plan->scenario = run->scenario;
   }
-  if (replay->end_tick + 1 > static_cast<long>(m.config.limits.max_csv_rows)) {
-    done({413, "text/plain", "the run has " + std::to_string(replay->end_tick + 1) +
+  if (plan->end_tick + 1 > static_cast<long>(m.config.limits.max_csv_rows)) {
+    done({413, "text/plain", "the run has " + std::to_string(plan->end_tick + 1) +
                                  " ticks to replay, more than max-csv-rows " +
                                  std::to_string(m.config.limits.max_csv_rows) + "\n"});
     return;
   }
   auto model = m.model;
-  boost::asio::post(*m.pool, [replay, model, kind, done = std::move(done)] {
+  boost::asio::post(*m.pool, [plan, model, kind, done = std::move(done)] {
     Download out;
     try {
-      Simulation sim(model, replay->config, replay->schedule);
+      Simulation sim(model, plan->config, plan->schedule);
       io::StepLog log;
       std::string csv;
       const bool want_csv = kind == DownloadKind::kTrajectoryCsv;
       if (want_csv) {
-        csv.reserve(static_cast<size_t>(replay->end_tick + 2) * 200);
+        csv.reserve(static_cast<size_t>(plan->end_tick + 2) * 200);
         csv += io::csv_header();
         csv += '\n';
       }
-      size_t next = 0;
-      for (long k = 0;; ++k) {
+      replay(sim, plan->changes, plan->end_tick, log, [&](long, const Simulation& s) {
         if (want_csv) {
-          csv += io::csv_row(sim.frame(), sim.state().memory.lead_leg);
+          csv += io::csv_row(s.frame(), s.state().memory.lead_leg);
           csv += '\n';
         }
-        if (k >= replay->end_tick) break;
-        while (next < replay->changes.size() && replay->changes[next].tick == k) {
-          apply_change(sim, replay->changes[next++]);
-        }
-        sim.advance_to(static_cast<double>(k + 1) * kTickSeconds);
-        log.collect(sim);
-      }
+        return true;
+      });
       if (want_csv) {
         out.content_type = "text/csv";
         out.body = std::move(csv);
       } else {
         out.content_type = "application/json";
-        out.body = io::summary_json(sim, log.steps(), replay->scenario).dump(2) + "\n";
+        out.body = io::summary_json(sim, log.steps(), plan->scenario).dump(2) + "\n";
       }
     } catch (const std::exception& e) {
       out.status = 500;

@@ -18,7 +18,7 @@ export function h(tag, attributes = {}, ...children) {
 
 const statusNames = {
   RUN_STATUS_RUNNING: "running", RUN_STATUS_PAUSED: "paused", RUN_STATUS_FINISHED: "finished",
-  RUN_STATUS_FALLEN: "fallen", RUN_STATUS_STOPPED: "stopped",
+  RUN_STATUS_FALLEN: "fallen", RUN_STATUS_STOPPED: "stopped", RUN_STATUS_INTERRUPTED: "interrupted",
 };
 export function statusName(status) { return statusNames[status] || "unknown"; }
 

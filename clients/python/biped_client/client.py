@@ -33,7 +33,8 @@ _ACTIONS = {
 }
 _END_EVENTS = {pb.EVENT_TYPE_FINISHED, pb.EVENT_TYPE_FALL, pb.EVENT_TYPE_STOPPED,
                pb.EVENT_TYPE_DELETED}
-_ENDED = {pb.RUN_STATUS_FINISHED, pb.RUN_STATUS_FALLEN, pb.RUN_STATUS_STOPPED}
+_ENDED = {pb.RUN_STATUS_FINISHED, pb.RUN_STATUS_FALLEN, pb.RUN_STATUS_STOPPED,
+          pb.RUN_STATUS_INTERRUPTED}
 # stream messages kept per subscription before the oldest are dropped (a reader that stopped)
 _MAX_QUEUED = 100_000
 
