@@ -11,7 +11,7 @@ import pytest
 
 import biped_client
 from biped_client import BipedConnectionError, BipedError, pb
-from conftest import concat_shards, sim_sweep
+from conftest import Server, concat_shards, sim_sweep
 
 
 def run(coro):
@@ -26,6 +26,22 @@ def binary(request):
 def test_connect_to_a_server_that_is_down(down_url):
     with pytest.raises(BipedConnectionError):
         run(biped_client.connect(down_url, timeout=5))
+
+
+def test_a_token_protected_server(bins):
+    guarded = Server(bins["server"], "--token", "s3cret-token")
+    try:
+        with pytest.raises(BipedConnectionError, match="401.*needs an access token"):
+            run(biped_client.connect(guarded.url, timeout=5))
+        with pytest.raises(BipedConnectionError, match="401.*refused"):
+            run(biped_client.connect(guarded.url, token="wrong-token", timeout=5))
+
+        async def body():
+            async with await biped_client.connect(guarded.url, token="s3cret-token") as c:
+                assert (await c.hello()).schema_version == "biped.v1"
+        run(body())
+    finally:
+        guarded.stop()
 
 
 def test_hello_list_get(server, binary):
