@@ -41,14 +41,20 @@ export function checkPrerequisites() {
   if (missing.length) throw new Error(missing.join("\n"));
 }
 
-/** Starts biped-server; `port` 0 picks a free one. Resolves once it answers /healthz. */
-export async function startServer({ port = 0 } = {}) {
+/**
+ * Starts biped-server; `port` 0 picks a free one; `args` are further flags (e.g. ["--token", t]).
+ * The access settings come only from `args`, never from the environment. Resolves once it
+ * answers /healthz.
+ */
+export async function startServer({ port = 0, args = [] } = {}) {
   if (!existsSync(serverPath)) throw new Error(`biped-server not found at ${serverPath} (set BIPED_SERVER_PATH)`);
   const dir = mkdtempSync(join(tmpdir(), "biped-browser-"));
   const portFile = join(dir, "port");
+  const env = { ...process.env };
+  for (const name of ["BIPED_TOKEN", "BIPED_TOKEN_FILE", "BIPED_ALLOWED_ORIGINS"]) delete env[name];
   const child = spawn(serverPath, ["--port", String(port), "--port-file", portFile, "--web-root", webRoot,
-                                   "--demo-run", "true", "--log-level", "warn", "--shutdown-timeout", "2"],
-                      { stdio: ["ignore", "inherit", "inherit"] });
+                                   "--demo-run", "true", "--log-level", "warn", "--shutdown-timeout", "2", ...args],
+                      { stdio: ["ignore", "inherit", "inherit"], env });
   let exited = false;
   child.on("exit", () => { exited = true; });
   const bound = await waitFor(() => {
@@ -74,8 +80,10 @@ export async function startServer({ port = 0 } = {}) {
 
 /** A JSON client of the WebSocket API, as a script would use it. */
 export class ApiClient {
-  static async connect(port) {
-    const client = new ApiClient(new WebSocket(`ws://127.0.0.1:${port}/ws`));
+  /** `token`: the server's access token, sent as `Authorization: Bearer`. */
+  static async connect(port, { token = "" } = {}) {
+    const headers = token ? { Authorization: `Bearer ${token}` } : {};
+    const client = new ApiClient(new WebSocket(`ws://127.0.0.1:${port}/ws`, { headers }));
     await new Promise((resolve, reject) => { client.ws.once("open", resolve); client.ws.once("error", reject); });
     return client;
   }
@@ -142,13 +150,24 @@ export async function openBrowser({ width = 1400, height = 1000 } = {}) {
     executablePath: chromiumPath, headless: true, args: chromiumArgs, viewport: { width, height },
   });
   const page = context.pages()[0] || await context.newPage();
-  const consoleErrors = [];
-  page.on("console", (m) => { if (m.type() === "error") consoleErrors.push(m.text()); });
-  page.on("pageerror", (e) => consoleErrors.push(`page error: ${e.message}`));
+  const consoleErrors = watchConsole(page);
   return {
     context, page, consoleErrors,
+    /** Another tab of the same browser (its own sessionStorage) and its console errors. */
+    async newTab() {
+      const tab = await context.newPage();
+      return { page: tab, consoleErrors: watchConsole(tab) };
+    },
     async close() { await context.close(); rmSync(profile, { recursive: true, force: true }); },
   };
+}
+
+/** The console errors and page errors of `page`, as they come. */
+function watchConsole(page) {
+  const errors = [];
+  page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
+  page.on("pageerror", (e) => errors.push(`page error: ${e.message}`));
+  return errors;
 }
 
 /** Saves a screenshot of the page (or of a locator) as a test artefact; returns its path and bytes. */

@@ -1,21 +1,22 @@
 // The viewer in a real Chromium against a real biped-server on loopback: everything the issue
 // asks the page to show, checked through the page and, independently, through the API.
 // Screenshots of each state are kept under $BIPED_BROWSER_ARTIFACTS.
-import { test, before, after } from "node:test";
+import { test, describe, before, after } from "node:test";
 import assert from "node:assert/strict";
+import { readFileSync } from "node:fs";
 import { checkPrerequisites, startServer, ApiClient, openBrowser, snap, waitFor, sleep, paramValue } from "./support.mjs";
 
 let server, api, browser, page, demoRunId;
 const FRAME_RATE_HZ = 100;  // the viewer's subscription rate: frames on the same grid as ours
 
-const drawn = (pane = "a") => page.locator(`#pane-${pane} canvas.figure`).getAttribute("data-drawn").then((s) => (s ? JSON.parse(s) : null));
+const drawn = (pane = "a", on = page) => on.locator(`#pane-${pane} canvas.figure`).getAttribute("data-drawn").then((s) => (s ? JSON.parse(s) : null));
 const plotData = (pane, name, key) => page.locator(`#pane-${pane} figure[data-plot="${name}"]`).getAttribute(`data-${key}`);
 const text = (selector) => page.locator(selector).first().textContent();
 
-/** Waits until the pane has drawn frames spanning `seconds` of simulated time; returns [first, last]. */
-async function drawnAdvance(pane, seconds) {
-  const first = await waitFor(() => drawn(pane), { what: `pane ${pane} to draw` });
-  const last = await waitFor(async () => { const d = await drawn(pane); return d && d.simTime >= first.simTime + seconds && d; },
+/** Waits until the pane (of `on`, the page by default) has drawn frames spanning `seconds` of simulated time; returns [first, last]. */
+async function drawnAdvance(pane, seconds, on = page) {
+  const first = await waitFor(() => drawn(pane, on), { what: `pane ${pane} to draw` });
+  const last = await waitFor(async () => { const d = await drawn(pane, on); return d && d.simTime >= first.simTime + seconds && d; },
                              { what: `pane ${pane} to advance ${seconds} s`, timeoutMs: 20000 });
   return [first, last];
 }
@@ -354,4 +355,128 @@ test("after the server restarts, the page reconnects and shows the new server's 
   await snap(page, "08-reconnected");
   const unexpected = browser.consoleErrors.filter((m) => !/WebSocket connection to .* failed|ERR_CONNECTION_REFUSED/.test(m));
   assert.deepEqual(unexpected, [], "only the expected connection failures were logged while the server was down");
+});
+
+describe("a server that needs an access token", () => {
+  // every kind of character the server allows in a token (A-Z a-z 0-9 . _ ~ -)
+  const TOKEN = "K3y.for_the~run-42";
+  // what Chromium logs, by design, when the server refuses the page
+  const refusalLogged = /status of 401|WebSocket connection to .* failed/;
+  let secured, securedApi, securedDemo, viewer, formTab;
+  const badge = (on) => on.locator("#connection").textContent();
+  const connectedTo = async (on, runId) => {
+    await waitFor(async () => (await badge(on)) === "connected", { what: "connected badge" });
+    await waitFor(async () => (await on.locator("#pane-a").getAttribute("data-run-id")) === runId, { what: `${runId} in the main pane` });
+  };
+
+  before(async () => {
+    secured = await startServer({ args: ["--token", TOKEN] });
+    securedApi = await ApiClient.connect(secured.port, { token: TOKEN });
+    securedDemo = (await securedApi.request("hello", { clientName: "browser-test" })).hello.demoRunId;
+    assert.ok(securedDemo, "the secured server has a demo run");
+    viewer = await openBrowser();
+  });
+
+  after(async () => {
+    await viewer?.close();
+    securedApi?.close();
+    await secured?.stop();
+  });
+
+  test("opening /?token=… connects and streams, takes the token out of the address and puts it on the downloads", async () => {
+    const tab = await viewer.newTab();
+    try {
+      const p = tab.page;
+      const sockets = [];
+      p.on("websocket", (ws) => sockets.push(ws.url()));
+      await p.goto(`${secured.url}?run=${securedDemo}&token=${encodeURIComponent(TOKEN)}`);
+      await connectedTo(p, securedDemo);
+      await drawnAdvance("a", 0.3, p);
+      const address = new URL(p.url());
+      assert.equal(address.searchParams.has("token"), false, `no token in the address bar: ${p.url()}`);
+      assert.ok(!p.url().includes("K3y"), `no token in the address bar: ${p.url()}`);
+      assert.equal(address.searchParams.get("run"), securedDemo, "the other parameters stay");
+      assert.ok(sockets.length > 0 && sockets.every((u) => !u.includes("token")),
+                `the WebSocket's address carries no token (it went as a subprotocol): ${sockets}`);
+      assert.equal(await p.locator("#token-form").isVisible(), false, "no token form");
+
+      for (const kind of ["csv", "summary"]) {
+        const href = new URL(await p.locator(`#pane-a a[data-download="${kind}"]`).getAttribute("href"), secured.url);
+        assert.equal(href.searchParams.get("token"), TOKEN, `the ${kind} link carries the token`);
+        const response = await p.request.get(href.href);
+        assert.equal(response.status(), 200, `${kind} download with the token`);
+        if (kind === "csv") {
+          const lines = (await response.text()).trim().split("\n");
+          assert.ok(lines.length > 10 && lines[0].includes(","), "CSV has a header and rows");
+        }
+        const bare = await fetch(new URL(href.pathname, secured.url));
+        assert.equal(bare.status, 401, `${kind} download without the token is refused`);
+      }
+
+      // a reload finds the token in this tab's storage
+      await p.reload();
+      await connectedTo(p, securedDemo);
+      await drawnAdvance("a", 0.2, p);
+      assert.equal(new URL(p.url()).searchParams.has("token"), false);
+      await snap(p, "09-token-from-address");
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+    } finally {
+      await tab.page.close();
+    }
+  });
+
+  test("opening / without a token asks for one; a wrong token is refused, the right one connects and streams", async () => {
+    // a new tab: nothing in its sessionStorage
+    formTab = await viewer.newTab();
+    const p = formTab.page;
+    const sockets = [];
+    p.on("websocket", (ws) => sockets.push(ws.url()));
+    await p.goto(secured.url);
+    const form = p.locator("#token-form");
+    await waitFor(() => form.isVisible(), { what: "the token form" });
+    assert.match(await form.textContent(), /This server needs an access token/);
+    assert.doesNotMatch(await form.textContent(), /refused/);
+    assert.equal(await badge(p), "token needed");
+    const input = form.getByLabel("Access token");
+    assert.equal(await input.getAttribute("type"), "password", "the token is typed into a password field");
+    const connect = form.getByRole("button", { name: "Connect" });
+    assert.equal(await p.getByRole("form", { name: /access token/ }).count(), 1, "the form is named by its message");
+    await snap(p, "10-token-form");
+    // while it waits for a token the page does not knock again
+    const attempts = sockets.length;
+    assert.ok(attempts >= 1, "the page tried the WebSocket");
+    await sleep(1500);
+    assert.equal(sockets.length, attempts, "no new attempts while the form waits");
+
+    await input.fill("not-the-token");
+    await connect.click();
+    await waitFor(async () => (await form.isVisible()) && /the token was refused/.test(await form.textContent()), { what: "the refusal" });
+    assert.match(await form.textContent(), /This server needs an access token/);
+    assert.equal(await badge(p), "token needed");
+    await snap(p, "10-token-refused");
+
+    await input.fill(TOKEN);
+    await input.press("Enter");
+    await connectedTo(p, securedDemo);
+    await drawnAdvance("a", 0.3, p);
+    assert.equal(await form.isVisible(), false, "the form is gone once connected");
+    assert.ok(!p.url().includes("K3y"), "the token entered stays out of the address");
+    await snap(p, "10-token-accepted");
+    const unexpected = formTab.consoleErrors.filter((m) => !refusalLogged.test(m));
+    assert.deepEqual(unexpected, [], "only the expected refusals were logged");
+  });
+
+  test("the CSV download of the page given its token in the form works", async () => {
+    const p = formTab.page;
+    const link = p.locator('#pane-a a[data-download="csv"]');
+    const href = new URL(await link.getAttribute("href"), secured.url);
+    assert.equal(href.searchParams.get("token"), TOKEN, "the link carries the token entered");
+    const [download] = await Promise.all([p.waitForEvent("download"), link.click()]);
+    assert.equal(await download.failure(), null, "the browser's download succeeded");
+    assert.equal(download.suggestedFilename(), `${securedDemo}-trajectory.csv`);
+    const lines = readFileSync(await download.path(), "utf8").trim().split("\n");
+    assert.ok(lines.length > 10 && lines[0].startsWith("t,"), `the downloaded CSV has a header and rows: ${lines[0]}`);
+    const response = await p.request.get(href.href);
+    assert.equal(response.status(), 200);
+  });
 });

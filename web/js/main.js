@@ -1,7 +1,9 @@
 // The viewer: connects to the server that served the page, asks for its hello (scenarios,
 // parameters, the demo run), opens the demo run, and keeps the run list current. Streams are
 // routed to the pane that subscribed; everything visible is drawn from one animation-frame loop.
+// A server that needs an access token gets it from the address, this tab's storage or the form.
 import { Connection } from "./connection.js";
+import { loadToken, setToken, hasToken, socketAddress, tokenRefused, TokenForm } from "./access.js";
 import { RunView } from "./runview.js";
 import { StartForm } from "./startform.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
@@ -20,18 +22,25 @@ const app = {
   wanted: { a: null, b: null },  // the run each pane shows, kept across reconnects
 };
 
+loadToken();  // first: it takes the token out of the address
 const query = new URLSearchParams(location.search);
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
 
-app.connection = new Connection(wsUrl, {
+// entering a token keeps it for this tab and connects with it at once
+const tokenForm = new TokenForm((token) => { setToken(token); app.connection.reconnect(); });
+connectionBadge.closest("header").append(tokenForm.element);
+
+app.connection = new Connection(() => socketAddress(wsUrl), {
   onState(state, detail) {
     connectionBadge.textContent = state;
     connectionBadge.dataset.state = state;
     document.body.dataset.connection = state;
     connectionDetail.textContent = detail;
+    if (state === "token needed") tokenForm.show(hasToken()); else tokenForm.hide();
   },
   onOpen: () => start().catch((error) => showServerMessage(`could not start: ${error.message}`)),
   onStream: dispatch,
+  tokenRefused,
 });
 
 function showServerMessage(text) {

@@ -5,6 +5,7 @@ import { Figure } from "./figure.js";
 import { RunPlots } from "./plots.js";
 import { SteerPanel } from "./steer.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
+import { withToken } from "./access.js";
 
 const SHORT_NAMES = { stance_force: "R", leg_extension: "Δl", target_speed: "v target" };
 const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the GRF plot
@@ -75,8 +76,9 @@ export class RunView {
     }
     this.runId = runId;
     this.element.dataset.runId = runId;
-    this.csvLink.href = `/runs/${encodeURIComponent(runId)}/trajectory.csv`;
-    this.summaryLink.href = `/runs/${encodeURIComponent(runId)}/summary.json`;
+    // the links carry the access token, if any (a download cannot send a header)
+    this.csvLink.href = withToken(`/runs/${encodeURIComponent(runId)}/trajectory.csv`);
+    this.summaryLink.href = withToken(`/runs/${encodeURIComponent(runId)}/summary.json`);
     this.csvLink.setAttribute("download", `${runId}-trajectory.csv`);
     this.summaryLink.setAttribute("download", `${runId}-summary.json`);
     this.say("");
