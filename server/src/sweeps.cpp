@@ -5,11 +5,13 @@
 #include <sys/resource.h>
 #include <unistd.h>
 
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
 #include <cerrno>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <deque>
 #include <map>
@@ -214,19 +216,24 @@ v1::SweepStarted Sweeps::start(const v1::SweepRequest& req, Encoding encoding, s
   } catch (const InvalidParameter& e) {
     throw RequestError("out_of_range", std::string("sweep.shard: ") + e.what(), "sweep.shard");
   }
+  // Shard i of N of a sweep of T points has ceil((T - i) / N) of them: at most max-sweep-points
+  // exactly while T <= max * N + i. A larger sweep is refused before any point is made, so a
+  // short request cannot make the server build and check millions of points.
+  const double max_points = static_cast<double>(m.limits.max_sweep_points) * shards + shard;
   try {
-    job->spec = io::parse_sweep(req.spec_json(), *m.model);
+    job->spec = io::parse_sweep(req.spec_json(), *m.model,
+                                static_cast<std::size_t>(std::min(max_points, 1e18)));
+  } catch (const io::SweepTooLarge& e) {
+    if (e.points() <= max_points) throw RequestError("invalid_parameter", e.what(), e.field());
+    throw RequestError("out_of_range", "sweep: " + fmt::format("{}", std::ceil((e.points() - shard) / shards)) +
+                                           " points, at most " + std::to_string(m.limits.max_sweep_points) +
+                                           " per sweep (max-sweep-points; split it with shards)",
+                       "sweep.specJson");
   } catch (const InvalidParameter& e) {
     throw RequestError("invalid_parameter", e.what(), e.field());
   }
   for (std::size_t i = 0; i < job->spec.points.size(); ++i) {
     if (job->spec.points[i].index % shards == shard) job->mine.push_back(i);
-  }
-  if (job->mine.size() > m.limits.max_sweep_points) {
-    throw RequestError("out_of_range", "sweep: " + std::to_string(job->mine.size()) + " points, at most " +
-                                           std::to_string(m.limits.max_sweep_points) +
-                                           " per sweep (max-sweep-points; split it with shards)",
-                       "sweep.specJson");
   }
   job->rows.resize(job->mine.size());
   job->owner = owner;

@@ -63,6 +63,29 @@ TEST(Sweep, BadSweepsNameTheField) {
   EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"duration": [1]}})"), "grid.duration");
 }
 
+// A few hundred bytes can describe a grid of millions of points: the point count is checked
+// before any point is made, so refusing one costs no more than reading it.
+TEST(Sweep, TooManyPointsAreRefusedBeforeAnyIsMade) {
+  std::string axes;
+  for (const char* key : {"torso_kp", "torso_kd", "swing_kp", "swing_kd", "landing_kp",
+                          "landing_kd", "length_kp", "length_kd"}) {
+    axes += std::string(axes.empty() ? "" : ",") + "\"" + key + "\": [1,2,3,4,5,6,7,8,9,10]";
+  }
+  const std::string grid = R"({"scenario": "steady", "grid": {)" + axes + "}}";  // 10^8 points
+  try {
+    parse_sweep(grid, kModel);
+    ADD_FAILURE() << "a grid of 10^8 points was accepted";
+  } catch (const SweepTooLarge& e) {
+    EXPECT_EQ(e.field(), "grid");
+    EXPECT_EQ(e.points(), 1e8);
+  }
+  const std::string small = R"({"scenario": "steady", "grid": {"eta": [0.9, 1.0, 1.1]}})";
+  EXPECT_EQ(parse_sweep(small, kModel, 3).points.size(), 3u);
+  EXPECT_THROW(parse_sweep(small, kModel, 2), SweepTooLarge);
+  EXPECT_THROW(parse_sweep(R"({"scenario": "steady", "points": [{}, {}, {}]})", kModel, 2),
+               SweepTooLarge);
+}
+
 TEST(Sweep, ShardParsing) {
   EXPECT_EQ(parse_shard("0/1"), std::make_pair(0, 1));
   EXPECT_EQ(parse_shard("3/8"), std::make_pair(3, 8));

@@ -7,7 +7,7 @@
 // Properties: only InvalidParameter is thrown, naming a field, and a refused change leaves the
 // configuration as it was; an accepted one stores exactly the value given (the same as setting
 // it by number) and keeps the whole configuration valid. A parsed sweep has points numbered in
-// order, each of which makes a valid run.
+// order, no more than the parser allows, each of which makes a valid run.
 #include <charconv>
 #include <cstring>
 #include <cstddef>
@@ -126,15 +126,23 @@ void check_lines(std::string_view text) {
   (void)biped::scenario_schedule(*scenario, config);
 }
 
+// as the server parses sweeps, with a bound on the points (its max-sweep-points)
+constexpr std::size_t kMaxPoints = 10'000;
+
 void check_sweep(const std::string& text) {
   biped::io::SweepSpec spec;
   try {
-    spec = biped::io::parse_sweep(text, model());
+    spec = biped::io::parse_sweep(text, model(), kMaxPoints);
+  } catch (const biped::io::SweepTooLarge& e) {
+    check_refusal(e);
+    FUZZ_CHECK(e.points() > static_cast<double>(kMaxPoints), "only a sweep too large is refused so");
+    return;
   } catch (const InvalidParameter& e) {
     check_refusal(e);
     return;
   }
-  FUZZ_CHECK(!spec.points.empty(), "a sweep has points");
+  FUZZ_CHECK(!spec.points.empty() && spec.points.size() <= kMaxPoints,
+             "a sweep has points, no more than allowed");
   FUZZ_CHECK(!spec.keys.empty(), "a sweep varies at least one key");
   FUZZ_CHECK(spec.duration > 0.0, "a sweep has a duration");
   for (size_t i = 0; i < spec.points.size(); ++i) {

@@ -1,5 +1,6 @@
 #include "biped/io/sweep.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -50,7 +51,16 @@ void check_key(const std::string& key, const std::string& field) {
 
 }  // namespace
 
-SweepSpec parse_sweep(const std::string& text, const Model& model) {
+SweepTooLarge::SweepTooLarge(const std::string& field, double points, std::size_t max_points)
+    : InvalidParameter(field, [&] {
+        char buf[96];
+        std::snprintf(buf, sizeof buf, "%.15g points, more than %zu", points, max_points);
+        return std::string(buf);
+      }()),
+      points_(points) {}
+
+SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t max_points) {
+  max_points = std::min(max_points, kMaxSweepPoints);
   ordered j;
   try {
     j = ordered::parse(text);
@@ -133,7 +143,7 @@ SweepSpec parse_sweep(const std::string& text, const Model& model) {
       spec.keys.push_back(key);
       total *= static_cast<double>(values.size());
     }
-    if (total > 1e7) throw InvalidParameter("grid", "more than 10^7 points");
+    if (total > static_cast<double>(max_points)) throw SweepTooLarge("grid", total, max_points);
     // Cartesian product, the last axis varying fastest
     std::vector<size_t> at(axes.size(), 0);
     for (int index = 0; index < static_cast<int>(total); ++index) {
@@ -150,6 +160,9 @@ SweepSpec parse_sweep(const std::string& text, const Model& model) {
     const ordered& pts = j["points"];
     if (!pts.is_array() || pts.empty()) {
       throw InvalidParameter("points", "must be a non-empty array of {key: value} objects");
+    }
+    if (pts.size() > max_points) {
+      throw SweepTooLarge("points", static_cast<double>(pts.size()), max_points);
     }
     for (size_t i = 0; i < pts.size(); ++i) {
       const std::string field = "points[" + std::to_string(i) + "]";

@@ -17,6 +17,7 @@
 //     "settle_steps": 10                          // optional: steps skipped in step statistics
 //   }
 
+#include <cstddef>
 #include <string>
 #include <vector>
 
@@ -44,9 +45,26 @@ struct SweepSpec {
   int settle_steps = 10;
 };
 
+/// Most points a sweep file may have.
+constexpr std::size_t kMaxSweepPoints = 10'000'000;
+
+/// A sweep of more points than its parser allows, refused before any point is made.
+class SweepTooLarge : public InvalidParameter {
+ public:
+  SweepTooLarge(const std::string& field, double points, std::size_t max_points);
+  /// The sweep's point count (a grid's product, so possibly beyond any integer type).
+  double points() const noexcept { return points_; }
+
+ private:
+  double points_;
+};
+
 /// Parses and fully validates a sweep (every point's configuration is checked); throws
-/// InvalidParameter naming the field (e.g. "grid[1].values[2]").
-SweepSpec parse_sweep(const std::string& json_text, const Model& model);
+/// InvalidParameter naming the field (e.g. "grid[1].values[2]"), or SweepTooLarge for more
+/// than `max_points` (at most kMaxSweepPoints) points, so a refused sweep costs no more than
+/// reading its text.
+SweepSpec parse_sweep(const std::string& json_text, const Model& model,
+                      std::size_t max_points = kMaxSweepPoints);
 SweepSpec load_sweep_file(const std::string& path, const Model& model);
 
 /// The configuration and schedule of one point.
