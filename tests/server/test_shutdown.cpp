@@ -93,6 +93,42 @@ void shutdown_while_streaming(int sig) {
 }
 
 TEST(Shutdown, SigtermWhileStreamingClosesWith1001AndExitsZero) { shutdown_while_streaming(SIGTERM); }
+
+// SIGTERM while 40 connections stream their own real-time runs at 200 Hz and two runs go as
+// fast as possible: every client is closed with 1001, and the process exits 0 in time.
+TEST(Shutdown, SigtermUnderLoadClosesEveryClientAndExitsZero) {
+  ServerProcess server;
+  ASSERT_NE(server.port, 0) << "biped-server did not start";
+  std::vector<std::unique_ptr<WsClient>> clients;
+  for (int i = 0; i < 42; ++i) {
+    const Encoding enc = i % 2 ? Encoding::kBinary : Encoding::kJson;
+    auto c = std::make_unique<WsClient>(server.port);
+    const v1::Pacing pacing = i < 2 ? v1::PACING_AS_FAST_AS_POSSIBLE : v1::PACING_REALTIME;
+    const auto created = c->request(create_run("c", 0.0, pacing), enc);
+    ASSERT_TRUE(created.has_run_created()) << created.DebugString();
+    ASSERT_TRUE(c->request(subscribe("s", created.run_created().run().run_id(), 200), enc).has_subscribed());
+    clients.push_back(std::move(c));
+  }
+  for (auto& c : clients) {
+    StreamLog log;
+    read_stream(*c, log, 5s, [](const StreamLog& l) { return !l.frames.empty(); });
+    ASSERT_FALSE(log.frames.empty()) << "a client got no frames before the signal";
+  }
+  const auto t0 = std::chrono::steady_clock::now();
+  ASSERT_EQ(kill(server.pid, SIGTERM), 0);
+  int closed_1001 = 0;
+  for (auto& c : clients) {
+    const auto deadline = std::chrono::steady_clock::now() + 15s;
+    while (!c->closed() && std::chrono::steady_clock::now() < deadline) c->read(200ms);
+    closed_1001 += c->closed() && c->close_code() == 1001 ? 1 : 0;
+  }
+  EXPECT_EQ(closed_1001, static_cast<int>(clients.size()));
+  const int status = server.wait_exit(15s);
+  ASSERT_NE(status, -1) << "biped-server did not exit";
+  EXPECT_TRUE(WIFEXITED(status));
+  EXPECT_EQ(WEXITSTATUS(status), 0);
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, 15s);
+}
 TEST(Shutdown, SigintWhileStreamingClosesWith1001AndExitsZero) { shutdown_while_streaming(SIGINT); }
 
 TEST(Shutdown, HelpListsEveryLimitAndBadFlagsAreRefused) {
