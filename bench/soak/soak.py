@@ -36,6 +36,16 @@ def fd_count(pid):
     return len(os.listdir(f"/proc/{pid}/fd"))
 
 
+def fd_targets(pid):
+    out = []
+    for fd in sorted(os.listdir(f"/proc/{pid}/fd"), key=int):
+        try:
+            out.append(f"{fd}:{os.readlink(f'/proc/{pid}/fd/{fd}')}")
+        except OSError:
+            pass
+    return out
+
+
 class Tally:
     def __init__(self):
         self.cycles = 0
@@ -113,7 +123,15 @@ async def main():
     tally = Tally()
     start = time.monotonic()
     deadline = start + args.duration
+    # a few connections first, so that every io thread has set up its poller: the baseline of
+    # descriptors is then the server's steady one
+    for k in range(8):
+        c = await biped_client.connect(args.url, binary=k % 2 == 0, timeout=30)
+        await c.hello("soak-primer")
+        await c.close()
+    await asyncio.sleep(0.5)
     base_fds = fd_count(args.pid)
+    base_targets = fd_targets(args.pid)
     samples = []
 
     async def sampler():
@@ -163,6 +181,8 @@ async def main():
         failures.append(f"RSS grew {report['rss_growth']:.1%} after the warm-up (limit {args.rss_tolerance:.0%})")
     if end_fds > base_fds + 2:
         failures.append(f"{end_fds} descriptors open at the end, {base_fds} at the start")
+        report["fds_at_start"] = base_targets
+        report["fds_at_end"] = fd_targets(args.pid)
     if tally.cycles < args.connections:
         failures.append(f"only {tally.cycles} cycles completed")
     report["failures"] = failures
