@@ -9,8 +9,8 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 seconds=${1:-30}
 jobs=${BIPED_JOBS:-2}
-targets=(${BIPED_FUZZ_TARGETS:-codec_json codec_binary params model_json static_path})
-build=build-fuzz
+read -ra targets <<<"${BIPED_FUZZ_TARGETS:-codec_json codec_binary params model_json static_path}"
+build="build-fuzz"
 start=$SECONDS
 
 log=$build/fuzz-build.log
