@@ -89,7 +89,8 @@ TEST(Sweep, TooManyPointsAreRefusedBeforeAnyIsMade) {
 TEST(Sweep, ShardParsing) {
   EXPECT_EQ(parse_shard("0/1"), std::make_pair(0, 1));
   EXPECT_EQ(parse_shard("3/8"), std::make_pair(3, 8));
-  for (const char* bad : {"8/8", "-1/4", "1/0", "a/b", "1", "1/2x", ""}) {
+  for (const char* bad : {"8/8", "-1/4", "1/0", "a/b", "1", "1/2x", "", "2147483648/1", "0/99999999999",
+                          " 1/2", "1/ 2", "+1/2", "1/2/3", "/2", "1/"}) {
     EXPECT_THROW(parse_shard(bad), InvalidParameter) << bad;
   }
 }

@@ -1,6 +1,7 @@
 #include "biped/io/sweep.hpp"
 
 #include <algorithm>
+#include <charconv>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -348,9 +349,15 @@ nlohmann::ordered_json sweep_description(const SweepSpec& spec, const Model& mod
 std::pair<int, int> parse_shard(const std::string& text) {
   const auto slash = text.find('/');
   int i = -1, n = -1;
-  char tail = 0;
-  if (slash == std::string::npos ||
-      std::sscanf(text.c_str(), "%d/%d%c", &i, &n, &tail) != 2 || n < 1 || i < 0 || i >= n) {
+  // (from_chars: no sign, no spaces, no overflow into undefined behaviour)
+  const auto whole = [&text](std::size_t from, std::size_t to, int& out) {
+    const char* first = text.data() + from;
+    const char* last = text.data() + to;
+    const auto [end, ec] = std::from_chars(first, last, out);
+    return first != last && ec == std::errc() && end == last;
+  };
+  if (slash == std::string::npos || !whole(0, slash, i) || !whole(slash + 1, text.size(), n) || n < 1 ||
+      i < 0 || i >= n) {
     throw InvalidParameter("shard", "expected i/N with 0 <= i < N, got '" + text + "'");
   }
   return {i, n};
