@@ -659,6 +659,7 @@ struct Manager::Impl {
   // One tick of 1 ms: advance, forward events, publish due frames.
   void step_once(Run& r) {
     ++r.tick;
+    if (config.fault_before_tick) config.fault_before_tick(r.id, r.tick);
     try {
       r.sim->advance_to(static_cast<double>(r.tick) * kTickSeconds);
     } catch (const std::exception& e) {
@@ -745,8 +746,29 @@ struct Manager::Impl {
       return;
     }
     boost::asio::post(*pool, [this, weak = r.self] {
-      if (auto run = weak.lock()) service(*run);
+      if (auto run = weak.lock()) service_guarded(*run);
     });
+  }
+
+  // An exception escaping a pool task would end the process: it ends this run instead.
+  void service_guarded(Run& r) {
+    try {
+      service(r);
+    } catch (const std::exception& e) {
+      fail_run(r, e.what());
+    } catch (...) {
+      fail_run(r, "an unknown exception");
+    }
+  }
+
+  void fail_run(Run& r, const std::string& what) {
+    try {
+      std::lock_guard lock(r.mu);
+      r.scheduled = false;
+      if (r.status == v1::RUN_STATUS_RUNNING) end_run_on_error(r, what);
+    } catch (const std::exception& e) {
+      spdlog::error("run {} failed ({}) and could not be ended cleanly: {}", r.id, what, e.what());
+    }
   }
 
   void service(Run& r) {
@@ -830,7 +852,7 @@ struct Manager::Impl {
         auto share = std::make_shared<std::vector<std::shared_ptr<Run>>>();
         for (size_t i = j; i < due.size(); i += jobs) share->push_back(due[i]);
         boost::asio::post(*pool, [this, share] {
-          for (auto& run : *share) service(*run);
+          for (auto& run : *share) service_guarded(*run);
         });
       }
       if (now >= next_sweep) {
@@ -1220,7 +1242,11 @@ v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
       m.set_status(r, v1::RUN_STATUS_RUNNING);
       r.paced_running = false;
       const long start = r.tick;
-      for (std::uint32_t i = 0; i < n && r.status == v1::RUN_STATUS_RUNNING; ++i) m.step_once(r);
+      try {
+        for (std::uint32_t i = 0; i < n && r.status == v1::RUN_STATUS_RUNNING; ++i) m.step_once(r);
+      } catch (const std::exception& e) {
+        m.end_run_on_error(r, e.what());  // (the lock is held: the request's, not a worker's)
+      }
       m.metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick - start), std::memory_order_relaxed);
       if (r.status == v1::RUN_STATUS_RUNNING) m.set_status(r, v1::RUN_STATUS_PAUSED);
       break;

@@ -11,6 +11,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <mutex>
 #include <random>
 #include <set>
 
@@ -771,6 +772,63 @@ TEST_F(HostileAccess, TheTokenIsNeverLogged) {
   for (const std::string& line : lines) {
     EXPECT_EQ(line.find(kToken), std::string::npos) << line;
   }
+}
+
+// ---- faults ---------------------------------------------------------------------------------------
+
+// The id of the run whose ticks throw (read on the workers).
+std::mutex g_victim_mu;
+std::string g_victim;
+
+TEST(HostileFault, TheWorkerPoolSurvivesARunThatThrows) {
+  server::Config config = hostile_config();
+  config.fault_before_tick = [](const std::string& run_id, long tick) {
+    std::lock_guard lock(g_victim_mu);
+    if (run_id == g_victim && tick > 200) throw std::runtime_error("injected fault at tick " + std::to_string(tick));
+  };
+  RunningServer server(config);
+  WsClient c(server.port());
+  // as-fast-as-possible runs keep both workers busy while the victim throws on one of them
+  std::vector<std::string> others;
+  for (int i = 0; i < 3; ++i) {
+    others.push_back(c.request(create_run("o" + std::to_string(i), 3.0, v1::PACING_AS_FAST_AS_POSSIBLE), Encoding::kJson)
+                         .run_created().run().run_id());
+  }
+  const std::string victim = c.request(create_run("v", 0.0, v1::PACING_REALTIME, 0.0, true), Encoding::kJson)
+                                 .run_created().run().run_id();
+  ASSERT_TRUE(c.request(subscribe("s", victim, 20), Encoding::kJson).has_subscribed());
+  {
+    std::lock_guard lock(g_victim_mu);
+    g_victim = victim;
+  }
+  ASSERT_TRUE(c.request(control("r", victim, v1::CONTROL_ACTION_RESUME), Encoding::kJson).has_controlled());
+  StreamLog log;
+  read_stream(c, log, 10s);
+  ASSERT_TRUE(log.ended) << "the failing run ends with an event";
+  ASSERT_FALSE(log.events.empty());
+  EXPECT_EQ(log.events.back().type(), v1::EVENT_TYPE_FALL);
+  const v1::RunInfo info = c.request(get_run("g", victim), Encoding::kJson).run().run();
+  EXPECT_EQ(info.status(), v1::RUN_STATUS_FALLEN);
+  EXPECT_NE(info.outcome().find("injected fault at tick 201"), std::string::npos) << info.outcome();
+  EXPECT_NEAR(info.sim_time(), 0.200, 1e-9) << "it stopped at the tick that threw";
+  // the others ran on to their ends, and new runs still run
+  for (const std::string& id : others) {
+    v1::RunInfo o;
+    for (int i = 0; i < 100; ++i) {
+      o = c.request(get_run("g", id), Encoding::kJson).run().run();
+      if (o.status() != v1::RUN_STATUS_RUNNING) break;
+      std::this_thread::sleep_for(100ms);
+    }
+    EXPECT_EQ(o.status(), v1::RUN_STATUS_FINISHED) << id;
+  }
+  const std::string after = c.request(create_run("a", 1.0, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true), Encoding::kJson)
+                                .run_created().run().run_id();
+  ASSERT_TRUE(c.request(subscribe("s2", after, 10), Encoding::kJson).has_subscribed());
+  ASSERT_TRUE(c.request(control("r2", after, v1::CONTROL_ACTION_RESUME), Encoding::kJson).has_controlled());
+  StreamLog after_log;
+  read_stream(c, after_log, 20s);
+  ASSERT_TRUE(after_log.ended);
+  EXPECT_EQ(after_log.events.back().type(), v1::EVENT_TYPE_FINISHED);
 }
 
 }  // namespace

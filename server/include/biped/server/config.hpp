@@ -3,6 +3,7 @@
 // variable (flag --max-runs, variable BIPED_MAX_RUNS). Flags win over the environment.
 
 #include <cstdint>
+#include <functional>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -84,6 +85,9 @@ struct Config {
   /// When set, each run is recorded here as it happens and old runs are listed after a restart.
   std::string data_dir;
   Limits limits;
+  /// Fault injection for tests of an embedded server (no flag): called on the worker before each
+  /// tick of each run; whatever it throws is what a failing run throws.
+  std::function<void(const std::string& run_id, long tick)> fault_before_tick;
 };
 
 /// Thrown for a bad flag or environment value; the message names it.
