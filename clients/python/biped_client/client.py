@@ -446,5 +446,10 @@ async def connect(url="ws://127.0.0.1:8080/ws", *, token=None, binary=True, time
                                ping_interval=20, ping_timeout=60, compression=None),
             timeout)
     except (OSError, asyncio.TimeoutError, websockets.InvalidHandshake, websockets.InvalidURI) as e:
-        raise BipedConnectionError(f"cannot connect to {url}: {e}") from e
+        why = str(e)
+        if getattr(e, "status_code", None) == 401:
+            why += ": the token was refused" if token else ": the server needs an access token (token=...)"
+        elif getattr(e, "status_code", None) == 403:
+            why += ": this origin may not open a WebSocket here"
+        raise BipedConnectionError(f"cannot connect to {url}: {why}") from e
     return Client(ws, url, token, binary, timeout)
