@@ -6,11 +6,17 @@
 #include <boost/asio/thread_pool.hpp>
 #include <spdlog/spdlog.h>
 
+#include <fcntl.h>
+#include <sys/file.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <atomic>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
+#include <cstring>
 #include <filesystem>
 #include <limits>
 #include <map>
@@ -241,6 +247,9 @@ std::uint64_t run_number(const std::string& id) {
 
 struct Manager::Impl {
   Impl(const Config& c, Metrics& m) : config(c), metrics(m), model(std::make_shared<const Model>()) {}
+  ~Impl() {
+    if (data_dir_lock >= 0) ::close(data_dir_lock);
+  }
 
   const Config& config;
   Metrics& metrics;
@@ -260,6 +269,7 @@ struct Manager::Impl {
   std::string demo_id;
   std::atomic<std::uint64_t> next_subscription{1};
   std::filesystem::path data_dir;  // empty: nothing is recorded
+  int data_dir_lock = -1;          // flock'ed: one server per data folder
 
   std::shared_ptr<Run> find(const std::string& id) const {
     std::lock_guard lock(table_mu);
@@ -281,7 +291,7 @@ struct Manager::Impl {
 
   void start_recording(Run& r, const v1::CreateRunRequest& req) {
     nlohmann::json header = {
-        {"format", 1},
+        {"format", recording::kFormat},
         {"run_id", r.id},
         {"created_unix_s", unix_now()},
         {"request", nlohmann::json::parse(encode(req, Encoding::kJson))},
@@ -451,6 +461,16 @@ struct Manager::Impl {
     std::error_code ec;
     std::filesystem::create_directories(data_dir, ec);
     if (ec) throw std::runtime_error("--data-dir " + data_dir.string() + ": " + ec.message());
+    // two servers on one folder would hand out the same run ids
+    const std::filesystem::path lock_file = data_dir / ".lock";
+    data_dir_lock = ::open(lock_file.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (data_dir_lock < 0) {
+      throw std::runtime_error("--data-dir " + data_dir.string() + ": cannot open " + lock_file.string() +
+                               ": " + std::strerror(errno));
+    }
+    if (::flock(data_dir_lock, LOCK_EX | LOCK_NB) != 0) {
+      throw std::runtime_error("--data-dir " + data_dir.string() + " is in use by another biped-server");
+    }
     std::vector<std::filesystem::path> files;
     for (std::filesystem::directory_iterator it(data_dir, ec), end; !ec && it != end; it.increment(ec)) {
       if (it->path().extension() == recording::kExtension) files.push_back(it->path());

@@ -206,7 +206,12 @@ Writer::Writer(std::filesystem::path path, const nlohmann::json& header, const F
   row(first, landing_leg);
   stage_rows();
   write_staged();
-  if (failed_) throw std::system_error(EIO, std::generic_category(), "cannot write " + path_.string());
+  if (failed_) {
+    // leave no file the next server would have to skip
+    std::error_code ignored;
+    std::filesystem::remove(path_, ignored);
+    throw std::system_error(EIO, std::generic_category(), "cannot write " + path_.string());
+  }
 }
 
 Writer::~Writer() {
@@ -316,7 +321,6 @@ void Writer::step(const char* event, long tick, double t, const StepMetrics& s) 
   stage_rows();
   const nlohmann::json j = {{"event", event}, {"tick", tick}, {"t", t}, {"step", io::step_to_json(s)}};
   stage(RecordType::kStep, j.dump());
-  write_staged();
 }
 
 void Writer::end(const nlohmann::json& body) {
@@ -471,7 +475,16 @@ class Parser {
       return false;
     }
     switch (type) {
-      case RecordType::kHeader: out_.header = std::move(j); return true;
+      case RecordType::kHeader: {
+        const auto format = j.find("format");
+        if (format != j.end() && (!format->is_number_integer() || format->get<long>() != kFormat)) {
+          why = "is a header of format " + format->dump() + " (this server reads " +
+                std::to_string(kFormat) + ")";
+          return false;
+        }
+        out_.header = std::move(j);
+        return true;
+      }
       case RecordType::kChange: {
         RecordedChange c;
         const auto tick = j.find("tick");
@@ -549,7 +562,12 @@ class Parser {
       pending_.push_back(r);
     }
     for (const Row& r : pending_) {
+      // the ring grows to its size with the first rows, then wraps
       const size_t slot = static_cast<size_t>(out_.row_count % kRing);
+      if (slot == ring_.size()) {
+        ring_.push_back(r.cm_x());
+        t_ring_.push_back(r.t());
+      }
       ring_[slot] = r.cm_x();
       t_ring_[slot] = r.t();
       ++out_.row_count;
@@ -567,8 +585,8 @@ class Parser {
   bool keep_rows_;
   Recording& out_;
   std::vector<Row> pending_;
-  std::vector<double> ring_ = std::vector<double>(kRing);
-  std::vector<double> t_ring_ = std::vector<double>(kRing);
+  std::vector<double> ring_;  // CM x of the last kRing rows, by row % kRing
+  std::vector<double> t_ring_;
 };
 
 }  // namespace

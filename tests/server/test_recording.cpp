@@ -165,6 +165,42 @@ TEST(Recording, WriterAndReaderRoundTrip) {
   EXPECT_THROW({ rec::Writer again(file, nlohmann::json::object(), s.rows[0].frame(), 0); }, std::system_error);
 }
 
+// What is in the file (so survives a kill) at each moment: the header and first row at once, a
+// batch every kRowsPerRecord rows, a change at once, a step when flushed, with the rows before.
+TEST(Recording, EachRecordReachesTheFileWhenItShould) {
+  TempDir dir("recording-flush");
+  const fs::path file = dir.path / "r4.bipedrun";
+  auto model = std::make_shared<const Model>();
+  Simulation sim(model, find_scenario("steady").config);
+  rec::Writer w(file, {{"run_id", "r4"}}, sim.frame(), 0);
+  const auto in_file = [&] { return rec::read(file, false); };
+  EXPECT_EQ(in_file().row_count, 1);
+  EXPECT_EQ(in_file().header.at("run_id"), "r4");
+  long k = 0;
+  const auto rows = [&](long n) {
+    for (long i = 0; i < n; ++i) {
+      sim.advance_to(static_cast<double>(++k) * 1e-3);
+      w.row(sim.frame(), sim.state().memory.lead_leg);
+    }
+  };
+  rows(rec::kRowsPerRecord - 1);
+  EXPECT_EQ(in_file().row_count, 1);
+  rows(1);
+  EXPECT_EQ(in_file().row_count, 1 + rec::kRowsPerRecord);
+  rows(20);
+  w.change({k, sim.state().t, "stance_force", false, "", 1420.0});
+  EXPECT_EQ(in_file().row_count, 121);
+  EXPECT_EQ(in_file().changes.size(), 1u);
+  rows(10);
+  w.step("touchdown", k, sim.state().t, sim.last_step());
+  EXPECT_EQ(in_file().step_count, 0u);
+  EXPECT_EQ(in_file().row_count, 121);
+  w.flush();
+  EXPECT_EQ(in_file().step_count, 1u);
+  EXPECT_EQ(in_file().row_count, 131);
+  EXPECT_EQ(in_file().damage, "");
+}
+
 TEST(Recording, ResetVoidsTheEarlierAttempt) {
   TempDir dir("recording-reset");
   const fs::path file = dir.path / "r3.bipedrun";
@@ -275,6 +311,15 @@ TEST(Recording, GarbageAndEmptyAndUnreadableFilesAreReported) {
   EXPECT_EQ(tail.rows.size(), s.rows.size());
   EXPECT_TRUE(tail.end.is_object());
 
+  // a header of another format is refused rather than misread
+  {
+    const Frame f;
+    { rec::Writer w(dir.path / "r8.bipedrun", {{"format", 2}, {"run_id", "r8"}}, f, 0); }
+    const rec::Recording newer = rec::read(dir.path / "r8.bipedrun", true);
+    EXPECT_TRUE(newer.header.is_null());
+    EXPECT_NE(newer.damage.find("format 2"), std::string::npos) << newer.damage;
+  }
+
   write_file(dir.path / "empty.bipedrun", "");
   const rec::Recording empty = rec::read(dir.path / "empty.bipedrun", true);
   EXPECT_NE(empty.damage.find("empty"), std::string::npos) << empty.damage;
@@ -373,6 +418,17 @@ TEST(Recording, ARunWithLiveChangesReplaysFromItsFileRowForRow) {
   const HttpResult got = http_get(server.port(), "/runs/" + run + "/trajectory.csv");
   ASSERT_EQ(got.status, 200);
   EXPECT_TRUE(got.body == csv);
+}
+
+TEST(Recording, OneServerPerDataFolder) {
+  TempDir dir("recording-lock");
+  RunningServer first(recording_config(dir.path));
+  try {
+    RunningServer second(recording_config(dir.path));
+    ADD_FAILURE() << "a second server started on the same data folder";
+  } catch (const std::exception& e) {
+    EXPECT_NE(std::string(e.what()).find("in use by another biped-server"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Recording, RecordedRunsOutliveRetentionAndShutdownAndDeleteTakesTheFile) {

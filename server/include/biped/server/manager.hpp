@@ -10,6 +10,10 @@
 // chunks so that runs share the workers fairly. After each tick, the frames due for each
 // subscriber (every k-th tick, k from the subscriber's rate) are encoded once per encoding and
 // pushed to the subscriber's sink, which decides what a slow reader gets (newest wins).
+//
+// With a data folder (Config::data_dir) each client's run is also recorded as it steps
+// (recording.hpp: request, changes, steps, rows), and the recordings found there at start are
+// listed as ended runs that live only in their files, as do recorded runs past their retention.
 
 #include <cstdint>
 #include <functional>
@@ -77,7 +81,8 @@ class Manager {
   /// Stops the unfinished runs a closed connection owned (they stay downloadable).
   void connection_closed(std::uint64_t owner);
 
-  /// Replays the run on the worker pool; `done` is called there with the result.
+  /// Replays the run on the worker pool (a run kept only as a recording: reads its file);
+  /// `done` is called there with the result.
   void download(const std::string& run_id, DownloadKind kind,
                 std::function<void(Download)> done);
 

@@ -8,9 +8,11 @@
 // where the payload is a type byte and a body, and crc is the CRC-32C of the four length
 // bytes followed by the payload. Bodies are JSON text, except a trajectory record's: u64 first
 // tick, u32 row count, then per row kRowFields doubles. Every record reaches the kernel with
-// one write(2); the writer stages trajectory rows and writes them kRowsPerRecord at a time, and
-// writes every other record at once. A reader stops at the first record it cannot trust (cut
-// short, bad checksum, unknown type, bad body) and keeps everything before it.
+// one write(2); the writer stages trajectory rows and writes them kRowsPerRecord at a time,
+// step records with the rows before them when the caller flushes (the manager does at the end
+// of the tick that had the step), and every other record at once. A reader stops at the first
+// record it cannot trust (cut short, bad checksum, unknown type, bad body) and keeps everything
+// before it.
 
 #include <array>
 #include <cstdint>
@@ -29,6 +31,8 @@ namespace biped::server::recording {
 
 /// The first bytes of every recording.
 inline constexpr std::string_view kMagic = "BIPEDRUN";
+/// The header's `format`; a reader refuses another.
+inline constexpr int kFormat = 1;
 /// Trajectory rows per record: at most 100 ms of simulated time is staged in memory.
 inline constexpr std::uint32_t kRowsPerRecord = 100;
 /// Largest payload a reader accepts, bytes (a record this long is damage, not data).
