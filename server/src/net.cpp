@@ -51,6 +51,78 @@ class Closable {
   virtual void close_for_shutdown() = 0;
 };
 
+// What a mailbox delivers to: a WebSocket session, called on its io thread.
+class StreamTarget {
+ public:
+  virtual ~StreamTarget() = default;
+  virtual void deliver_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body,
+                             std::uint32_t seq) = 0;
+  virtual void deliver_event(std::uint64_t sub, v1::Event&& event) = 0;
+};
+
+// Frames and events from the workers for the sessions of one io_context. A worker appends
+// under a mutex and posts a drain only when the box was empty, so a busy io thread takes what
+// several ticks of several runs produced in one go: one cross-thread wake-up (an epoll_ctl and a
+// futex on the io thread's reactor) for many messages instead of one per message, and no
+// allocation per message. Each io_context is run by exactly one thread (Server::run), so the
+// drain calling a session directly is as serial as a post to the session's strand.
+class Mailbox {
+ public:
+  explicit Mailbox(asio::io_context& context) : context_(context) {}
+
+  asio::io_context& context() const { return context_; }
+
+  void push_frame(std::shared_ptr<StreamTarget> to, std::uint64_t sub,
+                  std::shared_ptr<const std::string> body, std::uint32_t seq) {
+    push({std::move(to), sub, std::move(body), seq, {}});
+  }
+  void push_event(std::shared_ptr<StreamTarget> to, std::uint64_t sub, const v1::Event& event) {
+    push({std::move(to), sub, nullptr, 0, event});
+  }
+
+ private:
+  struct Delivery {
+    std::shared_ptr<StreamTarget> to;
+    std::uint64_t sub = 0;
+    std::shared_ptr<const std::string> body;  // a frame; null for an event
+    std::uint32_t seq = 0;
+    v1::Event event;
+  };
+
+  void push(Delivery&& d) {
+    bool post = false;
+    {
+      std::lock_guard lock(mu_);
+      pending_.push_back(std::move(d));
+      post = !posted_;
+      posted_ = true;
+    }
+    if (post) asio::post(context_, [this] { drain(); });
+  }
+
+  void drain() {
+    {
+      std::lock_guard lock(mu_);
+      draining_.swap(pending_);
+      posted_ = false;
+    }
+    for (Delivery& d : draining_) {
+      if (d.body) {
+        d.to->deliver_frame(d.sub, d.body, d.seq);
+      } else {
+        d.to->deliver_event(d.sub, std::move(d.event));
+      }
+    }
+    draining_.clear();  // keeps its capacity for the next swap
+  }
+
+  asio::io_context& context_;
+  std::mutex mu_;
+  std::vector<Delivery> pending_;   // guarded by mu_
+  bool posted_ = false;             // guarded by mu_: a drain is queued
+  std::vector<Delivery> draining_;  // the io thread's
+};
+
 struct Server::Impl {
   explicit Impl(Config c)
       : config(std::move(c)), origins(config.allowed_origins), manager(config, metrics), sweeps(config) {
@@ -59,6 +131,17 @@ struct Server::Impl {
       session_contexts.push_back(std::make_unique<asio::io_context>(1));
       session_work.push_back(asio::make_work_guard(*session_contexts.back()));
     }
+    mailboxes.push_back(std::make_unique<Mailbox>(ioc));
+    for (auto& context : session_contexts) mailboxes.push_back(std::make_unique<Mailbox>(*context));
+  }
+
+  // The mailbox of the io_context an executor belongs to.
+  Mailbox& mailbox_of(const asio::any_io_executor& executor) {
+    const asio::execution_context* context = &asio::query(executor, asio::execution::context);
+    for (auto& box : mailboxes) {
+      if (&box->context() == context) return *box;
+    }
+    throw std::logic_error("a session on an io_context the server does not run");
   }
 
   Config config;
@@ -82,6 +165,8 @@ struct Server::Impl {
   std::vector<asio::executor_work_guard<asio::io_context::executor_type>> session_work;
   asio::io_context ioc;
   unsigned next_context = 0;  // on the listener strand
+  // after the io_contexts: destroyed first, releasing the sessions they still hold
+  std::vector<std::unique_ptr<Mailbox>> mailboxes;
   // the listener's own strand: accepts, shutdown and its polling never run concurrently,
   // however many io threads there are
   asio::strand<asio::io_context::executor_type> listener_strand{asio::make_strand(ioc)};
@@ -113,11 +198,16 @@ bool starts_with(std::string_view s, std::string_view p) { return s.substr(0, p.
 
 class WsSession : public std::enable_shared_from_this<WsSession>,
                   public StreamSink,
+                  public StreamTarget,
                   public SweepSink,
                   public Closable {
  public:
   WsSession(Server::Impl& server, std::uint64_t id, beast::tcp_stream&& stream)
-      : server_(server), limits_(server.config.limits), id_(id), ws_(std::move(stream)) {}
+      : server_(server),
+        limits_(server.config.limits),
+        id_(id),
+        mailbox_(server.mailbox_of(stream.get_executor())),
+        ws_(std::move(stream)) {}
 
   ~WsSession() override {
     server_.metrics.queue_bytes.fetch_sub(static_cast<std::int64_t>(control_bytes_ + stream_bytes_),
@@ -151,16 +241,21 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
   }
 
-  // StreamSink: called from worker threads.
+  // StreamSink: called from worker threads; through the io thread's mailbox.
   void push_frame(std::uint64_t sub, std::shared_ptr<const std::string> body,
                   std::uint32_t seq) override {
-    asio::post(ws_.get_executor(), [self = shared_from_this(), sub, body = std::move(body), seq] {
-      self->on_frame(sub, body, seq);
-    });
+    mailbox_.push_frame(shared_from_this(), sub, std::move(body), seq);
   }
   void push_event(std::uint64_t sub, const v1::Event& event) override {
-    asio::post(ws_.get_executor(), [self = shared_from_this(), sub, event] { self->on_event(sub, event); });
+    mailbox_.push_event(shared_from_this(), sub, event);
   }
+
+  // StreamTarget: the mailbox's drain, on this session's io thread.
+  void deliver_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body,
+                     std::uint32_t seq) override {
+    on_frame(sub, body, seq);
+  }
+  void deliver_event(std::uint64_t sub, v1::Event&& event) override { on_event(sub, std::move(event)); }
 
   // SweepSink: called from sweep threads; progress and results are never dropped.
   void push_sweep(const v1::ServerMessage& message, Encoding encoding) override {
@@ -584,6 +679,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   Server::Impl& server_;
   const Limits& limits_;
   const std::uint64_t id_;
+  Mailbox& mailbox_;
   websocket::stream<beast::tcp_stream> ws_;
   beast::flat_buffer buffer_;
   std::size_t message_bytes_ = 0;
