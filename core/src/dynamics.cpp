@@ -38,9 +38,8 @@ inline double kernel_cos(double x) {
   return one_minus + (((1.0 - one_minus) - hz) + z * r);
 }
 
-}  // namespace
-
-void sin_cos(double x, double& s, double& c) noexcept {
+// Inlined into Trig, whose three angles are then reduced and evaluated side by side.
+[[gnu::always_inline]] inline void sin_cos_inline(double x, double& s, double& c) noexcept {
   if (!(std::fabs(x) < 1048576.0)) {  // also NaN
     s = std::sin(x);
     c = std::cos(x);
@@ -53,7 +52,11 @@ void sin_cos(double x, double& s, double& c) noexcept {
   constexpr double kPio2_1 = 1.57079632673412561417e+00;   // first 33 bits of pi/2
   constexpr double kPio2_2 = 6.07710050630396597660e-11;   // next 33 bits
   constexpr double kPio2_2t = 2.02226624879595063154e-21;  // pi/2 - (kPio2_1 + kPio2_2)
-  const double n = std::nearbyint(x * kTwoOverPi);
+  // round to nearest, ties to even, as nearbyint does in the default rounding mode, but
+  // without its call (baseline x86-64 has no rounding instruction): adding 1.5 * 2^52 leaves
+  // no fraction bits for |x * 2/pi| < 2^51
+  constexpr double kRoundShift = 6755399441055744.0;  // 1.5 * 2^52
+  const double n = (x * kTwoOverPi + kRoundShift) - kRoundShift;
   const double t = x - n * kPio2_1;
   const double w = n * kPio2_2;
   const double hi = t - w;
@@ -67,6 +70,10 @@ void sin_cos(double x, double& s, double& c) noexcept {
   }
 }
 
+}  // namespace
+
+void sin_cos(double x, double& s, double& c) noexcept { sin_cos_inline(x, s, c); }
+
 VecQ Actuation::generalized() const {
   VecQ f = VecQ::Zero();
   for (int i = 0; i < 2; ++i) {
@@ -78,30 +85,48 @@ VecQ Actuation::generalized() const {
 }
 
 Trig::Trig(const VecQ& q) {
-  sin_cos(q[kPitch], s_pitch, c_pitch);
-  sin_cos(q[kAngle0], s[0], c[0]);
-  sin_cos(q[kAngle1], s[1], c[1]);
+  sin_cos_inline(q[kPitch], s_pitch, c_pitch);
+  sin_cos_inline(q[kAngle0], s[0], c[0]);
+  sin_cos_inline(q[kAngle1], s[1], c[1]);
 }
 
 MassMatrix mass_matrix(const Model& model, const VecQ& q) { return mass_matrix(model, q, Trig(q)); }
+
+namespace {
+
+// The coupling block B of the mass matrix (its rows: pitch, angle_0, angle_1, length_0,
+// length_1; its columns: hip x, z); shared by mass_matrix and cm_velocity so both carry the
+// same bits.
+void fill_coupling(const ModelParams& p, const VecQ& q, const Trig& trig, Eigen::Matrix<double, 5, 2>& b) {
+  const double sa = trig.s_pitch, ca = trig.c_pitch;
+  b.row(0) << -p.torso_mass * p.torso_cm_distance * ca, -p.torso_mass * p.torso_cm_distance * sa;
+  for (int i = 0; i < 2; ++i) {
+    const double s = trig.s[i], c = trig.c[i];
+    const double first_moment = p.leg_mass * p.leg_cm_distance + p.foot_mass * q[length_index(i)];
+    b.row(1 + i) << first_moment * c, first_moment * s;
+    b.row(3 + i) << p.foot_mass * s, -p.foot_mass * c;
+  }
+}
+
+Vec2 cm_velocity_from(double total_mass, const Eigen::Matrix<double, 5, 2>& coupling, const VecQ& qd) {
+  // m v_cm is the generalised momentum's translational part: the first two rows of M qd
+  const Vec2 momentum = total_mass * qd.head<2>() + coupling.transpose() * qd.tail<5>();
+  return momentum / total_mass;
+}
+
+}  // namespace
 
 MassMatrix mass_matrix(const Model& model, const VecQ& q, const Trig& trig) {
   const ModelParams& p = model.params();
   MassMatrix m;
   m.total_mass = model.total_mass();
-  const double sa = trig.s_pitch, ca = trig.c_pitch;
   m.diag[0] = p.torso_inertia + p.torso_mass * p.torso_cm_distance * p.torso_cm_distance;
-  m.coupling.row(0) << -p.torso_mass * p.torso_cm_distance * ca,
-      -p.torso_mass * p.torso_cm_distance * sa;
+  fill_coupling(p, q, trig, m.coupling);
   for (int i = 0; i < 2; ++i) {
-    const double s = trig.s[i], c = trig.c[i];
     const double l = q[length_index(i)];
-    const double first_moment = p.leg_mass * p.leg_cm_distance + p.foot_mass * l;
     m.diag[1 + i] = p.leg_inertia + p.leg_mass * p.leg_cm_distance * p.leg_cm_distance +
                     p.foot_mass * l * l;
-    m.coupling.row(1 + i) << first_moment * c, first_moment * s;
     m.diag[3 + i] = p.foot_mass;
-    m.coupling.row(3 + i) << p.foot_mass * s, -p.foot_mass * c;
   }
   // Schur complement of the diagonal block: S = m I - B^T D^-1 B, a symmetric 2x2
   double s00 = m.total_mass, s01 = 0.0, s11 = m.total_mass;
@@ -200,6 +225,10 @@ Vec2 foot_position(const VecQ& q, int leg) {
   return Vec2(q[kX], q[kZ]) + q[length_index(leg)] * leg_axis(q, leg);
 }
 
+Vec2 foot_position(const VecQ& q, int leg, const Trig& trig) {
+  return Vec2(q[kX], q[kZ]) + q[length_index(leg)] * Vec2(trig.s[leg], -trig.c[leg]);
+}
+
 FootJacobian foot_jacobian(const VecQ& q, int leg, const Trig& trig) {
   const double s = trig.s[leg], c = trig.c[leg];
   const double l = q[length_index(leg)];
@@ -242,9 +271,13 @@ Vec2 cm_position(const Model& model, const VecQ& q) {
 }
 
 Vec2 cm_velocity(const MassMatrix& m, const VecQ& qd) {
-  // m v_cm is the generalised momentum's translational part: the first two rows of M qd
-  const Vec2 momentum = m.total_mass * qd.head<2>() + m.coupling.transpose() * qd.tail<5>();
-  return momentum / m.total_mass;
+  return cm_velocity_from(m.total_mass, m.coupling, qd);
+}
+
+Vec2 cm_velocity(const Model& model, const VecQ& q, const VecQ& qd, const Trig& trig) {
+  Eigen::Matrix<double, 5, 2> coupling;
+  fill_coupling(model.params(), q, trig, coupling);
+  return cm_velocity_from(model.total_mass(), coupling, qd);
 }
 
 Vec2 cm_velocity(const Model& model, const VecQ& q, const VecQ& qd) {

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <stdexcept>
 #include <utility>
 
@@ -101,8 +102,10 @@ void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
   ++evaluations_;
   const VecQ q = y.q();
   const VecQ qd = y.qd();
-  const Trig trig(q);
-  const MassMatrix m = mass_matrix(*model_, q, trig);
+  const bool memo = shape_memo_ && std::memcmp(shape_memo_->shape.data(), q.data() + kPitch,
+                                               sizeof(shape_memo_->shape)) == 0;
+  const Trig trig = memo ? shape_memo_->trig : Trig(q);
+  const MassMatrix m = memo ? shape_memo_->m : mass_matrix(*model_, q, trig);
   const VecQ tau =
       control(*model_, config_.control, state_.memory, t, q, qd).generalized();
   const int leg = state_.phase == Phase::kStance ? state_.memory.stance_leg : -1;
@@ -177,9 +180,10 @@ void Simulation::event_values(const Y& y, double t, std::array<double, 8>& g) co
     g[5 + i] = std::min(l - mp.min_leg_length, mp.max_leg_length - l);
   }
   if (state_.phase == Phase::kFlight) {
-    g[0] = foot_position(q, 0).y();
-    g[1] = foot_position(q, 1).y();
-    if (!m.lead_extending) g[2] = cm_velocity(*model_, q, qd).y();
+    const Trig trig(q);
+    g[0] = foot_position(q, 0, trig).y();
+    g[1] = foot_position(q, 1, trig).y();
+    if (!m.lead_extending) g[2] = cm_velocity(*model_, q, qd, trig).y();
     // the landing leg's planned swing ends: its feed-forward changes, so a step must end here
     if (!m.swing_done) g[7] = m.swing_start + m.swing_duration - t;
     return;
@@ -330,6 +334,8 @@ void Simulation::project_onto_stance(Y& y) const {
   // velocity: the kinetic-energy-metric projection onto J qd = 0
   const Trig trig(q);  // the shift moved the hip only: the angles are those of y
   const MassMatrix m = mass_matrix(*model_, q, trig);
+  shape_memo_.emplace(ShapeMemo{{}, trig, m});
+  std::memcpy(shape_memo_->shape.data(), q.data() + kPitch, sizeof(shape_memo_->shape));
   const FootJacobian j = foot_jacobian(q, s, trig);
   const Eigen::Matrix<double, kDof, 2> w_inv_jt = m.solve(Eigen::Matrix<double, kDof, 2>(j.transpose()));
   const Mat2 w = j * w_inv_jt;

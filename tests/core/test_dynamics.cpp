@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <random>
 #include <vector>
 
@@ -41,6 +42,16 @@ TEST(Dynamics, SinCosAgreesWithTheCLibrary) {
     check(k * M_PI / 4.0);
     check(std::nextafter(k * M_PI / 4.0, 10.0));
   }
+  // the reduction's rounding of x * 2/pi at its halfway points (the octant boundaries, where
+  // the quadrant flips) and at the end of its range
+  for (const double k : {0.5, 1.5, 2.5, -0.5, -1.5, 1000.5, 654321.5}) {
+    const double x = k * M_PI / 2.0;
+    check(x);
+    check(std::nextafter(x, 1e9));
+    check(std::nextafter(x, -1e9));
+  }
+  check(1048575.9);
+  check(-1048575.9);
   check(0.0);
   check(-0.0);
   check(1e-300);
@@ -48,6 +59,24 @@ TEST(Dynamics, SinCosAgreesWithTheCLibrary) {
   double s = 0.0, c = 0.0;
   sin_cos(std::nan(""), s, c);
   EXPECT_TRUE(std::isnan(s) && std::isnan(c));
+}
+
+// The overloads that take the angles' sines and cosines give the same bits as those that
+// compute them (the event check relies on it: its values must not depend on which is called).
+TEST(Dynamics, TrigOverloadsAreBitIdentical) {
+  const Model model;
+  std::mt19937_64 rng(11);
+  for (int i = 0; i < 2000; ++i) {
+    VecQ q, qd;
+    random_state(rng, q, qd);
+    const Trig trig(q);
+    for (int leg = 0; leg < 2; ++leg) {
+      const Vec2 a = foot_position(q, leg), b = foot_position(q, leg, trig);
+      EXPECT_EQ(std::memcmp(a.data(), b.data(), sizeof(double) * 2), 0);
+    }
+    const Vec2 a = cm_velocity(model, q, qd), b = cm_velocity(model, q, qd, trig);
+    EXPECT_EQ(std::memcmp(a.data(), b.data(), sizeof(double) * 2), 0);
+  }
 }
 
 struct Body {

@@ -89,6 +89,7 @@ VecQ bias_forces(const Model& model, const VecQ& q, const VecQ& qd, const Trig& 
 
 /// Position of foot i in W.
 Vec2 foot_position(const VecQ& q, int leg);
+Vec2 foot_position(const VecQ& q, int leg, const Trig& trig);
 /// Velocity of foot i in W.
 Vec2 foot_velocity(const VecQ& q, const VecQ& qd, int leg);
 /// d p_WFoot / dq.
@@ -100,6 +101,8 @@ Vec2 foot_bias_acceleration(const VecQ& q, const VecQ& qd, int leg);
 Vec2 cm_position(const Model& model, const VecQ& q);
 /// Whole-body centre-of-mass velocity in W, m/s.
 Vec2 cm_velocity(const Model& model, const VecQ& q, const VecQ& qd);
+/// The same from the body angles' sines and cosines (no mass matrix), bit for bit.
+Vec2 cm_velocity(const Model& model, const VecQ& q, const VecQ& qd, const Trig& trig);
 /// Angular momentum about the whole-body CM, kg m^2/s, counter-clockwise positive.
 double angular_momentum_about_cm(const Model& model, const VecQ& q, const VecQ& qd);
 double kinetic_energy(const Model& model, const VecQ& q, const VecQ& qd);

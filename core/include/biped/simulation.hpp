@@ -14,6 +14,7 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -214,6 +215,15 @@ class Simulation {
   mutable double cache_t_ = 0.0;
   mutable Eigen::Matrix<double, 2 * kDof + 1, 1> cache_y_, cache_dy_;
   mutable Vec2 cache_grf_ = Vec2::Zero();
+  // the mass matrix of the last stance projection, keyed by the shape coordinates q[2..6] it
+  // depends on (the projection moves only the hip): the event check that follows evaluates the
+  // dynamics at that very shape
+  struct ShapeMemo {
+    std::array<double, 5> shape;
+    Trig trig;
+    MassMatrix m;
+  };
+  mutable std::optional<ShapeMemo> shape_memo_;
   // event values at the start of the next step (those the last step ended with)
   std::array<double, 8> g_start_{};
   bool g_start_valid_ = false;
