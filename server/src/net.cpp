@@ -1,6 +1,7 @@
 // The network side: listener -> HTTP session -> (upgrade on /ws) -> WebSocket session, after
 // Beast's advanced server example. Each session lives on its own strand; other threads only
-// post onto it. A WebSocket session has a single writer draining, in this order, control
+// post onto it, except the workers' frames and events, which go through the mailbox of the
+// session's io thread (see Mailbox). A WebSocket session has a single writer draining, in this order, control
 // replies (never dropped; reading pauses while too many wait), then for each subscription in
 // turn its queued events and frames in the order they happened. A subscription keeps a few
 // unsent frames (enough to ride out a short stall); beyond that the oldest is dropped for the
@@ -706,6 +707,52 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   Kind current_kind_ = Kind::kControl;
 };
 
+// Writes `text` (may be empty), then closes gracefully: our side's FIN first, then whatever the
+// peer still sends is read and dropped until it closes too (at most 2 s). Closing a socket
+// with unread bytes in it would send a reset instead, which can destroy the answer before the
+// peer reads it: a refused connection's 503, or a 400/413/431 sent in the middle of a request.
+class LingeringClose : public std::enable_shared_from_this<LingeringClose> {
+ public:
+  LingeringClose(tcp::socket&& socket, std::string text)
+      : socket_(std::move(socket)), timer_(socket_.get_executor()), text_(std::move(text)) {}
+
+  void run() {
+    timer_.expires_after(std::chrono::seconds(2));
+    timer_.async_wait([self = shared_from_this()](beast::error_code ec) {
+      if (!ec) self->close();
+    });
+    asio::async_write(socket_, asio::buffer(text_), [self = shared_from_this()](beast::error_code ec, std::size_t) {
+      if (ec) return self->close();
+      beast::error_code ignored;
+      self->socket_.shutdown(tcp::socket::shutdown_send, ignored);
+      self->drain();
+    });
+  }
+
+ private:
+  void drain() {
+    socket_.async_read_some(asio::buffer(scratch_), [self = shared_from_this()](beast::error_code ec, std::size_t) {
+      if (ec) return self->close();
+      self->drain();
+    });
+  }
+  void close() {
+    beast::error_code ignored;
+    timer_.cancel();
+    socket_.close(ignored);
+  }
+
+  tcp::socket socket_;
+  asio::steady_timer timer_;
+  std::string text_;
+  std::array<char, 512> scratch_{};
+};
+
+constexpr std::string_view kTooManyConnections =
+    "HTTP/1.1 503 Service Unavailable\r\nServer: biped-server\r\nContent-Type: text/plain; "
+    "charset=utf-8\r\nContent-Length: 45\r\nRetry-After: 1\r\nConnection: close\r\n\r\n"
+    "too many connections open (max-connections)\n";
+
 // ---- HTTP session -----------------------------------------------------------------------------
 
 class HttpSession : public std::enable_shared_from_this<HttpSession>, public Closable {
@@ -908,8 +955,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
   void send(http::response<http::string_body>&& res) {
     auto sp = std::make_shared<http::response<http::string_body>>(std::move(res));
     http::async_write(stream_, *sp, [self = shared_from_this(), sp](beast::error_code ec, std::size_t) {
-      if (ec || !sp->keep_alive() || self->close_after_ || self->server_.shutting_down.load()) {
-        return self->do_close();
+      if (ec) return self->do_close();
+      if (!sp->keep_alive() || self->close_after_ || self->server_.shutting_down.load()) {
+        return self->close_after_answer();
       }
       self->do_read();
     });
@@ -919,6 +967,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
     beast::error_code ignored;
     stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
     stream_.socket().close(ignored);
+  }
+
+  // After an answer that ends the connection (an error in the middle of a request among them):
+  // the peer may still be sending, so the close lingers until it has read the answer.
+  void close_after_answer() {
+    std::make_shared<LingeringClose>(stream_.release_socket(), std::string())->run();
   }
 
  public:
@@ -947,45 +1001,6 @@ namespace {
 // A connection beyond max-connections: told so in a short 503, then closed once the client has
 // closed too (or after 2 s), so that its request still in flight does not turn into a reset
 // that destroys the answer.
-class Refusal : public std::enable_shared_from_this<Refusal> {
- public:
-  explicit Refusal(tcp::socket&& socket) : socket_(std::move(socket)), timer_(socket_.get_executor()) {}
-
-  void run() {
-    static const std::string kText =
-        "HTTP/1.1 503 Service Unavailable\r\nServer: biped-server\r\nContent-Type: text/plain; "
-        "charset=utf-8\r\nContent-Length: 45\r\nRetry-After: 1\r\nConnection: close\r\n\r\n"
-        "too many connections open (max-connections)\n";
-    timer_.expires_after(std::chrono::seconds(2));
-    timer_.async_wait([self = shared_from_this()](beast::error_code ec) {
-      if (!ec) self->close();
-    });
-    asio::async_write(socket_, asio::buffer(kText), [self = shared_from_this()](beast::error_code ec, std::size_t) {
-      if (ec) return self->close();
-      beast::error_code ignored;
-      self->socket_.shutdown(tcp::socket::shutdown_send, ignored);
-      self->drain();
-    });
-  }
-
- private:
-  void drain() {
-    socket_.async_read_some(asio::buffer(scratch_), [self = shared_from_this()](beast::error_code ec, std::size_t) {
-      if (ec) return self->close();
-      self->drain();
-    });
-  }
-  void close() {
-    beast::error_code ignored;
-    timer_.cancel();
-    socket_.close(ignored);
-  }
-
-  tcp::socket socket_;
-  asio::steady_timer timer_;
-  std::array<char, 512> scratch_{};
-};
-
 }  // namespace
 
 // ---- listener and server ----------------------------------------------------------------------
@@ -1003,7 +1018,7 @@ void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
   } else if (metrics.connections.load() >= static_cast<std::int64_t>(config.limits.max_connections)) {
     metrics.connections_refused_total.fetch_add(1, std::memory_order_relaxed);
     spdlog::warn("connection refused: {} open (max-connections)", metrics.connections.load());
-    std::make_shared<Refusal>(std::move(socket))->run();
+    std::make_shared<LingeringClose>(std::move(socket), std::string(kTooManyConnections))->run();
   } else {
     const std::uint64_t id = next_connection.fetch_add(1);
     metrics.connections.fetch_add(1, std::memory_order_relaxed);

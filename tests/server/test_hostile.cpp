@@ -601,6 +601,19 @@ TEST_F(Hostile, OversizedHttpHeaderGets431) {
   expect_undisturbed();
 }
 
+TEST_F(Hostile, OversizedHttpBodyGets413) {
+  // only GET and HEAD are served, but the body is read (and limited) before the method is
+  // looked at: a large one is refused by size, naming the limit
+  RawSocket s(port());
+  const std::string body(40000, 'b');
+  s.send("POST /metrics HTTP/1.1\r\nHost: x\r\nContent-Length: " + std::to_string(body.size()) +
+         "\r\n\r\n" + body);
+  const std::string r = s.read(5s, "16384");
+  EXPECT_EQ(http_status(r), 413) << r.substr(0, 200);
+  EXPECT_NE(r.find("exceeds 16384 bytes"), std::string::npos) << r.substr(0, 300);
+  expect_undisturbed();
+}
+
 TEST_F(Hostile, SlowlorisIsCutOffAtTheHeaderTimeout) {
   RawSocket s(port());
   const std::string request = "GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa\r\n\r\n";

@@ -37,7 +37,7 @@ struct RequestError : std::runtime_error {
 };
 
 /// Where a subscription's stream goes (a WebSocket session). Called from worker threads; an
-/// implementation only hands the message over to its own strand.
+/// implementation only hands the message over to its network thread (the session's mailbox).
 class StreamSink {
  public:
   virtual ~StreamSink() = default;

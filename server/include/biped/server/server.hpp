@@ -1,7 +1,8 @@
 #pragma once
 // biped-server's network side on one port: HTTP (static viewer, health, metrics, downloads) and
 // the WebSocket API at /ws. Sessions run on network threads, each on its own strand; runs step
-// on the manager's worker pool.
+// on the manager's worker pool, whose frames and events reach each network thread through one
+// mailbox per thread.
 
 #include <cstdint>
 #include <memory>
