@@ -4,10 +4,17 @@ find_package(Boost 1.74 REQUIRED)
 find_package(Protobuf REQUIRED)
 find_package(Threads REQUIRED)
 
-# Beast lives in transport.cpp only; main.cpp knows the schema, not the sockets
-add_executable(bipedctl bipedctl/main.cpp bipedctl/transport.cpp)
-target_link_libraries(bipedctl PRIVATE biped::proto Boost::headers Threads::Threads biped_warnings)
-target_compile_definitions(bipedctl PRIVATE BOOST_BEAST_USE_STD_STRING_VIEW BOOST_ASIO_NO_DEPRECATED)
+# The C++ clients' transport (WebSocket and HTTP GET, blocking with timeouts): bipedctl and the
+# server's tests share it. Beast lives in transport.cpp only; bipedctl's main.cpp knows the
+# schema, not the sockets.
+add_library(biped_client_transport STATIC transport/transport.cpp)
+add_library(biped::client_transport ALIAS biped_client_transport)
+target_include_directories(biped_client_transport PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/transport/include)
+target_link_libraries(biped_client_transport PRIVATE Boost::headers Threads::Threads biped_warnings)
+target_compile_definitions(biped_client_transport PRIVATE BOOST_BEAST_USE_STD_STRING_VIEW BOOST_ASIO_NO_DEPRECATED)
+
+add_executable(bipedctl bipedctl/main.cpp)
+target_link_libraries(bipedctl PRIVATE biped::client_transport biped::proto Threads::Threads biped_warnings)
 install(TARGETS bipedctl RUNTIME DESTINATION bin)
 
 # biped_pb2.py for clients/python (found through BIPED_PROTO_PY, see clients/python/README.md)

@@ -22,7 +22,7 @@
 #include <vector>
 
 #include "biped/v1/biped.pb.h"
-#include "transport.hpp"
+#include "biped/client/transport.hpp"
 
 namespace v1 = biped::v1;
 using namespace std::chrono_literals;
@@ -279,11 +279,11 @@ struct Globals {
 class Api {
  public:
   explicit Api(const Globals& g)
-      : g_(g), url_(parse_url_checked(g.url)), conn_(url_, g.token, g.timeout) {}
+      : g_(g), url_(parse_url_checked(g.url)), conn_(url_, {g.token, g.timeout}) {}
 
-  static bipedctl::Url parse_url_checked(const std::string& text) {
+  static biped::client::Url parse_url_checked(const std::string& text) {
     try {
-      return bipedctl::parse_url(text);
+      return biped::client::parse_url(text);
     } catch (const std::invalid_argument& e) {
       throw UsageError(e.what());
     }
@@ -297,7 +297,7 @@ class Api {
     const auto deadline = std::chrono::steady_clock::now() + g_.timeout;
     for (;;) {
       auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
-      if (left <= 0ms) throw bipedctl::ConnectionError("no reply from the server within the timeout");
+      if (left <= 0ms) throw biped::client::ConnectionError("no reply from the server within the timeout");
       auto msg = read(std::min(left, std::chrono::milliseconds(200)));
       if (g_interrupted && interruptible) throw Outcome{kExitInterrupted};
       if (!msg) continue;
@@ -325,7 +325,7 @@ class Api {
   }
 
   void close() { conn_.close(); }
-  const bipedctl::Url& url() const { return url_; }
+  const biped::client::Url& url() const { return url_; }
 
  private:
   void send(const v1::ClientMessage& m) {
@@ -343,20 +343,20 @@ class Api {
     if (!raw) return std::nullopt;
     v1::ServerMessage m;
     if (raw->binary) {
-      if (!m.ParseFromString(raw->data)) throw bipedctl::ConnectionError("the server sent an undecodable binary message");
+      if (!m.ParseFromString(raw->data)) throw biped::client::ConnectionError("the server sent an undecodable binary message");
     } else {
       google::protobuf::util::JsonParseOptions o;
       o.ignore_unknown_fields = true;  // a newer server may send more
       if (!google::protobuf::util::JsonStringToMessage(raw->data, &m, o).ok()) {
-        throw bipedctl::ConnectionError("the server sent undecodable JSON: " + raw->data.substr(0, 200));
+        throw biped::client::ConnectionError("the server sent undecodable JSON: " + raw->data.substr(0, 200));
       }
     }
     return m;
   }
 
   Globals g_;
-  bipedctl::Url url_;
-  bipedctl::WsConnection conn_;
+  biped::client::Url url_;
+  biped::client::WsConnection conn_;
   std::deque<v1::ServerMessage> stream_;
   long next_id_ = 1;
 };
@@ -619,7 +619,7 @@ int cmd_create(Api& api, Args& args, const Globals& g) {
   }
   if (last.status() == v1::RUN_STATUS_FALLEN) code = kExitFell;
   if (!summary.empty()) {
-    const auto r = bipedctl::http_get(api.url(), "/runs/" + id + "/summary.json", g.token, g.timeout);
+    const auto r = biped::client::http_get(api.url(), "/runs/" + id + "/summary.json", g.token, g.timeout);
     if (r.status != 200) throw ServerError("http_" + std::to_string(r.status), r.body, "");
     Output s(summary);
     s.stream() << r.body;
@@ -859,9 +859,9 @@ int cmd_download(const Globals& g, Args& args) {
       throw UsageError("download: '" + run + "' is not a run id");
     }
   }
-  const bipedctl::Url url = Api::parse_url_checked(g.url);
+  const biped::client::Url url = Api::parse_url_checked(g.url);
   const std::string target = "/runs/" + run + (summary ? "/summary.json" : "/trajectory.csv");
-  const auto r = bipedctl::http_get(url, target, g.token, g.timeout);
+  const auto r = biped::client::http_get(url, target, g.token, g.timeout);
   if (r.status == 404) throw ServerError("unknown_run", "no run '" + run + "' (HTTP 404 for " + target + ")", "runId");
   if (r.status != 200) {
     std::string body = r.body;
@@ -954,7 +954,7 @@ int main(int argc, char** argv) {
   } catch (const IoError& e) {
     std::cerr << "bipedctl: io: " << e.what() << "\n";
     return kExitIo;
-  } catch (const bipedctl::ConnectionError& e) {
+  } catch (const biped::client::ConnectionError& e) {
     std::cerr << "bipedctl: connection: " << e.what() << "\n";
     return kExitConnection;
   } catch (const ServerError& e) {

@@ -1,5 +1,5 @@
-// The only translation unit of bipedctl that includes Beast (it is slow to compile).
-#include "transport.hpp"
+// The only translation unit of the C++ clients that includes Beast (it is slow to compile).
+#include "biped/client/transport.hpp"
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
@@ -9,7 +9,7 @@
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
 
-namespace bipedctl {
+namespace biped::client {
 namespace asio = boost::asio;
 namespace beast = boost::beast;
 namespace http = beast::http;
@@ -72,12 +72,12 @@ struct WsConnection::Impl {
   std::string where;
 };
 
-WsConnection::WsConnection(const Url& url, const std::string& token,
-                           std::chrono::milliseconds timeout)
+WsConnection::WsConnection(const Url& url, const ConnectOptions& options)
     : impl_(std::make_unique<Impl>()) {
   Impl& m = *impl_;
   m.where = describe(url);
-  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  const std::string& token = options.token;
+  const auto deadline = std::chrono::steady_clock::now() + options.timeout;
   beast::error_code ec;
   tcp::resolver resolver(m.ioc);
   const auto endpoints = resolver.resolve(url.host, url.port, ec);
@@ -85,16 +85,28 @@ WsConnection::WsConnection(const Url& url, const std::string& token,
   auto& tcp_layer = beast::get_lowest_layer(m.ws);
   tcp_layer.expires_at(deadline);
   bool done = false;
-  tcp_layer.async_connect(endpoints, [&](beast::error_code e, const tcp::endpoint&) {
-    ec = e;
-    done = true;
-  });
+  if (options.receive_buffer > 0) {
+    // the option must be set on the socket that connects: the first address only
+    const tcp::endpoint endpoint = *endpoints.begin();
+    tcp_layer.socket().open(endpoint.protocol(), ec);
+    if (!ec) tcp_layer.socket().set_option(asio::socket_base::receive_buffer_size(options.receive_buffer), ec);
+    if (ec) throw ConnectionError("cannot open a socket to " + m.where + ": " + ec.message());
+    tcp_layer.async_connect(endpoint, [&](beast::error_code e) {
+      ec = e;
+      done = true;
+    });
+  } else {
+    tcp_layer.async_connect(endpoints, [&](beast::error_code e, const tcp::endpoint&) {
+      ec = e;
+      done = true;
+    });
+  }
   if (!run_until(m.ioc, [&] { return done; }, deadline + std::chrono::seconds(1)) || ec) {
     throw ConnectionError("cannot connect to " + m.where + ": " +
                           (ec ? ec.message() : std::string("timed out")));
   }
-  m.ws.set_option(websocket::stream_base::decorator([token](websocket::request_type& req) {
-    req.set(http::field::user_agent, "bipedctl");
+  m.ws.set_option(websocket::stream_base::decorator([token, agent = options.user_agent](websocket::request_type& req) {
+    req.set(http::field::user_agent, agent);
     if (!token.empty()) req.set(http::field::authorization, "Bearer " + token);
   }));
   m.ws.read_message_max(kMaxMessageBytes);
@@ -179,6 +191,10 @@ void WsConnection::close() {
             std::chrono::steady_clock::now() + std::chrono::seconds(2));
 }
 
+int WsConnection::close_code() const { return static_cast<int>(impl_->ws.reason().code); }
+
+std::string WsConnection::close_reason() const { return std::string(impl_->ws.reason().reason); }
+
 HttpResponse http_get(const Url& url, const std::string& target, const std::string& token,
                       std::chrono::milliseconds timeout) {
   asio::io_context ioc;
@@ -231,4 +247,4 @@ HttpResponse http_get(const Url& url, const std::string& target, const std::stri
   return r;
 }
 
-}  // namespace bipedctl
+}  // namespace biped::client

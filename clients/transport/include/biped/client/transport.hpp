@@ -1,6 +1,7 @@
 #pragma once
-// bipedctl's network side: one WebSocket connection to a biped-server (blocking calls, each
-// with a timeout) and plain HTTP GETs for downloads. Beast stays inside transport.cpp.
+// The C++ clients' network side (bipedctl, the load generator's set-up, the server's tests):
+// one WebSocket connection to a biped-server (blocking calls, each with a timeout) and plain
+// HTTP GETs for downloads. Beast stays inside transport.cpp.
 
 #include <chrono>
 #include <memory>
@@ -9,7 +10,7 @@
 #include <string>
 #include <string_view>
 
-namespace bipedctl {
+namespace biped::client {
 
 /// The server could not be reached, the connection was lost, or it did not answer in time.
 struct ConnectionError : std::runtime_error {
@@ -29,11 +30,22 @@ struct WsMessage {
   std::string data;
 };
 
+struct ConnectOptions {
+  /// Non-empty: sent as `Authorization: Bearer <token>` on the upgrade request.
+  std::string token;
+  /// For resolving, connecting and the upgrade together.
+  std::chrono::milliseconds timeout{10000};
+  /// Non-zero: SO_RCVBUF in bytes, set before connecting (a small one makes a client that
+  /// stops reading stall its server quickly).
+  int receive_buffer = 0;
+  std::string user_agent = "bipedctl";
+};
+
 class WsConnection {
  public:
-  /// Connects and opens the WebSocket. A non-empty `token` goes out as
-  /// `Authorization: Bearer <token>` on the upgrade request.
-  WsConnection(const Url& url, const std::string& token, std::chrono::milliseconds timeout);
+  /// Connects and opens the WebSocket; throws ConnectionError saying why it could not (with
+  /// the HTTP status and body of a refused upgrade).
+  WsConnection(const Url& url, const ConnectOptions& options);
   ~WsConnection();
   WsConnection(const WsConnection&) = delete;
   WsConnection& operator=(const WsConnection&) = delete;
@@ -44,6 +56,9 @@ class WsConnection {
   std::optional<WsMessage> read(std::chrono::milliseconds timeout);
   /// Sends a normal close and waits briefly for the server's answer.
   void close();
+  /// The close code and reason the server sent (0 and empty if none yet).
+  int close_code() const;
+  std::string close_reason() const;
 
  private:
   struct Impl;
@@ -60,4 +75,4 @@ struct HttpResponse {
 HttpResponse http_get(const Url& url, const std::string& target, const std::string& token,
                       std::chrono::milliseconds timeout);
 
-}  // namespace bipedctl
+}  // namespace biped::client
