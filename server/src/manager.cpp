@@ -46,6 +46,16 @@ double unix_now() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
+// Runs stepped in one hand-over batch: about 0.2 ms of stepping at 10 ticks a run.
+constexpr size_t kRunsPerHandOver = 32;
+
+struct DeferredFlush {
+  void* key;
+  void (*flush)(void*);
+};
+thread_local int hand_over_depth = 0;
+thread_local std::vector<DeferredFlush> hand_over_flushes;
+
 // A live parameter change, applied after the run reached `tick` (at simulated time `t`).
 using Change = recording::RecordedChange;
 
@@ -766,6 +776,7 @@ struct Manager::Impl {
       return;
     }
     boost::asio::post(*pool, [this, weak = r.self] {
+      const HandOverBatch batch;
       if (auto run = weak.lock()) service_guarded(*run);
     });
   }
@@ -872,7 +883,11 @@ struct Manager::Impl {
         auto share = std::make_shared<std::vector<std::shared_ptr<Run>>>();
         for (size_t i = j; i < due.size(); i += jobs) share->push_back(due[i]);
         boost::asio::post(*pool, [this, share] {
-          for (auto& run : *share) service_guarded(*run);
+          for (size_t first = 0; first < share->size(); first += kRunsPerHandOver) {
+            const HandOverBatch batch;
+            const size_t end = std::min(share->size(), first + kRunsPerHandOver);
+            for (size_t i = first; i < end; ++i) service_guarded(*(*share)[i]);
+          }
         });
       }
       if (now >= next_sweep) {
@@ -1046,6 +1061,27 @@ struct Manager::Impl {
 
 Manager::Manager(const Config& config, Metrics& metrics)
     : impl_(std::make_unique<Impl>(config, metrics)) {}
+
+HandOverBatch::HandOverBatch() { ++hand_over_depth; }
+
+HandOverBatch::~HandOverBatch() {
+  if (--hand_over_depth > 0) return;
+  // a flush may not throw (it hands over to an io thread), but stay safe if one defers again
+  while (!hand_over_flushes.empty()) {
+    std::vector<DeferredFlush> flushes;
+    flushes.swap(hand_over_flushes);
+    for (const DeferredFlush& f : flushes) f.flush(f.key);
+  }
+}
+
+bool HandOverBatch::open() { return hand_over_depth > 0; }
+
+void HandOverBatch::defer(void* key, void (*flush)(void*)) {
+  for (const DeferredFlush& f : hand_over_flushes) {
+    if (f.key == key) return;
+  }
+  hand_over_flushes.push_back({key, flush});
+}
 
 Manager::~Manager() { stop(); }
 

@@ -9,6 +9,9 @@
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+
 #include <boost/asio/signal_set.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/asio/strand.hpp>
@@ -62,10 +65,10 @@ class StreamTarget {
 };
 
 // Frames and events from the workers for the sessions of one io_context. A worker appends
-// under a mutex and posts a drain only when the box was empty, so a busy io thread takes what
-// several ticks of several runs produced in one go: one cross-thread wake-up (an epoll_ctl and a
-// futex on the io thread's reactor) for many messages instead of one per message, and no
-// allocation per message. Each io_context is run by exactly one thread (Server::run), so the
+// under a mutex and posts a drain only when the box was empty (and, inside a HandOverBatch,
+// only when the batch closes), so the io thread takes what several ticks of several runs
+// produced in one go: one cross-thread wake-up (an epoll_ctl and a futex on the io thread's
+// reactor) for many messages instead of one per message, and no allocation per message. Each io_context is run by exactly one thread (Server::run), so the
 // drain calling a session directly is as serial as a post to the session's strand.
 class Mailbox {
  public:
@@ -98,7 +101,17 @@ class Mailbox {
       post = !posted_;
       posted_ = true;
     }
-    if (post) asio::post(context_, [this] { drain(); });
+    if (!post) return;
+    // inside a worker's batch the drain is posted when the batch closes
+    if (HandOverBatch::open()) {
+      HandOverBatch::defer(this, [](void* box) { static_cast<Mailbox*>(box)->post_drain(); });
+    } else {
+      post_drain();
+    }
+  }
+
+  void post_drain() {
+    asio::post(context_, [this] { drain(); });
   }
 
   void drain() {
@@ -611,9 +624,20 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     return false;
   }
 
+  // Holds the socket's output while several messages are queued back to back, so that they
+  // leave in one segment (one transmit and one wake-up of the reader) instead of one each.
+  void set_cork(bool on) {
+    if (corked_ == on) return;
+    corked_ = on;
+    beast::error_code ignored;
+    beast::get_lowest_layer(ws_).socket().set_option(
+        asio::detail::socket_option::boolean<IPPROTO_TCP, TCP_CORK>(on), ignored);
+  }
+
   void maybe_write() {
     if (writing_ || finished_) return;
     if (!next_message()) {
+      set_cork(false);
       if (closing_ && !close_sent_) {
         close_sent_ = true;
         writing_ = true;
@@ -622,6 +646,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
       }
       return;
     }
+    if (!control_.empty() || !ready_.empty()) set_cork(true);
     writing_ = true;
     ws_.binary(current_binary_);
     ws_.async_write(asio::buffer(current_), beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
@@ -690,6 +715,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   bool writing_ = false;
   bool closing_ = false;
   bool close_sent_ = false;
+  bool corked_ = false;
   websocket::close_code close_code_ = websocket::close_code::going_away;
   std::string close_text_ = "server shutting down";
   bool finished_ = false;

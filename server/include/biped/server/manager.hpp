@@ -48,6 +48,23 @@ class StreamSink {
   virtual void push_event(std::uint64_t subscription, const v1::Event& event) = 0;
 };
 
+/// Hand-overs held back while a worker steps a group of runs. A sink pushed to while a batch
+/// is open on its thread may register a flush (once per key) instead of waking its network
+/// thread at once; the flushes run when the batch closes. The manager opens one around each
+/// group of paced runs a worker steps and around each chunk of an as-fast-as-possible run, so
+/// a network thread is woken once for what many runs produced.
+class HandOverBatch {
+ public:
+  HandOverBatch();
+  ~HandOverBatch();
+  HandOverBatch(const HandOverBatch&) = delete;
+  HandOverBatch& operator=(const HandOverBatch&) = delete;
+  /// True while a batch is open on this thread.
+  static bool open();
+  /// Runs `flush(key)` when this thread's batch closes, once however often it is deferred.
+  static void defer(void* key, void (*flush)(void*));
+};
+
 enum class DownloadKind { kTrajectoryCsv, kSummaryJson };
 
 struct Download {
