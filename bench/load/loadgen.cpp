@@ -67,6 +67,8 @@ struct Stats {
   std::uint64_t frames = 0;
   std::uint64_t missed_max = 0;
   std::vector<double> delays_ms;
+  std::vector<std::uint32_t> delay_second;  // the measuring second each delay fell in
+  double measure_start = 0.0;               // unix time the measurement began
   int open = 0;
   int streaming = 0;
   int failed = 0;
@@ -123,7 +125,9 @@ class Connection : public std::enable_shared_from_this<Connection> {
     if (!ws_.got_binary() && bytes.substr(0, 9) == "{\"frame\":") {
       if (stats_.measuring) {
         ++stats_.frames;
-        stats_.delays_ms.push_back((unix_now() - (wall_start_ + json_number(bytes, "\"simTime\":"))) * 1000.0);
+        const double now = unix_now();
+        stats_.delays_ms.push_back((now - (wall_start_ + json_number(bytes, "\"simTime\":"))) * 1000.0);
+        stats_.delay_second.push_back(static_cast<std::uint32_t>(now - stats_.measure_start));
         stats_.missed_max = std::max<std::uint64_t>(stats_.missed_max,
                                                     static_cast<std::uint64_t>(json_number(bytes, "\"missed\":")));
       }
@@ -143,7 +147,9 @@ class Connection : public std::enable_shared_from_this<Connection> {
     if (msg_.has_frame()) {
       if (stats_.measuring) {
         ++stats_.frames;
-        stats_.delays_ms.push_back((unix_now() - (wall_start_ + msg_.frame().sim_time())) * 1000.0);
+        const double now = unix_now();
+        stats_.delays_ms.push_back((now - (wall_start_ + msg_.frame().sim_time())) * 1000.0);
+        stats_.delay_second.push_back(static_cast<std::uint32_t>(now - stats_.measure_start));
         stats_.missed_max = std::max<std::uint64_t>(stats_.missed_max, msg_.frame().missed());
       }
     } else if (msg_.has_run_created()) {
@@ -201,6 +207,14 @@ double server_metric(const Options& o, const std::string& name) {
     std::cerr << "biped-load: /metrics: " << e.what() << "\n";
     return -1.0;
   }
+}
+
+// CPU time of this process (every thread), s.
+double own_cpu_seconds() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  auto s = [](const timeval& t) { return static_cast<double>(t.tv_sec) + static_cast<double>(t.tv_usec) * 1e-6; };
+  return s(u.ru_utime) + s(u.ru_stime);
 }
 
 double percentile(std::vector<double>& v, double p) {
@@ -282,11 +296,13 @@ int main(int argc, char** argv) {
   post_sync([&] {
     streaming = stats.streaming;
     failed = stats.failed;
+    stats.measure_start = unix_now();
     stats.measuring = true;
   });
   const double cpu0 = server_metric(o, "process_cpu_seconds_total");
   const double ticks0 = server_metric(o, "biped_sim_ticks_total");
   const auto t0 = std::chrono::steady_clock::now();
+  const double own0 = own_cpu_seconds();
   std::this_thread::sleep_for(std::chrono::duration<double>(o.duration));
   Stats result;
   post_sync([&] {
@@ -294,11 +310,33 @@ int main(int argc, char** argv) {
     result = stats;
   });
   const double window = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double own_cores = (own_cpu_seconds() - own0) / window;
   const double cpu1 = server_metric(o, "process_cpu_seconds_total");
   const double ticks1 = server_metric(o, "biped_sim_ticks_total");
   const double rss = server_metric(o, "process_resident_memory_bytes");
   const double dropped = server_metric(o, "biped_frames_dropped_total");
   const double lag = server_metric(o, "biped_pacer_lag_total");
+  // (before the percentiles below reorder the delays)
+  std::vector<double> per_second;
+  if (!o.afap && !result.delays_ms.empty()) {
+    // p99 of each second on its own: a tail made by a few bad seconds (a noisy machine) shows
+    // as a worst second far above the median second
+    std::vector<std::vector<double>> by_second;
+    for (size_t i = 0; i < result.delays_ms.size(); ++i) {
+      const size_t k = result.delay_second[i];
+      if (k >= by_second.size()) by_second.resize(k + 1);
+      by_second[k].push_back(result.delays_ms[i]);
+    }
+    std::vector<double> p99s;
+    for (auto& v : by_second) {
+      if (!v.empty()) p99s.push_back(percentile(v, 0.99));
+    }
+    std::vector<double> sorted = p99s;
+    std::sort(sorted.begin(), sorted.end());
+    const size_t over = static_cast<size_t>(std::count_if(p99s.begin(), p99s.end(), [](double d) { return d >= 50.0; }));
+    per_second = {sorted[sorted.size() / 2], sorted.front(), sorted.back(), static_cast<double>(over),
+                  static_cast<double>(sorted.size())};
+  }
   std::printf("connections %d (streaming %d at warm-up end, failed %d), rate %.0f Hz, encoding %s\n", o.connections,
               streaming, result.failed, o.rate, o.encoding == Encoding::kJson ? "json" : "binary");
   std::printf("frames received %.0f/s (expected %.0f/s)\n", static_cast<double>(result.frames) / window,
@@ -309,10 +347,14 @@ int main(int argc, char** argv) {
               percentile(result.delays_ms, 0.99),
               result.delays_ms.empty() ? 0.0 : *std::max_element(result.delays_ms.begin(), result.delays_ms.end()),
               result.delays_ms.size());
+  if (!per_second.empty()) {
+    std::printf("p99 of each second, ms: median %.2f  best %.2f  worst %.2f  (%.0f of %.0f seconds at 50 ms or more)\n",
+                per_second[0], per_second[1], per_second[2], per_second[3], per_second[4]);
+  }
   std::printf("server CPU %.2f cores, RSS %.1f MiB (%.1f KiB per run over the idle server), frames dropped %.0f, "
-              "pacer slips %.0f, largest missed count %llu\n",
+              "pacer slips %.0f, largest missed count %llu; load generator %.2f cores\n",
               (cpu1 - cpu0) / window, rss / 1048576.0, (rss - rss_before) / 1024.0 / std::max(1, o.connections),
-              dropped, lag, static_cast<unsigned long long>(result.missed_max));
+              dropped, lag, static_cast<unsigned long long>(result.missed_max), own_cores);
   (void)failed;
   work.reset();
   ioc.stop();
