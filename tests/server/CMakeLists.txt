@@ -4,7 +4,7 @@ find_package(Boost 1.74 REQUIRED)
 
 add_library(biped_ws_client STATIC ws_client.cpp)
 target_include_directories(biped_ws_client PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(biped_ws_client PUBLIC biped::server PRIVATE biped::client_transport biped_warnings)
+target_link_libraries(biped_ws_client PUBLIC biped::server biped::client_transport PRIVATE biped_warnings)
 
 find_package(spdlog REQUIRED)
 find_package(fmt REQUIRED)

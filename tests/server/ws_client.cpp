@@ -5,7 +5,6 @@
 
 #include <stdexcept>
 
-#include "biped/client/transport.hpp"
 
 namespace biped::test {
 
@@ -98,8 +97,7 @@ std::optional<v1::ServerMessage> WsClient::next_stream(std::chrono::milliseconds
 }
 
 HttpResult http_get(std::uint16_t port, const std::string& target) {
-  const client::HttpResponse r = client::http_get(loopback(port, "/ws"), target, "", 60s);
-  return {r.status, r.content_type, r.body};
+  return client::http_get(loopback(port, "/ws"), target, "", 60s);
 }
 
 }  // namespace biped::test

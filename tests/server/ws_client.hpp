@@ -10,6 +10,7 @@
 #include <string>
 #include <string_view>
 
+#include "biped/client/transport.hpp"
 #include "biped/server/codec.hpp"
 #include "biped/v1/biped.pb.h"
 
@@ -57,11 +58,8 @@ class WsClient {
   std::unique_ptr<Impl> impl_;
 };
 
-struct HttpResult {
-  int status = 0;
-  std::string content_type;
-  std::string body;
-};
+/// Status, content type and body: the client transport's answer.
+using HttpResult = client::HttpResponse;
 
 /// GET `target` exactly as given (no normalisation), on a fresh connection.
 HttpResult http_get(std::uint16_t port, const std::string& target);
