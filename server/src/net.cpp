@@ -9,9 +9,6 @@
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
-#include <netinet/in.h>
-#include <netinet/tcp.h>
-
 #include <boost/asio/signal_set.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/asio/strand.hpp>
@@ -24,6 +21,7 @@
 #include <array>
 #include <deque>
 #include <fstream>
+#include <functional>
 #include <list>
 #include <map>
 #include <mutex>
@@ -210,6 +208,112 @@ bool starts_with(std::string_view s, std::string_view p) { return s.substr(0, p.
 
 // ---- WebSocket session ------------------------------------------------------------------------
 
+// The WebSocket's next layer: a tcp_stream whose writes are gated, so that the session's own
+// batches of whole WebSocket frames (several messages in one write: one syscall and one segment
+// instead of one each) and the control frames Beast writes by itself (pongs to the client's
+// pings, keep-alive pings, the close handshake) never interleave. Each write Beast starts is
+// written whole before it completes, so no batch can fall between two of its pieces; one that
+// Beast starts while a batch is on its way waits for it; and the session starts no batch while
+// one of Beast's is on its way (`on_beast_write_done` resumes it). Everything runs on the
+// session's io thread.
+class WriteGate {
+ public:
+  using executor_type = beast::tcp_stream::executor_type;
+
+  explicit WriteGate(beast::tcp_stream&& stream) : stream_(std::move(stream)) {}
+
+  executor_type get_executor() noexcept { return stream_.get_executor(); }
+  beast::tcp_stream& next_layer() noexcept { return stream_; }
+  const beast::tcp_stream& next_layer() const noexcept { return stream_; }
+
+  template <class MutableBufferSequence, class ReadHandler>
+  auto async_read_some(const MutableBufferSequence& buffers, ReadHandler&& handler) {
+    return stream_.async_read_some(buffers, std::forward<ReadHandler>(handler));
+  }
+
+  // Beast's writes.
+  template <class ConstBufferSequence, class WriteHandler>
+  auto async_write_some(const ConstBufferSequence& buffers, WriteHandler&& handler) {
+    return asio::async_initiate<WriteHandler, void(beast::error_code, std::size_t)>(
+        [this](auto h, const ConstBufferSequence& b) {
+          if (batch_in_flight_) {
+            auto held = std::make_shared<decltype(h)>(std::move(h));
+            waiting_.push_back([this, held, b] { start_beast_write(b, std::move(*held)); });
+            return;
+          }
+          start_beast_write(b, std::move(h));
+        },
+        handler, buffers);
+  }
+
+  bool beast_writing() const { return beast_writes_ > 0; }
+
+  /// Called (it should only post) when Beast's last write in flight completes.
+  void on_beast_write_done(std::function<void()> f) { beast_write_done_ = std::move(f); }
+
+  /// The session's batch of whole frames, written whole.
+  template <class Handler>
+  void write_batch(asio::const_buffer batch, Handler&& handler) {
+    batch_in_flight_ = true;
+    asio::async_write(stream_, batch,
+                      [this, h = std::forward<Handler>(handler)](beast::error_code ec, std::size_t n) mutable {
+                        batch_in_flight_ = false;
+                        std::vector<std::function<void()>> waiting;
+                        waiting.swap(waiting_);
+                        for (auto& start : waiting) start();
+                        h(ec, n);
+                      });
+  }
+
+ private:
+  template <class Buffers, class Handler>
+  void start_beast_write(const Buffers& buffers, Handler&& handler) {
+    ++beast_writes_;
+    // Beast's operations keep only a weak hold on the stream: the session (and this gate) may
+    // be gone when the write completes (aborted)
+    asio::async_write(stream_, buffers,
+                      [this, alive = std::weak_ptr<char>(alive_), h = std::forward<Handler>(handler)](
+                          beast::error_code ec, std::size_t n) mutable {
+                        if (!alive.expired() && --beast_writes_ == 0 && beast_write_done_) beast_write_done_();
+                        h(ec, n);  // last: it may end the session and this gate with it
+                      });
+  }
+
+  beast::tcp_stream stream_;
+  std::shared_ptr<char> alive_ = std::make_shared<char>();  // expires with the gate
+  bool batch_in_flight_ = false;
+  int beast_writes_ = 0;
+  std::vector<std::function<void()>> waiting_;  // Beast's writes held back by a batch
+  std::function<void()> beast_write_done_;
+};
+
+// Beast's teardown on close goes to the TCP stream underneath (the session only closes
+// asynchronously, so the blocking teardown is not needed).
+template <class TeardownHandler>
+void async_teardown(beast::role_type role, WriteGate& gate, TeardownHandler&& handler) {
+  using beast::websocket::async_teardown;
+  async_teardown(role, gate.next_layer(), std::forward<TeardownHandler>(handler));
+}
+
+
+// One unmasked server-to-client WebSocket frame (RFC 6455 5.2): FIN, text or binary, the payload
+// length in 7, 16 or 64 bits, the payload.
+void append_ws_frame(std::string& out, bool binary, std::string_view payload) {
+  out.push_back(static_cast<char>(0x80 | (binary ? 0x2 : 0x1)));
+  const std::uint64_t n = payload.size();
+  if (n < 126) {
+    out.push_back(static_cast<char>(n));
+  } else if (n <= 0xFFFF) {
+    out.push_back(static_cast<char>(126));
+    out.push_back(static_cast<char>((n >> 8) & 0xFF));
+    out.push_back(static_cast<char>(n & 0xFF));
+  } else {
+    out.push_back(static_cast<char>(127));
+    for (int shift = 56; shift >= 0; shift -= 8) out.push_back(static_cast<char>((n >> shift) & 0xFF));
+  }
+  out.append(payload);
+}
+
 class WsSession : public std::enable_shared_from_this<WsSession>,
                   public StreamSink,
                   public StreamTarget,
@@ -252,6 +356,11 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     // TCP reset that destroys the close frame before the client can read it.
     ws_.read_message_max(0);
     ws_.auto_fragment(false);
+    ws_.next_layer().on_beast_write_done([weak = weak_from_this(), executor = ws_.get_executor()] {
+      asio::post(executor, [weak] {
+        if (auto self = weak.lock()) self->maybe_write();
+      });
+    });
     ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
   }
 
@@ -624,20 +733,21 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     return false;
   }
 
-  // Holds the socket's output while several messages are queued back to back, so that they
-  // leave in one segment (one transmit and one wake-up of the reader) instead of one each.
-  void set_cork(bool on) {
-    if (corked_ == on) return;
-    corked_ = on;
-    beast::error_code ignored;
-    beast::get_lowest_layer(ws_).socket().set_option(
-        asio::detail::socket_option::boolean<IPPROTO_TCP, TCP_CORK>(on), ignored);
-  }
-
   void maybe_write() {
     if (writing_ || finished_) return;
-    if (!next_message()) {
-      set_cork(false);
+    if (ws_.next_layer().beast_writing()) return;  // resumed when Beast's write completes
+    // as many queued messages as fit in one batch: one write for all of them
+    batch_.clear();
+    batch_frames_ = batch_events_ = 0;
+    std::size_t messages = 0;
+    while (messages < kBatchMessages && batch_.size() < kBatchBytes && next_message()) {
+      append_ws_frame(batch_, current_binary_, current_);
+      batch_frames_ += current_kind_ == Kind::kFrame ? 1 : 0;
+      batch_events_ += current_kind_ == Kind::kEvent ? 1 : 0;
+      ++messages;
+      current_.clear();
+    }
+    if (messages == 0) {
       if (closing_ && !close_sent_) {
         close_sent_ = true;
         writing_ = true;
@@ -646,10 +756,9 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
       }
       return;
     }
-    if (!control_.empty() || !ready_.empty()) set_cork(true);
     writing_ = true;
-    ws_.binary(current_binary_);
-    ws_.async_write(asio::buffer(current_), beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
+    ws_.next_layer().write_batch(asio::buffer(batch_),
+                                 beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
   }
 
   void on_write(beast::error_code ec, std::size_t) {
@@ -658,12 +767,8 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
       spdlog::info("connection {} write failed: {}", id_, ec.message());
       return finish();
     }
-    if (current_kind_ == Kind::kFrame) {
-      server_.metrics.frames_sent_total.fetch_add(1, std::memory_order_relaxed);
-    } else if (current_kind_ == Kind::kEvent) {
-      server_.metrics.events_sent_total.fetch_add(1, std::memory_order_relaxed);
-    }
-    current_.clear();
+    server_.metrics.frames_sent_total.fetch_add(batch_frames_, std::memory_order_relaxed);
+    server_.metrics.events_sent_total.fetch_add(batch_events_, std::memory_order_relaxed);
     if (read_paused_ && control_bytes_ <= limits_.control_queue_bytes / 2) {
       read_paused_ = false;
       if (!reading_) do_read();
@@ -706,7 +811,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   const Limits& limits_;
   const std::uint64_t id_;
   Mailbox& mailbox_;
-  websocket::stream<beast::tcp_stream> ws_;
+  websocket::stream<WriteGate> ws_;
   beast::flat_buffer buffer_;
   std::size_t message_bytes_ = 0;
   bool oversized_ = false;
@@ -715,7 +820,6 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   bool writing_ = false;
   bool closing_ = false;
   bool close_sent_ = false;
-  bool corked_ = false;
   websocket::close_code close_code_ = websocket::close_code::going_away;
   std::string close_text_ = "server shutting down";
   bool finished_ = false;
@@ -731,6 +835,13 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   std::string current_;
   bool current_binary_ = false;
   Kind current_kind_ = Kind::kControl;
+  // the batch being written: whole WebSocket frames of up to kBatchMessages messages (a frame
+  // in it can no longer give way to a newer one, so a slow reader's batch stays small)
+  static constexpr std::size_t kBatchMessages = 16;
+  static constexpr std::size_t kBatchBytes = 64 * 1024;
+  std::string batch_;
+  std::uint64_t batch_frames_ = 0;
+  std::uint64_t batch_events_ = 0;
 };
 
 // Writes `text` (may be empty), then closes gracefully: our side's FIN first, then whatever the

@@ -31,8 +31,12 @@ namespace pb = google::protobuf;
 
 class RawSocket {
  public:
-  explicit RawSocket(std::uint16_t port) {
+  // A non-zero `receive_buffer` sets SO_RCVBUF before connecting.
+  explicit RawSocket(std::uint16_t port, int receive_buffer = 0) {
     fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
+    if (fd_ >= 0 && receive_buffer > 0) {
+      ::setsockopt(fd_, SOL_SOCKET, SO_RCVBUF, &receive_buffer, sizeof receive_buffer);
+    }
     sockaddr_in addr{};
     addr.sin_family = AF_INET;
     addr.sin_port = htons(port);
@@ -78,6 +82,25 @@ class RawSocket {
     }
   }
   bool peer_closed() const { return peer_closed_; }
+  std::uint16_t local_port() const {
+    sockaddr_in a{};
+    socklen_t n = sizeof a;
+    ::getsockname(fd_, reinterpret_cast<sockaddr*>(&a), &n);
+    return ntohs(a.sin_port);
+  }
+  // At most `max` bytes, whatever has arrived within `timeout` (empty if nothing).
+  std::string read_some(std::size_t max, std::chrono::milliseconds timeout) {
+    pollfd p{fd_, POLLIN, 0};
+    if (::poll(&p, 1, static_cast<int>(timeout.count())) <= 0) return {};
+    std::string buf(max, '\0');
+    const ssize_t n = ::recv(fd_, buf.data(), max, 0);
+    if (n <= 0) {
+      peer_closed_ = true;
+      return {};
+    }
+    buf.resize(static_cast<std::size_t>(n));
+    return buf;
+  }
 
  private:
   int fd_ = -1;
@@ -171,6 +194,25 @@ server::Config hostile_config() {
   c.limits.idle_timeout_s = 2.0;
   c.limits.http_header_timeout_s = 1.0;
   return c;
+}
+
+// The server in this process: shrinks the send buffer of its end of the connection from
+// `client_port` (found among this process's descriptors by its peer), so that its writes end
+// part-way as soon as the client reads slowly. False if not found.
+bool shrink_server_send_buffer(std::uint16_t client_port, int bytes) {
+  for (int fd = 3; fd < 4096; ++fd) {
+    sockaddr_in peer{};
+    socklen_t n = sizeof peer;
+    if (::getpeername(fd, reinterpret_cast<sockaddr*>(&peer), &n) != 0 || peer.sin_family != AF_INET) continue;
+    sockaddr_in self{};
+    n = sizeof self;
+    if (::getsockname(fd, reinterpret_cast<sockaddr*>(&self), &n) != 0) continue;
+    // the server's end: its peer is the client's port (the client's own end has it as its name)
+    if (ntohs(peer.sin_port) == client_port && ntohs(self.sin_port) != client_port) {
+      return ::setsockopt(fd, SOL_SOCKET, SO_SNDBUF, &bytes, sizeof bytes) == 0;
+    }
+  }
+  return false;
 }
 
 // ---- the fixture: a server, and a watcher that must not notice anything -----------------------
@@ -587,6 +629,108 @@ TEST_F(Hostile, AClientThatNeverReadsIsBoundedAndHarmsNoOne) {
   const double queued = metric(port(), "biped_queue_bytes");
   EXPECT_LT(queued, 2.0 * test_config().limits.send_budget_bytes + 256 * 1024);
   EXPECT_GT(metric(port(), "biped_frames_dropped_total"), 0.0) << "its frames are dropped, newest kept";
+  expect_undisturbed();
+}
+
+// The server writes several WebSocket messages in one write, and Beast answers the client's
+// pings by itself: the two must never interleave. Pings sent while a fast stream fills a small
+// receive buffer (so that batches are often only partly written when a ping arrives) are
+// answered in order, between whole frames: the byte stream parses frame by frame, every message
+// decodes, every pong carries its ping's payload.
+TEST_F(Hostile, PingsDuringAFullStreamArePongedBetweenWholeFrames) {
+  RawSocket s(port(), 4096);
+  s.send(upgrade_request("/ws"));
+  std::string bytes = s.read(5s, "\r\n\r\n");
+  ASSERT_EQ(http_status(bytes), 101) << bytes.substr(0, 200);
+  bytes.erase(0, bytes.find("\r\n\r\n") + 4);
+  ASSERT_TRUE(shrink_server_send_buffer(s.local_port(), 4096));
+
+  std::size_t messages = 0, frames = 0;
+  std::vector<std::string> pongs;
+  std::string run_id, bad;
+  bool subscribed = false;
+  // takes every whole server frame off the front of `bytes`
+  auto parse = [&] {
+    for (;;) {
+      if (bytes.size() < 2) return;
+      const auto b0 = static_cast<unsigned char>(bytes[0]);
+      const auto b1 = static_cast<unsigned char>(bytes[1]);
+      if ((b1 & 0x80) != 0 || (b0 & 0x70) != 0 || (b0 & 0x80) == 0) {
+        bad = "a masked, reserved-bit or unfinished frame";
+        return;
+      }
+      std::uint64_t len = b1 & 0x7f;
+      std::size_t h = 2;
+      if (len == 126) {
+        if (bytes.size() < 4) return;
+        len = (std::uint64_t{static_cast<unsigned char>(bytes[2])} << 8) | static_cast<unsigned char>(bytes[3]);
+        h = 4;
+      } else if (len == 127) {
+        if (bytes.size() < 10) return;
+        len = 0;
+        for (int i = 0; i < 8; ++i) len = (len << 8) | static_cast<unsigned char>(bytes[2 + static_cast<std::size_t>(i)]);
+        h = 10;
+      }
+      if (bytes.size() < h + len) return;
+      const std::string payload = bytes.substr(h, len);
+      bytes.erase(0, h + len);
+      const int opcode = b0 & 0x0f;
+      if (opcode == 0xA) {
+        pongs.push_back(payload);
+      } else if (opcode == 0x1 || opcode == 0x2) {
+        v1::ServerMessage m;
+        std::string error;
+        if (!server::decode(payload, opcode == 0x2 ? Encoding::kBinary : Encoding::kJson, m, &error)) {
+          bad = "an undecodable message: " + error;
+          return;
+        }
+        ++messages;
+        if (m.has_frame()) ++frames;
+        if (m.has_run_created()) run_id = m.run_created().run().run_id();
+        if (m.has_subscribed()) subscribed = true;
+      } else if (opcode != 0x9) {
+        bad = "opcode " + std::to_string(opcode);
+        return;
+      }
+    }
+  };
+  auto pump = [&](std::chrono::milliseconds timeout) {
+    bytes += s.read_some(1024, timeout);
+    parse();
+  };
+
+  s.send(ws_frame(0x2, server::encode(create_run("c", 0.0, v1::PACING_AS_FAST_AS_POSSIBLE), Encoding::kBinary)));
+  for (int i = 0; i < 100 && run_id.empty() && bad.empty(); ++i) pump(100ms);
+  ASSERT_FALSE(run_id.empty()) << bad;
+  s.send(ws_frame(0x2, server::encode(subscribe("s", run_id, 1000), Encoding::kBinary)));
+  for (int i = 0; i < 100 && !subscribed && bad.empty(); ++i) pump(100ms);
+  ASSERT_TRUE(subscribed) << bad;
+
+  int pings = 0;
+  auto ping = [&] { s.send(ws_frame(0x9, "ping " + std::to_string(pings++))); };
+  // reading slowly, then not at all (for less than the idle timeout of 2 s): the server's send
+  // buffer fills, its writes end part-way, and the pongs must wait for the rest of the batch
+  // they fall into
+  for (const auto phase : {1000ms, 800ms}) {
+    const auto until = std::chrono::steady_clock::now() + phase;
+    const bool reading = phase == 1000ms;
+    while (std::chrono::steady_clock::now() < until && bad.empty()) {
+      ping();
+      if (reading) pump(1ms);
+      std::this_thread::sleep_for(reading ? 1ms : 10ms);
+    }
+  }
+  const auto drained = std::chrono::steady_clock::now() + 10s;
+  while (std::chrono::steady_clock::now() < drained && pongs.size() < static_cast<std::size_t>(pings) && bad.empty()) {
+    pump(20ms);
+  }
+  ASSERT_TRUE(bad.empty()) << bad << " after " << messages << " messages";
+  ASSERT_EQ(pongs.size(), static_cast<std::size_t>(pings))
+      << messages << " messages, " << bytes.size() << " bytes not yet a whole frame, peer closed "
+      << s.peer_closed();
+  for (int i = 0; i < pings; ++i) EXPECT_EQ(pongs[static_cast<std::size_t>(i)], "ping " + std::to_string(i));
+  EXPECT_GT(frames, 20u) << "the stream kept flowing";
+  EXPECT_FALSE(s.peer_closed());
   expect_undisturbed();
 }
 
