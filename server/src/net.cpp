@@ -736,6 +736,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
   void maybe_write() {
     if (writing_ || finished_) return;
     if (ws_.next_layer().beast_writing()) return;  // resumed when Beast's write completes
+    if (!ws_.is_open()) return;  // the close handshake has begun: nothing may follow it
     // as many queued messages as fit in one batch: one write for all of them
     batch_.clear();
     batch_frames_ = batch_events_ = 0;
