@@ -64,7 +64,20 @@ struct Subscriber {
   std::weak_ptr<StreamSink> sink;
   Encoding encoding = Encoding::kJson;
   long every = 1;  // a frame every `every` ticks
+  // A subscriber at kHeldEventsMinRateHz or more gets the step events (touchdown, liftoff, step
+  // complete, apex, scuff) with its next frame, in the same write, instead of one write each:
+  // they wait at most one frame interval. Every other event sends them at once, ahead of it.
+  bool holds_events = false;
+  std::vector<v1::Event> held;
 };
+
+constexpr double kHeldEventsMinRateHz = 20.0;
+
+bool rides_with_next_frame(v1::EventType t) {
+  return t == v1::EVENT_TYPE_TOUCHDOWN || t == v1::EVENT_TYPE_LIFTOFF || t == v1::EVENT_TYPE_STEP_COMPLETE ||
+         t == v1::EVENT_TYPE_APEX || t == v1::EVENT_TYPE_SCUFF;
+}
+
 
 struct Run {
   // fixed at creation
@@ -619,14 +632,35 @@ struct Manager::Impl {
 
   void broadcast(Run& r, v1::Event& e) {
     e.set_run_id(r.id);
+    const bool holdable = rides_with_next_frame(e.type());
     for (size_t i = 0; i < r.subs.size();) {
-      if (auto sink = r.subs[i].sink.lock()) {
-        sink->push_event(r.subs[i].id, e);
+      Subscriber& s = r.subs[i];
+      if (auto sink = s.sink.lock()) {
+        if (holdable && s.holds_events) {
+          s.held.push_back(e);
+        } else {
+          release_held(s, *sink);
+          sink->push_event(s.id, e);
+        }
         ++i;
       } else {
         r.subs.erase(r.subs.begin() + static_cast<long>(i));
         metrics.subscriptions.fetch_sub(1, std::memory_order_relaxed);
       }
+    }
+  }
+
+  void release_held(Subscriber& s, StreamSink& sink) {
+    for (const v1::Event& e : s.held) sink.push_event(s.id, e);
+    s.held.clear();
+  }
+
+  // Sends every held event now (the run stops being stepped without an event that would).
+  void release_held(Run& r) {
+    for (Subscriber& s : r.subs) {
+      if (s.held.empty()) continue;
+      if (auto sink = s.sink.lock()) release_held(s, *sink);
+      s.held.clear();
     }
   }
 
@@ -667,6 +701,7 @@ struct Manager::Impl {
       }
       auto& b = bodies[s.encoding == Encoding::kBinary ? 1 : 0];
       if (!b) b = body(r, frame, s.encoding);
+      release_held(s, *sink);
       sink->push_frame(s.id, b, static_cast<std::uint32_t>(r.tick / s.every));
       ++i;
     }
@@ -1305,6 +1340,7 @@ v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
       }
       m.metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick - start), std::memory_order_relaxed);
       if (r.status == v1::RUN_STATUS_RUNNING) m.set_status(r, v1::RUN_STATUS_PAUSED);
+      m.release_held(r);  // a stepping client sees each tick's events at once
       break;
     }
     case v1::CONTROL_ACTION_RESET:
@@ -1427,6 +1463,7 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
   s.encoding = encoding;
   const double pace = r.afap ? 1.0 : r.speed;
   s.every = std::max(1L, std::lround(pace / (rate * kTickSeconds)));
+  s.holds_events = rate >= kHeldEventsMinRateHz;
   r.subs.push_back(s);
   m.metrics.subscriptions.fetch_add(1, std::memory_order_relaxed);
   v1::SubscribeReply reply;

@@ -60,6 +60,9 @@ std::string Metrics::prometheus() const {
   put(out, "biped_events_sent_total", "counter", "Events written to clients.", v(events_sent_total));
   put(out, "biped_events_dropped_total", "counter", "Events dropped for slow readers.",
       v(events_dropped_total));
+  put(out, "biped_ws_writes_total", "counter",
+      "WebSocket writes to clients; each carries one or more messages (frames, events, replies).",
+      v(ws_writes_total));
   put(out, "biped_sim_ticks_total", "counter", "Simulated milliseconds stepped, all runs.",
       v(sim_ticks_total));
   put(out, "biped_steps_total", "counter", "Touchdowns simulated, all runs.", v(steps_total));

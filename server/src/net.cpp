@@ -60,6 +60,9 @@ class StreamTarget {
   virtual void deliver_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body,
                              std::uint32_t seq) = 0;
   virtual void deliver_event(std::uint64_t sub, v1::Event&& event) = 0;
+  /// After a drain's deliveries (once or more per target): starts writing what they queued, so
+  /// that everything one drain brings a connection leaves in one write.
+  virtual void deliveries_done() = 0;
 };
 
 // Frames and events from the workers for the sessions of one io_context. A worker appends
@@ -124,6 +127,11 @@ class Mailbox {
       } else {
         d.to->deliver_event(d.sub, std::move(d.event));
       }
+    }
+    StreamTarget* last = nullptr;
+    for (const Delivery& d : draining_) {
+      if (d.to.get() != last) d.to->deliveries_done();
+      last = d.to.get();
     }
     draining_.clear();  // keeps its capacity for the next swap
   }
@@ -379,6 +387,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     on_frame(sub, body, seq);
   }
   void deliver_event(std::uint64_t sub, v1::Event&& event) override { on_event(sub, std::move(event)); }
+  void deliveries_done() override { maybe_write(); }
 
   // SweepSink: called from sweep threads; progress and results are never dropped.
   void push_sweep(const v1::ServerMessage& message, Encoding encoding) override {
@@ -637,8 +646,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     }
     s.frames.push_back({body, seq, s.next_order++});
     account_stream(static_cast<std::int64_t>(body->size()));
-    mark_ready(sub, s);
-    maybe_write();
+    mark_ready(sub, s);  // written by deliveries_done, after the rest of the drain
   }
 
   void on_event(std::uint64_t sub, v1::Event event) {
@@ -660,8 +668,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
     s.events.push_back(encode(m, s.encoding));
     s.event_orders.push_back(s.next_order++);
     account_stream(static_cast<std::int64_t>(s.events.back().size()));
-    mark_ready(sub, s);
-    maybe_write();
+    mark_ready(sub, s);  // written by deliveries_done
   }
 
   void mark_ready(std::uint64_t sub, Subscription& s) {
@@ -768,6 +775,7 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
       spdlog::info("connection {} write failed: {}", id_, ec.message());
       return finish();
     }
+    server_.metrics.ws_writes_total.fetch_add(1, std::memory_order_relaxed);
     server_.metrics.frames_sent_total.fetch_add(batch_frames_, std::memory_order_relaxed);
     server_.metrics.events_sent_total.fetch_add(batch_events_, std::memory_order_relaxed);
     if (read_paused_ && control_bytes_ <= limits_.control_queue_bytes / 2) {

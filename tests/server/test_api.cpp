@@ -367,6 +367,97 @@ TEST(Api, ControlsPauseStepResumeResetStopDelete) {
   EXPECT_EQ(error_code(c.request(get_run("g", run), Encoding::kBinary)), "unknown_run");
 }
 
+bool is_step_event(v1::EventType t) {
+  return t == v1::EVENT_TYPE_TOUCHDOWN || t == v1::EVENT_TYPE_LIFTOFF || t == v1::EVENT_TYPE_STEP_COMPLETE ||
+         t == v1::EVENT_TYPE_APEX || t == v1::EVENT_TYPE_SCUFF;
+}
+
+TEST(Api, StepEventsRideWithTheNextFrameAtHighRatesOnly) {
+  RunningServer server;
+  struct Watched {
+    double writes = 0, frames = 0, events = 0;
+    std::vector<v1::ServerMessage> stream;  // in the order received
+  };
+  // one subscriber at `hz` reads a real-time run of 2 s to its end; the server's writes,
+  // frames and events meanwhile
+  auto watch = [&](double hz) {
+    WsClient c(server.port());
+    const std::string run = c.request(create_run("c", 2.0, v1::PACING_REALTIME), Encoding::kBinary)
+                                .run_created().run().run_id();
+    const double w0 = metric(server.port(), "biped_ws_writes_total");
+    const double f0 = metric(server.port(), "biped_frames_sent_total");
+    const double e0 = metric(server.port(), "biped_events_sent_total");
+    EXPECT_TRUE(c.request(subscribe("s", run, hz), Encoding::kBinary).has_subscribed());
+    Watched w;
+    const auto deadline = std::chrono::steady_clock::now() + 20s;
+    while (std::chrono::steady_clock::now() < deadline) {
+      auto m = c.next_stream(100ms);
+      if (!m) continue;
+      w.stream.push_back(*m);
+      if (m->has_event() && m->event().type() == v1::EVENT_TYPE_FINISHED) break;
+    }
+    w.writes = metric(server.port(), "biped_ws_writes_total") - w0 - 1;  // not the reply
+    w.frames = metric(server.port(), "biped_frames_sent_total") - f0;
+    w.events = metric(server.port(), "biped_events_sent_total") - e0;
+    return w;
+  };
+
+  const Watched fast = watch(30);
+  ASSERT_FALSE(fast.stream.empty());
+  ASSERT_TRUE(fast.stream.back().has_event()) << "the run finished";
+  EXPECT_GE(fast.events, 10) << "a 2 s run takes several steps";
+  EXPECT_LE(fast.writes, fast.frames + 2) << "step events took writes of their own: " << fast.events << " events";
+  // each step event comes just before the frame after it
+  for (std::size_t i = 0; i < fast.stream.size(); ++i) {
+    if (!fast.stream[i].has_event() || !is_step_event(fast.stream[i].event().type())) continue;
+    std::size_t j = i + 1;
+    while (j < fast.stream.size() && fast.stream[j].has_event()) ++j;
+    ASSERT_LT(j, fast.stream.size()) << "a step event after the last frame";
+    const double late = fast.stream[j].frame().sim_time() - fast.stream[i].event().sim_time();
+    EXPECT_GE(late, 0.0);
+    EXPECT_LT(late, 1.0 / 30 + 0.002);
+  }
+
+  const Watched slow = watch(10);
+  EXPECT_GE(slow.events, 10);
+  EXPECT_GE(slow.writes, slow.frames + slow.events / 2) << "below 20 Hz events are sent as they happen";
+}
+
+TEST(Api, ASingleStepSendsItsStepEventsAtOnce) {
+  // the first step event of the run, from the core
+  auto model = std::make_shared<const Model>();
+  const Scenario& sc = find_scenario("steady");
+  RunConfig config = sc.config;
+  config.duration = 5.0;
+  Simulation sim(model, config, scenario_schedule(sc, config));
+  long ticks = 0;
+  double event_time = -1.0;
+  while (event_time < 0.0 && ticks < 3000) {
+    ++ticks;
+    sim.advance_to(static_cast<double>(ticks) * 1e-3);
+    for (const Event* e = sim.events_begin(); e != sim.events_end() && event_time < 0.0; ++e) {
+      if (e->type == EventType::kTouchdown || e->type == EventType::kLiftoff || e->type == EventType::kApex) {
+        event_time = e->t;
+      }
+    }
+  }
+  ASSERT_GE(event_time, 0.0);
+
+  RunningServer server;
+  WsClient c(server.port());
+  const std::string run = c.request(create_run("c", 0.0, v1::PACING_REALTIME, 0.0, true), Encoding::kBinary)
+                              .run_created().run().run_id();
+  ASSERT_TRUE(c.request(subscribe("s", run, 30), Encoding::kBinary).has_subscribed());
+  ASSERT_TRUE(c.request(control("k", run, v1::CONTROL_ACTION_STEP, static_cast<std::uint32_t>(ticks)),
+                        Encoding::kBinary)
+                  .has_controlled());
+  StreamLog log;
+  read_stream(c, log, 5s, [](const StreamLog& l) { return !l.events.empty(); });
+  ASSERT_FALSE(log.events.empty()) << "the paused run's step event is still held after " << ticks << " ticks";
+  EXPECT_TRUE(is_step_event(log.events.front().type())) << log.events.front().DebugString();
+  EXPECT_NEAR(log.events.front().sim_time(), event_time, 1e-9);
+}
+
 TEST(Api, ClientKeyMakesCreateIdempotentAndLimitsAreNamed) {
   server::Config config = test_config();
   config.limits.max_runs_per_connection = 2;

@@ -20,6 +20,7 @@ struct Metrics {
   std::atomic<std::uint64_t> frames_dropped_total{0};
   std::atomic<std::uint64_t> events_sent_total{0};
   std::atomic<std::uint64_t> events_dropped_total{0};
+  std::atomic<std::uint64_t> ws_writes_total{0};
   std::atomic<std::uint64_t> sim_ticks_total{0};
   std::atomic<std::uint64_t> steps_total{0};
   std::atomic<std::int64_t> queue_bytes{0};
