@@ -1,6 +1,7 @@
 // What a streamed frame costs to encode, per encoding: the hand-written JSON the server uses,
-// protobuf's own JSON printer, nlohmann-json, and binary protobuf. Bytes per frame are reported
-// as the counter "bytes".
+// protobuf's own JSON printer, nlohmann-json, and binary protobuf; and what a step event (a
+// touchdown with its step metrics) costs in the server's JSON writer, protobuf's printer and
+// binary. Bytes per message are reported as the counter "bytes".
 
 #include <benchmark/benchmark.h>
 #include <google/protobuf/util/json_util.h>
@@ -97,11 +98,80 @@ void Binary(benchmark::State& state) {
   state.counters["bytes"] = static_cast<double>(bytes);
 }
 
+// A touchdown event with its step metrics, as a subscriber receives it.
+biped::v1::ServerMessage touchdown_event() {
+  auto model = std::make_shared<const biped::Model>();
+  biped::Simulation sim(model, biped::find_scenario("steady").config);
+  biped::v1::ServerMessage m;
+  for (int k = 1; k <= 3000 && !m.has_event(); ++k) {
+    sim.advance_to(k * 1e-3);
+    for (const biped::Event* e = sim.events_begin(); e != sim.events_end(); ++e) {
+      if (e->type != biped::EventType::kTouchdown || k < 1000) continue;
+      auto* ev = m.mutable_event();
+      ev->set_subscription_id("s456");
+      ev->set_run_id("r123");
+      ev->set_type(biped::v1::EVENT_TYPE_TOUCHDOWN);
+      ev->set_sim_time(e->t);
+      ev->set_leg(e->leg);
+      // every step metric with a value of full precision, as a real step has
+      auto* step = ev->mutable_step();
+      const auto* d = step->GetDescriptor();
+      const auto* r = step->GetReflection();
+      for (int i = 0; i < d->field_count(); ++i) {
+        const auto* f = d->field(i);
+        if (f->cpp_type() == google::protobuf::FieldDescriptor::CPPTYPE_DOUBLE) {
+          r->SetDouble(step, f, e->t * (1.0 + 0.1234567 * i));
+        } else if (f->cpp_type() == google::protobuf::FieldDescriptor::CPPTYPE_INT32) {
+          r->SetInt32(step, f, 4 + i);
+        }
+      }
+    }
+  }
+  return m;
+}
+
+void EventServerJson(benchmark::State& state) {
+  const auto m = touchdown_event();
+  std::size_t bytes = 0;
+  for (auto _ : state) {
+    const std::string out = biped::server::encode(m, Encoding::kJson);
+    bytes = out.size();
+    benchmark::DoNotOptimize(out.data());
+  }
+  state.counters["bytes"] = static_cast<double>(bytes);
+}
+
+void EventProtobufJsonPrinter(benchmark::State& state) {
+  const auto m = touchdown_event();
+  std::size_t bytes = 0;
+  for (auto _ : state) {
+    std::string out;
+    (void)google::protobuf::util::MessageToJsonString(m, &out);
+    bytes = out.size();
+    benchmark::DoNotOptimize(out.data());
+  }
+  state.counters["bytes"] = static_cast<double>(bytes);
+}
+
+void EventBinary(benchmark::State& state) {
+  const auto m = touchdown_event();
+  std::size_t bytes = 0;
+  for (auto _ : state) {
+    const std::string out = biped::server::encode(m, Encoding::kBinary);
+    bytes = out.size();
+    benchmark::DoNotOptimize(out.data());
+  }
+  state.counters["bytes"] = static_cast<double>(bytes);
+}
+
 BENCHMARK(HandJson);
 BENCHMARK(HandJsonPerReaderOnly);
 BENCHMARK(ProtobufJsonPrinter);
 BENCHMARK(Nlohmann);
 BENCHMARK(Binary);
+BENCHMARK(EventServerJson);
+BENCHMARK(EventProtobufJsonPrinter);
+BENCHMARK(EventBinary);
 
 }  // namespace
 
