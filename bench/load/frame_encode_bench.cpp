@@ -130,38 +130,33 @@ biped::v1::ServerMessage touchdown_event() {
   return m;
 }
 
-void EventServerJson(benchmark::State& state) {
+// Encodes the touchdown event with `encode` in every iteration; reports its bytes.
+template <class Encode>
+void event_bench(benchmark::State& state, Encode encode) {
   const auto m = touchdown_event();
   std::size_t bytes = 0;
   for (auto _ : state) {
-    const std::string out = biped::server::encode(m, Encoding::kJson);
+    const std::string out = encode(m);
     bytes = out.size();
     benchmark::DoNotOptimize(out.data());
   }
   state.counters["bytes"] = static_cast<double>(bytes);
+}
+
+void EventServerJson(benchmark::State& state) {
+  event_bench(state, [](const auto& m) { return biped::server::encode(m, Encoding::kJson); });
 }
 
 void EventProtobufJsonPrinter(benchmark::State& state) {
-  const auto m = touchdown_event();
-  std::size_t bytes = 0;
-  for (auto _ : state) {
+  event_bench(state, [](const auto& m) {
     std::string out;
     (void)google::protobuf::util::MessageToJsonString(m, &out);
-    bytes = out.size();
-    benchmark::DoNotOptimize(out.data());
-  }
-  state.counters["bytes"] = static_cast<double>(bytes);
+    return out;
+  });
 }
 
 void EventBinary(benchmark::State& state) {
-  const auto m = touchdown_event();
-  std::size_t bytes = 0;
-  for (auto _ : state) {
-    const std::string out = biped::server::encode(m, Encoding::kBinary);
-    bytes = out.size();
-    benchmark::DoNotOptimize(out.data());
-  }
-  state.counters["bytes"] = static_cast<double>(bytes);
+  event_bench(state, [](const auto& m) { return biped::server::encode(m, Encoding::kBinary); });
 }
 
 BENCHMARK(HandJson);
