@@ -684,27 +684,32 @@ int cmd_control(Api& api, Args& args, std::string action) {
   return kExitOk;
 }
 
-// Minimal JSON for the sweep file built from the command line: strings are quoted, numbers
-// kept as typed.
-std::string json_value(const std::string& v) {
-  if (auto n = as_number(v); n && std::isfinite(*n)) return v;
+// A JSON string: quotes and backslashes escaped, control characters as \u00XX (kept, so that
+// the server names them in its error rather than the client dropping them).
+std::string json_string(const std::string& v) {
   std::string s = "\"";
   for (char ch : v) {
-    if (ch == '"' || ch == '\\') s += '\\';
-    if (static_cast<unsigned char>(ch) < 0x20) continue;
-    s += ch;
+    const auto u = static_cast<unsigned char>(ch);
+    if (ch == '"' || ch == '\\') {
+      s += '\\';
+      s += ch;
+    } else if (u < 0x20) {
+      static constexpr char kHex[] = "0123456789abcdef";
+      s += "\\u00";
+      s += kHex[u >> 4];
+      s += kHex[u & 0xF];
+    } else {
+      s += ch;
+    }
   }
   return s + "\"";
 }
 
-std::string json_string(const std::string& v) {
-  std::string s = "\"";
-  for (char ch : v) {
-    if (ch == '"' || ch == '\\') s += '\\';
-    if (static_cast<unsigned char>(ch) < 0x20) continue;
-    s += ch;
-  }
-  return s + "\"";
+// Minimal JSON for the sweep file built from the command line: numbers kept as typed, anything
+// else a string.
+std::string json_value(const std::string& v) {
+  if (auto n = as_number(v); n && std::isfinite(*n)) return v;
+  return json_string(v);
 }
 
 std::vector<std::string> split_commas(const std::string& text) {

@@ -254,6 +254,10 @@ def test_sweep_refusals(ctl, tmp_path):
     assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: invalid_parameter: ")
     p = ctl("sweep", "--grid", "stance_force=1400,abc")
     assert p.returncode == EXIT_REFUSED and "invalid_parameter" in p.stderr
+    # a control character in a value reaches the server, which names it: not dropped on the way
+    p = ctl("sweep", "--grid", "stance_force=1400", "--set", "controller=regu\x01lated")
+    assert p.returncode == EXIT_REFUSED and "invalid_parameter" in p.stderr, p.stderr
+    assert "\\u0001" in p.stderr or "\x01" in p.stderr, p.stderr
     p = ctl("sweep", "--grid", "stance_force=1400", "--shard", "3/2")
     assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: out_of_range: ")
     p = ctl("sweep", str(tmp_path / "missing.json"))
