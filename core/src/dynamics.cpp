@@ -120,28 +120,34 @@ MassMatrix mass_matrix(const Model& model, const VecQ& q, const Trig& trig) {
   const ModelParams& p = model.params();
   MassMatrix m;
   m.total_mass = model.total_mass();
-  m.diag[0] = p.torso_inertia + p.torso_mass * p.torso_cm_distance * p.torso_cm_distance;
   fill_coupling(p, q, trig, m.coupling);
+  // Everything below is computed in locals and stored once at the end: storing one reciprocal
+  // and reading it back as part of a pair (the vectorised Schur sums) stalls store forwarding.
+  double diag[5], diag_inv[5];
+  diag[0] = p.torso_inertia + p.torso_mass * p.torso_cm_distance * p.torso_cm_distance;
   for (int i = 0; i < 2; ++i) {
     const double l = q[length_index(i)];
-    m.diag[1 + i] = p.leg_inertia + p.leg_mass * p.leg_cm_distance * p.leg_cm_distance +
-                    p.foot_mass * l * l;
-    m.diag[3 + i] = p.foot_mass;
+    diag[1 + i] = p.leg_inertia + p.leg_mass * p.leg_cm_distance * p.leg_cm_distance + p.foot_mass * l * l;
+    diag[3 + i] = p.foot_mass;
   }
+  diag_inv[0] = model.pitch_inertia_inverse();
+  diag_inv[1] = 1.0 / diag[1];
+  diag_inv[2] = 1.0 / diag[2];
+  diag_inv[3] = diag_inv[4] = model.foot_mass_inverse();
   // Schur complement of the diagonal block: S = m I - B^T D^-1 B, a symmetric 2x2
   double s00 = m.total_mass, s01 = 0.0, s11 = m.total_mass;
-  m.diag_inv[0] = model.pitch_inertia_inverse();
-  m.diag_inv[1] = 1.0 / m.diag[1];
-  m.diag_inv[2] = 1.0 / m.diag[2];
-  m.diag_inv[3] = m.diag_inv[4] = model.foot_mass_inverse();
   for (int k = 0; k < 5; ++k) {
-    const double d_inv = m.diag_inv[k];
+    const double d_inv = diag_inv[k];
     const double b0 = m.coupling(k, 0), b1 = m.coupling(k, 1);
     s00 -= b0 * b0 * d_inv;
     s01 -= b0 * b1 * d_inv;
     s11 -= b1 * b1 * d_inv;
   }
   const double det_inv = 1.0 / (s00 * s11 - s01 * s01);
+  for (int k = 0; k < 5; ++k) {
+    m.diag[k] = diag[k];
+    m.diag_inv[k] = diag_inv[k];
+  }
   m.schur_inverse << s11 * det_inv, -s01 * det_inv, -s01 * det_inv, s00 * det_inv;
   return m;
 }

@@ -223,29 +223,35 @@ bool check_unknown_binary(const pb::Message& m, const std::string& path, CodecEr
 }
 
 // NaN and infinities can arrive in binary messages (and as JSON strings): refuse them all.
-bool check_finite(const pb::Message& m, const std::string& path, CodecError& err) {
+// A zero with its sign bit set becomes +0, the same number: binary keeps the sign, but JSON's
+// "-0" reads back as +0, and both encodings must decode to the same message.
+bool check_numbers(pb::Message& m, const std::string& path, CodecError& err) {
   const pb::Reflection* r = m.GetReflection();
   std::vector<const pb::FieldDescriptor*> fields;
   r->ListFields(m, &fields);
   for (const pb::FieldDescriptor* f : fields) {
     const std::string p = join(path, f->json_name());
-    const int n = f->is_repeated() ? r->FieldSize(m, f) : 1;
+    const bool rep = f->is_repeated();
+    const int n = rep ? r->FieldSize(m, f) : 1;
     for (int i = 0; i < n; ++i) {
-      const std::string pi = f->is_repeated() ? p + "[" + std::to_string(i) + "]" : p;
+      const std::string pi = rep ? p + "[" + std::to_string(i) + "]" : p;
       switch (f->cpp_type()) {
         case pb::FieldDescriptor::CPPTYPE_DOUBLE: {
-          const double v = f->is_repeated() ? r->GetRepeatedDouble(m, f, i) : r->GetDouble(m, f);
+          const double v = rep ? r->GetRepeatedDouble(m, f, i) : r->GetDouble(m, f);
           if (!std::isfinite(v)) return fail(err, "invalid_value", pi + ": must be a finite number", pi);
+          if (v == 0.0 && std::signbit(v) && rep) r->SetRepeatedDouble(&m, f, i, 0.0);
+          if (v == 0.0 && std::signbit(v) && !rep) r->SetDouble(&m, f, 0.0);
           break;
         }
         case pb::FieldDescriptor::CPPTYPE_FLOAT: {
-          const float v = f->is_repeated() ? r->GetRepeatedFloat(m, f, i) : r->GetFloat(m, f);
+          const float v = rep ? r->GetRepeatedFloat(m, f, i) : r->GetFloat(m, f);
           if (!std::isfinite(v)) return fail(err, "invalid_value", pi + ": must be a finite number", pi);
+          if (v == 0.0F && std::signbit(v) && rep) r->SetRepeatedFloat(&m, f, i, 0.0F);
+          if (v == 0.0F && std::signbit(v) && !rep) r->SetFloat(&m, f, 0.0F);
           break;
         }
         case pb::FieldDescriptor::CPPTYPE_MESSAGE:
-          if (!check_finite(f->is_repeated() ? r->GetRepeatedMessage(m, f, i) : r->GetMessage(m, f),
-                            pi, err)) {
+          if (!check_numbers(rep ? *r->MutableRepeatedMessage(&m, f, i) : *r->MutableMessage(&m, f), pi, err)) {
             return false;
           }
           break;
@@ -271,6 +277,8 @@ void put_number(std::string& out, Real v) {
     out += "\"NaN\"";
   } else if (std::isinf(v)) {
     out += v > 0 ? "\"Infinity\"" : "\"-Infinity\"";
+  } else if (v == 0 && std::signbit(v)) {
+    out += "-0.0";  // "-0" reads back as the integer 0: the sign would be lost
   } else {
     char buf[32];
     const auto res = std::to_chars(buf, buf + sizeof buf, v);
@@ -434,7 +442,7 @@ bool decode_client(std::string_view data, Encoding encoding, v1::ClientMessage& 
       return fail(err, "invalid_message", std::string(status.message().data(), status.message().size()), "");
     }
   }
-  if (!check_finite(out, "", err)) return false;
+  if (!check_numbers(out, "", err)) return false;
   if (out.body_case() == v1::ClientMessage::BODY_NOT_SET) {
     return fail(err, "missing_body",
                 "a ClientMessage needs one of hello, createRun, listRuns, getRun, controlRun, "

@@ -290,6 +290,45 @@ TEST(Decode, EachBadInputGetsItsOwnError) {
   }
 }
 
+TEST(Decode, ANegativeZeroIsZeroInBothEncodings) {
+  // binary keeps a zero's sign, but JSON's "-0" reads back as +0: every decode gives +0, so
+  // that a message decodes alike in both encodings and re-encodes to itself
+  v1::ClientMessage negative;
+  negative.set_request_id("z");
+  negative.mutable_subscribe()->set_run_id("r1");
+  negative.mutable_subscribe()->set_max_rate_hz(-0.0);
+  std::string binary;
+  ASSERT_TRUE(negative.SerializeToString(&binary));
+  v1::ClientMessage plain;
+  plain.set_request_id("z");
+  plain.mutable_subscribe()->set_run_id("r1");
+  const std::vector<std::pair<std::string, Encoding>> inputs = {
+      {binary, Encoding::kBinary},
+      {R"({"requestId":"z","subscribe":{"runId":"r1","maxRateHz":-0}})", Encoding::kJson},
+      {R"({"requestId":"z","subscribe":{"runId":"r1","maxRateHz":-0.0}})", Encoding::kJson},
+      {R"({"requestId":"z","subscribe":{"runId":"r1","maxRateHz":"-0"}})", Encoding::kJson}};
+  for (const auto& [bytes, enc] : inputs) {
+    v1::ClientMessage out;
+    CodecError err;
+    std::string request_id;
+    ASSERT_TRUE(decode_client(bytes, enc, out, err, request_id)) << err.message;
+    EXPECT_FALSE(std::signbit(out.subscribe().max_rate_hz()));
+    EXPECT_TRUE(pb::util::MessageDifferencer::Equals(out, plain)) << out.DebugString();
+  }
+  // and the server writes a negative zero it sends as -0.0, which reads back with its sign
+  v1::ServerMessage m;
+  m.mutable_event()->set_value(-0.0);
+  const std::string json = encode(m, Encoding::kJson);
+  EXPECT_NE(json.find("\"value\":-0.0"), std::string::npos) << json;
+  v1::ServerMessage back;
+  ASSERT_TRUE(pb::util::JsonStringToMessage(json, &back).ok()) << json;
+  EXPECT_TRUE(std::signbit(back.event().value()));
+  Frame f{};
+  f.pitch = -0.0;
+  const std::string frame = encode_frame_message(encode_frame_body(f, "r1", Encoding::kJson), Encoding::kJson, "s1", 1, 0);
+  EXPECT_NE(frame.find("\"pitch\":-0.0"), std::string::npos) << frame;
+}
+
 TEST(Decode, AcceptsBothFieldNameFormsAndNumbersInStrings) {
   for (const char* text : {"{\"requestId\":\"7\",\"subscribe\":{\"runId\":\"r1\",\"maxRateHz\":30}}",
                            "{\"request_id\":\"7\",\"subscribe\":{\"run_id\":\"r1\",\"max_rate_hz\":\"30\"}}"}) {
