@@ -729,7 +729,13 @@ TEST_F(Hostile, PingsDuringAFullStreamArePongedBetweenWholeFrames) {
       << messages << " messages, " << bytes.size() << " bytes not yet a whole frame, peer closed "
       << s.peer_closed();
   for (int i = 0; i < pings; ++i) EXPECT_EQ(pongs[static_cast<std::size_t>(i)], "ping " + std::to_string(i));
-  EXPECT_GT(frames, 20u) << "the stream kept flowing";
+  // The stream kept flowing. It is counted in messages, not frames: an as-fast-as-possible run
+  // makes thousands of step events a second, a reader this slow cannot take them all, and in a
+  // stream kept in the order things happened the few newest frames a subscription keeps are
+  // mostly still behind older events when newer frames replace them (docs/protocol.md, "Slow
+  // readers"). Frames were 17 to 1948 of 1300 to 5300 messages, depending on the load.
+  EXPECT_GT(messages, 200u) << frames << " of them frames";
+  EXPECT_GE(frames, 1u) << "the current state, first";
   EXPECT_FALSE(s.peer_closed());
   // an as-fast-as-possible run streamed at 1000 Hz into a stalled reader keeps a worker and a
   // network thread busy for the whole test: on 2 cores under a sanitizer the watcher may miss
