@@ -301,17 +301,16 @@ int cmd_sweep(int argc, char** argv) {
   const auto [shard, shards] = biped::io::parse_shard(shard_text);
   auto model = std::make_shared<const biped::Model>(
       model_file.empty() ? biped::Model() : biped::io::load_model_file(model_file));
-  const biped::io::SweepSpec spec = biped::io::load_sweep_file(file, *model);
+  const biped::io::SweepSpec spec =
+      biped::io::load_sweep_file(file, *model, describe ? biped::io::Shard{} : biped::io::Shard{shard, shards});
   if (describe) {
     nlohmann::ordered_json d = {{"biped_sim_version", BIPED_VERSION}};
     d.update(biped::io::sweep_description(spec, *model));
     std::cout << d.dump(2) << '\n';
     return kExitOk;
   }
-  std::vector<const biped::io::SweepPoint*> mine;
-  for (const auto& p : spec.points) {
-    if (p.index % shards == shard) mine.push_back(&p);
-  }
+  std::vector<const biped::io::SweepPoint*> mine;  // the shard's points: all that were made
+  for (const auto& p : spec.points) mine.push_back(&p);
   std::vector<std::string> rows(mine.size());
   std::atomic<size_t> next{0}, done{0};
   auto worker = [&] {

@@ -221,15 +221,13 @@ void set_param(RunConfig& config, const Model& model, std::string_view key, doub
   config = trial;
 }
 
-void set_param(RunConfig& config, const Model& model, std::string_view key,
-               std::string_view text) {
-  const Entry& e = entry(key);
+namespace {
+
+// The number `text` stands for as a value of `e`: a choice's index, or the number itself.
+double value_of_text(const Entry& e, std::string_view text) {
   if (e.spec.kind == ParamKind::kChoice) {
     for (size_t i = 0; i < e.spec.choices.size(); ++i) {
-      if (e.spec.choices[i] == text) {
-        set_param(config, model, key, static_cast<double>(i));
-        return;
-      }
+      if (e.spec.choices[i] == text) return static_cast<double>(i);
     }
     throw InvalidParameter(e.spec.key,
                            "'" + std::string(text) + "' is not " + range_text(e.spec));
@@ -243,7 +241,19 @@ void set_param(RunConfig& config, const Model& model, std::string_view key,
                                            "' is not a number; expected a value in " +
                                            range_text(e.spec));
   }
-  set_param(config, model, key, v);
+  return v;
+}
+
+}  // namespace
+
+void set_param(RunConfig& config, const Model& model, std::string_view key,
+               std::string_view text) {
+  set_param(config, model, key, value_of_text(entry(key), text));
+}
+
+void check_param_text(std::string_view key, std::string_view text) {
+  const Entry& e = entry(key);
+  check_value(e.spec, value_of_text(e, text));
 }
 
 double get_param(const RunConfig& config, std::string_view key) { return entry(key).get(config); }

@@ -36,11 +36,10 @@ struct Job {
   std::uint64_t owner = 0;
   Encoding encoding = Encoding::kJson;
   std::weak_ptr<SweepSink> sink;
-  io::SweepSpec spec;
-  std::vector<std::size_t> mine;  // indices into spec.points this sweep (shard) computes
+  io::SweepSpec spec;  // its points: those of the shard this sweep computes
   std::vector<std::optional<std::string>> rows;
   // guarded by Impl::mu
-  std::size_t next = 0;     // next point of `mine` to hand out
+  std::size_t next = 0;     // next of spec.points to hand out
   std::size_t running = 0;  // points being computed
   std::size_t done = 0;
   bool cancelled = false;
@@ -108,13 +107,13 @@ struct Sweeps::Impl {
         ready.pop_front();
         k = job->next++;
         ++job->running;
-        if (job->next < job->mine.size()) ready.push_back(job);  // the next sweep's turn
+        if (job->next < job->spec.points.size()) ready.push_back(job);  // the next sweep's turn
       }
       std::string row, error;
       try {
-        row = io::sweep_csv_row(io::run_point(job->spec, job->spec.points[job->mine[k]], model));
+        row = io::sweep_csv_row(io::run_point(job->spec, job->spec.points[k], model));
       } catch (const std::exception& e) {
-        error = "point " + std::to_string(job->spec.points[job->mine[k]].index) + ": " + e.what();
+        error = "point " + std::to_string(job->spec.points[k].index) + ": " + e.what();
       }
       std::optional<v1::ServerMessage> progress;
       std::lock_guard lock(mu);
@@ -128,14 +127,14 @@ struct Sweeps::Impl {
         cancel_locked(*job);
       }
       const Clock::time_point now = Clock::now();
-      if (!job->cancelled && job->done < job->mine.size() &&
+      if (!job->cancelled && job->done < job->spec.points.size() &&
           seconds(now - job->last_progress) >= kSweepProgressInterval) {
         job->last_progress = now;
         v1::ServerMessage m;
         auto* p = m.mutable_sweep_progress();
         p->set_sweep_id(job->id);
         p->set_done(static_cast<std::uint32_t>(job->done));
-        p->set_total(static_cast<std::uint32_t>(job->mine.size()));
+        p->set_total(static_cast<std::uint32_t>(job->spec.points.size()));
         send(*job, m);
       }
       maybe_finish(*job);
@@ -157,15 +156,15 @@ struct Sweeps::Impl {
   // Sends the result once nothing more will come (mu held).
   void maybe_finish(Job& job) {
     if (job.ended || job.running > 0) return;
-    if (!job.cancelled && job.next < job.mine.size()) return;
+    if (!job.cancelled && job.next < job.spec.points.size()) return;
     job.ended = true;
     const double wall = seconds(Clock::now() - job.started);
-    if (job.done == job.mine.size()) job.cancelled = false;  // a late cancel found nothing to stop
+    if (job.done == job.spec.points.size()) job.cancelled = false;  // a late cancel found nothing to stop
     v1::ServerMessage m;
     auto* r = m.mutable_sweep_result();
     r->set_sweep_id(job.id);
     r->set_done(static_cast<std::uint32_t>(job.done));
-    r->set_total(static_cast<std::uint32_t>(job.mine.size()));
+    r->set_total(static_cast<std::uint32_t>(job.spec.points.size()));
     r->set_cancelled(job.cancelled);
     r->set_error(job.error);
     r->set_wall_s(wall);
@@ -178,7 +177,7 @@ struct Sweeps::Impl {
     send(job, m);
     spdlog::info("sweep {} {}: {}/{} points in {:.3f} s", job.id,
                  job.cancelled ? "cancelled" : (job.error.empty() ? "finished" : "failed"), job.done,
-                 job.mine.size(), wall);
+                 job.spec.points.size(), wall);
     jobs.erase(job.id);
   }
 };
@@ -216,26 +215,20 @@ v1::SweepStarted Sweeps::start(const v1::SweepRequest& req, Encoding encoding, s
   } catch (const InvalidParameter& e) {
     throw RequestError("out_of_range", std::string("sweep.shard: ") + e.what(), "sweep.shard");
   }
-  // Shard i of N of a sweep of T points has ceil((T - i) / N) of them: at most max-sweep-points
-  // exactly while T <= max * N + i. A larger sweep is refused before any point is made, so a
-  // short request cannot make the server build and check millions of points.
-  const double max_points = static_cast<double>(m.limits.max_sweep_points) * shards + shard;
+  // Only the shard's points are made (and each of them checked), so the work and memory a
+  // request costs are its own shard's: at most max-sweep-points, refused before any point is made.
   try {
-    job->spec = io::parse_sweep(req.spec_json(), *m.model,
-                                static_cast<std::size_t>(std::min(max_points, 1e18)));
+    job->spec = io::parse_sweep(req.spec_json(), *m.model, m.limits.max_sweep_points, {shard, shards});
   } catch (const io::SweepTooLarge& e) {
-    if (e.points() <= max_points) throw RequestError("invalid_parameter", e.what(), e.field());
-    throw RequestError("out_of_range", "sweep: " + fmt::format("{}", std::ceil((e.points() - shard) / shards)) +
-                                           " points, at most " + std::to_string(m.limits.max_sweep_points) +
+    throw RequestError("out_of_range", "sweep: " + fmt::format("{}", e.points()) + " points" +
+                                           (shards > 1 ? " in this shard" : "") + ", at most " +
+                                           std::to_string(e.max_points()) +
                                            " per sweep (max-sweep-points; split it with shards)",
                        "sweep.specJson");
   } catch (const InvalidParameter& e) {
     throw RequestError("invalid_parameter", e.what(), e.field());
   }
-  for (std::size_t i = 0; i < job->spec.points.size(); ++i) {
-    if (job->spec.points[i].index % shards == shard) job->mine.push_back(i);
-  }
-  job->rows.resize(job->mine.size());
+  job->rows.resize(job->spec.points.size());
   job->owner = owner;
   job->encoding = encoding;
   job->sink = sink;
@@ -257,11 +250,11 @@ v1::SweepStarted Sweeps::start(const v1::SweepRequest& req, Encoding encoding, s
   job->id.insert(0, 1, 'w');  // not "w" + ...: g++ 12 warns falsely about that temporary
   m.jobs[job->id] = job;
   reply.set_sweep_id(job->id);
-  reply.set_total(static_cast<std::uint32_t>(job->mine.size()));
+  reply.set_total(static_cast<std::uint32_t>(job->spec.points.size()));
   reply.set_header(io::sweep_csv_header(job->spec));
   spdlog::info("sweep {} started by connection {}: scenario {}, {} points (shard {}/{})", job->id, owner,
-               job->spec.scenario, job->mine.size(), shard, shards);
-  if (job->mine.empty()) {
+               job->spec.scenario, job->spec.points.size(), shard, shards);
+  if (job->spec.points.empty()) {
     m.maybe_finish(*job);  // an empty shard: the result (a header only) follows the reply
   } else {
     m.ready.push_back(job);
@@ -281,7 +274,7 @@ v1::CancelSweepReply Sweeps::cancel(const v1::CancelSweepRequest& req) {
   v1::CancelSweepReply reply;
   reply.set_sweep_id(job->id);
   reply.set_done(static_cast<std::uint32_t>(job->done));
-  reply.set_total(static_cast<std::uint32_t>(job->mine.size()));
+  reply.set_total(static_cast<std::uint32_t>(job->spec.points.size()));
   m.cancel_locked(*job);
   m.maybe_finish(*job);
   return reply;

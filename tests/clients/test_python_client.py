@@ -352,6 +352,21 @@ def test_sweep_limits_are_configurable(bins):
                 await first.result(timeout=60)
                 # a finished sweep no longer counts
                 assert (await c.sweep(SWEEP, shard="1/2")).done == 3
+                # the limit counts a shard's own points, and the server makes only those: three
+                # points of a grid of 10^9 (a request of a few hundred bytes)
+                axes = [{"key": k, "values": list(range(1, 11))}
+                        for k in ("torso_kp", "torso_kd", "swing_kp", "swing_kd", "landing_kp", "landing_kd",
+                                  "length_kp", "length_kd")]
+                axes.append({"key": "stance_force", "values": list(range(1301, 1311))})
+                huge = {"scenario": "steady", "duration": 0.2, "grid": axes}
+                part = await c.sweep(huge, shard="7/400000000")
+                assert part.done == 3
+                assert part.column("index") == [7, 400000007, 800000007]
+                assert part.column("stance_force") == [1308, 1308, 1308]
+                assert part.column("torso_kp") == [1, 5, 9]
+                with pytest.raises(BipedError) as e:
+                    await c.start_sweep(huge, shard="7/300000000")  # four points
+                assert e.value.code == "out_of_range" and "4 points in this shard" in e.value.message
         run(body())
     finally:
         s.stop()

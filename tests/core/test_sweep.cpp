@@ -96,23 +96,109 @@ TEST(Sweep, ShardParsing) {
 }
 
 TEST(Sweep, ShardsConcatenateIntoTheWholeTable) {
-  const SweepSpec s = parse_sweep(
+  const std::string grid =
       R"({"scenario": "steady", "duration": 3, "set": {"controller": "regulated"},
-          "grid": {"stance_force": [1100, 1400, 1700], "initial_speed": [2.8, 3.2]}})",
-      kModel);
+          "grid": {"stance_force": [1100, 1400, 1700], "initial_speed": [2.8, 3.2]}})";
+  const std::string list =
+      R"({"scenario": "steady", "duration": 3, "points": [{"stance_force": 1100}, {"initial_speed": 2.8},
+          {"stance_force": 1700, "initial_speed": 3.2}, {}, {"leg_extension": 0.02}]})";
   auto model = std::make_shared<const Model>();
-  std::vector<std::string> whole;
-  for (const auto& p : s.points) whole.push_back(sweep_csv_row(run_point(s, p, model)));
-  std::vector<std::pair<int, std::string>> pieces;
-  for (int shard = 0; shard < 4; ++shard) {
-    for (const auto& p : s.points) {
-      if (p.index % 4 == shard) pieces.emplace_back(p.index, sweep_csv_row(run_point(s, p, model)));
+  for (const std::string& text : {grid, list}) {
+    const SweepSpec s = parse_sweep(text, kModel);
+    EXPECT_EQ(s.total_points, static_cast<long>(s.points.size()));
+    std::vector<std::string> whole;
+    for (const auto& p : s.points) whole.push_back(sweep_csv_row(run_point(s, p, model)));
+    std::vector<std::pair<int, std::string>> pieces;
+    for (int shard = 0; shard < 4; ++shard) {
+      const SweepSpec part = parse_sweep(text, kModel, kMaxSweepPoints, {shard, 4});
+      EXPECT_EQ(part.total_points, s.total_points);
+      EXPECT_EQ(part.keys, s.keys) << "every shard has the same columns";
+      EXPECT_EQ(sweep_csv_header(part), sweep_csv_header(s));
+      for (const auto& p : part.points) {
+        EXPECT_EQ(p.index % 4, shard);
+        EXPECT_EQ(p.values, s.points[static_cast<size_t>(p.index)].values) << p.index;
+        pieces.emplace_back(p.index, sweep_csv_row(run_point(part, p, model)));
+      }
+    }
+    std::sort(pieces.begin(), pieces.end());
+    ASSERT_EQ(pieces.size(), whole.size());
+    for (size_t i = 0; i < whole.size(); ++i) EXPECT_EQ(pieces[i].second, whole[i]);
+    EXPECT_NE(whole[0].find(",running,"), std::string::npos) << whole[0];
+  }
+  // the grid's order: the last axis fastest
+  const SweepSpec s = parse_sweep(grid, kModel);
+  ASSERT_EQ(s.points.size(), 6u);
+  EXPECT_EQ(s.points[1].values[0].second, "1100");
+  EXPECT_EQ(s.points[2].values[0].second, "1400");
+  EXPECT_EQ(s.points[5].values[0].second, "1700");
+  EXPECT_NE(s.points[0].values[1].second, s.points[1].values[1].second);
+  EXPECT_EQ(s.points[1].values[1].second, s.points[5].values[1].second);
+}
+
+// A shard makes only its own points: a short request for shard 0 of 100 000 of a grid of 10^9
+// points costs 10 000 points, not the whole grid. Every shard checks every value of the grid
+// against its parameter's range, so all of them refuse a sweep with a bad value.
+TEST(Sweep, AShardMakesOnlyItsOwnPoints) {
+  std::string axes;
+  for (const char* key : {"torso_kp", "torso_kd", "swing_kp", "swing_kd", "landing_kp",
+                          "landing_kd", "length_kp", "length_kd", "stance_force"}) {
+    axes += std::string(axes.empty() ? "" : ",") + "\"" + key + "\": [" +
+            (std::string(key) == "stance_force" ? "1301,1302,1303,1304,1305,1306,1307,1308,1309,1310"
+                                                : "1,2,3,4,5,6,7,8,9,10") + "]";
+  }
+  const std::string grid = R"({"scenario": "steady", "grid": {)" + axes + "}}";  // 10^9 points
+  EXPECT_THROW(parse_sweep(grid, kModel), SweepTooLarge);
+  const SweepSpec s = parse_sweep(grid, kModel, kMaxSweepPoints, {7, 100000});
+  EXPECT_EQ(s.total_points, 1000000000L);
+  ASSERT_EQ(s.points.size(), 10000u);
+  EXPECT_EQ(s.points.front().index, 7);
+  EXPECT_EQ(s.points.back().index, 7 + 9999 * 100000);
+  // index 7 + 100000 k: the digits of the index, last axis fastest
+  const SweepPoint& p = s.points[1234];  // index 123 400 007
+  ASSERT_EQ(p.index, 123400007);
+  const char* digits = "123400007";
+  for (size_t a = 0; a < 9; ++a) {
+    const int d = digits[a] - '0';
+    const std::string want = std::to_string(a == 8 ? 1301 + d : d + 1);
+    EXPECT_EQ(p.values[a].second, want) << a;
+  }
+  // a shard's limit counts the shard's points
+  try {
+    parse_sweep(grid, kModel, 1000, {0, 100000});
+    ADD_FAILURE() << "10 000 points in a shard with a limit of 1000 were accepted";
+  } catch (const SweepTooLarge& e) {
+    EXPECT_EQ(e.points(), 10000);
+    EXPECT_EQ(e.max_points(), 1000u);
+    EXPECT_NE(std::string(e.what()).find("in this shard"), std::string::npos) << e.what();
+  }
+  // an out-of-range value is refused by every shard, also one whose points do not include it
+  const std::string bad = R"({"scenario": "steady", "grid": {"eta": [0.93, 5], "torso_kp": [1, 2]}})";
+  for (int shard = 0; shard < 8; ++shard) {
+    try {
+      parse_sweep(bad, kModel, kMaxSweepPoints, {shard, 8});
+      ADD_FAILURE() << "shard " << shard << " accepted eta 5";
+    } catch (const SweepTooLarge&) {
+      ADD_FAILURE() << "not a size problem";
+    } catch (const InvalidParameter& e) {
+      EXPECT_EQ(e.field(), "grid.eta[1]") << shard;
     }
   }
-  std::sort(pieces.begin(), pieces.end());
-  ASSERT_EQ(pieces.size(), whole.size());
-  for (size_t i = 0; i < whole.size(); ++i) EXPECT_EQ(pieces[i].second, whole[i]);
-  EXPECT_NE(whole[0].find(",running,"), std::string::npos) << whole[0];
+  // a whole sweep beyond what an index can number is refused, however it is sharded
+  try {
+    parse_sweep(R"({"scenario": "steady", "grid": {)" + axes + R"(, "swing_back": [0, 0.5, 1]}})", kModel,
+                kMaxSweepPoints, {0, 2000000000});
+    ADD_FAILURE() << "3 * 10^9 points were accepted";
+  } catch (const InvalidParameter& e) {
+    EXPECT_EQ(e.field(), "grid");
+    EXPECT_NE(std::string(e.what()).find("3000000000 points in the whole sweep"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(parse_sweep(grid, kModel, kMaxSweepPoints, {3, 3}), InvalidParameter);
+  // values that are valid only together (each against the scenario's other lengths is not) are
+  // checked as the points they make
+  const SweepSpec lengths = parse_sweep(
+      R"({"scenario": "steady", "grid": {"touchdown_length": [0.9], "retract_length": [0.85]}})", kModel,
+      kMaxSweepPoints, {0, 2});
+  EXPECT_EQ(lengths.points.size(), 1u);
 }
 
 TEST(Sweep, DescriptionRecordsEveryParameterOfTheBaseRun) {

@@ -158,6 +158,26 @@ void check_sweep(const std::string& text) {
   }
   (void)biped::io::sweep_csv_header(spec);
   (void)biped::io::sweep_description(spec, model());
+  FUZZ_CHECK(spec.total_points == static_cast<long>(spec.points.size()), "an unsharded sweep has all its points");
+  // a shard (its count from the text's length) has the same columns and exactly the whole
+  // sweep's points whose index is its own mod the count
+  const int shards = 1 + static_cast<int>(text.size() % 5);
+  const int shard = static_cast<int>((text.size() / 5) % static_cast<size_t>(shards));
+  biped::io::SweepSpec part;
+  try {
+    part = biped::io::parse_sweep(text, model(), kMaxPoints, {shard, shards});
+  } catch (const InvalidParameter&) {
+    FUZZ_CHECK(false, "a shard of a valid sweep is valid");
+  }
+  FUZZ_CHECK(part.keys == spec.keys && part.total_points == spec.total_points, "a shard has the sweep's columns");
+  size_t k = 0;
+  for (const biped::io::SweepPoint& p : spec.points) {
+    if (p.index % shards != shard) continue;
+    FUZZ_CHECK(k < part.points.size() && part.points[k].index == p.index && part.points[k].values == p.values,
+               "a shard's points are the sweep's, in order");
+    ++k;
+  }
+  FUZZ_CHECK(k == part.points.size(), "a shard has no other points");
 }
 
 }  // namespace

@@ -120,6 +120,9 @@ const ParamSpec* find_param(std::string_view key);
 void set_param(RunConfig& config, const Model& model, std::string_view key, std::string_view text);
 /// Sets a numeric (or choice index) value; same checks.
 void set_param(RunConfig& config, const Model& model, std::string_view key, double value);
+/// Checks `text` as a value of `key` on its own, as set_param does, but without the checks
+/// that involve other parameters (R against the weight, the leg lengths against each other).
+void check_param_text(std::string_view key, std::string_view text);
 /// Current value of `key` as a number (choice keys give their index).
 double get_param(const RunConfig& config, std::string_view key);
 /// Current value of `key` as text.

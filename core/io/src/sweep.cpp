@@ -19,6 +19,12 @@ using ordered = nlohmann::ordered_json;
 // events of one advance must fit the simulation's buffer: 0.1 s holds at most a step or two
 constexpr double kAdvanceChunk = 0.1;
 
+std::string fmt_points(double n) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.15g", n);
+  return buf;
+}
+
 std::string value_text(const ordered& v, const std::string& field) {
   if (v.is_string()) return v.get<std::string>();
   if (v.is_number()) {
@@ -52,16 +58,35 @@ void check_key(const std::string& key, const std::string& field) {
 
 }  // namespace
 
-SweepTooLarge::SweepTooLarge(const std::string& field, double points, std::size_t max_points)
+SweepTooLarge::SweepTooLarge(const std::string& field, double points, std::size_t max_points, int shards)
     : InvalidParameter(field, [&] {
-        char buf[96];
-        std::snprintf(buf, sizeof buf, "%.15g points, more than %zu", points, max_points);
+        char buf[128];
+        std::snprintf(buf, sizeof buf, "%.15g points%s, more than %zu", points,
+                      shards > 1 ? " in this shard" : "", max_points);
         return std::string(buf);
       }()),
-      points_(points) {}
+      points_(points),
+      max_points_(max_points) {}
 
-SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t max_points) {
+SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t max_points, Shard shard) {
   max_points = std::min(max_points, kMaxSweepPoints);
+  if (shard.count < 1 || shard.index < 0 || shard.index >= shard.count) {
+    throw InvalidParameter("shard", "expected i/N with 0 <= i < N, got " + std::to_string(shard.index) + "/" +
+                                        std::to_string(shard.count));
+  }
+  // points of a sweep of `total` in this shard: the indices i, i + N, ... below total
+  const auto in_shard = [&shard](double total) {
+    return total > shard.index ? std::ceil((total - shard.index) / shard.count) : 0.0;
+  };
+  const auto check_size = [&](const char* field, double total) {
+    if (total > static_cast<double>(kMaxSweepTotalPoints)) {
+      throw InvalidParameter(field, fmt_points(total) + " points in the whole sweep, more than " +
+                                        std::to_string(kMaxSweepTotalPoints));
+    }
+    if (in_shard(total) > static_cast<double>(max_points)) {
+      throw SweepTooLarge(field, in_shard(total), max_points, shard.count);
+    }
+  };
   ordered j;
   try {
     j = ordered::parse(text);
@@ -81,6 +106,8 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
     (void)value;
   }
   SweepSpec spec;
+  spec.shard = shard.index;
+  spec.shards = shard.count;
   if (!j.contains("scenario") || !j["scenario"].is_string()) {
     throw InvalidParameter("scenario", "required, the name of a scenario");
   }
@@ -144,27 +171,42 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
       spec.keys.push_back(key);
       total *= static_cast<double>(values.size());
     }
-    if (total > static_cast<double>(max_points)) throw SweepTooLarge("grid", total, max_points);
-    // Cartesian product, the last axis varying fastest
-    std::vector<size_t> at(axes.size(), 0);
-    for (int index = 0; index < static_cast<int>(total); ++index) {
-      SweepPoint p;
-      p.index = index;
-      for (size_t a = 0; a < axes.size(); ++a) p.values.emplace_back(axes[a].first, axes[a].second[at[a]]);
-      spec.points.push_back(std::move(p));
-      for (size_t a = axes.size(); a-- > 0;) {
-        if (++at[a] < axes[a].second.size()) break;
-        at[a] = 0;
+    check_size("grid", total);
+    spec.total_points = static_cast<long>(total);
+    // each value within its parameter's range, whichever shard has its points (what involves
+    // other parameters is checked point by point below)
+    for (size_t a = 0; a < axes.size(); ++a) {
+      for (size_t i = 0; i < axes[a].second.size(); ++i) {
+        try {
+          check_param_text(axes[a].first, axes[a].second[i]);
+        } catch (const InvalidParameter& e) {
+          throw InvalidParameter("grid." + axes[a].first + "[" + std::to_string(i) + "]", e.what());
+        }
       }
+    }
+    // Cartesian product, the last axis varying fastest: point `index` has, on each axis, the
+    // digit of `index` in the mixed radix of the axis sizes
+    for (long index = shard.index; index < spec.total_points; index += shard.count) {
+      SweepPoint p;
+      p.index = static_cast<int>(index);
+      p.values.resize(axes.size());
+      long rest = index;
+      for (size_t a = axes.size(); a-- > 0;) {
+        const auto n = static_cast<long>(axes[a].second.size());
+        p.values[a] = {axes[a].first, axes[a].second[static_cast<size_t>(rest % n)]};
+        rest /= n;
+      }
+      spec.points.push_back(std::move(p));
     }
   } else {
     const ordered& pts = j["points"];
     if (!pts.is_array() || pts.empty()) {
       throw InvalidParameter("points", "must be a non-empty array of {key: value} objects");
     }
-    if (pts.size() > max_points) {
-      throw SweepTooLarge("points", static_cast<double>(pts.size()), max_points);
-    }
+    check_size("points", static_cast<double>(pts.size()));
+    spec.total_points = static_cast<long>(pts.size());
+    // every point is read (its keys make the table's columns, the same in every shard); the
+    // shard's are kept
     for (size_t i = 0; i < pts.size(); ++i) {
       const std::string field = "points[" + std::to_string(i) + "]";
       if (!pts[i].is_object()) throw InvalidParameter(field, "must be an object {key: value}");
@@ -177,10 +219,10 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
         for (const std::string& k : spec.keys) known = known || k == key;
         if (!known) spec.keys.push_back(key);
       }
-      spec.points.push_back(std::move(p));
+      if (static_cast<int>(i % static_cast<size_t>(shard.count)) == shard.index) spec.points.push_back(std::move(p));
     }
   }
-  // every point must make a valid run; name the point and the key when it does not
+  // every point of the shard must make a valid run; name the point and the key when it does not
   for (const SweepPoint& p : spec.points) {
     try {
       (void)point_config(spec, p, model);
@@ -191,12 +233,12 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
   return spec;
 }
 
-SweepSpec load_sweep_file(const std::string& path, const Model& model) {
+SweepSpec load_sweep_file(const std::string& path, const Model& model, Shard shard) {
   std::ifstream in(path);
   if (!in) throw InvalidParameter("sweep_file", "cannot open '" + path + "'");
   std::stringstream s;
   s << in.rdbuf();
-  return parse_sweep(s.str(), model);
+  return parse_sweep(s.str(), model, kMaxSweepPoints, shard);
 }
 
 RunConfig point_config(const SweepSpec& spec, const SweepPoint& point, const Model& model) {
@@ -337,7 +379,7 @@ nlohmann::ordered_json sweep_description(const SweepSpec& spec, const Model& mod
   d["duration"] = spec.duration;
   d["speed_window"] = spec.speed_window;
   d["settle_steps"] = spec.settle_steps;
-  d["points"] = spec.points.size();
+  d["points"] = spec.total_points;
   d["swept_keys"] = spec.keys;
   d["header"] = sweep_csv_header(spec);
   d["set"] = fixed;

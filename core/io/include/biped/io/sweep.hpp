@@ -39,33 +39,51 @@ struct SweepSpec {
   std::vector<std::pair<std::string, std::string>> fixed;
   /// Keys that vary, in column order.
   std::vector<std::string> keys;
+  /// The points of the shard that was parsed (all of them for shard 0/1), in index order.
   std::vector<SweepPoint> points;
+  /// Points in the whole sweep, every shard's.
+  long total_points = 0;
+  int shard = 0, shards = 1;
   double duration = 0.0;  // 0: the scenario's
   double speed_window = 10.0;
   int settle_steps = 10;
 };
 
-/// Most points a sweep file may have.
+/// Most points one sweep (or one shard of a sweep) may have.
 constexpr std::size_t kMaxSweepPoints = 10'000'000;
+/// Most points a whole sweep may have, all its shards together (a point's index is an int).
+constexpr long kMaxSweepTotalPoints = 2'147'483'647;
 
-/// A sweep of more points than its parser allows, refused before any point is made.
+/// A sweep (or shard) of more points than its parser allows, refused before any point is made.
 class SweepTooLarge : public InvalidParameter {
  public:
-  SweepTooLarge(const std::string& field, double points, std::size_t max_points);
-  /// The sweep's point count (a grid's product, so possibly beyond any integer type).
+  SweepTooLarge(const std::string& field, double points, std::size_t max_points, int shards);
+  /// The point count refused: the shard's (a grid's product, so possibly beyond any integer type).
   double points() const noexcept { return points_; }
+  std::size_t max_points() const noexcept { return max_points_; }
 
  private:
   double points_;
+  std::size_t max_points_;
 };
 
-/// Parses and fully validates a sweep (every point's configuration is checked); throws
-/// InvalidParameter naming the field (e.g. "grid[1].values[2]"), or SweepTooLarge for more
-/// than `max_points` (at most kMaxSweepPoints) points, so a refused sweep costs no more than
-/// reading its text.
+/// Which points to make: shard `index` of `count` has the points whose index is `index` mod
+/// `count`.
+struct Shard {
+  int index = 0;
+  int count = 1;
+};
+
+/// Parses and validates a sweep. Only the points of `shard` are made, so a shard costs time and
+/// memory in its own points, not the whole sweep's. Every field and value of the file is checked
+/// (each grid value against its parameter's range); each point of the shard has its whole
+/// configuration checked. Throws InvalidParameter naming the field (e.g. "grid[1].values[2]",
+/// "point 7: stance_force"), or SweepTooLarge for a shard of more than `max_points` (at most
+/// kMaxSweepPoints) points or a sweep of more than kMaxSweepTotalPoints, so a refused sweep
+/// costs no more than reading its text.
 SweepSpec parse_sweep(const std::string& json_text, const Model& model,
-                      std::size_t max_points = kMaxSweepPoints);
-SweepSpec load_sweep_file(const std::string& path, const Model& model);
+                      std::size_t max_points = kMaxSweepPoints, Shard shard = {});
+SweepSpec load_sweep_file(const std::string& path, const Model& model, Shard shard = {});
 
 /// The configuration and schedule of one point.
 RunConfig point_config(const SweepSpec& spec, const SweepPoint& point, const Model& model);
