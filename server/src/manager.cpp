@@ -31,6 +31,7 @@
 #include "biped/server/recording.hpp"
 #include "biped/simulation.hpp"
 #include "thread_name.hpp"
+#include "thread_priority.hpp"
 
 namespace biped::server {
 namespace {
@@ -124,6 +125,9 @@ struct ArchivedRun {
   std::filesystem::path file;
   long end_tick = 0;   // the tick the run reached (its last row, or its end record's)
 };
+
+// Niceness added to a download thread where SCHED_IDLE is refused (as for sweep threads).
+constexpr int kDownloadNice = 10;
 
 // Outcome of a recorded run whose file has no end record: the server never closed it.
 constexpr const char* kCrashOutcome = "server_crashed";
@@ -278,6 +282,8 @@ struct Manager::Impl {
   Metrics& metrics;
   std::shared_ptr<const Model> model;
   std::unique_ptr<boost::asio::thread_pool> pool;
+  std::unique_ptr<boost::asio::thread_pool> downloads;  // see post_download
+  std::atomic<std::uint32_t> downloads_in_flight{0};
   std::thread pacer;
   std::mutex pacer_mu;
   std::condition_variable pacer_cv;
@@ -551,7 +557,7 @@ struct Manager::Impl {
                                    std::to_string(config.limits.max_csv_rows) + "\n"});
       return;
     }
-    boost::asio::post(*pool, [this, id, file = a.file, kind, done = std::move(done)] {
+    post_download([this, id, file = a.file, kind] {
       Download out;
       out.status = 500;
       out.content_type = "text/plain";
@@ -577,8 +583,46 @@ struct Manager::Impl {
         out.status = 500;
         out.body = std::string("replay failed: ") + e.what() + "\n";
       }
+      return out;
+    }, std::move(done));
+  }
+
+  // A download's replay takes up to seconds of CPU (max-csv-rows ticks): it runs on the
+  // download threads, below live runs in priority, never on the workers that pace them. At most
+  // max-downloads are replaying or waiting; another is answered 503 at once.
+  void post_download(std::function<Download()> make, std::function<void(Download)> done) {
+    if (downloads_in_flight.fetch_add(1) >= config.limits.max_downloads) {
+      downloads_in_flight.fetch_sub(1);
+      metrics.downloads_refused_total.fetch_add(1, std::memory_order_relaxed);
+      done({503, "text/plain", "too many downloads in progress (max-downloads " +
+                                   std::to_string(config.limits.max_downloads) + "); try again later\n"});
+      return;
+    }
+    metrics.downloads.fetch_add(1, std::memory_order_relaxed);
+    boost::asio::post(*downloads, [this, make = std::move(make), done = std::move(done)] {
+      thread_local bool lowered = false;  // these threads run nothing but downloads
+      if (!lowered) {
+        name_this_thread("biped-download");
+        lower_this_threads_priority("download", kDownloadNice);
+        lowered = true;
+      }
+      Download out;
+      try {
+        out = make();
+      } catch (const DownloadAbandoned&) {
+        out = {503, "text/plain", "the server is shutting down\n"};
+      }
+      downloads_in_flight.fetch_sub(1);
+      metrics.downloads.fetch_sub(1, std::memory_order_relaxed);
       done(std::move(out));
     });
+  }
+
+  // Thrown by a download's replay when the server stops (not a std::exception: the replay's
+  // own handlers let it through).
+  struct DownloadAbandoned {};
+  void check_not_stopping() const {
+    if (stopping_flag.load(std::memory_order_relaxed)) throw DownloadAbandoned{};
   }
 
   std::string replayed_summary(const std::string& id, const recording::Recording& rec, int& status) const {
@@ -592,6 +636,7 @@ struct Manager::Impl {
     io::StepLog log;
     long differs = -1;
     replay(sim, rec.changes, end_tick_of(rec), log, [&](long k, const Simulation& s) {
+      check_not_stopping();
       const auto row = static_cast<size_t>(k);
       if (row < rec.rows.size() &&
           !(recording::Row::from(s.frame(), s.state().memory.lead_leg) == rec.rows[row])) {
@@ -1127,6 +1172,7 @@ void Manager::start() {
     m.load_archive();
   }
   m.pool = std::make_unique<boost::asio::thread_pool>(m.config.workers);
+  m.downloads = std::make_unique<boost::asio::thread_pool>(std::max(1u, m.config.download_threads));
   m.pacer = std::thread([&m] {
     name_this_thread("biped-pacer");
     m.pace_loop();
@@ -1162,6 +1208,10 @@ void Manager::stop() {
   if (m.pool) {
     m.pool->stop();
     m.pool->join();
+  }
+  if (m.downloads) {  // waiting downloads are dropped; one being replayed gives up at its next tick
+    m.downloads->stop();
+    m.downloads->join();
   }
   // nothing steps any more: close every recording, a run still going marked as interrupted
   std::lock_guard lock(m.table_mu);
@@ -1549,7 +1599,7 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
     return;
   }
   auto model = m.model;
-  boost::asio::post(*m.pool, [plan, model, kind, done = std::move(done)] {
+  m.post_download([&m, plan, model, kind] {
     Download out;
     try {
       Simulation sim(model, plan->config, plan->schedule);
@@ -1562,6 +1612,7 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
         csv += '\n';
       }
       replay(sim, plan->changes, plan->end_tick, log, [&](long, const Simulation& s) {
+        m.check_not_stopping();
         if (want_csv) {
           csv += io::csv_row(s.frame(), s.state().memory.lead_leg);
           csv += '\n';
@@ -1580,8 +1631,8 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
       out.content_type = "text/plain";
       out.body = std::string("replay failed: ") + e.what() + "\n";
     }
-    done(std::move(out));
-  });
+    return out;
+  }, std::move(done));
 }
 
 std::string Manager::demo_run_id() const { return impl_->demo_id; }

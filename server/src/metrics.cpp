@@ -75,6 +75,10 @@ std::string Metrics::prometheus() const {
       v(requests_refused_total));
   put(out, "biped_requests_rate_limited_total", "counter",
       "WebSocket requests refused because the connection sent too many.", v(requests_rate_limited_total));
+  put(out, "biped_downloads", "gauge", "Downloads being replayed or waiting for a download thread.",
+      v(downloads));
+  put(out, "biped_downloads_refused_total", "counter", "Downloads answered 503: max-downloads were in progress.",
+      v(downloads_refused_total));
   put(out, "biped_http_requests_total", "counter", "HTTP requests handled.", v(http_requests_total));
   put(out, "biped_pacer_lag_total", "counter",
       "Times a real-time run fell more than a second behind and let its clock slip.",

@@ -1100,6 +1100,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession>, public Clo
 
   void send(http::response<http::string_body>&& res) {
     auto sp = std::make_shared<http::response<http::string_body>>(std::move(res));
+    // the request's header timeout (set when its read began) no longer applies: the answer
+    // gets a minute, plus a second per 256 KiB of body (a 300 MB download over a slow link),
+    // and a reader that stalls longer is cut off
+    stream_.expires_after(std::chrono::seconds(60 + static_cast<long>(sp->body().size() / (256 * 1024))));
     http::async_write(stream_, *sp, [self = shared_from_this(), sp](beast::error_code ec, std::size_t) {
       if (ec) return self->do_close();
       if (!sp->keep_alive() || self->close_after_ || self->server_.shutting_down.load()) {

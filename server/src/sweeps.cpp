@@ -23,6 +23,7 @@
 #include "biped/io/sweep.hpp"
 #include "biped/server/manager.hpp"
 #include "thread_name.hpp"
+#include "thread_priority.hpp"
 
 namespace biped::server {
 namespace {
@@ -81,21 +82,8 @@ struct Sweeps::Impl {
     }
   }
 
-  static void lower_priority() {
-    // SCHED_IDLE: any other thread that wakes on this core preempts a sweep point at once
-    sched_param param{};
-    if (pthread_setschedparam(pthread_self(), SCHED_IDLE, &param) == 0) return;
-    // otherwise a lower niceness (Linux applies it to this thread only)
-    const auto tid = static_cast<id_t>(gettid());
-    errno = 0;
-    const int now = getpriority(PRIO_PROCESS, tid);
-    if (errno != 0 || setpriority(PRIO_PROCESS, tid, std::min(now + kSweepNice, 19)) != 0) {
-      spdlog::warn("sweep thread: cannot lower its priority; sweeps compete with live runs");
-    }
-  }
-
   void work() {
-    lower_priority();
+    lower_this_threads_priority("sweep", kSweepNice);
     for (;;) {
       std::shared_ptr<Job> job;
       std::size_t k = 0;

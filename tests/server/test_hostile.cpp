@@ -6,11 +6,17 @@
 #include <gtest/gtest.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <sched.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <cerrno>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
+#include <fstream>
 #include <mutex>
 #include <random>
 #include <set>
@@ -741,6 +747,105 @@ TEST_F(Hostile, PingsDuringAFullStreamArePongedBetweenWholeFrames) {
   // network thread busy for the whole test: on 2 cores under a sanitizer the watcher may miss
   // (and is told of) somewhat more of its frames in this short test
   expect_undisturbed(0.25);
+}
+
+// ---- downloads ----------------------------------------------------------------------------------
+
+// An as-fast-as-possible run of `seconds`, finished: its download replays seconds * 1000 ticks.
+std::string finished_run(WsClient& c, double seconds) {
+  const std::string run = c.request(create_run("long", seconds, v1::PACING_AS_FAST_AS_POSSIBLE), Encoding::kBinary)
+                              .run_created()
+                              .run()
+                              .run_id();
+  for (int i = 0; i < 600; ++i) {
+    if (c.request(get_run("g", run), Encoding::kBinary).run().run().status() == v1::RUN_STATUS_FINISHED) return run;
+    std::this_thread::sleep_for(100ms);
+  }
+  throw std::runtime_error("run " + run + " did not finish");
+}
+
+class HostileDownloads : public Hostile {
+ protected:
+  static server::Config config() {
+    server::Config c = hostile_config();
+    c.download_threads = 1;
+    c.limits.max_downloads = 2;
+    return c;
+  }
+  HostileDownloads() : Hostile(config()) {}
+};
+
+// A download replays its run: up to seconds of CPU. It does so on a download thread in Linux's
+// idle class (or at +10 niceness), not on the workers that pace live runs, and beyond
+// max-downloads at once a download is refused at once with 503 naming the limit; the others
+// arrive whole.
+TEST_F(HostileDownloads, DownloadsReplayBelowLiveRunsAndBeyondTheLimitAreRefused) {
+  WsClient c(port());
+  const std::string run = finished_run(c, 120.0);
+  std::vector<HttpResult> got(5);
+  std::vector<std::thread> clients;
+  for (auto& r : got) clients.emplace_back([&r, this, run] { r = http_get(port(), "/runs/" + run + "/trajectory.csv"); });
+  for (auto& t : clients) t.join();
+  int whole = 0, refused = 0;
+  std::string body;
+  for (const auto& r : got) {
+    if (r.status == 503) {
+      ++refused;
+      EXPECT_NE(r.body.find("max-downloads 2"), std::string::npos) << r.body;
+      continue;
+    }
+    ASSERT_EQ(r.status, 200) << r.body.substr(0, 200);
+    ++whole;
+    if (body.empty()) body = r.body;
+    EXPECT_EQ(r.body, body);
+  }
+  EXPECT_GE(refused, 1) << "five at once, two allowed, each replaying 120 000 ticks";
+  EXPECT_GE(whole, 1);
+  EXPECT_EQ(std::count(body.begin(), body.end(), '\n'), 120002) << "the header and a row per tick";
+  EXPECT_EQ(metric(port(), "biped_downloads_refused_total"), refused);
+  EXPECT_EQ(metric(port(), "biped_downloads"), 0.0);
+  // the thread that replayed them (this process is the server)
+  int download_threads = 0;
+  for (const auto& task : std::filesystem::directory_iterator("/proc/self/task")) {
+    std::ifstream comm(task.path() / "comm");
+    std::string name;
+    std::getline(comm, name);
+    if (name != "biped-download") continue;
+    ++download_threads;
+    const auto tid = static_cast<pid_t>(std::stol(task.path().filename().string()));
+    errno = 0;
+    const int nice = getpriority(PRIO_PROCESS, static_cast<id_t>(tid));
+    EXPECT_TRUE(sched_getscheduler(tid) == SCHED_IDLE || (errno == 0 && nice >= 10))
+        << "policy " << sched_getscheduler(tid) << ", nice " << nice;
+  }
+  EXPECT_EQ(download_threads, 1);
+  expect_undisturbed();
+}
+
+// The request's header timeout (1 s here) is for the request; the answer to it may take longer
+// to read: a large download read slowly arrives whole.
+TEST_F(Hostile, ADownloadReadSlowerThanTheHeaderTimeoutArrivesWhole) {
+  WsClient c(port());
+  const std::string run = finished_run(c, 40.0);
+  RawSocket s(port(), 16384);
+  s.send("GET /runs/" + run + "/trajectory.csv HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n");
+  std::string bytes = s.read(10s, "\r\n\r\n");
+  const auto head_end = bytes.find("\r\n\r\n");
+  ASSERT_NE(head_end, std::string::npos) << bytes.substr(0, 200);
+  ASSERT_EQ(http_status(bytes), 200) << bytes.substr(0, 200);
+  const auto cl = bytes.find("Content-Length: ");
+  ASSERT_NE(cl, std::string::npos) << bytes.substr(0, head_end);
+  const std::size_t length = std::stoul(bytes.substr(cl + 16));
+  std::size_t body = bytes.size() - head_end - 4;
+  const auto t0 = std::chrono::steady_clock::now();
+  while (body < length && !s.peer_closed()) {
+    body += s.read_some(4096, 2s).size();
+    std::this_thread::sleep_for(1ms);
+  }
+  const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_EQ(body, length) << "after " << took << " s";
+  EXPECT_GT(took, 1.5) << "read for longer than the header timeout";
+  expect_undisturbed();
 }
 
 // ---- HTTP ---------------------------------------------------------------------------------------

@@ -43,6 +43,8 @@ struct Limits {
   std::uint32_t max_sweeps_per_connection = 4;
   /// Unfinished sweeps on the server.
   std::uint32_t max_sweeps = 64;
+  /// Downloads being replayed or waiting for a download thread; beyond it a download gets 503.
+  std::uint32_t max_downloads = 8;
   /// Ended runs stay listed and downloadable this long, s; a connection's unfinished runs are
   /// stopped when it closes.
   double run_retention_s = 300.0;
@@ -65,6 +67,8 @@ struct Config {
   unsigned io_threads = 0;
   /// Sweep threads, below live runs in priority; 0 means one fewer than the workers (at least 1).
   unsigned sweep_threads = 0;
+  /// Threads that replay runs for downloads, below live runs in priority.
+  unsigned download_threads = 1;
   std::string log_level = "info";
   /// Wall-clock period of the real-time pacer, ms.
   double tick_ms = 10.0;

@@ -30,6 +30,8 @@ struct Metrics {
   std::atomic<std::uint64_t> requests_rate_limited_total{0};
   std::atomic<std::uint64_t> http_requests_total{0};
   std::atomic<std::uint64_t> pacer_lag_total{0};
+  std::atomic<std::int64_t> downloads{0};
+  std::atomic<std::uint64_t> downloads_refused_total{0};
   /// Simulated ms stepped per wall second over the last second, all runs.
   std::atomic<double> sim_tick_rate{0.0};
 
