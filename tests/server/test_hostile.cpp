@@ -781,7 +781,7 @@ class HostileDownloads : public Hostile {
 // arrive whole.
 TEST_F(HostileDownloads, DownloadsReplayBelowLiveRunsAndBeyondTheLimitAreRefused) {
   WsClient c(port());
-  const std::string run = finished_run(c, 120.0);
+  const std::string run = finished_run(c, 60.0);
   std::vector<HttpResult> got(5);
   std::vector<std::thread> clients;
   for (auto& r : got) clients.emplace_back([&r, this, run] { r = http_get(port(), "/runs/" + run + "/trajectory.csv"); });
@@ -799,9 +799,9 @@ TEST_F(HostileDownloads, DownloadsReplayBelowLiveRunsAndBeyondTheLimitAreRefused
     if (body.empty()) body = r.body;
     EXPECT_EQ(r.body, body);
   }
-  EXPECT_GE(refused, 1) << "five at once, two allowed, each replaying 120 000 ticks";
+  EXPECT_GE(refused, 1) << "five at once, two allowed, each replaying 60 000 ticks";
   EXPECT_GE(whole, 1);
-  EXPECT_EQ(std::count(body.begin(), body.end(), '\n'), 120002) << "the header and a row per tick";
+  EXPECT_EQ(std::count(body.begin(), body.end(), '\n'), 60002) << "the header and a row per tick";
   EXPECT_EQ(metric(port(), "biped_downloads_refused_total"), refused);
   EXPECT_EQ(metric(port(), "biped_downloads"), 0.0);
   // the thread that replayed them (this process is the server)
