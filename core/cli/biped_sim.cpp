@@ -309,13 +309,12 @@ int cmd_sweep(int argc, char** argv) {
     std::cout << d.dump(2) << '\n';
     return kExitOk;
   }
-  std::vector<const biped::io::SweepPoint*> mine;  // the shard's points: all that were made
-  for (const auto& p : spec.points) mine.push_back(&p);
+  const std::vector<biped::io::SweepPoint>& mine = spec.points;  // only the shard's were made
   std::vector<std::string> rows(mine.size());
   std::atomic<size_t> next{0}, done{0};
   auto worker = [&] {
     for (size_t k; (k = next.fetch_add(1)) < mine.size();) {
-      rows[k] = biped::io::sweep_csv_row(biped::io::run_point(spec, *mine[k], model));
+      rows[k] = biped::io::sweep_csv_row(biped::io::run_point(spec, mine[k], model));
       const size_t d = done.fetch_add(1) + 1;
       if (!quiet) std::fprintf(stderr, "\rsweep: %zu/%zu points", d, mine.size());
     }

@@ -283,7 +283,6 @@ struct Manager::Impl {
   std::shared_ptr<const Model> model;
   std::unique_ptr<boost::asio::thread_pool> pool;
   std::unique_ptr<boost::asio::thread_pool> downloads;  // see post_download
-  std::atomic<std::uint32_t> downloads_in_flight{0};
   std::thread pacer;
   std::mutex pacer_mu;
   std::condition_variable pacer_cv;
@@ -591,14 +590,14 @@ struct Manager::Impl {
   // download threads, below live runs in priority, never on the workers that pace them. At most
   // max-downloads are replaying or waiting; another is answered 503 at once.
   void post_download(std::function<Download()> make, std::function<void(Download)> done) {
-    if (downloads_in_flight.fetch_add(1) >= config.limits.max_downloads) {
-      downloads_in_flight.fetch_sub(1);
+    // metrics.downloads counts them (and admits them): replaying or waiting
+    if (metrics.downloads.fetch_add(1) >= static_cast<std::int64_t>(config.limits.max_downloads)) {
+      metrics.downloads.fetch_sub(1);
       metrics.downloads_refused_total.fetch_add(1, std::memory_order_relaxed);
       done({503, "text/plain", "too many downloads in progress (max-downloads " +
                                    std::to_string(config.limits.max_downloads) + "); try again later\n"});
       return;
     }
-    metrics.downloads.fetch_add(1, std::memory_order_relaxed);
     boost::asio::post(*downloads, [this, make = std::move(make), done = std::move(done)] {
       thread_local bool lowered = false;  // these threads run nothing but downloads
       if (!lowered) {
@@ -612,8 +611,7 @@ struct Manager::Impl {
       } catch (const DownloadAbandoned&) {
         out = {503, "text/plain", "the server is shutting down\n"};
       }
-      downloads_in_flight.fetch_sub(1);
-      metrics.downloads.fetch_sub(1, std::memory_order_relaxed);
+      metrics.downloads.fetch_sub(1);
       done(std::move(out));
     });
   }

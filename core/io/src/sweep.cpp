@@ -83,8 +83,8 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
       throw InvalidParameter(field, fmt_points(total) + " points in the whole sweep, more than " +
                                         std::to_string(kMaxSweepTotalPoints));
     }
-    if (in_shard(total) > static_cast<double>(max_points)) {
-      throw SweepTooLarge(field, in_shard(total), max_points, shard.count);
+    if (const double mine = in_shard(total); mine > static_cast<double>(max_points)) {
+      throw SweepTooLarge(field, mine, max_points, shard.count);
     }
   };
   ordered j;
@@ -106,8 +106,6 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
     (void)value;
   }
   SweepSpec spec;
-  spec.shard = shard.index;
-  spec.shards = shard.count;
   if (!j.contains("scenario") || !j["scenario"].is_string()) {
     throw InvalidParameter("scenario", "required, the name of a scenario");
   }

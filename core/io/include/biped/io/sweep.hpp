@@ -43,7 +43,6 @@ struct SweepSpec {
   std::vector<SweepPoint> points;
   /// Points in the whole sweep, every shard's.
   long total_points = 0;
-  int shard = 0, shards = 1;
   double duration = 0.0;  // 0: the scenario's
   double speed_window = 10.0;
   int settle_steps = 10;
