@@ -5,6 +5,7 @@ add_library(biped_core
   src/params.cpp
   src/controller.cpp
   src/simulation.cpp
+  src/run.cpp
   src/scenario.cpp)
 add_library(biped::core ALIAS biped_core)
 target_include_directories(biped_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

@@ -3,8 +3,8 @@
 //   biped-sim version
 //   biped-sim scenarios
 //   biped-sim params
-//   biped-sim run SCENARIO [--set key=value]... [--duration S] [--model FILE]
-//                          [--csv FILE] [--summary FILE] [--quiet]
+//   biped-sim run SCENARIO [--set key=value]... [--change T:key=value]... [--duration S]
+//                          [--model FILE] [--csv FILE] [--summary FILE] [--events] [--quiet]
 //   biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--describe]
 //
 // Exit codes: 0 success, 2 bad usage or bad input (the message names the key), 1 I/O failure.
@@ -23,8 +23,8 @@
 #include "biped/io/model_json.hpp"
 #include "biped/io/run_record.hpp"
 #include "biped/io/sweep.hpp"
+#include "biped/run.hpp"
 #include "biped/scenario.hpp"
-#include "biped/simulation.hpp"
 
 namespace {
 
@@ -43,8 +43,9 @@ const char* kUsage =
     "usage: biped-sim version\n"
     "       biped-sim scenarios\n"
     "       biped-sim params\n"
-    "       biped-sim run SCENARIO [--set key=value]... [--duration S] [--model FILE]\n"
-    "                              [--csv FILE] [--summary FILE] [--events] [--quiet]\n"
+    "       biped-sim run SCENARIO [--set key=value]... [--change T:key=value]...\n"
+    "                              [--duration S] [--model FILE] [--csv FILE] [--summary FILE]\n"
+    "                              [--events] [--quiet]\n"
     "       biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--quiet]\n"
     "                            [--describe]\n"
     "\n"
@@ -53,6 +54,9 @@ const char* kUsage =
     "  params      list every parameter key with its unit, range and default\n"
     "  run         run a scenario and print a short summary\n"
     "    --set key=value   override a parameter (repeatable); see 'biped-sim params'\n"
+    "    --change T:key=value\n"
+    "                      a live change at simulated time T s (on the 1 ms grid), as a\n"
+    "                      client's setParams would make it (repeatable)\n"
     "    --duration S      simulated seconds (0: the scenario's own)\n"
     "    --model FILE      model parameters from a JSON file (default: Table I)\n"
     "    --csv FILE        trajectory at 1 kHz\n"
@@ -69,6 +73,7 @@ const char* kUsage =
 struct RunOptions {
   std::string scenario;
   std::vector<std::pair<std::string, std::string>> sets;
+  std::vector<biped::LiveChange> changes;
   double duration = -1.0;
   std::string model_file, csv_file, summary_file;
   bool quiet = false;
@@ -93,6 +98,8 @@ RunOptions parse_run(int argc, char** argv) {
         throw UsageError("--set expects key=value, got '" + kv + "'");
       }
       o.sets.emplace_back(kv.substr(0, eq), kv.substr(eq + 1));
+    } else if (a == "--change") {
+      o.changes.push_back(biped::parse_change(value("--change")));
     } else if (a == "--duration") {
       const std::string v = value("--duration");
       char* end = nullptr;
@@ -126,77 +133,48 @@ RunOptions parse_run(int argc, char** argv) {
   return o;
 }
 
-struct Stats {
-  double mean = 0.0, sd = 0.0;
-  int n = 0;
-};
-
-Stats eri_stats(const std::vector<biped::StepMetrics>& steps, size_t skip) {
-  Stats s;
-  double sum = 0.0, sum2 = 0.0;
-  for (size_t i = skip; i < steps.size(); ++i) {
-    if (!std::isfinite(steps[i].eri)) continue;
-    sum += steps[i].eri;
-    sum2 += steps[i].eri * steps[i].eri;
-    ++s.n;
-  }
-  if (s.n > 0) {
-    s.mean = sum / s.n;
-    s.sd = std::sqrt(std::max(0.0, sum2 / s.n - s.mean * s.mean));
-  }
-  return s;
-}
-
 struct RunResult {
   nlohmann::json summary;
   std::string line;
 };
 
-void print_events(const biped::Simulation& sim) {
-  for (const biped::Event* e = sim.events_begin(); e != sim.events_end(); ++e) {
-    std::printf("%.9f %-12s", e->t, biped::to_string(e->type));
-    if (e->leg >= 0) std::printf(" leg=%d", e->leg);
-    if (e->type == biped::EventType::kFall) std::printf(" reason=%s", biped::to_string(e->reason));
-    if (e->type == biped::EventType::kParamChange) std::printf(" %s=%g", e->key, e->value);
-    if (e->type == biped::EventType::kTouchdown || e->type == biped::EventType::kStepComplete) {
-      std::printf(" vx_i=%.4f vz_i=%.4f theta_o=%.4f eri=%.4f", e->step.vx_i, e->step.vz_i,
-                  e->step.theta_o, e->step.eri);
+void print_events(const biped::Run& run) {
+  for (const biped::Event& e : run.events()) {
+    std::printf("%.9f %-12s", e.t, biped::to_string(e.type));
+    if (e.leg >= 0) std::printf(" leg=%d", e.leg);
+    if (e.type == biped::EventType::kFall) std::printf(" reason=%s", biped::to_string(e.reason));
+    if (e.type == biped::EventType::kParamChange) std::printf(" %s=%g", e.key, e.value);
+    if (e.type == biped::EventType::kTouchdown || e.type == biped::EventType::kStepComplete) {
+      std::printf(" vx_i=%.4f vz_i=%.4f theta_o=%.4f eri=%.4f", e.step.vx_i, e.step.vz_i,
+                  e.step.theta_o, e.step.eri);
     }
     std::printf("\n");
   }
 }
 
 RunResult run_one(const std::shared_ptr<const biped::Model>& model, const biped::Scenario& sc,
-                  biped::RunConfig config, std::ostream* csv, bool events) {
-  biped::Simulation sim(model, config, biped::scenario_schedule(sc, config));
-  biped::io::StepLog log;
+                  const biped::RunConfig& config, const std::vector<biped::LiveChange>& changes,
+                  std::ostream* csv, bool events) {
+  biped::Run run(model, biped::make_run_spec(sc, config), changes);
+  // the 1 kHz output grid: a row at every tick, the first and the last included
   if (csv != nullptr) *csv << biped::io::csv_header() << '\n';
-  // 1 kHz output grid
-  long tick = 0;
-  while (!sim.done()) {
-    if (csv != nullptr) *csv << biped::io::csv_row(sim.frame(), sim.state().memory.lead_leg) << '\n';
-    ++tick;
-    sim.advance_to(static_cast<double>(tick) * 1e-3);
-    log.collect(sim);
-    if (events) print_events(sim);
-    if (config.duration == 0.0 && tick > 100000000) break;
+  for (;;) {
+    if (csv != nullptr) *csv << biped::io::csv_row(run.frame(), run.landing_leg()) << '\n';
+    if (!run.tick()) break;
+    if (events) print_events(run);
   }
-  if (csv != nullptr) *csv << biped::io::csv_row(sim.frame(), sim.state().memory.lead_leg) << '\n';
   RunResult r;
-  r.summary = biped::io::summary_json(sim, log.steps(), sc.name);
-  const Stats eri = eri_stats(log.steps(), 5);
-  double max_angle = 0.0;
-  for (size_t i = 5; i < log.steps().size(); ++i) {
-    max_angle = std::max(max_angle, log.steps()[i].max_grf_leg_angle);
-  }
+  r.summary = biped::io::summary_json(run);
+  const biped::RunStats st = run.stats();
+  const biped::State& state = run.sim().state();
   char buf[512];
   std::snprintf(buf, sizeof buf,
-                "%s: %s%s%s at t=%.3f s, %zu steps, mean vx over last 10 s %.3f m/s, ERI %.3f +- "
-                "%.3f (after 5 steps), max GRF-leg angle %.2f deg",
-                sc.name.c_str(), sim.state().fallen ? "fell (" : "running",
-                sim.state().fallen ? biped::to_string(sim.state().fall_reason) : "",
-                sim.state().fallen ? ")" : "", sim.state().t, log.steps().size(),
-                sim.mean_speed(10.0), eri.mean, eri.sd, max_angle * 180.0 / M_PI);
+                "%s: %s%s%s at t=%.3f s, %d steps, mean vx over last %g s %.3f m/s, ERI %.3f +- "
+                "%.3f (after %d steps), max GRF-leg angle %.2f deg",
+                sc.name.c_str(), state.fallen ? "fell (" : "running",
+                state.fallen ? biped::to_string(state.fall_reason) : "", state.fallen ? ")" : "",
+                state.t, st.steps, biped::kDefaultSpeedWindow, st.mean_speed, st.eri_mean, st.eri_sd,
+                biped::kDefaultSettleSteps, st.max_grf_leg_angle * 180.0 / M_PI);
   r.line = buf;
   return r;
 }
@@ -223,6 +201,14 @@ int cmd_run(int argc, char** argv) {
     throw biped::InvalidParameter("duration", "biped-sim needs a duration > 0 s");
   }
   biped::validate(config, *model);
+  for (const biped::LiveChange& c : o.changes) {
+    if (c.t >= config.duration) {
+      char buf[160];
+      std::snprintf(buf, sizeof buf, "%s at %g s: after the run's end (duration %g s)", c.key.c_str(), c.t,
+                    config.duration);
+      throw biped::InvalidParameter("change", buf);
+    }
+  }
 
   std::vector<double> values = sc.study_values;
   if (values.empty()) values.push_back(biped::get_param(config, sc.study_key.empty() ? "eta" : sc.study_key));
@@ -240,7 +226,7 @@ int cmd_run(int argc, char** argv) {
   for (double v : values) {
     biped::RunConfig c = config;
     if (!sc.study_key.empty()) biped::set_param(c, *model, sc.study_key, v);
-    last = run_one(model, sc, c, o.csv_file.empty() ? nullptr : &csv, o.events);
+    last = run_one(model, sc, c, o.changes, o.csv_file.empty() ? nullptr : &csv, o.events);
     if (!o.quiet) {
       if (!sc.study_key.empty()) std::cout << sc.study_key << "=" << v << "  ";
       std::cout << last.line << '\n';

@@ -1,5 +1,7 @@
 #include "biped/simulation.hpp"
 
+#include "biped/run.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -493,12 +495,7 @@ void Simulation::apply_schedule() {
     const ScheduledChange& c = schedule_[next_scheduled_++];
     biped::set_param(config_, *model_, c.key, c.value);
     invalidate_evaluations();
-    Event e;
-    e.type = EventType::kParamChange;
-    e.t = state_.t;
-    e.key = find_param(c.key)->key.c_str();
-    e.value = c.value;
-    emit(e);
+    emit(param_change_event(state_.t, *find_param(c.key), c.value));
   }
 }
 
@@ -540,7 +537,7 @@ void Simulation::advance_to(double t_target) {
 void Simulation::require_live(std::string_view key) const {
   const ParamSpec* spec = find_param(key);
   if (spec != nullptr && !spec->live) {
-    throw InvalidParameter(spec->key, "is fixed when a run starts and cannot change live");
+    throw NotLive(spec->key);
   }
 }
 

@@ -11,7 +11,7 @@
 #include <string>
 #include <vector>
 
-#include "biped/io/run_record.hpp"
+#include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
 
@@ -36,17 +36,15 @@ Outcome run(const std::string& scenario, ControllerMode mode,
   c.control.mode = mode;
   for (const auto& [k, v] : sets) set_param(c, *model, k, v);
   if (duration > 0.0) c.duration = duration;
-  Simulation sim(model, c, scenario_schedule(sc, c));
-  io::StepLog log;
-  for (long k = 1; !sim.done(); ++k) {
-    sim.advance_to(static_cast<double>(k) * 1e-3);
-    log.collect(sim);
+  Run driver(model, make_run_spec(sc, c));
+  while (driver.tick()) {
   }
+  const Simulation& sim = driver.sim();
   Outcome o;
   o.fell = sim.state().fallen;
   o.fall_time = sim.state().fall_time;
   o.mean_speed_last_10s = sim.mean_speed(10.0);
-  o.steps = log.steps();
+  o.steps = driver.steps();
   double sum = 0.0, sum2 = 0.0;
   int n = 0;
   for (size_t i = 10; i < o.steps.size(); ++i) {

@@ -20,6 +20,13 @@ class InvalidParameter : public std::invalid_argument {
   std::string field_;
 };
 
+/// A change refused because its key is fixed once a run starts.
+class NotLive : public InvalidParameter {
+ public:
+  explicit NotLive(std::string field)
+      : InvalidParameter(std::move(field), "is fixed when a run starts and cannot change live") {}
+};
+
 /// Physical parameters of the model, SI units. Defaults are Table I of the paper.
 struct ModelParams {
   /// Torso mass, kg.

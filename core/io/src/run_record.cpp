@@ -25,19 +25,6 @@ std::string csv_row(const Frame& f, int landing_leg) {
   return buf;
 }
 
-void StepLog::collect(const Simulation& sim) {
-  for (const Event* e = sim.events_begin(); e != sim.events_end(); ++e) {
-    switch (e->type) {
-      case EventType::kTouchdown: steps_.push_back(e->step); break;
-      case EventType::kLiftoff:
-      case EventType::kStepComplete:
-        if (!steps_.empty() && steps_.back().index == e->step.index) steps_.back() = e->step;
-        break;
-      default: break;
-    }
-  }
-}
-
 namespace {
 nlohmann::json number(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
 }  // namespace
@@ -80,23 +67,49 @@ nlohmann::json config_json(const RunConfig& config) {
   return j;
 }
 
-nlohmann::json summary_json(const Simulation& sim, const std::vector<StepMetrics>& steps,
-                            const std::string& scenario) {
+nlohmann::json stats_json(const RunStats& r, const StatsOptions& options) {
+  return {{"settle_steps", options.settle_steps},
+          {"speed_window", options.speed_window},
+          {"mean_vx", number(r.mean_speed)},
+          {"steps", r.steps},
+          {"stances", r.stances},
+          {"eri_mean", number(r.eri_mean)},
+          {"eri_sd", number(r.eri_sd)},
+          {"step_period", number(r.step_period)},
+          {"t_contact", number(r.contact_time)},
+          {"t_flight", number(r.flight_time)},
+          {"theta_o", number(r.touchdown_angle)},
+          {"vz_i", number(r.touchdown_vz)},
+          {"max_grf_leg_angle", number(r.max_grf_leg_angle)},
+          {"max_friction_ratio", number(r.max_friction_ratio)}};
+}
+
+nlohmann::json summary_json(const Run& run, const StatsOptions& options) {
+  const Simulation& sim = run.sim();
   const State& s = sim.state();
   nlohmann::json j;
-  j["scenario"] = scenario;
+  j["scenario"] = run.spec().scenario;
   j["outcome"] = s.fallen ? "fell" : "running";
   j["fall_reason"] = s.fallen ? nlohmann::json(to_string(s.fall_reason)) : nlohmann::json();
   j["fall_time"] = s.fallen ? nlohmann::json(s.fall_time) : nlohmann::json();
   j["sim_time"] = s.t;
   j["mean_vx_last_10s"] = number(sim.mean_speed(10.0));
-  j["step_count"] = steps.size();
+  j["step_count"] = run.steps().size();
   j["energy"] = {{"mechanical", sim.energy()},
                  {"actuator_work", s.actuator_work},
                  {"impact_loss", s.impact_loss}};
   j["config"] = config_json(sim.config());
+  nlohmann::json changes = nlohmann::json::array();
+  for (const LiveChange& c : run.changes()) {
+    changes.push_back({{"tick", c.tick},
+                       {"t", c.t},
+                       {"key", c.key},
+                       {"value", c.is_text ? nlohmann::json(c.text) : nlohmann::json(c.number)}});
+  }
+  j["changes"] = std::move(changes);
+  j["stats"] = stats_json(run.stats(options), options);
   nlohmann::json arr = nlohmann::json::array();
-  for (const StepMetrics& st : steps) arr.push_back(step_to_json(st));
+  for (const StepMetrics& st : run.steps()) arr.push_back(step_to_json(st));
   j["steps"] = std::move(arr);
   return j;
 }

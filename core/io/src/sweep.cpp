@@ -9,15 +9,13 @@
 
 #include "biped/io/model_json.hpp"
 #include "biped/io/run_record.hpp"
+#include "biped/run.hpp"
 #include "biped/scenario.hpp"
 
 namespace biped::io {
 namespace {
 
 using ordered = nlohmann::ordered_json;
-
-// events of one advance must fit the simulation's buffer: 0.1 s holds at most a step or two
-constexpr double kAdvanceChunk = 0.1;
 
 std::string fmt_points(double n) {
   char buf[32];
@@ -95,13 +93,13 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
   }
   if (!j.is_object()) throw InvalidParameter("sweep", "must be a JSON object");
   for (const auto& [key, value] : j.items()) {
-    static const char* known[] = {"scenario", "set",          "grid",        "points",
-                                  "duration", "speed_window", "settle_steps", "version"};
+    static const char* known[] = {"scenario",     "set",          "grid",    "points", "duration",
+                                  "speed_window", "settle_steps", "changes", "version"};
     bool ok = false;
     for (const char* k : known) ok = ok || key == k;
     if (!ok) {
       throw InvalidParameter(key, "unknown sweep field; known: scenario, set, grid, points, "
-                                  "duration, speed_window, settle_steps, version");
+                                  "duration, speed_window, settle_steps, changes, version");
     }
     (void)value;
   }
@@ -121,6 +119,28 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
     for (const auto& [key, value] : j["set"].items()) {
       check_key(key, "set." + key);
       spec.fixed.emplace_back(key, value_text(value, "set." + key));
+    }
+  }
+  if (j.contains("changes")) {
+    const ordered& cs = j["changes"];
+    if (!cs.is_array()) throw InvalidParameter("changes", "must be an array of {t, key, value}");
+    for (size_t i = 0; i < cs.size(); ++i) {
+      const std::string field = "changes[" + std::to_string(i) + "]";
+      const ordered& c = cs[i];
+      if (!c.is_object() || !c.contains("t") || !c["t"].is_number() || !c.contains("key") ||
+          !c["key"].is_string() || !c.contains("value")) {
+        throw InvalidParameter(field, "must be {\"t\": seconds, \"key\": name, \"value\": v}");
+      }
+      char t_text[40];
+      std::snprintf(t_text, sizeof t_text, "%.17g", c["t"].get<double>());
+      try {
+        LiveChange live = parse_change(std::string(t_text) + ":" + c["key"].get<std::string>() + "=" +
+                                       value_text(c["value"], field + ".value"));
+        if (live.t >= spec.duration) throw InvalidParameter("t", "after the sweep's duration");
+        spec.changes.push_back(std::move(live));
+      } catch (const InvalidParameter& e) {
+        throw InvalidParameter(field, e.what());
+      }
     }
   }
   const bool has_grid = j.contains("grid"), has_points = j.contains("points");
@@ -251,57 +271,18 @@ RunConfig point_config(const SweepSpec& spec, const SweepPoint& point, const Mod
 SweepRow run_point(const SweepSpec& spec, const SweepPoint& point,
                    const std::shared_ptr<const Model>& model) {
   const Scenario& sc = find_scenario(spec.scenario);
-  const RunConfig c = point_config(spec, point, *model);
-  Simulation sim(model, c, scenario_schedule(sc, c));
-  StepLog log;
-  for (long k = 1; !sim.done(); ++k) {
-    sim.advance_to(static_cast<double>(k) * kAdvanceChunk);
-    log.collect(sim);
+  Run run(model, make_run_spec(sc, point_config(spec, point, *model)), spec.changes);
+  while (run.tick()) {
   }
+  const State& state = run.sim().state();
   SweepRow r;
   r.index = point.index;
   r.values = point.values;
-  r.fell = sim.state().fallen;
-  r.fall_reason = r.fell ? to_string(sim.state().fall_reason) : "";
-  r.fall_time = r.fell ? sim.state().fall_time : std::nan("");
-  r.sim_time = sim.state().t;
-  r.mean_speed = sim.mean_speed(spec.speed_window);
-  const std::vector<StepMetrics>& steps = log.steps();
-  r.steps = static_cast<int>(steps.size());
-  double eri = 0, eri2 = 0, contact = 0, flight = 0, angle = 0, vz = 0;
-  int n = 0, n_flight = 0;
-  for (size_t i = static_cast<size_t>(spec.settle_steps); i < steps.size(); ++i) {
-    const StepMetrics& s = steps[i];
-    if (!std::isfinite(s.t_contact)) continue;
-    eri += s.eri;
-    eri2 += s.eri * s.eri;
-    contact += s.t_contact;
-    angle += s.theta_o;
-    vz += s.vz_i;
-    if (std::isfinite(s.t_flight)) {
-      flight += s.t_flight;
-      ++n_flight;
-    }
-    r.max_grf_leg_angle = std::max(r.max_grf_leg_angle, s.max_grf_leg_angle);
-    r.max_friction_ratio = std::max(r.max_friction_ratio, s.max_friction_ratio);
-    ++n;
-  }
-  const double nan = std::nan("");
-  r.eri_mean = n > 0 ? eri / n : nan;
-  r.eri_sd = n > 0 ? std::sqrt(std::max(0.0, eri2 / n - r.eri_mean * r.eri_mean)) : nan;
-  r.contact_time = n > 0 ? contact / n : nan;
-  r.flight_time = n_flight > 0 ? flight / n_flight : nan;
-  r.touchdown_angle = n > 0 ? angle / n : nan;
-  r.touchdown_vz = n > 0 ? vz / n : nan;
-  const size_t first = static_cast<size_t>(spec.settle_steps);
-  r.step_period = steps.size() > first + 1
-                      ? (steps.back().t_touchdown - steps[first].t_touchdown) /
-                            static_cast<double>(steps.size() - 1 - first)
-                      : nan;
-  if (n == 0) {
-    r.max_grf_leg_angle = nan;
-    r.max_friction_ratio = nan;
-  }
+  r.fell = state.fallen;
+  r.fall_reason = r.fell ? to_string(state.fall_reason) : "";
+  r.fall_time = r.fell ? state.fall_time : std::nan("");
+  r.sim_time = state.t;
+  r.stats = run.stats({spec.settle_steps, spec.speed_window});
   return r;
 }
 
@@ -323,19 +304,21 @@ std::string num(double v) {
 }  // namespace
 
 std::string sweep_csv_row(const SweepRow& r) {
+  const RunStats& st = r.stats;
   std::string s = std::to_string(r.index);
   for (const auto& kv : r.values) s += "," + kv.second;
   s += std::string(",") + (r.fell ? "fell" : "running") + "," + r.fall_reason + "," +
-       num(r.fall_time) + "," + num(r.sim_time) + "," + num(r.mean_speed) + "," +
-       std::to_string(r.steps) + "," + num(r.eri_mean) + "," + num(r.eri_sd) + "," +
-       num(r.step_period) + "," + num(r.contact_time) + "," + num(r.flight_time) + "," +
-       num(r.touchdown_angle) + "," + num(r.touchdown_vz) + "," + num(r.max_grf_leg_angle) +
-       "," + num(r.max_friction_ratio);
+       num(r.fall_time) + "," + num(r.sim_time) + "," + num(st.mean_speed) + "," +
+       std::to_string(st.steps) + "," + num(st.eri_mean) + "," + num(st.eri_sd) + "," +
+       num(st.step_period) + "," + num(st.contact_time) + "," + num(st.flight_time) + "," +
+       num(st.touchdown_angle) + "," + num(st.touchdown_vz) + "," + num(st.max_grf_leg_angle) +
+       "," + num(st.max_friction_ratio);
   return s;
 }
 
 nlohmann::json sweep_row_json(const SweepRow& r) {
   auto n = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+  const RunStats& st = r.stats;
   nlohmann::json values = nlohmann::json::object();
   for (const auto& [k, v] : r.values) values[k] = v;
   return {{"index", r.index},
@@ -344,17 +327,17 @@ nlohmann::json sweep_row_json(const SweepRow& r) {
           {"fall_reason", r.fell ? nlohmann::json(r.fall_reason) : nlohmann::json()},
           {"fall_time", n(r.fall_time)},
           {"sim_time", n(r.sim_time)},
-          {"mean_vx", n(r.mean_speed)},
-          {"steps", r.steps},
-          {"eri_mean", n(r.eri_mean)},
-          {"eri_sd", n(r.eri_sd)},
-          {"step_period", n(r.step_period)},
-          {"t_contact", n(r.contact_time)},
-          {"t_flight", n(r.flight_time)},
-          {"theta_o", n(r.touchdown_angle)},
-          {"vz_i", n(r.touchdown_vz)},
-          {"max_grf_leg_angle", n(r.max_grf_leg_angle)},
-          {"max_friction_ratio", n(r.max_friction_ratio)}};
+          {"mean_vx", n(st.mean_speed)},
+          {"steps", st.steps},
+          {"eri_mean", n(st.eri_mean)},
+          {"eri_sd", n(st.eri_sd)},
+          {"step_period", n(st.step_period)},
+          {"t_contact", n(st.contact_time)},
+          {"t_flight", n(st.flight_time)},
+          {"theta_o", n(st.touchdown_angle)},
+          {"vz_i", n(st.touchdown_vz)},
+          {"max_grf_leg_angle", n(st.max_grf_leg_angle)},
+          {"max_friction_ratio", n(st.max_friction_ratio)}};
 }
 
 nlohmann::ordered_json sweep_description(const SweepSpec& spec, const Model& model) {

@@ -1,13 +1,13 @@
 #pragma once
 // What a run leaves behind: its step metrics, its trajectory as CSV rows, and its summary JSON.
-// The command-line runner and the server write the same formats through this one recorder.
+// biped-sim, the server and sweeps write the same formats through these functions.
 
 #include <string>
 #include <vector>
 
 #include <nlohmann/json.hpp>
 
-#include "biped/simulation.hpp"
+#include "biped/run.hpp"
 
 namespace biped::io {
 
@@ -18,22 +18,12 @@ const std::string& csv_header();
 /// the landing leg's in flight; stance_leg is -1 in flight.
 std::string csv_row(const Frame& f, int landing_leg);
 
-/// Collects step metrics from a simulation's events.
-class StepLog {
- public:
-  /// Call after every advance_to with the simulation's events.
-  void collect(const Simulation& sim);
-  const std::vector<StepMetrics>& steps() const { return steps_; }
-
- private:
-  std::vector<StepMetrics> steps_;
-};
-
 nlohmann::json step_to_json(const StepMetrics& s);
-/// The run summary: outcome, fall reason and time, mean speed over the last 10 s, the
-/// configuration and every step.
-nlohmann::json summary_json(const Simulation& sim, const std::vector<StepMetrics>& steps,
-                            const std::string& scenario);
+/// The run summary: outcome, fall reason and time, mean speed over the last 10 s, energy, the
+/// configuration in effect, the statistics (RunStats, with the options they used) and every step.
+nlohmann::json summary_json(const Run& run, const StatsOptions& options = {});
+/// A run's statistics as JSON (non-finite numbers as null).
+nlohmann::json stats_json(const RunStats& stats, const StatsOptions& options);
 /// All parameters of a configuration as {key: value} (choices as text).
 nlohmann::json config_json(const RunConfig& config);
 

@@ -14,7 +14,10 @@
 //     // "points": [{"stance_force": 1050}, {"stance_force": 1750, "leg_extension": 0.02}]
 //     "duration": 30,                             // optional, s (default: the scenario's)
 //     "speed_window": 10,                         // optional, s: mean speed over the last ...
-//     "settle_steps": 10                          // optional: steps skipped in step statistics
+//     "settle_steps": 10,                         // optional: steps skipped in step statistics
+//     "changes": [{"t": 5, "key": "stance_force", "value": 1500}]
+//                                                 // optional: live changes at simulated times
+//                                                 // (on the 1 ms grid), as a client makes them
 //   }
 
 #include <cstddef>
@@ -24,7 +27,7 @@
 #include <nlohmann/json.hpp>
 
 #include "biped/params.hpp"
-#include "biped/simulation.hpp"
+#include "biped/run.hpp"
 
 namespace biped::io {
 
@@ -44,8 +47,10 @@ struct SweepSpec {
   /// Points in the whole sweep, every shard's.
   long total_points = 0;
   double duration = 0.0;  // 0: the scenario's
-  double speed_window = 10.0;
-  int settle_steps = 10;
+  double speed_window = kDefaultSpeedWindow;
+  int settle_steps = kDefaultSettleSteps;
+  /// Live changes every point makes, at their ticks.
+  std::vector<LiveChange> changes;
 };
 
 /// Most points one sweep (or one shard of a sweep) may have.
@@ -94,12 +99,8 @@ struct SweepRow {
   std::string fall_reason;
   double fall_time = 0.0;
   double sim_time = 0.0;
-  double mean_speed = 0.0;
-  int steps = 0;
-  double eri_mean = 0.0, eri_sd = 0.0;
-  double step_period = 0.0, contact_time = 0.0, flight_time = 0.0;
-  double touchdown_angle = 0.0, touchdown_vz = 0.0;
-  double max_grf_leg_angle = 0.0, max_friction_ratio = 0.0;
+  /// The run's statistics (Run::stats with the sweep's settle_steps and speed_window).
+  RunStats stats;
 };
 
 /// Runs one point to its end (deterministic: the same point gives the same row).

@@ -1,0 +1,210 @@
+#include "biped/run.hpp"
+
+#include <algorithm>
+#include <cassert>
+#include <cmath>
+#include <cstdlib>
+
+namespace biped {
+
+RunSpec make_run_spec(const Scenario& scenario, const RunConfig& config) {
+  return {scenario.name, config, scenario_schedule(scenario, config)};
+}
+
+Event param_change_event(double t, const ParamSpec& spec, double value) {
+  Event e;
+  e.type = EventType::kParamChange;
+  e.t = t;
+  e.key = spec.key.c_str();
+  e.value = value;
+  return e;
+}
+
+namespace {
+
+// The spec of a key a live change may set; throws InvalidParameter otherwise.
+const ParamSpec& live_spec(const std::string& key) {
+  const ParamSpec* spec = find_param(key);
+  if (spec == nullptr) {
+    throw InvalidParameter(key.empty() ? "key" : key, "unknown parameter (see 'biped-sim params')");
+  }
+  if (!spec->live) throw NotLive(spec->key);
+  return *spec;
+}
+
+void set_on(RunConfig& config, const Model& model, const std::string& key, bool is_text,
+            const std::string& text, double number) {
+  if (is_text) {
+    biped::set_param(config, model, key, std::string_view(text));
+  } else {
+    biped::set_param(config, model, key, number);
+  }
+}
+
+}  // namespace
+
+Run::Run(std::shared_ptr<const Model> model, RunSpec spec, std::vector<LiveChange> replay)
+    : model_(std::move(model)), spec_(std::move(spec)), replay_(std::move(replay)) {
+  // a replayed change must be one a live client could have made: a live key, a value in range
+  for (const LiveChange& c : replay_) {
+    live_spec(c.key);
+    if (c.tick < 0) throw InvalidParameter(c.key, "a change's tick must be >= 0");
+    if (c.is_text) {
+      check_param_text(c.key, c.text);
+    } else {
+      RunConfig trial = spec_.config;
+      set_on(trial, *model_, c.key, false, c.text, c.number);
+    }
+  }
+  std::stable_sort(replay_.begin(), replay_.end(),
+                   [](const LiveChange& a, const LiveChange& b) { return a.tick < b.tick; });
+  events_.reserve(Simulation::kMaxEventsPerAdvance + 8);
+  reset();
+}
+
+void Run::reset() {
+  sim_ = std::make_unique<Simulation>(model_, spec_.config, spec_.schedule);
+  tick_ = 0;
+  changes_.clear();
+  next_replay_ = 0;
+  steps_.clear();
+  events_.clear();
+}
+
+void Run::apply(const LiveChange& c) {
+  const ParamSpec& spec = live_spec(c.key);
+  if (c.is_text) {
+    sim_->set_param(c.key, std::string_view(c.text));
+  } else {
+    sim_->set_param(c.key, c.number);
+  }
+  changes_.push_back(c);
+  events_.push_back(param_change_event(sim_->state().t, spec, get_param(sim_->config(), c.key)));
+}
+
+bool Run::tick() {
+  events_.clear();
+  if (sim_->done()) return false;
+  while (next_replay_ < replay_.size() && replay_[next_replay_].tick <= tick_) {
+    LiveChange c = replay_[next_replay_++];
+    c.tick = tick_;
+    c.t = sim_->state().t;
+    apply(c);
+  }
+  ++tick_;
+  sim_->advance_to(static_cast<double>(tick_) * kTickSeconds);
+  for (const Event* e = sim_->events_begin(); e != sim_->events_end(); ++e) collect(*e);
+  return true;
+}
+
+void Run::collect(const Event& e) {
+  events_.push_back(e);
+  switch (e.type) {
+    case EventType::kTouchdown: steps_.push_back(e.step); break;
+    case EventType::kLiftoff:
+    case EventType::kStepComplete:
+      // a stance's later events complete the metrics its touchdown began
+      assert(!steps_.empty() && steps_.back().index == e.step.index);
+      if (!steps_.empty() && steps_.back().index == e.step.index) steps_.back() = e.step;
+      break;
+    default: break;
+  }
+}
+
+std::vector<LiveChange> Run::change(const std::vector<ParamSetting>& settings) {
+  events_.clear();
+  // every change on a copy first: all apply, or none
+  RunConfig trial = sim_->config();
+  for (const ParamSetting& s : settings) {
+    live_spec(s.key);
+    set_on(trial, *model_, s.key, s.is_text, s.text, s.number);
+  }
+  validate(trial, *model_);
+  std::vector<LiveChange> applied;
+  applied.reserve(settings.size());
+  for (const ParamSetting& s : settings) {
+    LiveChange c{tick_, sim_->state().t, s.key, s.is_text, s.text, s.number};
+    apply(c);
+    applied.push_back(std::move(c));
+  }
+  return applied;
+}
+
+RunStats Run::stats(const StatsOptions& options) const {
+  RunStats r;
+  r.mean_speed = sim_->mean_speed(options.speed_window);
+  r.steps = static_cast<int>(steps_.size());
+  double eri = 0, eri2 = 0, contact = 0, flight = 0, angle = 0, vz = 0;
+  int n = 0, n_flight = 0;
+  const auto first = static_cast<std::size_t>(std::max(0, options.settle_steps));
+  for (std::size_t i = first; i < steps_.size(); ++i) {
+    const StepMetrics& s = steps_[i];
+    if (!std::isfinite(s.t_contact)) continue;  // the stance has not ended
+    eri += s.eri;
+    eri2 += s.eri * s.eri;
+    contact += s.t_contact;
+    angle += s.theta_o;
+    vz += s.vz_i;
+    if (std::isfinite(s.t_flight)) {
+      flight += s.t_flight;
+      ++n_flight;
+    }
+    r.max_grf_leg_angle = std::max(r.max_grf_leg_angle, s.max_grf_leg_angle);
+    r.max_friction_ratio = std::max(r.max_friction_ratio, s.max_friction_ratio);
+    ++n;
+  }
+  const double nan = std::nan("");
+  r.stances = n;
+  r.eri_mean = n > 0 ? eri / n : nan;
+  r.eri_sd = n > 0 ? std::sqrt(std::max(0.0, eri2 / n - r.eri_mean * r.eri_mean)) : nan;
+  r.contact_time = n > 0 ? contact / n : nan;
+  r.flight_time = n_flight > 0 ? flight / n_flight : nan;
+  r.touchdown_angle = n > 0 ? angle / n : nan;
+  r.touchdown_vz = n > 0 ? vz / n : nan;
+  r.step_period = steps_.size() > first + 1
+                      ? (steps_.back().t_touchdown - steps_[first].t_touchdown) /
+                            static_cast<double>(steps_.size() - 1 - first)
+                      : nan;
+  if (n == 0) {
+    r.max_grf_leg_angle = nan;
+    r.max_friction_ratio = nan;
+  }
+  return r;
+}
+
+LiveChange parse_change(const std::string& text) {
+  const auto fail = [&text](const std::string& why) {
+    throw InvalidParameter("change", why + " (expected T:KEY=VALUE, e.g. 2.5:stance_force=1500), got '" +
+                                         text + "'");
+  };
+  const auto colon = text.find(':');
+  if (colon == std::string::npos || colon == 0) fail("no time before ':'");
+  const std::string t_text = text.substr(0, colon);
+  char* end = nullptr;
+  const double t = std::strtod(t_text.c_str(), &end);
+  if (*end != '\0' || !std::isfinite(t) || t < 0.0) fail("the time must be a finite number of seconds >= 0");
+  const double ticks = std::round(t / kTickSeconds);
+  if (std::abs(ticks * kTickSeconds - t) > 1e-9 || ticks > 1e12) {
+    fail("the time must lie on the 1 ms output grid");
+  }
+  const std::string kv = text.substr(colon + 1);
+  const auto eq = kv.find('=');
+  if (eq == std::string::npos || eq == 0 || eq + 1 == kv.size()) fail("no KEY=VALUE after the time");
+  LiveChange c;
+  c.tick = static_cast<long>(ticks);
+  c.t = static_cast<double>(c.tick) * kTickSeconds;
+  c.key = kv.substr(0, eq);
+  const std::string value = kv.substr(eq + 1);
+  const ParamSpec& spec = live_spec(c.key);
+  check_param_text(c.key, value);
+  // a number as a number, as a client's request gives it: the change logs the same either way
+  c.is_text = spec.kind == ParamKind::kChoice;
+  if (c.is_text) {
+    c.text = value;
+  } else {
+    c.number = std::strtod(value.c_str(), nullptr);
+  }
+  return c;
+}
+
+}  // namespace biped
