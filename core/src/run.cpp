@@ -26,7 +26,8 @@ namespace {
 const ParamSpec& live_spec(const std::string& key) {
   const ParamSpec* spec = find_param(key);
   if (spec == nullptr) {
-    throw InvalidParameter(key.empty() ? "key" : key, "unknown parameter (see 'biped-sim params')");
+    (void)get_param(RunConfig{}, key);  // the registry's own error, listing the known keys
+    throw InvalidParameter(key, "unknown parameter");
   }
   if (!spec->live) throw NotLive(spec->key);
   return *spec;

@@ -16,6 +16,7 @@
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
+#include <deque>
 #include <cstring>
 #include <filesystem>
 #include <limits>
@@ -27,6 +28,7 @@
 #include <vector>
 
 #include "biped/io/run_record.hpp"
+#include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/server/recording.hpp"
 #include "biped/simulation.hpp"
@@ -80,23 +82,26 @@ bool rides_with_next_frame(v1::EventType t) {
 }
 
 
-struct Run {
+// A STEP request's ticks still to run on a worker, and who to tell when they have.
+struct StepJob {
+  long remaining = 0;
+  std::function<void(v1::RunInfo)> done;
+};
+
+struct LiveRun {
   // fixed at creation
   std::string id;
   std::uint64_t owner = 0;  // 0: the server's own (demo) run
   bool demo = false;
-  std::string scenario;
-  RunConfig config;
-  std::vector<ScheduledChange> schedule;
   v1::Pacing pacing = v1::PACING_REALTIME;
   double speed = 1.0;
   bool afap = false;
   std::string client_key;
 
   std::mutex mu;  // guards everything below
-  std::unique_ptr<Simulation> sim;
-  long tick = 0;
-  std::vector<Change> changes;
+  // the run itself: its spec, tick, change log and step log
+  std::unique_ptr<biped::Run> driver;
+  std::deque<StepJob> step_jobs;  // a paused run's STEP requests, oldest first
   v1::RunStatus status = v1::RUN_STATUS_RUNNING;
   std::string outcome;
   Clock::time_point origin;  // wall time of tick 0 at the run's pace
@@ -108,7 +113,11 @@ struct Run {
   std::unique_ptr<recording::Writer> rec;
   std::filesystem::path file;  // empty: not recorded
 
-  std::weak_ptr<Run> self;
+  const Simulation& sim() const { return driver->sim(); }
+  long tick() const { return driver->tick_index(); }
+  const RunSpec& spec() const { return driver->spec(); }
+
+  std::weak_ptr<LiveRun> self;
   std::atomic<bool> scheduled{false};  // a service job is queued or running
   std::atomic<bool> paced_running{false};
 };
@@ -125,6 +134,9 @@ struct ArchivedRun {
   std::filesystem::path file;
   long end_tick = 0;   // the tick the run reached (its last row, or its end record's)
 };
+
+// A streamed download's body leaves in pieces of about this size.
+constexpr std::size_t kDownloadPieceBytes = 256 * 1024;
 
 // Niceness added to a download thread where SCHED_IDLE is refused (as for sweep threads).
 constexpr int kDownloadNice = 10;
@@ -172,40 +184,52 @@ void to_proto(const StepMetrics& s, v1::StepMetrics& out) {
   out.set_unloaded(s.unloaded);
 }
 
-void apply_change(Simulation& sim, const Change& c) {
-  if (c.is_text) {
-    sim.set_param(c.key, c.text);
-  } else {
-    sim.set_param(c.key, c.number);
+// A core event as the wire carries it (run id, subscription and missed are the caller's).
+void to_proto(const Event& e, v1::Event& out) {
+  out.set_type(event_type(e.type));
+  out.set_sim_time(e.t);
+  out.set_leg(e.leg);
+  if (e.type == EventType::kFall) out.set_reason(to_string(e.reason));
+  if (e.type == EventType::kTouchdown || e.type == EventType::kLiftoff ||
+      e.type == EventType::kStepComplete) {
+    to_proto(e.step, *out.mutable_step());
+  }
+  if (e.type == EventType::kParamChange && e.key != nullptr) {
+    out.set_key(e.key);
+    out.set_value(e.value);
   }
 }
 
-// Replays a run on the 1 ms grid up to `end_tick` with its live changes; `on_tick` sees the
-// state at every tick 0..end_tick and may stop the replay by returning false.
+// Replays a run up to `end_tick` from its spec and change log; `on_tick` sees the run at every
+// tick 0..end_tick and may stop the replay by returning false.
 template <typename OnTick>
-void replay(Simulation& sim, const std::vector<Change>& changes, long end_tick, io::StepLog& log,
-            OnTick&& on_tick) {
-  size_t next = 0;
-  for (long k = 0;; ++k) {
-    if (!on_tick(k, sim)) return;
-    if (k >= end_tick) return;
-    while (next < changes.size() && changes[next].tick == k) apply_change(sim, changes[next++]);
-    sim.advance_to(static_cast<double>(k + 1) * kTickSeconds);
-    log.collect(sim);
+void replay(biped::Run& run, long end_tick, OnTick&& on_tick) {
+  for (;;) {
+    if (!on_tick(run.tick_index(), static_cast<const biped::Run&>(run))) return;
+    if (run.tick_index() >= end_tick || !run.tick()) return;
+  }
+}
+
+// A request's parameter value as the run driver takes it; `path` names the field in errors.
+ParamSetting setting_of(const v1::ParamValue& p, const std::string& path) {
+  if (p.key().empty()) throw RequestError("invalid_value", path + ".key: a parameter key is required", path + ".key");
+  switch (p.value_case()) {
+    case v1::ParamValue::kNumber: return {p.key(), false, "", p.number()};
+    case v1::ParamValue::kText: return {p.key(), true, p.text(), 0.0};
+    default:
+      throw RequestError("invalid_value", path + ": '" + p.key() + "' needs a number or a text value", p.key());
   }
 }
 
 // Sets a configuration key from a ParamValue; `path` names the field in errors.
 void set_from(RunConfig& config, const Model& model, const v1::ParamValue& p,
               const std::string& path) {
-  if (p.key().empty()) throw RequestError("invalid_value", path + ".key: a parameter key is required", path + ".key");
+  const ParamSetting v = setting_of(p, path);
   try {
-    switch (p.value_case()) {
-      case v1::ParamValue::kNumber: biped::set_param(config, model, p.key(), p.number()); break;
-      case v1::ParamValue::kText: biped::set_param(config, model, p.key(), p.text()); break;
-      default:
-        throw RequestError("invalid_value", path + ": '" + p.key() + "' needs a number or a text value",
-                           p.key());
+    if (v.is_text) {
+      biped::set_param(config, model, v.key, std::string_view(v.text));
+    } else {
+      biped::set_param(config, model, v.key, v.number);
     }
   } catch (const InvalidParameter& e) {
     throw RequestError("invalid_parameter", e.what(), e.field());
@@ -217,6 +241,7 @@ struct Resolved {
   const Scenario* scenario = nullptr;
   RunConfig config;
   std::vector<ScheduledChange> schedule;
+  RunSpec spec() const { return {scenario->name, config, schedule}; }
 };
 
 Resolved resolve(const v1::CreateRunRequest& req, const Model& model) {
@@ -288,8 +313,8 @@ struct Manager::Impl {
   std::condition_variable pacer_cv;
   bool stopping = false;
 
-  mutable std::mutex table_mu;  // guards the maps below; taken before any Run::mu
-  std::map<std::string, std::shared_ptr<Run>> runs;
+  mutable std::mutex table_mu;  // guards the maps below; taken before any LiveRun::mu
+  std::map<std::string, std::shared_ptr<LiveRun>> runs;
   std::unordered_map<std::string, std::string> client_keys;
   // recorded runs no longer in memory: from earlier servers, or past their retention
   std::map<std::string, ArchivedRun> archive;
@@ -299,7 +324,7 @@ struct Manager::Impl {
   std::filesystem::path data_dir;  // empty: nothing is recorded
   int data_dir_lock = -1;          // flock'ed: one server per data folder
 
-  std::shared_ptr<Run> find(const std::string& id) const {
+  std::shared_ptr<LiveRun> find(const std::string& id) const {
     std::lock_guard lock(table_mu);
     auto it = runs.find(id);
     if (it == runs.end()) {
@@ -315,24 +340,23 @@ struct Manager::Impl {
     return it->second;
   }
 
-  // ---- recording (Run::mu held) ----
+  // ---- recording (LiveRun::mu held) ----
 
-  void start_recording(Run& r, const v1::CreateRunRequest& req) {
+  void start_recording(LiveRun& r, const v1::CreateRunRequest& req) {
     nlohmann::json header = {
         {"format", recording::kFormat},
         {"run_id", r.id},
         {"created_unix_s", unix_now()},
         {"request", nlohmann::json::parse(encode(req, Encoding::kJson))},
-        {"scenario", r.scenario},
+        {"scenario", r.spec().scenario},
         {"pacing", v1::Pacing_Name(r.pacing)},
         {"speed", r.speed},
-        {"duration_s", r.config.duration},
-        {"config", io::config_json(r.config)},
+        {"duration_s", r.spec().config.duration},
+        {"config", io::config_json(r.spec().config)},
     };
     const std::filesystem::path file = data_dir / file_name(r.id);
     try {
-      r.rec = std::make_unique<recording::Writer>(file, header, r.sim->frame(),
-                                                  r.sim->state().memory.lead_leg);
+      r.rec = std::make_unique<recording::Writer>(file, header, r.driver->frame(), r.driver->landing_leg());
       r.rec->set_max_rows(static_cast<long>(config.limits.max_csv_rows));
       r.file = file;
     } catch (const std::exception& e) {
@@ -341,19 +365,19 @@ struct Manager::Impl {
     }
   }
 
-  void record_end(Run& r, v1::RunStatus status, const std::string& outcome) {
+  void record_end(LiveRun& r, v1::RunStatus status, const std::string& outcome) {
     nlohmann::json j = {
         {"status", v1::RunStatus_Name(status)},
         {"outcome", outcome},
-        {"tick", r.tick},
-        {"t", r.sim->state().t},
-        {"step_count", r.sim->step_count()},
-        {"mean_speed", r.sim->mean_speed(10.0)},
+        {"tick", r.tick()},
+        {"t", r.sim().state().t},
+        {"step_count", r.sim().step_count()},
+        {"mean_speed", r.sim().mean_speed(10.0)},
         {"ended_unix_s", unix_now()},
-        {"config", io::config_json(r.sim->config())},
+        {"config", io::config_json(r.sim().config())},
     };
-    if (r.sim->last_step().index >= 0 && r.sim->step_count() > 0) {
-      j["last_step"] = io::step_to_json(r.sim->last_step());
+    if (r.sim().last_step().index >= 0 && r.sim().step_count() > 0) {
+      j["last_step"] = io::step_to_json(r.sim().last_step());
     }
     r.rec->end(j);
   }
@@ -364,13 +388,13 @@ struct Manager::Impl {
     if (ec) spdlog::warn("run {}: cannot delete its recording {}: {}", id, file.string(), ec.message());
   }
 
-  // An ended recorded run as the archive keeps it (Run::mu held).
-  ArchivedRun archived(Run& r) const {
+  // An ended recorded run as the archive keeps it (LiveRun::mu held).
+  ArchivedRun archived(LiveRun& r) const {
     ArchivedRun a;
     info(r, a.info, true);
     a.info.set_subscribers(0);
     a.file = r.file;
-    a.end_tick = r.tick;
+    a.end_tick = r.tick();
     return a;
   }
 
@@ -549,70 +573,98 @@ struct Manager::Impl {
   // Serves a download of an archived run from its file: the trajectory as recorded; the
   // summary by replaying the recorded request and changes, checked row by row against it.
   void download_archived(const std::string& id, const ArchivedRun& a, DownloadKind kind,
-                         std::function<void(Download)> done) {
+                         const std::shared_ptr<DownloadSink>& sink) {
     if (a.end_tick + 1 > static_cast<long>(config.limits.max_csv_rows)) {
-      done({413, "text/plain", "the run has " + std::to_string(a.end_tick + 1) +
-                                   " ticks, more than max-csv-rows " +
-                                   std::to_string(config.limits.max_csv_rows) + "\n"});
+      sink->complete({413, "text/plain", "the run has " + std::to_string(a.end_tick + 1) +
+                                             " ticks, more than max-csv-rows " +
+                                             std::to_string(config.limits.max_csv_rows) + "\n"});
       return;
     }
-    post_download([this, id, file = a.file, kind] {
-      Download out;
-      out.status = 500;
-      out.content_type = "text/plain";
-      try {
-        const recording::Recording rec = recording::read(file, true);
-        if (rec.header.is_null()) {
-          out.body = "the recording of run " + id + " cannot be read: " + rec.damage + "\n";
-        } else if (kind == DownloadKind::kTrajectoryCsv) {
-          out.body.reserve((rec.rows.size() + 1) * 200);
-          out.body += io::csv_header();
-          out.body += '\n';
-          for (const recording::Row& row : rec.rows) {
-            out.body += row.csv();
-            out.body += '\n';
+    post_download(sink, [this, id, file = a.file, kind](DownloadSink& out) {
+      const recording::Recording rec = recording::read(file, true);
+      if (rec.header.is_null()) {
+        out.complete({500, "text/plain", "the recording of run " + id + " cannot be read: " + rec.damage + "\n"});
+      } else if (kind == DownloadKind::kTrajectoryCsv) {
+        out.begin("text/csv");
+        std::string piece = io::csv_header() + "\n";
+        bool open = true;
+        for (const recording::Row& row : rec.rows) {
+          piece += row.csv();
+          piece += '\n';
+          if (piece.size() >= kDownloadPieceBytes) {
+            check_not_stopping();
+            if (!(open = out.write(std::move(piece)))) break;
+            piece.clear();
           }
-          out.status = 200;
-          out.content_type = "text/csv";
-        } else {
-          out.body = replayed_summary(id, rec, out.status);
-          if (out.status == 200) out.content_type = "application/json";
         }
-      } catch (const std::exception& e) {
-        out.status = 500;
-        out.body = std::string("replay failed: ") + e.what() + "\n";
+        if (open && !piece.empty()) open = out.write(std::move(piece));
+        out.end(open);
+      } else {
+        int status = 500;
+        std::string body = replayed_summary(id, rec, status);
+        out.complete({status, status == 200 ? "application/json" : "text/plain", std::move(body)});
       }
-      return out;
-    }, std::move(done));
+    });
   }
 
   // A download's replay takes up to seconds of CPU (max-csv-rows ticks): it runs on the
   // download threads, below live runs in priority, never on the workers that pace them. At most
   // max-downloads are replaying or waiting; another is answered 503 at once.
-  void post_download(std::function<Download()> make, std::function<void(Download)> done) {
+  void post_download(const std::shared_ptr<DownloadSink>& sink, std::function<void(DownloadSink&)> make) {
     // metrics.downloads counts them (and admits them): replaying or waiting
     if (metrics.downloads.fetch_add(1) >= static_cast<std::int64_t>(config.limits.max_downloads)) {
       metrics.downloads.fetch_sub(1);
       metrics.downloads_refused_total.fetch_add(1, std::memory_order_relaxed);
-      done({503, "text/plain", "too many downloads in progress (max-downloads " +
-                                   std::to_string(config.limits.max_downloads) + "); try again later\n"});
+      sink->complete({503, "text/plain", "too many downloads in progress (max-downloads " +
+                                             std::to_string(config.limits.max_downloads) + "); try again later\n"});
       return;
     }
-    boost::asio::post(*downloads, [this, make = std::move(make), done = std::move(done)] {
+    boost::asio::post(*downloads, [this, sink, make = std::move(make)] {
       thread_local bool lowered = false;  // these threads run nothing but downloads
       if (!lowered) {
         name_this_thread("biped-download");
         lower_this_threads_priority("download", kDownloadNice);
         lowered = true;
       }
-      Download out;
+      // what the answer has become so far decides how a failure ends it
+      class Tracked final : public DownloadSink {
+       public:
+        explicit Tracked(DownloadSink& to) : to_(to) {}
+        void complete(Download whole) override {
+          finished_ = true;
+          to_.complete(std::move(whole));
+        }
+        void begin(std::string content_type) override {
+          begun_ = true;
+          to_.begin(std::move(content_type));
+        }
+        bool write(std::string piece) override { return to_.write(std::move(piece)); }
+        void end(bool ok) override {
+          finished_ = true;
+          to_.end(ok);
+        }
+        void fail(int status, const std::string& text) {
+          if (finished_) return;
+          if (begun_) {
+            end(false);  // the status line has gone: the answer can only break off
+          } else {
+            complete({status, "text/plain", text});
+          }
+        }
+
+       private:
+        DownloadSink& to_;
+        bool begun_ = false, finished_ = false;
+      };
+      Tracked out(*sink);
       try {
-        out = make();
+        make(out);
       } catch (const DownloadAbandoned&) {
-        out = {503, "text/plain", "the server is shutting down\n"};
+        out.fail(503, "the server is shutting down\n");
+      } catch (const std::exception& e) {
+        out.fail(500, std::string("replay failed: ") + e.what() + "\n");
       }
       metrics.downloads.fetch_sub(1);
-      done(std::move(out));
     });
   }
 
@@ -630,14 +682,12 @@ struct Manager::Impl {
       return "the recording of run " + id + " holds no request to replay\n";
     }
     const Resolved resolved = resolve(req, *model);
-    Simulation sim(model, resolved.config, resolved.schedule);
-    io::StepLog log;
+    biped::Run run(model, resolved.spec(), rec.changes);
     long differs = -1;
-    replay(sim, rec.changes, end_tick_of(rec), log, [&](long k, const Simulation& s) {
+    replay(run, end_tick_of(rec), [&](long k, const biped::Run& at) {
       check_not_stopping();
       const auto row = static_cast<size_t>(k);
-      if (row < rec.rows.size() &&
-          !(recording::Row::from(s.frame(), s.state().memory.lead_leg) == rec.rows[row])) {
+      if (row < rec.rows.size() && !(recording::Row::from(at.frame(), at.landing_leg()) == rec.rows[row])) {
         differs = k;
         return false;
       }
@@ -651,12 +701,12 @@ struct Manager::Impl {
              " (t=" + std::to_string(static_cast<double>(differs) * kTickSeconds) + " s)\n";
     }
     status = 200;
-    return io::summary_json(sim, log.steps(), resolved.scenario->name).dump(2) + "\n";
+    return io::summary_json(run).dump(2) + "\n";
   }
 
-  // ---- state changes (Run::mu held) ----
+  // ---- state changes (LiveRun::mu held) ----
 
-  void set_status(Run& r, v1::RunStatus s) {
+  void set_status(LiveRun& r, v1::RunStatus s) {
     const bool was = r.status == v1::RUN_STATUS_RUNNING;
     const bool now = s == v1::RUN_STATUS_RUNNING;
     if (was != now) metrics.runs_active.fetch_add(now ? 1 : -1, std::memory_order_relaxed);
@@ -673,7 +723,7 @@ struct Manager::Impl {
     }
   }
 
-  void broadcast(Run& r, v1::Event& e) {
+  void broadcast(LiveRun& r, v1::Event& e) {
     e.set_run_id(r.id);
     const bool holdable = rides_with_next_frame(e.type());
     for (size_t i = 0; i < r.subs.size();) {
@@ -699,7 +749,7 @@ struct Manager::Impl {
   }
 
   // Sends every held event now (the run stops being stepped without an event that would).
-  void release_held(Run& r) {
+  void release_held(LiveRun& r) {
     for (Subscriber& s : r.subs) {
       if (s.held.empty()) continue;
       if (auto sink = s.sink.lock()) release_held(s, *sink);
@@ -707,28 +757,28 @@ struct Manager::Impl {
     }
   }
 
-  void broadcast_state(Run& r, v1::EventType type, const std::string& reason = "") {
+  void broadcast_state(LiveRun& r, v1::EventType type, const std::string& reason = "") {
     v1::Event e;
     e.set_type(type);
-    e.set_sim_time(r.sim->state().t);
+    e.set_sim_time(r.sim().state().t);
     e.set_reason(reason);
     broadcast(r, e);
   }
 
-  std::shared_ptr<const std::string> body(Run& r, const Frame& f, Encoding enc) {
+  std::shared_ptr<const std::string> body(LiveRun& r, const Frame& f, Encoding enc) {
     return std::make_shared<const std::string>(encode_frame_body(f, r.id, enc));
   }
 
   // Frames due at the current tick, encoded at most once per encoding; `current` is the tick's
   // frame when the caller has it already.
-  void publish_frames(Run& r, const Frame* current) {
+  void publish_frames(LiveRun& r, const Frame* current) {
     std::shared_ptr<const std::string> bodies[2];
     Frame frame;
     bool have_frame = current != nullptr;
     if (current != nullptr) frame = *current;
     for (size_t i = 0; i < r.subs.size();) {
       Subscriber& s = r.subs[i];
-      if (r.tick % s.every != 0) {
+      if (r.tick() % s.every != 0) {
         ++i;
         continue;
       }
@@ -739,37 +789,36 @@ struct Manager::Impl {
         continue;
       }
       if (!have_frame) {
-        frame = r.sim->frame();
+        frame = r.sim().frame();
         have_frame = true;
       }
       auto& b = bodies[s.encoding == Encoding::kBinary ? 1 : 0];
       if (!b) b = body(r, frame, s.encoding);
       release_held(s, *sink);
-      sink->push_frame(s.id, b, static_cast<std::uint32_t>(r.tick / s.every));
+      sink->push_frame(s.id, b, static_cast<std::uint32_t>(r.tick() / s.every));
       ++i;
     }
   }
 
-  void push_snapshot(Run& r, const Subscriber& s) {
+  void push_snapshot(LiveRun& r, const Subscriber& s) {
     if (auto sink = s.sink.lock()) {
-      sink->push_frame(s.id, body(r, r.sim->frame(), s.encoding),
-                       static_cast<std::uint32_t>(r.tick / s.every));
+      sink->push_frame(s.id, body(r, r.sim().frame(), s.encoding),
+                       static_cast<std::uint32_t>(r.tick() / s.every));
     }
   }
 
-  void end_run_on_error(Run& r, const std::string& what) {
+  void end_run_on_error(LiveRun& r, const std::string& what) {
     r.outcome = "error: " + what;
     set_status(r, v1::RUN_STATUS_FALLEN);
-    spdlog::error("run {} ended by an error at t={:.3f}: {}", r.id, r.sim->state().t, what);
+    spdlog::error("run {} ended by an error at t={:.3f}: {}", r.id, r.sim().state().t, what);
     broadcast_state(r, v1::EVENT_TYPE_FALL, r.outcome);
   }
 
   // One tick of 1 ms: advance, forward events, publish due frames.
-  void step_once(Run& r) {
-    ++r.tick;
-    if (config.fault_before_tick) config.fault_before_tick(r.id, r.tick);
+  void step_once(LiveRun& r) {
+    if (config.fault_before_tick) config.fault_before_tick(r.id, r.tick() + 1);
     try {
-      r.sim->advance_to(static_cast<double>(r.tick) * kTickSeconds);
+      r.driver->tick();
     } catch (const std::exception& e) {
       end_run_on_error(r, e.what());
       return;
@@ -777,45 +826,34 @@ struct Manager::Impl {
     // the frame at the end of the tick goes out before the tick's events, so that a reader
     // stopping at a run's last event (finished, fall) has seen its last frame
     if (r.rec) {
-      const Frame frame = r.sim->frame();
-      r.rec->row(frame, r.sim->state().memory.lead_leg);
+      const Frame frame = r.driver->frame();
+      r.rec->row(frame, r.driver->landing_leg());
       publish_frames(r, &frame);
     } else {
       publish_frames(r, nullptr);
     }
     bool recorded_step = false;
-    for (const Event* e = r.sim->events_begin(); e != r.sim->events_end(); ++e) {
-      if (e->type == EventType::kTouchdown) metrics.steps_total.fetch_add(1, std::memory_order_relaxed);
-      if (r.rec && (e->type == EventType::kTouchdown || e->type == EventType::kLiftoff ||
-                    e->type == EventType::kStepComplete)) {
-        r.rec->step(to_string(e->type), r.tick, e->t, e->step);
+    for (const Event& e : r.driver->events()) {
+      if (e.type == EventType::kTouchdown) metrics.steps_total.fetch_add(1, std::memory_order_relaxed);
+      if (r.rec && (e.type == EventType::kTouchdown || e.type == EventType::kLiftoff ||
+                    e.type == EventType::kStepComplete)) {
+        r.rec->step(to_string(e.type), r.tick(), e.t, e.step);
         recorded_step = true;
       }
       if (r.subs.empty()) continue;
       v1::Event out;
-      out.set_type(event_type(e->type));
-      out.set_sim_time(e->t);
-      out.set_leg(e->leg);
-      if (e->type == EventType::kFall) out.set_reason(to_string(e->reason));
-      if (e->type == EventType::kTouchdown || e->type == EventType::kLiftoff ||
-          e->type == EventType::kStepComplete) {
-        to_proto(e->step, *out.mutable_step());
-      }
-      if (e->type == EventType::kParamChange && e->key != nullptr) {
-        out.set_key(e->key);
-        out.set_value(e->value);
-      }
+      to_proto(e, out);
       broadcast(r, out);
     }
     // every step metric reaches the kernel at once, with the rows before it
     if (recorded_step) r.rec->flush();
-    if (r.sim->done()) {
-      const State& s = r.sim->state();
+    if (r.driver->done()) {
+      const State& s = r.sim().state();
       if (s.fallen) {
         r.outcome = to_string(s.fall_reason);
         set_status(r, v1::RUN_STATUS_FALLEN);
         spdlog::info("run {} fell at t={:.3f} ({}) after {} steps", r.id, s.t, r.outcome,
-                     r.sim->step_count());
+                     r.sim().step_count());
         if (r.demo) {
           spdlog::info("run {} (demo) restarts", r.id);
           reset(r);
@@ -823,18 +861,16 @@ struct Manager::Impl {
       } else {
         set_status(r, v1::RUN_STATUS_FINISHED);
         spdlog::info("run {} finished at t={:.3f} after {} steps, mean speed {:.3f} m/s", r.id,
-                     s.t, r.sim->step_count(), r.sim->mean_speed(10.0));
+                     s.t, r.sim().step_count(), r.sim().mean_speed(10.0));
       }
     }
   }
 
-  void reset(Run& r) {
-    r.sim = std::make_unique<Simulation>(model, r.config, r.schedule);
-    r.tick = 0;
-    r.changes.clear();
+  void reset(LiveRun& r) {
+    r.driver->reset();
     r.outcome.clear();
     r.origin = Clock::now();
-    if (r.rec) r.rec->reset(r.sim->frame(), r.sim->state().memory.lead_leg);
+    if (r.rec) r.rec->reset(r.driver->frame(), r.driver->landing_leg());
     if (ended(r.status)) set_status(r, v1::RUN_STATUS_RUNNING);
     broadcast_state(r, v1::EVENT_TYPE_RESET);
     for (const Subscriber& s : r.subs) push_snapshot(r, s);
@@ -842,13 +878,13 @@ struct Manager::Impl {
   }
 
   // Queues an as-fast-as-possible run that is running and not queued yet.
-  void kick(Run& r) {
+  void kick(LiveRun& r) {
     if (r.afap && r.status == v1::RUN_STATUS_RUNNING && !r.scheduled.exchange(true)) {
       post_service(r);
     }
   }
 
-  void post_service(Run& r) {
+  void post_service(LiveRun& r) {
     if (!pool || stopping_flag.load()) {
       r.scheduled = false;
       return;
@@ -860,7 +896,7 @@ struct Manager::Impl {
   }
 
   // An exception escaping a pool task would end the process: it ends this run instead.
-  void service_guarded(Run& r) {
+  void service_guarded(LiveRun& r) {
     try {
       service(r);
     } catch (const std::exception& e) {
@@ -870,7 +906,7 @@ struct Manager::Impl {
     }
   }
 
-  void fail_run(Run& r, const std::string& what) {
+  void fail_run(LiveRun& r, const std::string& what) {
     try {
       std::lock_guard lock(r.mu);
       r.scheduled = false;
@@ -880,23 +916,73 @@ struct Manager::Impl {
     }
   }
 
-  void service(Run& r) {
+  // A STEP request's ticks are run here, on a worker, in chunks like an as-fast-as-possible
+  // run's, while the run stays paused; each request is answered when its ticks are done (or the
+  // run stopped being paused: stopped, resumed, reset, ended or deleted).
+  void service_steps(std::unique_lock<std::mutex>& lock, LiveRun& r) {
+    std::vector<std::pair<std::function<void(v1::RunInfo)>, v1::RunInfo>> answers;
+    long budget = static_cast<long>(config.afap_chunk_ticks);
+    const long start = r.tick();
+    while (!r.step_jobs.empty()) {
+      StepJob& job = r.step_jobs.front();
+      if (job.remaining > 0 && budget > 0 && r.status == v1::RUN_STATUS_PAUSED && !r.deleted) {
+        // step_once ends the run when it falls or finishes: it steps as running (unpaced, and
+        // no one sees it so while the lock is held), and pauses again after
+        set_status(r, v1::RUN_STATUS_RUNNING);
+        r.paced_running = false;
+        while (job.remaining > 0 && budget > 0 && r.status == v1::RUN_STATUS_RUNNING) {
+          step_once(r);
+          --job.remaining;
+          --budget;
+        }
+        if (r.status == v1::RUN_STATUS_RUNNING) set_status(r, v1::RUN_STATUS_PAUSED);
+      }
+      const bool still_paused = r.status == v1::RUN_STATUS_PAUSED && !r.deleted;
+      if (job.remaining > 0 && still_paused) break;  // the budget is spent: the rest next turn
+      answers.emplace_back(std::move(job.done), info(r, false));
+      r.step_jobs.pop_front();
+    }
+    metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick() - start), std::memory_order_relaxed);
+    release_held(r);  // a stepping client sees each tick's events at once
+    const bool more = !r.step_jobs.empty();
+    if (more) {
+      post_service(r);
+    } else {
+      r.scheduled = false;
+    }
+    lock.unlock();
+    for (auto& [done, reply] : answers) {
+      if (done) done(std::move(reply));
+    }
+  }
+
+  // Answers the STEP requests still waiting (the run is no longer paused).
+  void answer_steps(LiveRun& r) {
+    while (!r.step_jobs.empty()) {
+      StepJob job = std::move(r.step_jobs.front());
+      r.step_jobs.pop_front();
+      if (job.done) job.done(info(r, false));
+    }
+  }
+
+  void service(LiveRun& r) {
     thread_local const bool named = (name_this_thread("biped-worker"), true);
     (void)named;
-    std::lock_guard lock(r.mu);
+    std::unique_lock lock(r.mu);
+    if (!r.step_jobs.empty()) return service_steps(lock, r);
     if (r.deleted || r.status != v1::RUN_STATUS_RUNNING) {
       r.scheduled = false;
       return;
     }
     long target;
     if (r.afap) {
-      target = r.tick + static_cast<long>(config.afap_chunk_ticks);
+      target = r.tick() + static_cast<long>(config.afap_chunk_ticks);
     } else {
       const Clock::time_point now = Clock::now();
       target = static_cast<long>(std::floor(seconds(now - r.origin) * r.speed / kTickSeconds));
-      if (target - r.tick > kMaxCatchUpTicks) {
+      if (target - r.tick() > kMaxCatchUpTicks) {
         // too far behind (an overloaded machine): keep the pace from here instead of racing
-        target = r.tick + kMaxCatchUpTicks;
+        target = r.tick() + kMaxCatchUpTicks;
         r.origin = now - std::chrono::duration_cast<Clock::duration>(
                              std::chrono::duration<double>(static_cast<double>(target) *
                                                            kTickSeconds / r.speed));
@@ -911,14 +997,14 @@ struct Manager::Impl {
           r.lag_logged = true;
           spdlog::warn("run {} fell more than {} ms behind real time at t={:.3f}; its clock slips "
                        "({} slips so far over all runs; biped_pacer_lag_total counts them)",
-                       r.id, kMaxCatchUpTicks, r.sim->state().t,
+                       r.id, kMaxCatchUpTicks, r.sim().state().t,
                        metrics.pacer_lag_total.load(std::memory_order_relaxed));
         }
       }
     }
-    const long start = r.tick;
-    while (r.tick < target && r.status == v1::RUN_STATUS_RUNNING) step_once(r);
-    metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick - start), std::memory_order_relaxed);
+    const long start = r.tick();
+    while (r.tick() < target && r.status == v1::RUN_STATUS_RUNNING) step_once(r);
+    metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick() - start), std::memory_order_relaxed);
     if (r.afap && r.status == v1::RUN_STATUS_RUNNING) {
       post_service(r);
     } else {
@@ -936,7 +1022,7 @@ struct Manager::Impl {
     Clock::time_point next_sweep = Clock::now() + std::chrono::seconds(1);
     Clock::time_point last_rate_time = Clock::now();
     std::uint64_t last_ticks = metrics.sim_ticks_total.load(std::memory_order_relaxed);
-    std::vector<std::shared_ptr<Run>> due;
+    std::vector<std::shared_ptr<LiveRun>> due;
     for (;;) {
       {
         std::unique_lock lock(pacer_mu);
@@ -958,7 +1044,7 @@ struct Manager::Impl {
       // hand-offs to the pool than a job per run
       const size_t jobs = std::min<size_t>(due.size(), config.workers);
       for (size_t j = 0; j < jobs; ++j) {
-        auto share = std::make_shared<std::vector<std::shared_ptr<Run>>>();
+        auto share = std::make_shared<std::vector<std::shared_ptr<LiveRun>>>();
         for (size_t i = j; i < due.size(); i += jobs) share->push_back(due[i]);
         boost::asio::post(*pool, [this, share] {
           for (size_t first = 0; first < share->size(); first += kRunsPerHandOver) {
@@ -982,7 +1068,7 @@ struct Manager::Impl {
 
   // Deletes ended runs past their retention.
   void sweep(Clock::time_point now) {
-    std::vector<std::shared_ptr<Run>> expired;
+    std::vector<std::shared_ptr<LiveRun>> expired;
     {
       std::lock_guard lock(table_mu);
       for (auto& [id, run] : runs) {
@@ -1003,7 +1089,7 @@ struct Manager::Impl {
 
   // Takes a run out of memory. A recorded run stays listed from its file when
   // `keep_recording`; otherwise its file is deleted too.
-  void remove(Run& r, bool keep_recording) {
+  void remove(LiveRun& r, bool keep_recording) {
     {
       std::lock_guard lock(table_mu);
       if (runs.erase(r.id) == 0) return;
@@ -1016,6 +1102,7 @@ struct Manager::Impl {
     }
     std::lock_guard lock(r.mu);
     set_status(r, ended(r.status) ? r.status : v1::RUN_STATUS_STOPPED);
+    answer_steps(r);
     broadcast_state(r, v1::EVENT_TYPE_DELETED);
     metrics.subscriptions.fetch_sub(static_cast<std::int64_t>(r.subs.size()), std::memory_order_relaxed);
     r.subs.clear();
@@ -1026,21 +1113,21 @@ struct Manager::Impl {
     }
   }
 
-  void info(Run& r, v1::RunInfo& out, bool with_params) const {
+  void info(LiveRun& r, v1::RunInfo& out, bool with_params) const {
     out.set_run_id(r.id);
-    out.set_scenario(r.scenario);
+    out.set_scenario(r.spec().scenario);
     out.set_status(r.status);
-    const State& s = r.sim->state();
+    const State& s = r.sim().state();
     out.set_sim_time(s.t);
     out.set_pacing(r.pacing);
     out.set_speed(r.speed);
-    out.set_duration_s(r.config.duration);
+    out.set_duration_s(r.spec().config.duration);
     out.set_outcome(r.outcome);
-    out.set_step_count(static_cast<std::uint32_t>(r.sim->step_count()));
-    if (r.sim->last_step().index >= 0 && r.sim->step_count() > 0) {
-      to_proto(r.sim->last_step(), *out.mutable_last_step());
+    out.set_step_count(static_cast<std::uint32_t>(r.sim().step_count()));
+    if (r.sim().last_step().index >= 0 && r.sim().step_count() > 0) {
+      to_proto(r.sim().last_step(), *out.mutable_last_step());
     }
-    out.set_mean_speed(r.sim->mean_speed(10.0));
+    out.set_mean_speed(r.sim().mean_speed(10.0));
     if (!r.afap) out.set_wall_start_unix_s(unix_now() - seconds(Clock::now() - r.origin));
     out.set_subscribers(static_cast<std::uint32_t>(r.subs.size()));
     if (!r.file.empty()) {
@@ -1050,22 +1137,19 @@ struct Manager::Impl {
                        std::to_string(r.rec->rows_recorded()) + " rows (see the server log)");
       }
     }
-    if (with_params) add_params(r.sim->config(), out);
+    if (with_params) add_params(r.sim().config(), out);
   }
 
-  v1::RunInfo info(Run& r, bool with_params) const {
+  v1::RunInfo info(LiveRun& r, bool with_params) const {
     v1::RunInfo out;
     info(r, out, with_params);
     return out;
   }
 
-  std::shared_ptr<Run> make_run(const v1::CreateRunRequest& req, std::uint64_t owner) {
-    auto run = std::make_shared<Run>();
+  std::shared_ptr<LiveRun> make_run(const v1::CreateRunRequest& req, std::uint64_t owner) {
+    auto run = std::make_shared<LiveRun>();
     run->self = run;
-    Resolved resolved = resolve(req, *model);
-    run->scenario = resolved.scenario->name;
-    run->config = resolved.config;
-    run->schedule = std::move(resolved.schedule);
+    const Resolved resolved = resolve(req, *model);
     switch (req.pacing()) {
       case v1::PACING_UNSPECIFIED:
       case v1::PACING_REALTIME: run->pacing = v1::PACING_REALTIME; break;
@@ -1094,7 +1178,7 @@ struct Manager::Impl {
                          "createRun.speed");
     }
     try {
-      run->sim = std::make_unique<Simulation>(model, run->config, run->schedule);
+      run->driver = std::make_unique<biped::Run>(model, resolved.spec());
     } catch (const InvalidParameter& e) {
       throw RequestError("invalid_parameter", e.what(), e.field());
     }
@@ -1108,7 +1192,7 @@ struct Manager::Impl {
 
   // Makes room at the server limit by forgetting the oldest ended run (table_mu held).
   bool evict_one() {
-    std::shared_ptr<Run> oldest;
+    std::shared_ptr<LiveRun> oldest;
     Clock::time_point oldest_end = Clock::time_point::max();
     for (auto& [id, run] : runs) {
       std::lock_guard lock(run->mu);
@@ -1225,7 +1309,7 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
   Impl& m = *impl_;
   v1::CreateRunReply reply;
   if (!req.client_key().empty()) {
-    std::shared_ptr<Run> existing;
+    std::shared_ptr<LiveRun> existing;
     {
       std::lock_guard lock(m.table_mu);
       auto it = m.client_keys.find(req.client_key());
@@ -1238,7 +1322,7 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
       return reply;
     }
   }
-  std::shared_ptr<Run> run = m.make_run(req, owner);
+  std::shared_ptr<LiveRun> run = m.make_run(req, owner);
   std::unique_lock<std::mutex> lock;
   {
     std::lock_guard table_lock(m.table_mu);
@@ -1281,7 +1365,7 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
   if (!m.data_dir.empty() && owner != 0) m.start_recording(*run, req);
   if (run->status == v1::RUN_STATUS_RUNNING) m.metrics.runs_active.fetch_add(1, std::memory_order_relaxed);
   spdlog::info("run {} created by connection {}: scenario {}, {} overrides, duration {} s, pacing {} x{}",
-               run->id, owner, run->scenario, req.params_size(), run->config.duration,
+               run->id, owner, run->spec().scenario, req.params_size(), run->spec().config.duration,
                v1::Pacing_Name(run->pacing), run->speed);
   m.info(*run, *reply.mutable_run(), true);
   m.kick(*run);
@@ -1320,7 +1404,8 @@ v1::RunInfo Manager::get_run(const std::string& run_id) const {
   return impl_->info(*run, true);
 }
 
-v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
+std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
+                                            std::function<void(v1::RunInfo)> stepped) {
   Impl& m = *impl_;
   if (req.action() == v1::CONTROL_ACTION_DELETE) {
     // a run kept only as a recording: deleting it deletes its file
@@ -1349,7 +1434,7 @@ v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
     return last;
   }
   std::lock_guard lock(run->mu);
-  Run& r = *run;
+  LiveRun& r = *run;
   auto refuse = [&](const char* what) {
     throw RequestError("invalid_state", std::string("run ") + r.id + " is " +
                                             v1::RunStatus_Name(r.status) + ": cannot " + what,
@@ -1364,8 +1449,9 @@ v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
     case v1::CONTROL_ACTION_RESUME:
       if (r.status != v1::RUN_STATUS_PAUSED) refuse("resume");
       r.origin = Clock::now() - std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(
-                                    static_cast<double>(r.tick) * kTickSeconds / r.speed));
+                                    static_cast<double>(r.tick()) * kTickSeconds / r.speed));
       m.set_status(r, v1::RUN_STATUS_RUNNING);
+      m.answer_steps(r);
       m.broadcast_state(r, v1::EVENT_TYPE_RESUMED);
       m.kick(r);
       break;
@@ -1377,29 +1463,23 @@ v1::RunInfo Manager::control(const v1::ControlRunRequest& req) {
                                                " ticks of 1 ms, got " + std::to_string(n),
                            "controlRun.steps");
       }
-      // step_once ends the run when it falls or finishes; keep going only while paused
-      m.set_status(r, v1::RUN_STATUS_RUNNING);
-      r.paced_running = false;
-      const long start = r.tick;
-      try {
-        for (std::uint32_t i = 0; i < n && r.status == v1::RUN_STATUS_RUNNING; ++i) m.step_once(r);
-      } catch (const std::exception& e) {
-        m.end_run_on_error(r, e.what());  // (the lock is held: the request's, not a worker's)
-      }
-      m.metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick - start), std::memory_order_relaxed);
-      if (r.status == v1::RUN_STATUS_RUNNING) m.set_status(r, v1::RUN_STATUS_PAUSED);
-      m.release_held(r);  // a stepping client sees each tick's events at once
-      break;
+      // the ticks run on a worker (never on this network thread); the answer comes when
+      // they are done
+      r.step_jobs.push_back({static_cast<long>(n), std::move(stepped)});
+      if (!r.scheduled.exchange(true)) m.post_service(r);
+      return std::nullopt;
     }
     case v1::CONTROL_ACTION_RESET:
+      m.answer_steps(r);
       m.reset(r);
       spdlog::info("run {} reset", r.id);
       break;
     case v1::CONTROL_ACTION_STOP:
       if (ended(r.status)) refuse("stop");
       m.set_status(r, v1::RUN_STATUS_STOPPED);
+      m.answer_steps(r);
       m.broadcast_state(r, v1::EVENT_TYPE_STOPPED, "stopped by a client");
-      spdlog::info("run {} stopped at t={:.3f}", r.id, r.sim->state().t);
+      spdlog::info("run {} stopped at t={:.3f}", r.id, r.sim().state().t);
       break;
     default:
       throw RequestError("invalid_value",
@@ -1417,70 +1497,50 @@ v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req) {
   }
   auto run = m.find(req.run_id());
   std::lock_guard lock(run->mu);
-  Run& r = *run;
+  LiveRun& r = *run;
   if (ended(r.status)) {
     throw RequestError("invalid_state", "run " + r.id + " is " + v1::RunStatus_Name(r.status) +
                                             ": its parameters can no longer change", "runId");
   }
-  if (r.changes.size() + static_cast<size_t>(req.params_size()) > m.config.limits.max_param_changes_per_run) {
-    throw RequestError("too_many_changes", "run " + r.id + " has logged " + std::to_string(r.changes.size()) +
+  if (r.driver->changes().size() + static_cast<size_t>(req.params_size()) > m.config.limits.max_param_changes_per_run) {
+    throw RequestError("too_many_changes", "run " + r.id + " has logged " + std::to_string(r.driver->changes().size()) +
                                                " live changes (max-param-changes-per-run " +
                                                std::to_string(m.config.limits.max_param_changes_per_run) +
                                                "); reset it or create a new run");
   }
-  // check every change on a copy first: all apply, or none
-  RunConfig trial = r.sim->config();
-  std::vector<Change> changes;
+  std::vector<ParamSetting> settings;
   for (int i = 0; i < req.params_size(); ++i) {
-    const v1::ParamValue& p = req.params(i);
-    const std::string path = "setParams.params[" + std::to_string(i) + "]";
-    const ParamSpec* spec = find_param(p.key());
-    if (spec != nullptr && !spec->live) {
-      throw RequestError("not_live", p.key() + ": is fixed when a run starts and cannot change live",
-                         p.key());
-    }
-    set_from(trial, *m.model, p, path);
-    Change c;
-    c.tick = r.tick;
-    c.t = r.sim->state().t;
-    c.key = p.key();
-    c.is_text = p.value_case() == v1::ParamValue::kText;
-    c.text = p.text();
-    c.number = p.number();
-    changes.push_back(std::move(c));
+    settings.push_back(setting_of(req.params(i), "setParams.params[" + std::to_string(i) + "]"));
   }
+  // the run driver checks them all first (all apply, or none), applies and logs them, and
+  // makes their events
+  std::vector<LiveChange> applied;
   try {
-    validate(trial, *m.model);
+    applied = r.driver->change(settings);
+  } catch (const NotLive& e) {
+    throw RequestError("not_live", e.what(), e.field());
   } catch (const InvalidParameter& e) {
     throw RequestError("invalid_parameter", e.what(), e.field());
   }
   v1::SetParamsReply reply;
   reply.set_run_id(r.id);
-  double t = r.sim->state().t;
-  for (const Change& c : changes) {
-    try {
-      apply_change(*r.sim, c);
-    } catch (const InvalidParameter& e) {
-      // cannot happen after the trial; keep the log consistent with what the run holds
-      throw RequestError("invalid_parameter", e.what(), e.field());
-    }
-    r.changes.push_back(c);
+  const double t = r.sim().state().t;
+  for (const LiveChange& c : applied) {
     if (r.rec) r.rec->change(c);
     v1::ParamValue* p = reply.add_params();
     p->set_key(c.key);
     const ParamSpec* spec = find_param(c.key);
     if (spec && spec->kind == ParamKind::kChoice) {
-      p->set_text(get_param_text(r.sim->config(), c.key));
+      p->set_text(get_param_text(r.sim().config(), c.key));
     } else {
-      p->set_number(get_param(r.sim->config(), c.key));
+      p->set_number(get_param(r.sim().config(), c.key));
     }
-    v1::Event e;
-    e.set_type(v1::EVENT_TYPE_PARAM_CHANGE);
-    e.set_sim_time(t);
-    e.set_key(c.key);
-    e.set_value(get_param(r.sim->config(), c.key));
-    m.broadcast(r, e);
-    spdlog::info("run {} param {} = {} at t={:.3f}", r.id, c.key, get_param_text(r.sim->config(), c.key), t);
+    spdlog::info("run {} param {} = {} at t={:.3f}", r.id, c.key, get_param_text(r.sim().config(), c.key), t);
+  }
+  for (const Event& e : r.driver->events()) {
+    v1::Event out;
+    to_proto(e, out);
+    m.broadcast(r, out);
   }
   reply.set_effective_sim_time(t);
   return reply;
@@ -1499,7 +1559,7 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
   }
   auto run = m.find(req.run_id());
   std::lock_guard lock(run->mu);
-  Run& r = *run;
+  LiveRun& r = *run;
   if (r.subs.size() >= m.config.limits.max_subscribers_per_run) {
     throw RequestError("too_many_subscribers", "run " + r.id + " has " + std::to_string(r.subs.size()) +
                                                    " subscribers (max-subscribers-per-run " +
@@ -1524,7 +1584,7 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
 
 void Manager::unsubscribe(const std::string& run_id, std::uint64_t subscription) {
   Impl& m = *impl_;
-  std::shared_ptr<Run> run;
+  std::shared_ptr<LiveRun> run;
   {
     std::lock_guard lock(m.table_mu);
     auto it = m.runs.find(run_id);
@@ -1543,7 +1603,7 @@ void Manager::unsubscribe(const std::string& run_id, std::uint64_t subscription)
 
 void Manager::connection_closed(std::uint64_t owner) {
   Impl& m = *impl_;
-  std::vector<std::shared_ptr<Run>> owned;
+  std::vector<std::shared_ptr<LiveRun>> owned;
   {
     std::lock_guard lock(m.table_mu);
     for (auto& [id, run] : m.runs) {
@@ -1555,12 +1615,12 @@ void Manager::connection_closed(std::uint64_t owner) {
     if (ended(run->status)) continue;
     m.set_status(*run, v1::RUN_STATUS_STOPPED);
     m.broadcast_state(*run, v1::EVENT_TYPE_STOPPED, "its connection closed");
-    spdlog::info("run {} stopped at t={:.3f}: connection {} closed", run->id, run->sim->state().t, owner);
+    spdlog::info("run {} stopped at t={:.3f}: connection {} closed", run->id, run->sim().state().t, owner);
   }
 }
 
 void Manager::download(const std::string& run_id, DownloadKind kind,
-                       std::function<void(Download)> done) {
+                       const std::shared_ptr<DownloadSink>& sink) {
   Impl& m = *impl_;
   {
     std::unique_lock lock(m.table_mu);
@@ -1568,69 +1628,86 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
     if (it != m.archive.end()) {
       const ArchivedRun a = it->second;
       lock.unlock();
-      m.download_archived(run_id, a, kind, std::move(done));
+      m.download_archived(run_id, a, kind, sink);
       return;
     }
   }
   auto run = m.find(run_id);
-  // what defines the trajectory so far: the request, the change log and the tick reached
+  // what defines the trajectory so far: the spec, the change log and the tick reached
   struct Replay {
-    RunConfig config;
-    std::vector<ScheduledChange> schedule;
-    std::vector<Change> changes;
+    RunSpec spec;
+    std::vector<LiveChange> changes;
     long end_tick = 0;
-    std::string scenario;
   };
   auto plan = std::make_shared<Replay>();
   {
     std::lock_guard lock(run->mu);
-    plan->config = run->config;
-    plan->schedule = run->schedule;
-    plan->changes = run->changes;
-    plan->end_tick = run->tick;
-    plan->scenario = run->scenario;
+    plan->spec = run->spec();
+    plan->changes = run->driver->changes();
+    plan->end_tick = run->tick();
   }
   if (plan->end_tick + 1 > static_cast<long>(m.config.limits.max_csv_rows)) {
-    done({413, "text/plain", "the run has " + std::to_string(plan->end_tick + 1) +
-                                 " ticks to replay, more than max-csv-rows " +
-                                 std::to_string(m.config.limits.max_csv_rows) + "\n"});
+    sink->complete({413, "text/plain", "the run has " + std::to_string(plan->end_tick + 1) +
+                                           " ticks to replay, more than max-csv-rows " +
+                                           std::to_string(m.config.limits.max_csv_rows) + "\n"});
     return;
   }
   auto model = m.model;
-  m.post_download([&m, plan, model, kind] {
-    Download out;
-    try {
-      Simulation sim(model, plan->config, plan->schedule);
-      io::StepLog log;
-      std::string csv;
-      const bool want_csv = kind == DownloadKind::kTrajectoryCsv;
-      if (want_csv) {
-        csv.reserve(static_cast<size_t>(plan->end_tick + 2) * 200);
-        csv += io::csv_header();
-        csv += '\n';
-      }
-      replay(sim, plan->changes, plan->end_tick, log, [&](long, const Simulation& s) {
+  m.post_download(sink, [&m, plan, model, kind](DownloadSink& out) {
+    biped::Run replayed(model, plan->spec, plan->changes);
+    if (kind == DownloadKind::kSummaryJson) {
+      replay(replayed, plan->end_tick, [&](long, const biped::Run&) {
         m.check_not_stopping();
-        if (want_csv) {
-          csv += io::csv_row(s.frame(), s.state().memory.lead_leg);
-          csv += '\n';
-        }
         return true;
       });
-      if (want_csv) {
-        out.content_type = "text/csv";
-        out.body = std::move(csv);
-      } else {
-        out.content_type = "application/json";
-        out.body = io::summary_json(sim, log.steps(), plan->scenario).dump(2) + "\n";
-      }
-    } catch (const std::exception& e) {
-      out.status = 500;
-      out.content_type = "text/plain";
-      out.body = std::string("replay failed: ") + e.what() + "\n";
+      out.complete({200, "application/json", io::summary_json(replayed).dump(2) + "\n"});
+      return;
     }
-    return out;
-  }, std::move(done));
+    // the trajectory leaves in pieces as it is replayed: memory stays bounded by a piece and
+    // what the connection holds unsent, whatever the run's length
+    out.begin("text/csv");
+    std::string piece = io::csv_header() + "\n";
+    bool open = true;
+    replay(replayed, plan->end_tick, [&](long, const biped::Run& at) {
+      m.check_not_stopping();
+      piece += io::csv_row(at.frame(), at.landing_leg());
+      piece += '\n';
+      if (piece.size() >= kDownloadPieceBytes) {
+        open = out.write(std::move(piece));
+        piece.clear();
+      }
+      return open;
+    });
+    if (open && !piece.empty()) open = out.write(std::move(piece));
+    out.end(open);
+  });
+}
+
+void Manager::download(const std::string& run_id, DownloadKind kind,
+                       std::function<void(Download)> done) {
+  // the whole answer in memory, for callers that want it so
+  class Collect final : public DownloadSink {
+   public:
+    explicit Collect(std::function<void(Download)> done) : done_(std::move(done)) {}
+    void complete(Download whole) override { done_(std::move(whole)); }
+    void begin(std::string content_type) override {
+      body_.status = 200;
+      body_.content_type = std::move(content_type);
+    }
+    bool write(std::string piece) override {
+      body_.body += piece;
+      return true;
+    }
+    void end(bool ok) override {
+      if (!ok) body_ = {500, "text/plain", "the download broke off\n"};
+      done_(std::move(body_));
+    }
+
+   private:
+    std::function<void(Download)> done_;
+    Download body_;
+  };
+  download(run_id, kind, std::make_shared<Collect>(std::move(done)));
 }
 
 std::string Manager::demo_run_id() const { return impl_->demo_id; }

@@ -542,9 +542,21 @@ class WsSession : public std::enable_shared_from_this<WsSession>,
         case v1::ClientMessage::kGetRun:
           *reply.mutable_run()->mutable_run() = server_.manager.get_run(msg.get_run().run_id());
           break;
-        case v1::ClientMessage::kControlRun:
-          *reply.mutable_controlled()->mutable_run() = server_.manager.control(msg.control_run());
+        case v1::ClientMessage::kControlRun: {
+          // a STEP is answered from its worker when its ticks are done
+          auto stepped = [weak = weak_from_this(), request_id = msg.request_id(), enc](v1::RunInfo info) {
+            if (auto self = weak.lock()) {
+              v1::ServerMessage m;
+              m.set_request_id(request_id);
+              *m.mutable_controlled()->mutable_run() = std::move(info);
+              self->push_sweep(m, enc);
+            }
+          };
+          std::optional<v1::RunInfo> info = server_.manager.control(msg.control_run(), std::move(stepped));
+          if (!info) return;
+          *reply.mutable_controlled()->mutable_run() = std::move(*info);
           break;
+        }
         case v1::ClientMessage::kSetParams:
           *reply.mutable_params_set() = server_.manager.set_params(msg.set_params());
           break;

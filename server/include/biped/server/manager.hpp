@@ -1,7 +1,7 @@
 #pragma once
 // The simulation manager owns every run. Runs step on a worker pool (never on a network
-// thread), always on the 1 ms grid `advance_to(k * 1e-3)` that biped-sim uses, with live
-// parameter changes applied only between two ticks and logged with their tick. A run's
+// thread), each through the core's run driver (biped::Run: the 1 ms tick biped-sim and sweeps
+// use), with live parameter changes applied only between two ticks and logged with their tick. A run's
 // trajectory therefore depends only on its request and its change log, never on load, pacing
 // or who watches; downloads replay the run from those two instead of keeping every row.
 //
@@ -18,6 +18,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <stdexcept>
 #include <string>
 
@@ -73,6 +74,23 @@ struct Download {
   std::string body;
 };
 
+/// Where a download goes as it is made (an HTTP session). Called from a download thread. An
+/// answer is either `complete` (an error, or a small body, whole) or `begin`, `write`... `end`.
+class DownloadSink {
+ public:
+  virtual ~DownloadSink() = default;
+  /// The whole answer at once.
+  virtual void complete(Download whole) = 0;
+  /// The start of a streamed answer (status 200) of this content type.
+  virtual void begin(std::string content_type) = 0;
+  /// The next piece of the body. May wait while the connection holds too much unsent; returns
+  /// false when the client has gone (the download stops).
+  virtual bool write(std::string piece) = 0;
+  /// The end of a streamed answer; `ok` false when it broke off (the connection is closed
+  /// without the body's end, so the client sees it incomplete).
+  virtual void end(bool ok) = 0;
+};
+
 class Manager {
  public:
   Manager(const Config& config, Metrics& metrics);
@@ -89,7 +107,11 @@ class Manager {
   v1::CreateRunReply create_run(const v1::CreateRunRequest& request, std::uint64_t owner);
   v1::ListRunsReply list_runs() const;
   v1::RunInfo get_run(const std::string& run_id) const;
-  v1::RunInfo control(const v1::ControlRunRequest& request);
+  /// Carries out a control request. Every action but STEP is done when it returns, with the
+  /// run's info; STEP's ticks run on a worker (never on the caller's thread) and `stepped` is
+  /// called there with the run's info when they are done (nullopt is returned).
+  std::optional<v1::RunInfo> control(const v1::ControlRunRequest& request,
+                                     std::function<void(v1::RunInfo)> stepped);
   v1::SetParamsReply set_params(const v1::SetParamsRequest& request);
   /// Adds a subscriber and pushes it a frame of the run's current state.
   v1::SubscribeReply subscribe(const v1::SubscribeRequest& request, Encoding encoding,
@@ -98,10 +120,11 @@ class Manager {
   /// Stops the unfinished runs a closed connection owned (they stay downloadable).
   void connection_closed(std::uint64_t owner);
 
-  /// Replays the run on the worker pool (a run kept only as a recording: reads its file);
-  /// `done` is called there with the result.
-  void download(const std::string& run_id, DownloadKind kind,
-                std::function<void(Download)> done);
+  /// Replays the run on a download thread (a run kept only as a recording: reads its file)
+  /// into `sink`, a trajectory piece by piece as it is replayed.
+  void download(const std::string& run_id, DownloadKind kind, const std::shared_ptr<DownloadSink>& sink);
+  /// The same, the whole answer collected in memory and handed to `done`.
+  void download(const std::string& run_id, DownloadKind kind, std::function<void(Download)> done);
 
   std::string demo_run_id() const;
   std::uint64_t next_subscription_id();

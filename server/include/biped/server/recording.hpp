@@ -25,6 +25,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "biped/run.hpp"
 #include "biped/simulation.hpp"
 
 namespace biped::server::recording {
@@ -73,15 +74,8 @@ struct Row {
   bool operator==(const Row& other) const;
 };
 
-/// A live parameter change as recorded.
-struct RecordedChange {
-  long tick = 0;  // applied after the run reached this tick
-  double t = 0.0;
-  std::string key;
-  bool is_text = false;
-  std::string text;
-  double number = 0.0;
-};
+/// A live parameter change as recorded: the run driver's change log entry.
+using RecordedChange = LiveChange;
 
 /// Appends a run's records to its file. Not thread-safe: the run's mutex guards it. A write
 /// error is logged once and ends the recording (the run carries on unrecorded).
