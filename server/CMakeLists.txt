@@ -12,6 +12,8 @@ add_library(biped_server
   src/metrics.cpp
   src/net.cpp
   src/recording.cpp
+  src/runs/resolve.cpp
+  src/runs/wire.cpp
   src/static_files.cpp
   src/sweeps.cpp)
 add_library(biped::server ALIAS biped_server)

@@ -31,6 +31,8 @@
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/server/recording.hpp"
+#include "runs/resolve.hpp"
+#include "runs/wire.hpp"
 #include "biped/simulation.hpp"
 #include "thread_name.hpp"
 #include "thread_priority.hpp"
@@ -146,60 +148,6 @@ constexpr const char* kCrashOutcome = "server_crashed";
 // Outcome of a run that was still going when its server shut down cleanly.
 constexpr const char* kShutdownOutcome = "server_shutdown";
 
-v1::EventType event_type(EventType t) {
-  switch (t) {
-    case EventType::kTouchdown: return v1::EVENT_TYPE_TOUCHDOWN;
-    case EventType::kLiftoff: return v1::EVENT_TYPE_LIFTOFF;
-    case EventType::kStepComplete: return v1::EVENT_TYPE_STEP_COMPLETE;
-    case EventType::kApex: return v1::EVENT_TYPE_APEX;
-    case EventType::kScuff: return v1::EVENT_TYPE_SCUFF;
-    case EventType::kFall: return v1::EVENT_TYPE_FALL;
-    case EventType::kParamChange: return v1::EVENT_TYPE_PARAM_CHANGE;
-    case EventType::kFinished: return v1::EVENT_TYPE_FINISHED;
-  }
-  return v1::EVENT_TYPE_UNSPECIFIED;
-}
-
-void to_proto(const StepMetrics& s, v1::StepMetrics& out) {
-  out.set_index(s.index);
-  out.set_leg(s.leg);
-  out.set_t_touchdown(s.t_touchdown);
-  out.set_vx_i(s.vx_i);
-  out.set_vz_i(s.vz_i);
-  out.set_theta_o(s.theta_o);
-  out.set_l_o(s.l_o);
-  out.set_stance_force(s.R);
-  out.set_leg_extension(s.leg_extension);
-  out.set_eta(s.eta);
-  out.set_eri(s.eri);
-  out.set_t_contact(s.t_contact);
-  out.set_t_flight(s.t_flight);
-  out.set_liftoff_angle(s.liftoff_angle);
-  out.set_liftoff_length(s.liftoff_length);
-  out.set_max_grf_leg_angle(s.max_grf_leg_angle);
-  out.set_max_friction_ratio(s.max_friction_ratio);
-  out.set_impulse_x(s.impulse_x);
-  out.set_impulse_z(s.impulse_z);
-  out.set_impact_loss(s.impact_loss);
-  out.set_unloaded(s.unloaded);
-}
-
-// A core event as the wire carries it (run id, subscription and missed are the caller's).
-void to_proto(const Event& e, v1::Event& out) {
-  out.set_type(event_type(e.type));
-  out.set_sim_time(e.t);
-  out.set_leg(e.leg);
-  if (e.type == EventType::kFall) out.set_reason(to_string(e.reason));
-  if (e.type == EventType::kTouchdown || e.type == EventType::kLiftoff ||
-      e.type == EventType::kStepComplete) {
-    to_proto(e.step, *out.mutable_step());
-  }
-  if (e.type == EventType::kParamChange && e.key != nullptr) {
-    out.set_key(e.key);
-    out.set_value(e.value);
-  }
-}
-
 // Replays a run up to `end_tick` from its spec and change log; `on_tick` sees the run at every
 // tick 0..end_tick and may stop the replay by returning false.
 template <typename OnTick>
@@ -207,76 +155,6 @@ void replay(biped::Run& run, long end_tick, OnTick&& on_tick) {
   for (;;) {
     if (!on_tick(run.tick_index(), static_cast<const biped::Run&>(run))) return;
     if (run.tick_index() >= end_tick || !run.tick()) return;
-  }
-}
-
-// A request's parameter value as the run driver takes it; `path` names the field in errors.
-ParamSetting setting_of(const v1::ParamValue& p, const std::string& path) {
-  if (p.key().empty()) throw RequestError("invalid_value", path + ".key: a parameter key is required", path + ".key");
-  switch (p.value_case()) {
-    case v1::ParamValue::kNumber: return {p.key(), false, "", p.number()};
-    case v1::ParamValue::kText: return {p.key(), true, p.text(), 0.0};
-    default:
-      throw RequestError("invalid_value", path + ": '" + p.key() + "' needs a number or a text value", p.key());
-  }
-}
-
-// Sets a configuration key from a ParamValue; `path` names the field in errors.
-void set_from(RunConfig& config, const Model& model, const v1::ParamValue& p,
-              const std::string& path) {
-  const ParamSetting v = setting_of(p, path);
-  try {
-    if (v.is_text) {
-      biped::set_param(config, model, v.key, std::string_view(v.text));
-    } else {
-      biped::set_param(config, model, v.key, v.number);
-    }
-  } catch (const InvalidParameter& e) {
-    throw RequestError("invalid_parameter", e.what(), e.field());
-  }
-}
-
-// What a creation request resolves to: its scenario, configuration and schedule.
-struct Resolved {
-  const Scenario* scenario = nullptr;
-  RunConfig config;
-  std::vector<ScheduledChange> schedule;
-  RunSpec spec() const { return {scenario->name, config, schedule}; }
-};
-
-Resolved resolve(const v1::CreateRunRequest& req, const Model& model) {
-  Resolved out;
-  const std::string scenario_name = req.scenario().empty() ? "steady" : req.scenario();
-  try {
-    out.scenario = &find_scenario(scenario_name);
-  } catch (const InvalidParameter& e) {
-    throw RequestError("unknown_scenario", e.what(), "createRun.scenario");
-  }
-  out.config = out.scenario->config;
-  for (int i = 0; i < req.params_size(); ++i) {
-    set_from(out.config, model, req.params(i), "createRun.params[" + std::to_string(i) + "]");
-  }
-  try {
-    if (!req.integrator().empty()) biped::set_param(out.config, model, "integrator", req.integrator());
-    if (req.has_duration_s()) biped::set_param(out.config, model, "duration", req.duration_s());
-    validate(out.config, model);
-  } catch (const InvalidParameter& e) {
-    throw RequestError("invalid_parameter", e.what(), e.field());
-  }
-  out.schedule = scenario_schedule(*out.scenario, out.config);
-  return out;
-}
-
-// Every parameter's value in `config`, as RunInfo lists them.
-void add_params(const RunConfig& config, v1::RunInfo& out) {
-  for (const ParamSpec& spec : param_specs()) {
-    v1::ParamValue* p = out.add_params();
-    p->set_key(spec.key);
-    if (spec.kind == ParamKind::kChoice) {
-      p->set_text(get_param_text(config, spec.key));
-    } else {
-      p->set_number(get_param(config, spec.key));
-    }
   }
 }
 
@@ -1150,33 +1028,10 @@ struct Manager::Impl {
     auto run = std::make_shared<LiveRun>();
     run->self = run;
     const Resolved resolved = resolve(req, *model);
-    switch (req.pacing()) {
-      case v1::PACING_UNSPECIFIED:
-      case v1::PACING_REALTIME: run->pacing = v1::PACING_REALTIME; break;
-      case v1::PACING_MULTIPLE:
-        if (!(req.speed() > 0.0 && req.speed() <= config.limits.max_speed)) {
-          std::ostringstream m;
-          m << "createRun.speed: a multiple of real time in (0, " << config.limits.max_speed
-            << "] is required for PACING_MULTIPLE, got " << req.speed();
-          throw RequestError("out_of_range", m.str(), "createRun.speed");
-        }
-        run->pacing = v1::PACING_MULTIPLE;
-        run->speed = req.speed();
-        break;
-      case v1::PACING_AS_FAST_AS_POSSIBLE:
-        run->pacing = v1::PACING_AS_FAST_AS_POSSIBLE;
-        run->afap = true;
-        break;
-      default:
-        throw RequestError("invalid_value",
-                           "createRun.pacing: unknown value " + std::to_string(req.pacing()),
-                           "createRun.pacing");
-    }
-    if (run->pacing == v1::PACING_REALTIME && req.speed() != 0.0 && req.speed() != 1.0) {
-      throw RequestError("invalid_value",
-                         "createRun.speed: only PACING_MULTIPLE takes a speed (use it for xN)",
-                         "createRun.speed");
-    }
+    const Pacing pacing = resolve_pacing(req, config.limits);
+    run->pacing = pacing.pacing;
+    run->speed = pacing.speed;
+    run->afap = pacing.afap;
     try {
       run->driver = std::make_unique<biped::Run>(model, resolved.spec());
     } catch (const InvalidParameter& e) {

@@ -24,18 +24,11 @@
 
 #include "biped/server/codec.hpp"
 #include "biped/server/config.hpp"
+#include "biped/server/request_error.hpp"
 #include "biped/server/metrics.hpp"
 #include "biped/v1/biped.pb.h"
 
 namespace biped::server {
-
-/// A request the manager refuses; becomes an Error reply.
-struct RequestError : std::runtime_error {
-  RequestError(std::string code_, const std::string& message, std::string field_ = "")
-      : std::runtime_error(message), code(std::move(code_)), field(std::move(field_)) {}
-  std::string code;
-  std::string field;
-};
 
 /// Where a subscription's stream goes (a WebSocket session). Called from worker threads; an
 /// implementation only hands the message over to its network thread (the session's mailbox).

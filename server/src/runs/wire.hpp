@@ -1,0 +1,30 @@
+#pragma once
+// Wire conversion: every core value the protocol carries becomes its proto
+// message here, and every request value the core takes is read here. Nothing
+// else converts between the two.
+
+#include <string>
+
+#include "biped/params.hpp"
+#include "biped/run.hpp"
+#include "biped/simulation.hpp"
+#include "biped/v1/biped.pb.h"
+
+namespace biped::server {
+
+v1::EventType event_type(EventType t);
+void to_proto(const StepMetrics &s, v1::StepMetrics &out);
+/// A core event as the wire carries it (run id, subscription and missed are the
+/// caller's).
+void to_proto(const Event &e, v1::Event &out);
+/// A request's parameter value as the run driver takes it; `path` names the
+/// field in errors (RequestError).
+ParamSetting setting_of(const v1::ParamValue &p, const std::string &path);
+/// Sets a configuration key from a ParamValue; `path` names the field in
+/// errors.
+void set_from(RunConfig &config, const Model &model, const v1::ParamValue &p,
+              const std::string &path);
+/// Every parameter's value in `config`, as RunInfo lists them.
+void add_params(const RunConfig &config, v1::RunInfo &out);
+
+} // namespace biped::server
