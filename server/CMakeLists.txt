@@ -13,7 +13,8 @@ add_library(biped_server
   src/net.cpp
   src/recording.cpp
   src/static_files.cpp
-  src/sweeps.cpp)
+  src/sweeps.cpp
+  src/wire_step.cpp)
 add_library(biped::server ALIAS biped_server)
 target_include_directories(biped_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(biped_server

@@ -409,12 +409,14 @@ void Simulation::apply_event(int which) {
     st.eta = p.eta;
     st.eri = p.eta * model_->total_mass() * st.vx_i * st.vz_i /
              (st.l_o * st.theta_o * (st.R - model_->weight()));
+    st.eta_measured = std::nan("");
     st.t_contact = std::nan("");
     st.t_flight = std::nan("");
     st.impulse_x = impact.impulse.x();
     st.impulse_z = impact.impulse.y();
     st.impact_loss = impact.energy_loss;
     current_step_ = st;
+    stance_cm_x_ = cm_position(*model_, s.q).x();
     track_stance_forces();
     e.type = EventType::kTouchdown;
     e.step = current_step_;
@@ -436,6 +438,9 @@ void Simulation::apply_event(int which) {
   current_step_.t_contact = s.t - current_step_.t_touchdown;
   current_step_.liftoff_angle = s.q[angle_index(leg)];
   current_step_.liftoff_length = s.q[length_index(leg)];
+  // the stance's mean forward CM speed as a fraction of the touchdown speed: the paper's eta
+  const double mean_vx = (cm_position(*model_, s.q).x() - stance_cm_x_) / current_step_.t_contact;
+  current_step_.eta_measured = mean_vx / current_step_.vx_i;
   s.phase = Phase::kFlight;
   s.grf.setZero();
   on_liftoff(*model_, p, m, s.q, s.qd, s.t);

@@ -29,6 +29,7 @@
 #include "biped/io/run_record.hpp"
 #include "biped/scenario.hpp"
 #include "biped/server/recording.hpp"
+#include "biped/server/wire_step.hpp"
 #include "biped/simulation.hpp"
 #include "thread_name.hpp"
 #include "thread_priority.hpp"
@@ -148,29 +149,7 @@ v1::EventType event_type(EventType t) {
   return v1::EVENT_TYPE_UNSPECIFIED;
 }
 
-void to_proto(const StepMetrics& s, v1::StepMetrics& out) {
-  out.set_index(s.index);
-  out.set_leg(s.leg);
-  out.set_t_touchdown(s.t_touchdown);
-  out.set_vx_i(s.vx_i);
-  out.set_vz_i(s.vz_i);
-  out.set_theta_o(s.theta_o);
-  out.set_l_o(s.l_o);
-  out.set_stance_force(s.R);
-  out.set_leg_extension(s.leg_extension);
-  out.set_eta(s.eta);
-  out.set_eri(s.eri);
-  out.set_t_contact(s.t_contact);
-  out.set_t_flight(s.t_flight);
-  out.set_liftoff_angle(s.liftoff_angle);
-  out.set_liftoff_length(s.liftoff_length);
-  out.set_max_grf_leg_angle(s.max_grf_leg_angle);
-  out.set_max_friction_ratio(s.max_friction_ratio);
-  out.set_impulse_x(s.impulse_x);
-  out.set_impulse_z(s.impulse_z);
-  out.set_impact_loss(s.impact_loss);
-  out.set_unloaded(s.unloaded);
-}
+void to_proto(const StepMetrics& s, v1::StepMetrics& out) { step_to_proto(s, out); }
 
 void apply_change(Simulation& sim, const Change& c) {
   if (c.is_text) {
@@ -1673,6 +1652,7 @@ void Manager::describe(v1::HelloReply& out) const {
     p->set_default_value(s.default_text);
   }
   out.set_demo_run_id(impl_->demo_id);
+  describe_step_metrics(out);
 }
 
 }  // namespace biped::server

@@ -364,38 +364,6 @@ void Writer::close_file() {
 
 // ---- reader ----
 
-StepMetrics step_from_json(const nlohmann::json& j) {
-  StepMetrics s;
-  if (!j.is_object()) return s;
-  const auto integer = [&](const char* key) {
-    const auto it = j.find(key);
-    return it != j.end() && it->is_number_integer() ? it->get<int>() : 0;
-  };
-  s.index = integer("index");
-  s.leg = integer("leg");
-  s.t_touchdown = number_of(j, "t_touchdown");
-  s.vx_i = number_of(j, "vx_i");
-  s.vz_i = number_of(j, "vz_i");
-  s.theta_o = number_of(j, "theta_o");
-  s.l_o = number_of(j, "l_o");
-  s.R = number_of(j, "R");
-  s.leg_extension = number_of(j, "leg_extension");
-  s.eta = number_of(j, "eta");
-  s.eri = number_of(j, "eri");
-  s.t_contact = number_of(j, "t_contact");
-  s.t_flight = number_of(j, "t_flight");
-  s.liftoff_angle = number_of(j, "liftoff_angle");
-  s.liftoff_length = number_of(j, "liftoff_length");
-  s.max_grf_leg_angle = number_of(j, "max_grf_leg_angle");
-  s.max_friction_ratio = number_of(j, "max_friction_ratio");
-  s.impulse_x = number_of(j, "impulse_x");
-  s.impulse_z = number_of(j, "impulse_z");
-  s.impact_loss = number_of(j, "impact_loss");
-  const auto unloaded = j.find("unloaded");
-  s.unloaded = unloaded != j.end() && unloaded->is_boolean() && unloaded->get<bool>();
-  return s;
-}
-
 namespace {
 
 // Reads records until the end or the first one that cannot be trusted.
@@ -511,7 +479,7 @@ class Parser {
           why = "is a step without event";
           return false;
         }
-        const StepMetrics s = step_from_json(j.value("step", nlohmann::json()));
+        const StepMetrics s = io::step_from_json(j.value("step", nlohmann::json()));
         if (*event == "touchdown") ++out_.step_count;
         out_.last_step = s;
         return true;

@@ -138,6 +138,40 @@ test("the plots receive points and the ERI plot gains one point per step, with t
   await page.mouse.move(0, 0);
 });
 
+test("the step table shows the last steps newest on top, headed with the server's units, valued as the stream's steps", async () => {
+  const hello = (await api.request("hello", { clientName: "browser-test" })).hello;
+  const metric = (name) => hello.stepMetrics.find((m) => m.name === name);
+  assert.equal(metric("eta_measured").jsonName, "etaMeasured");
+  assert.equal(metric("vx_i").unit, "m/s");
+  const stream = await api.subscribe(demoRunId, FRAME_RATE_HZ);
+  const table = page.locator("#pane-a [data-step-table]");
+  // the headers: the viewer's labels with the units the server gave
+  for (const [name, unit] of [["vx_i", "m/s"], ["theta_o", "rad"], ["t_contact", "s"], ["max_grf_leg_angle", "rad"]]) {
+    assert.equal(metric(name).unit, unit);
+    const header = await table.locator(`th[data-column="${name}"]`).textContent();
+    assert.ok(header.trim().endsWith(` ${unit}`), `header ${header} carries ${unit}`);
+    assert.equal(await table.locator(`th[data-column="${name}"]`).getAttribute("title"), metric(name).description);
+  }
+  const completed = () => stream.events().filter((e) => e.type === "EVENT_TYPE_STEP_COMPLETE");
+  await waitFor(() => completed().length >= 3, { what: "three completed steps", timeoutMs: 20000 });
+  const step = completed()[1].step;
+  const row = table.locator(`tbody tr[data-index="${step.index}"]`);
+  await waitFor(async () => (await row.count()) === 1 && (await row.locator('td[data-column="t_flight"]').textContent()) !== "–",
+                { what: `step ${step.index} complete in the table` });
+  const cell = (name) => row.locator(`td[data-column="${name}"]`).textContent();
+  assert.equal(await cell("eta_measured"), step.etaMeasured.toFixed(3));
+  assert.equal(await cell("vx_i"), step.vxI.toFixed(3));
+  assert.equal(await cell("eri"), step.eri.toFixed(3));
+  assert.equal(await cell("t_contact"), step.tContact.toFixed(3));
+  assert.equal(await cell("leg"), String(step.leg ?? 0));
+  assert.ok(step.etaMeasured > 0.7 && step.etaMeasured < 1.05, `eta measured ${step.etaMeasured}`);
+  // newest on top, at most 12 rows
+  const indices = (await table.locator("tbody tr").evaluateAll((rows) => rows.map((r) => Number(r.dataset.index))));
+  assert.ok(indices.length >= 3 && indices.length <= 12, `${indices.length} rows`);
+  assert.deepEqual(indices, [...indices].sort((x, y) => y - x), "newest step first");
+  await snap(table, "02-step-table");
+});
+
 let createdRunId;
 
 test("starting a run from the form creates it on the server with the chosen scenario, parameters and pacing", async () => {

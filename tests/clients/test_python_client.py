@@ -3,6 +3,7 @@ both encodings, its errors, server sweeps (same table as biped-sim, shards conca
 cancellation) and a sweep beside a real-time run (frame delay)."""
 import asyncio
 import json
+import math
 import os
 import statistics
 import time
@@ -86,6 +87,10 @@ def test_create_subscribe_to_the_end(server, binary):
             assert pb.EVENT_TYPE_TOUCHDOWN in kinds and kinds[-1] == pb.EVENT_TYPE_FINISHED
             touchdowns = [e for e in events if e.type == pb.EVENT_TYPE_TOUCHDOWN]
             assert all(e.step.stance_force == 1450 for e in touchdowns)
+            # the measured eta is unknown at touchdown and known from liftoff on
+            assert all(math.isnan(e.step.eta_measured) for e in touchdowns)
+            liftoffs = [e for e in events if e.type == pb.EVENT_TYPE_LIFTOFF]
+            assert liftoffs and all(0.7 < e.step.eta_measured < 1.05 for e in liftoffs)
             assert sub.ended_by.type == pb.EVENT_TYPE_FINISHED
             done = await c.get_run(r.run_id)
             assert done.status == pb.RUN_STATUS_FINISHED and done.sim_time == pytest.approx(2.0)

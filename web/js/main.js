@@ -72,6 +72,7 @@ async function start() {
   document.getElementById("server-version").textContent = `${hello.schemaVersion} · server ${hello.serverVersion}`;
   if (firstTime) {
     app.params = hello.params;
+    app.stepMetrics = hello.stepMetrics;
     const form = new StartForm(hello, createRun);
     formHost.replaceChildren(form.element);
     app.panes.a = new RunView("a", app);
@@ -99,7 +100,7 @@ async function start() {
 
 function comparePane() {
   if (!app.panes.b) {
-    app.panes.b = new RunView("b", { connection: app.connection, params: app.params, onClose: closeCompare });
+    app.panes.b = new RunView("b", { connection: app.connection, params: app.params, stepMetrics: app.stepMetrics, onClose: closeCompare });
     panesHost.append(app.panes.b.element);
     panesHost.classList.add("two");
   }

@@ -1,9 +1,10 @@
-// One run on screen: its status line, controls, downloads, the drawn runner, the live plots and
-// the steering panel. The app routes the run's stream here; the pane keeps only the newest
+// One run on screen: its status line, controls, downloads, the drawn runner, the live plots, the
+// table of its last steps and the steering panel. The app routes the run's stream here; the pane keeps only the newest
 // frame for drawing, feeds every frame to the plots, and draws from the animation frame.
 import { Figure } from "./figure.js";
 import { RunPlots } from "./plots.js";
 import { SteerPanel } from "./steer.js";
+import { StepTable } from "./steptable.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
 import { withToken } from "./access.js";
 
@@ -13,7 +14,7 @@ const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the 
 export class RunView {
   /**
    * @param {string} name "a" or "b", used in element ids
-   * @param {{connection, params: object[], onClose?: () => void}} app
+   * @param {{connection, params: object[], stepMetrics?: object[], onClose?: () => void}} app
    */
   constructor(name, app) {
     this.name = name;
@@ -41,6 +42,7 @@ export class RunView {
     this.figure = new Figure(this.canvas);
     const plotHost = h("div", { class: "plots" });
     this.steer = new SteerPanel(app.params, (key, value) => this.setParam(key, value));
+    this.steps = new StepTable(app.stepMetrics);
     this.element = h("section", { class: "pane", id: `pane-${name}`, "data-pane": name },
       h("header", { class: "pane-head" },
         h("h2", {}, name === "a" ? "Run" : "Compared run"),
@@ -53,7 +55,7 @@ export class RunView {
         h("span", { class: "downloads" }, "download: ", this.csvLink, " ", this.summaryLink)),
       this.message,
       this.canvas,
-      h("div", { class: "pane-body" }, plotHost, this.steer.element));
+      h("div", { class: "pane-body" }, plotHost, this.steps.element, this.steer.element));
     this.plots = new RunPlots(plotHost);
   }
 
@@ -69,6 +71,7 @@ export class RunView {
       this.values.clear();
       this.run = null;
       this.plots.reset();
+      this.steps.reset();
       this.steer.clearNotes();
       this.frame = null;
       this.frameDirty = true;
@@ -89,6 +92,7 @@ export class RunView {
     // reset by anyone, is another run
     if ((reply.run.simTime ?? 0) + 1e-9 < shownUpTo) {
       this.plots.reset();
+      this.steps.reset();
       this.steer.clearNotes();
       this.values.clear();
       this.frame = null;
@@ -96,6 +100,7 @@ export class RunView {
     }
     this.setRun(reply.run);
     if (reply.run.lastStep && this.plots.eri.length === 0) this.plots.addTouchdown(reply.run.lastStep, null);
+    this.steps.add(reply.run.lastStep);
     return reply;
   }
 
@@ -179,8 +184,13 @@ export class RunView {
         const f = this.frame;
         const x = f ? (f.cm?.x ?? 0) + (f.cmVelocity?.x ?? 0) * (event.simTime - f.simTime) : null;
         if (event.step) this.plots.addTouchdown(event.step, x);
+        this.steps.add(event.step);
         break;
       }
+      case "EVENT_TYPE_LIFTOFF":
+      case "EVENT_TYPE_STEP_COMPLETE":
+        this.steps.add(event.step);
+        break;
       case "EVENT_TYPE_PARAM_CHANGE": {
         const param = this.labels.get(event.key);
         const value = event.value ?? 0;
@@ -195,6 +205,7 @@ export class RunView {
       }
       case "EVENT_TYPE_RESET":
         this.plots.reset();
+        this.steps.reset();
         this.frame = null;
         this.setRun({ status: "RUN_STATUS_RUNNING", simTime: 0, outcome: "" }, true);
         this.refresh();
@@ -271,5 +282,6 @@ export class RunView {
       this.showStatus();
     }
     this.plots.render();
+    this.steps.render();
   }
 }

@@ -21,6 +21,7 @@
 #include "biped/controller.hpp"
 #include "biped/dynamics.hpp"
 #include "biped/params.hpp"
+#include "biped/step_metrics.hpp"
 
 namespace biped {
 
@@ -36,40 +37,6 @@ enum class FallReason {
 };
 const char* to_string(FallReason reason);
 const char* to_string(Phase phase);
-
-/// Per-stance metrics (Section VI). vz_i is the downward CM speed at touchdown (positive).
-struct StepMetrics {
-  int index = 0;
-  int leg = 0;
-  double t_touchdown = 0.0;
-  /// CM velocity just before the touchdown impact, m/s.
-  double vx_i = 0.0;
-  double vz_i = 0.0;
-  /// Stance-leg angle from vertical (positive ahead of the hip) and length at touchdown.
-  double theta_o = 0.0;
-  double l_o = 0.0;
-  /// Stance force and leg extension in effect at touchdown.
-  double R = 0.0;
-  double leg_extension = 0.0;
-  double eta = 0.93;
-  /// Equilibrium running index, eq. (11).
-  double eri = 0.0;
-  /// Contact time and the flight time that followed, s (NaN until known).
-  double t_contact = 0.0;
-  double t_flight = 0.0;
-  double liftoff_angle = 0.0;
-  double liftoff_length = 0.0;
-  /// Largest angle between the GRF and the leg axis during the stance, rad.
-  double max_grf_leg_angle = 0.0;
-  /// Largest |F_x / F_z| the stance needed (friction it assumes).
-  double max_friction_ratio = 0.0;
-  /// Touchdown impulse on the foot, N s, and kinetic energy the impact lost, J.
-  double impulse_x = 0.0;
-  double impulse_z = 0.0;
-  double impact_loss = 0.0;
-  /// The stance ended because the ground force vanished, not on the controller's release.
-  bool unloaded = false;
-};
 
 enum class EventType {
   kTouchdown = 0,  // stance began; `step` holds the touchdown metrics
@@ -122,21 +89,33 @@ struct State {
   double fall_time = 0.0;
 };
 
-/// A snapshot for streaming and trajectories.
+/// A snapshot for streaming and trajectories. Vectors in the world frame (x forward, z up).
 struct Frame {
+  /// Simulated time, s.
   double t = 0.0;
+  /// Whole-body CM position, m.
   Vec2 cm = Vec2::Zero();
+  /// Whole-body CM velocity, m/s.
   Vec2 cm_velocity = Vec2::Zero();
+  /// Hip position, m.
   Vec2 hip = Vec2::Zero();
+  /// Torso pitch from the upward vertical, rad; positive leans back.
   double pitch = 0.0;
+  /// Per leg: angle from vertical, rad, positive ahead of the hip.
   double leg_angle[2] = {0.0, 0.0};
+  /// Per leg: length from hip to foot, m.
   double leg_length[2] = {0.0, 0.0};
+  /// Per leg: foot position, m.
   Vec2 foot[2] = {Vec2::Zero(), Vec2::Zero()};
+  /// Flight or stance.
   Phase phase = Phase::kFlight;
+  /// The stance leg (0 or 1), -1 in flight.
   int stance_leg = -1;
+  /// Ground force on the stance foot, N (zero in flight).
   Vec2 grf = Vec2::Zero();
-  /// ERI of the latest touchdown (0 before the first).
+  /// ERI of the latest touchdown, dimensionless (0 before the first).
   double eri = 0.0;
+  /// Touchdowns so far.
   int steps = 0;
 };
 
@@ -205,6 +184,8 @@ class Simulation {
   size_t next_scheduled_ = 0;
   State state_;
   StepMetrics current_step_;
+  // CM x at the start of the current stance (after the impact), for eta_measured
+  double stance_cm_x_ = 0.0;
   int step_count_ = 0;
   double h_adaptive_;
   long grid_index_ = 0;

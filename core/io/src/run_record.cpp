@@ -42,30 +42,42 @@ namespace {
 nlohmann::json number(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
 }  // namespace
 
+namespace {
+nlohmann::json step_value(int v) { return v; }
+nlohmann::json step_value(double v) { return number(v); }
+nlohmann::json step_value(bool v) { return v; }
+
+void read_step_value(const nlohmann::json& j, const char* key, int& out) {
+  const auto it = j.find(key);
+  out = it != j.end() && it->is_number_integer() ? it->get<int>() : 0;
+}
+void read_step_value(const nlohmann::json& j, const char* key, double& out) {
+  const auto it = j.find(key);
+  out = it != j.end() && it->is_number() ? it->get<double>() : std::nan("");
+}
+void read_step_value(const nlohmann::json& j, const char* key, bool& out) {
+  const auto it = j.find(key);
+  out = it != j.end() && it->is_boolean() && it->get<bool>();
+}
+}  // namespace
+
 nlohmann::json step_to_json(const StepMetrics& s) {
-  return {
-      {"index", s.index},
-      {"leg", s.leg},
-      {"t_touchdown", number(s.t_touchdown)},
-      {"vx_i", number(s.vx_i)},
-      {"vz_i", number(s.vz_i)},
-      {"theta_o", number(s.theta_o)},
-      {"l_o", number(s.l_o)},
-      {"R", number(s.R)},
-      {"leg_extension", number(s.leg_extension)},
-      {"eta", number(s.eta)},
-      {"eri", number(s.eri)},
-      {"t_contact", number(s.t_contact)},
-      {"t_flight", number(s.t_flight)},
-      {"liftoff_angle", number(s.liftoff_angle)},
-      {"liftoff_length", number(s.liftoff_length)},
-      {"max_grf_leg_angle", number(s.max_grf_leg_angle)},
-      {"max_friction_ratio", number(s.max_friction_ratio)},
-      {"impulse_x", number(s.impulse_x)},
-      {"impulse_z", number(s.impulse_z)},
-      {"impact_loss", number(s.impact_loss)},
-      {"unloaded", s.unloaded},
-  };
+  nlohmann::json j = nlohmann::json::object();
+#define BIPED_STEP_METRIC_TO_JSON(type, name, proto_name, initial, unit, description) \
+  j[#name] = step_value(s.name);
+  BIPED_STEP_METRICS(BIPED_STEP_METRIC_TO_JSON)
+#undef BIPED_STEP_METRIC_TO_JSON
+  return j;
+}
+
+StepMetrics step_from_json(const nlohmann::json& j) {
+  StepMetrics s;
+  if (!j.is_object()) return s;
+#define BIPED_STEP_METRIC_FROM_JSON(type, name, proto_name, initial, unit, description) \
+  read_step_value(j, #name, s.name);
+  BIPED_STEP_METRICS(BIPED_STEP_METRIC_FROM_JSON)
+#undef BIPED_STEP_METRIC_FROM_JSON
+  return s;
 }
 
 nlohmann::json config_json(const RunConfig& config) {

@@ -25,6 +25,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "biped/io/run_record.hpp"
 #include "biped/simulation.hpp"
 
 namespace biped::server::recording {
@@ -167,8 +168,9 @@ Recording parse(std::string_view bytes, bool keep_rows);
 /// Reads the file at `path`; an unreadable file is damage at offset 0.
 Recording read(const std::filesystem::path& path, bool keep_rows);
 
-/// The JSON of a change record body and of a step's metrics, for writers and tests.
+/// The JSON of a change record body, for writers and tests.
 nlohmann::json change_json(const RecordedChange& c);
-StepMetrics step_from_json(const nlohmann::json& j);
+/// A step record's metrics: the run record's reader (missing fields of older files are NaN).
+using io::step_from_json;
 
 }  // namespace biped::server::recording

@@ -29,7 +29,12 @@ class StepLog {
   std::vector<StepMetrics> steps_;
 };
 
+/// A step's metrics as JSON, one key per entry of BIPED_STEP_METRICS; a number that is not
+/// finite is null.
 nlohmann::json step_to_json(const StepMetrics& s);
+/// The reverse of step_to_json, for recordings of any age: a missing or null number is NaN, a
+/// missing integer 0, a missing flag false. Anything but an object gives a default StepMetrics.
+StepMetrics step_from_json(const nlohmann::json& j);
 /// The run summary: outcome, fall reason and time, mean speed over the last 10 s, the
 /// configuration and every step.
 nlohmann::json summary_json(const Simulation& sim, const std::vector<StepMetrics>& steps,
