@@ -40,9 +40,8 @@ void StepLog::collect(const Simulation& sim) {
 
 namespace {
 nlohmann::json number(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
-}  // namespace
 
-namespace {
+// one overload per type of BIPED_STEP_METRICS
 nlohmann::json step_value(int v) { return v; }
 nlohmann::json step_value(double v) { return number(v); }
 nlohmann::json step_value(bool v) { return v; }
