@@ -31,6 +31,7 @@
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/server/recording.hpp"
+#include "biped/server/wire_step.hpp"
 #include "runs/resolve.hpp"
 #include "runs/wire.hpp"
 #include "biped/simulation.hpp"
@@ -1605,6 +1606,7 @@ void Manager::describe(v1::HelloReply& out) const {
     p->set_default_value(s.default_text);
   }
   out.set_demo_run_id(impl_->demo_id);
+  describe_step_metrics(out);
 }
 
 }  // namespace biped::server

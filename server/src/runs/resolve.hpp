@@ -13,13 +13,13 @@ namespace biped::server {
 // What a creation request resolves to: its scenario, configuration and
 // schedule.
 struct Resolved {
-  const Scenario *scenario = nullptr;
+  const Scenario* scenario = nullptr;
   RunConfig config;
   std::vector<ScheduledChange> schedule;
   RunSpec spec() const { return {scenario->name, config, schedule}; }
 };
 
-Resolved resolve(const v1::CreateRunRequest &req, const Model &model);
+Resolved resolve(const v1::CreateRunRequest& req, const Model& model);
 
 /// How a run is paced: real time, a multiple of it, or as fast as possible.
 struct Pacing {
@@ -29,6 +29,6 @@ struct Pacing {
   bool afap = false;
 };
 
-Pacing resolve_pacing(const v1::CreateRunRequest &req, const Limits &limits);
+Pacing resolve_pacing(const v1::CreateRunRequest& req, const Limits& limits);
 
-} // namespace biped::server
+}  // namespace biped::server
