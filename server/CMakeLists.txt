@@ -12,6 +12,10 @@ add_library(biped_server
   src/metrics.cpp
   src/net.cpp
   src/recording.cpp
+  src/runs/archive.cpp
+  src/runs/downloads.cpp
+  src/runs/fanout.cpp
+  src/runs/pacer.cpp
   src/runs/resolve.cpp
   src/runs/wire.cpp
   src/static_files.cpp

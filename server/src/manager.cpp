@@ -12,6 +12,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cassert>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
@@ -32,6 +33,11 @@
 #include "biped/scenario.hpp"
 #include "biped/server/recording.hpp"
 #include "biped/server/wire_step.hpp"
+#include "runs/archive.hpp"
+#include "runs/downloads.hpp"
+#include "runs/fanout.hpp"
+#include "runs/pacer.hpp"
+#include "runs/live_run.hpp"
 #include "runs/resolve.hpp"
 #include "runs/wire.hpp"
 #include "biped/simulation.hpp"
@@ -41,7 +47,6 @@
 namespace biped::server {
 namespace {
 
-using Clock = std::chrono::steady_clock;
 constexpr double kTickSeconds = 1e-3;   // the 1 kHz grid every run advances on
 constexpr long kMaxCatchUpTicks = 1000; // a late real-time run takes at most 1 s per turn
 constexpr std::uint32_t kMaxSingleSteps = 60000;
@@ -52,156 +57,34 @@ double unix_now() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
-// Runs stepped in one hand-over batch: about 0.2 ms of stepping at 10 ticks a run.
-constexpr size_t kRunsPerHandOver = 32;
-
-struct DeferredFlush {
-  void* key;
-  void (*flush)(void*);
-};
-thread_local int hand_over_depth = 0;
-thread_local std::vector<DeferredFlush> hand_over_flushes;
-
 // A live parameter change, applied after the run reached `tick` (at simulated time `t`).
 using Change = recording::RecordedChange;
 
-struct Subscriber {
-  std::uint64_t id = 0;
-  std::weak_ptr<StreamSink> sink;
-  Encoding encoding = Encoding::kJson;
-  long every = 1;  // a frame every `every` ticks
-  // A subscriber at kHeldEventsMinRateHz or more gets the step events (touchdown, liftoff, step
-  // complete, apex, scuff) with its next frame, in the same write, instead of one write each:
-  // they wait at most one frame interval. Every other event sends them at once, ahead of it.
-  bool holds_events = false;
-  std::vector<v1::Event> held;
-};
-
-constexpr double kHeldEventsMinRateHz = 20.0;
-
-bool rides_with_next_frame(v1::EventType t) {
-  return t == v1::EVENT_TYPE_TOUCHDOWN || t == v1::EVENT_TYPE_LIFTOFF || t == v1::EVENT_TYPE_STEP_COMPLETE ||
-         t == v1::EVENT_TYPE_APEX || t == v1::EVENT_TYPE_SCUFF;
-}
-
-
-// A STEP request's ticks still to run on a worker, and who to tell when they have.
-struct StepJob {
-  long remaining = 0;
-  std::function<void(v1::RunInfo)> done;
-};
-
-struct LiveRun {
-  // fixed at creation
-  std::string id;
-  std::uint64_t owner = 0;  // 0: the server's own (demo) run
-  bool demo = false;
-  v1::Pacing pacing = v1::PACING_REALTIME;
-  double speed = 1.0;
-  bool afap = false;
-  std::string client_key;
-
-  std::mutex mu;  // guards everything below
-  // the run itself: its spec, tick, change log and step log
-  std::unique_ptr<biped::Run> driver;
-  std::deque<StepJob> step_jobs;  // a paused run's STEP requests, oldest first
-  v1::RunStatus status = v1::RUN_STATUS_RUNNING;
-  std::string outcome;
-  Clock::time_point origin;  // wall time of tick 0 at the run's pace
-  Clock::time_point ended_at;
-  std::vector<Subscriber> subs;
-  bool deleted = false;
-  bool lag_logged = false;
-  // the run's recording in --data-dir (kept after the run ends: a reset appends to it)
-  std::unique_ptr<recording::Writer> rec;
-  std::filesystem::path file;  // empty: not recorded
-
-  const Simulation& sim() const { return driver->sim(); }
-  long tick() const { return driver->tick_index(); }
-  const RunSpec& spec() const { return driver->spec(); }
-
-  std::weak_ptr<LiveRun> self;
-  std::atomic<bool> scheduled{false};  // a service job is queued or running
-  std::atomic<bool> paced_running{false};
-};
-
-bool ended(v1::RunStatus s) {
-  return s == v1::RUN_STATUS_FINISHED || s == v1::RUN_STATUS_FALLEN || s == v1::RUN_STATUS_STOPPED ||
-         s == v1::RUN_STATUS_INTERRUPTED;
-}
-
-// A run recorded by an earlier server (or one of this server's recorded runs after its
-// retention): listed and downloadable from its file, no longer in memory.
-struct ArchivedRun {
-  v1::RunInfo info;  // with params
-  std::filesystem::path file;
-  long end_tick = 0;   // the tick the run reached (its last row, or its end record's)
-};
-
-// A streamed download's body leaves in pieces of about this size.
-constexpr std::size_t kDownloadPieceBytes = 256 * 1024;
-
-// Niceness added to a download thread where SCHED_IDLE is refused (as for sweep threads).
-constexpr int kDownloadNice = 10;
-
-// Outcome of a recorded run whose file has no end record: the server never closed it.
-constexpr const char* kCrashOutcome = "server_crashed";
 // Outcome of a run that was still going when its server shut down cleanly.
 constexpr const char* kShutdownOutcome = "server_shutdown";
 
-// Replays a run up to `end_tick` from its spec and change log; `on_tick` sees the run at every
-// tick 0..end_tick and may stop the replay by returning false.
-template <typename OnTick>
-void replay(biped::Run& run, long end_tick, OnTick&& on_tick) {
-  for (;;) {
-    if (!on_tick(run.tick_index(), static_cast<const biped::Run&>(run))) return;
-    if (run.tick_index() >= end_tick || !run.tick()) return;
-  }
-}
-
-std::string file_name(const std::string& run_id) {
-  return run_id + std::string(recording::kExtension);
-}
-
-// The number of a run id "r<N>", or 0 when it is not one.
-std::uint64_t run_number(const std::string& id) {
-  if (id.size() < 2 || id[0] != 'r' || id.size() > 20) return 0;
-  std::uint64_t n = 0;
-  for (size_t i = 1; i < id.size(); ++i) {
-    if (id[i] < '0' || id[i] > '9') return 0;
-    n = n * 10 + static_cast<std::uint64_t>(id[i] - '0');
-  }
-  return n;
-}
 
 }  // namespace
 
 struct Manager::Impl {
   Impl(const Config& c, Metrics& m) : config(c), metrics(m), model(std::make_shared<const Model>()) {}
-  ~Impl() {
-    if (data_dir_lock >= 0) ::close(data_dir_lock);
-  }
 
   const Config& config;
   Metrics& metrics;
   std::shared_ptr<const Model> model;
-  std::unique_ptr<boost::asio::thread_pool> pool;
-  std::unique_ptr<boost::asio::thread_pool> downloads;  // see post_download
-  std::thread pacer;
-  std::mutex pacer_mu;
-  std::condition_variable pacer_cv;
-  bool stopping = false;
+  Downloads downloads{config, metrics};
+  Pacer pacer{config};
 
   mutable std::mutex table_mu;  // guards the maps below; taken before any LiveRun::mu
   std::map<std::string, std::shared_ptr<LiveRun>> runs;
   std::unordered_map<std::string, std::string> client_keys;
   // recorded runs no longer in memory: from earlier servers, or past their retention
-  std::map<std::string, ArchivedRun> archive;
+  Archive archive_files{model, config, downloads};
+  std::map<std::string, ArchivedRun>& archive = archive_files.runs();
   std::uint64_t next_run = 1;
   std::string demo_id;
   std::atomic<std::uint64_t> next_subscription{1};
   std::filesystem::path data_dir;  // empty: nothing is recorded
-  int data_dir_lock = -1;          // flock'ed: one server per data folder
 
   std::shared_ptr<LiveRun> find(const std::string& id) const {
     std::lock_guard lock(table_mu);
@@ -233,7 +116,7 @@ struct Manager::Impl {
         {"duration_s", r.spec().config.duration},
         {"config", io::config_json(r.spec().config)},
     };
-    const std::filesystem::path file = data_dir / file_name(r.id);
+    const std::filesystem::path file = data_dir / recording_file_name(r.id);
     try {
       r.rec = std::make_unique<recording::Writer>(file, header, r.driver->frame(), r.driver->landing_leg());
       r.rec->set_max_rows(static_cast<long>(config.limits.max_csv_rows));
@@ -261,12 +144,6 @@ struct Manager::Impl {
     r.rec->end(j);
   }
 
-  static void delete_recording(const std::filesystem::path& file, const std::string& id) {
-    std::error_code ec;
-    std::filesystem::remove(file, ec);
-    if (ec) spdlog::warn("run {}: cannot delete its recording {}: {}", id, file.string(), ec.message());
-  }
-
   // An ended recorded run as the archive keeps it (LiveRun::mu held).
   ArchivedRun archived(LiveRun& r) const {
     ArchivedRun a;
@@ -275,312 +152,6 @@ struct Manager::Impl {
     a.file = r.file;
     a.end_tick = r.tick();
     return a;
-  }
-
-  // ---- recordings of earlier servers ----
-
-  static std::string text_of(const nlohmann::json& j, const char* key) {
-    const auto it = j.find(key);
-    return it != j.end() && it->is_string() ? it->get<std::string>() : std::string();
-  }
-  static double number_of(const nlohmann::json& j, const char* key, double fallback) {
-    const auto it = j.find(key);
-    return it != j.end() && it->is_number() ? it->get<double>() : fallback;
-  }
-  static long end_tick_of(const recording::Recording& rec) {
-    const long last_row = std::max(0L, rec.row_count - 1);
-    if (!rec.end.is_object()) return last_row;
-    const auto it = rec.end.find("tick");
-    return it != rec.end.end() && it->is_number_integer() ? it->get<long>() : last_row;
-  }
-  static bool request_of(const nlohmann::json& header, v1::CreateRunRequest& out) {
-    const auto it = header.find("request");
-    return it != header.end() && it->is_object() && decode(it->dump(), Encoding::kJson, out);
-  }
-
-  // The parameters a recorded run ended with: its end record's, or (cut short) its request's
-  // with the scheduled and live changes up to where the recording stops.
-  bool recorded_config(const recording::Recording& rec, double t_end, RunConfig& out) const {
-    v1::CreateRunRequest req;
-    if (!request_of(rec.header, req)) return false;
-    Resolved resolved;
-    try {
-      resolved = resolve(req, *model);
-    } catch (const RequestError&) {
-      return false;
-    }
-    out = resolved.config;
-    const auto set = [&](const std::string& key, const nlohmann::json& v) {
-      try {
-        if (v.is_string()) biped::set_param(out, *model, key, v.get<std::string>());
-        if (v.is_number()) biped::set_param(out, *model, key, v.get<double>());
-      } catch (const InvalidParameter&) {
-        // a key this build no longer knows: the request's value stays
-      }
-    };
-    if (const auto cfg = rec.end.is_object() ? rec.end.find("config") : rec.end.end();
-        rec.end.is_object() && cfg != rec.end.end() && cfg->is_object()) {
-      for (const auto& [key, v] : cfg->items()) set(key, v);
-      return true;
-    }
-    struct Timed {
-      double t;
-      std::string key;
-      nlohmann::json value;
-    };
-    std::vector<Timed> timed;
-    for (const ScheduledChange& c : resolved.schedule) {
-      if (c.t <= t_end) timed.push_back({c.t, c.key, c.value});
-    }
-    for (const Change& c : rec.changes) {
-      timed.push_back({c.t, c.key, c.is_text ? nlohmann::json(c.text) : nlohmann::json(c.number)});
-    }
-    std::stable_sort(timed.begin(), timed.end(), [](const Timed& a, const Timed& b) { return a.t < b.t; });
-    for (const Timed& c : timed) set(c.key, c.value);
-    return true;
-  }
-
-  ArchivedRun from_recording(const std::string& id, const std::filesystem::path& file,
-                             const recording::Recording& rec) const {
-    ArchivedRun a;
-    a.file = file;
-    a.end_tick = end_tick_of(rec);
-    v1::RunInfo& out = a.info;
-    const nlohmann::json& h = rec.header;
-    out.set_run_id(id);
-    out.set_scenario(text_of(h, "scenario"));
-    v1::Pacing pacing = v1::PACING_REALTIME;
-    v1::Pacing_Parse(text_of(h, "pacing"), &pacing);
-    out.set_pacing(pacing);
-    out.set_speed(number_of(h, "speed", 1.0));
-    out.set_duration_s(number_of(h, "duration_s", 0.0));
-    if (pacing != v1::PACING_AS_FAST_AS_POSSIBLE) out.set_wall_start_unix_s(number_of(h, "created_unix_s", 0.0));
-    const bool has_end = rec.end.is_object();
-    v1::RunStatus status = v1::RUN_STATUS_INTERRUPTED;
-    if (has_end && !v1::RunStatus_Parse(text_of(rec.end, "status"), &status)) {
-      status = v1::RUN_STATUS_INTERRUPTED;
-    }
-    out.set_status(status);
-    out.set_outcome(has_end ? text_of(rec.end, "outcome")
-                            : (rec.damage.empty() ? kCrashOutcome : "recording_damaged"));
-    const double t_rows = rec.last_row ? rec.last_row->t() : 0.0;
-    const double t_end = has_end ? number_of(rec.end, "t", t_rows) : t_rows;
-    out.set_sim_time(t_end);
-    out.set_step_count(has_end ? static_cast<std::uint32_t>(number_of(rec.end, "step_count", rec.step_count))
-                               : rec.step_count);
-    if (has_end && rec.end.contains("last_step")) {
-      to_proto(recording::step_from_json(rec.end["last_step"]), *out.mutable_last_step());
-    } else if (rec.last_step) {
-      to_proto(*rec.last_step, *out.mutable_last_step());
-    }
-    out.set_mean_speed(has_end ? number_of(rec.end, "mean_speed", rec.mean_speed) : rec.mean_speed);
-    out.set_recorded(true);
-    if (!rec.damage.empty()) out.set_damage(file.filename().string() + ": " + rec.damage);
-    RunConfig final_config;
-    if (recorded_config(rec, t_end, final_config)) {
-      add_params(final_config, out);
-    } else {
-      spdlog::warn("recording {}: its request cannot be resolved by this build; run {} is listed "
-                   "without parameters and its summary cannot be replayed", file.string(), id);
-    }
-    return a;
-  }
-
-  // Lists the recordings in data_dir; new run ids start after the highest one found.
-  void load_archive() {
-    const auto started = Clock::now();
-    std::error_code ec;
-    std::filesystem::create_directories(data_dir, ec);
-    if (ec) throw std::runtime_error("--data-dir " + data_dir.string() + ": " + ec.message());
-    // two servers on one folder would hand out the same run ids
-    const std::filesystem::path lock_file = data_dir / ".lock";
-    data_dir_lock = ::open(lock_file.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-    if (data_dir_lock < 0) {
-      throw std::runtime_error("--data-dir " + data_dir.string() + ": cannot open " + lock_file.string() +
-                               ": " + std::strerror(errno));
-    }
-    if (::flock(data_dir_lock, LOCK_EX | LOCK_NB) != 0) {
-      throw std::runtime_error("--data-dir " + data_dir.string() + " is in use by another biped-server");
-    }
-    std::vector<std::filesystem::path> files;
-    for (std::filesystem::directory_iterator it(data_dir, ec), end; !ec && it != end; it.increment(ec)) {
-      if (it->path().extension() == recording::kExtension) files.push_back(it->path());
-    }
-    if (ec) throw std::runtime_error("--data-dir " + data_dir.string() + ": cannot list it: " + ec.message());
-    std::sort(files.begin(), files.end());
-    size_t damaged = 0, skipped = 0;
-    for (const auto& file : files) {
-      const std::string id = file.stem().string();
-      const std::uint64_t number = run_number(id);
-      if (number == 0) {
-        spdlog::warn("recording {}: not named after a run id (r<N>{}): ignored", file.string(),
-                     recording::kExtension);
-        ++skipped;
-        continue;
-      }
-      next_run = std::max(next_run, number + 1);
-      const recording::Recording rec = recording::read(file, false);
-      if (rec.header.is_null()) {
-        spdlog::warn("recording {}: skipped, no header could be read: {}", file.string(), rec.damage);
-        ++skipped;
-        continue;
-      }
-      if (text_of(rec.header, "run_id") != id) {
-        spdlog::warn("recording {}: skipped, its header names run '{}'", file.string(),
-                     text_of(rec.header, "run_id"));
-        ++skipped;
-        continue;
-      }
-      if (!rec.damage.empty()) {
-        ++damaged;
-        spdlog::warn("recording {}: damaged: {}; run {} keeps the {} records before it ({} rows, t={:.3f})",
-                     file.string(), rec.damage, id, rec.records, rec.row_count,
-                     rec.last_row ? rec.last_row->t() : 0.0);
-      }
-      try {
-        archive[id] = from_recording(id, file, rec);
-      } catch (const std::exception& e) {
-        spdlog::warn("recording {}: skipped: {}", file.string(), e.what());
-        ++skipped;
-      }
-    }
-    spdlog::info("data dir {}: {} recorded runs listed ({} damaged), {} files skipped, in {:.3f} s; "
-                 "new runs start at r{}", data_dir.string(), archive.size(), damaged, skipped,
-                 seconds(Clock::now() - started), next_run);
-  }
-
-  // Serves a download of an archived run from its file: the trajectory as recorded; the
-  // summary by replaying the recorded request and changes, checked row by row against it.
-  void download_archived(const std::string& id, const ArchivedRun& a, DownloadKind kind,
-                         const std::shared_ptr<DownloadSink>& sink) {
-    if (a.end_tick + 1 > static_cast<long>(config.limits.max_csv_rows)) {
-      sink->complete({413, "text/plain", "the run has " + std::to_string(a.end_tick + 1) +
-                                             " ticks, more than max-csv-rows " +
-                                             std::to_string(config.limits.max_csv_rows) + "\n"});
-      return;
-    }
-    post_download(sink, [this, id, file = a.file, kind](DownloadSink& out) {
-      const recording::Recording rec = recording::read(file, true);
-      if (rec.header.is_null()) {
-        out.complete({500, "text/plain", "the recording of run " + id + " cannot be read: " + rec.damage + "\n"});
-      } else if (kind == DownloadKind::kTrajectoryCsv) {
-        out.begin("text/csv");
-        std::string piece = io::csv_header() + "\n";
-        bool open = true;
-        for (const recording::Row& row : rec.rows) {
-          piece += row.csv();
-          piece += '\n';
-          if (piece.size() >= kDownloadPieceBytes) {
-            check_not_stopping();
-            if (!(open = out.write(std::move(piece)))) break;
-            piece.clear();
-          }
-        }
-        if (open && !piece.empty()) open = out.write(std::move(piece));
-        out.end(open);
-      } else {
-        int status = 500;
-        std::string body = replayed_summary(id, rec, status);
-        out.complete({status, status == 200 ? "application/json" : "text/plain", std::move(body)});
-      }
-    });
-  }
-
-  // A download's replay takes up to seconds of CPU (max-csv-rows ticks): it runs on the
-  // download threads, below live runs in priority, never on the workers that pace them. At most
-  // max-downloads are replaying or waiting; another is answered 503 at once.
-  void post_download(const std::shared_ptr<DownloadSink>& sink, std::function<void(DownloadSink&)> make) {
-    // metrics.downloads counts them (and admits them): replaying or waiting
-    if (metrics.downloads.fetch_add(1) >= static_cast<std::int64_t>(config.limits.max_downloads)) {
-      metrics.downloads.fetch_sub(1);
-      metrics.downloads_refused_total.fetch_add(1, std::memory_order_relaxed);
-      sink->complete({503, "text/plain", "too many downloads in progress (max-downloads " +
-                                             std::to_string(config.limits.max_downloads) + "); try again later\n"});
-      return;
-    }
-    boost::asio::post(*downloads, [this, sink, make = std::move(make)] {
-      thread_local bool lowered = false;  // these threads run nothing but downloads
-      if (!lowered) {
-        name_this_thread("biped-download");
-        lower_this_threads_priority("download", kDownloadNice);
-        lowered = true;
-      }
-      // what the answer has become so far decides how a failure ends it
-      class Tracked final : public DownloadSink {
-       public:
-        explicit Tracked(DownloadSink& to) : to_(to) {}
-        void complete(Download whole) override {
-          finished_ = true;
-          to_.complete(std::move(whole));
-        }
-        void begin(std::string content_type) override {
-          begun_ = true;
-          to_.begin(std::move(content_type));
-        }
-        bool write(std::string piece) override { return to_.write(std::move(piece)); }
-        void end(bool ok) override {
-          finished_ = true;
-          to_.end(ok);
-        }
-        void fail(int status, const std::string& text) {
-          if (finished_) return;
-          if (begun_) {
-            end(false);  // the status line has gone: the answer can only break off
-          } else {
-            complete({status, "text/plain", text});
-          }
-        }
-
-       private:
-        DownloadSink& to_;
-        bool begun_ = false, finished_ = false;
-      };
-      Tracked out(*sink);
-      try {
-        make(out);
-      } catch (const DownloadAbandoned&) {
-        out.fail(503, "the server is shutting down\n");
-      } catch (const std::exception& e) {
-        out.fail(500, std::string("replay failed: ") + e.what() + "\n");
-      }
-      metrics.downloads.fetch_sub(1);
-    });
-  }
-
-  // Thrown by a download's replay when the server stops (not a std::exception: the replay's
-  // own handlers let it through).
-  struct DownloadAbandoned {};
-  void check_not_stopping() const {
-    if (stopping_flag.load(std::memory_order_relaxed)) throw DownloadAbandoned{};
-  }
-
-  std::string replayed_summary(const std::string& id, const recording::Recording& rec, int& status) const {
-    v1::CreateRunRequest req;
-    if (!request_of(rec.header, req)) {
-      status = 500;
-      return "the recording of run " + id + " holds no request to replay\n";
-    }
-    const Resolved resolved = resolve(req, *model);
-    biped::Run run(model, resolved.spec(), rec.changes);
-    long differs = -1;
-    replay(run, end_tick_of(rec), [&](long k, const biped::Run& at) {
-      check_not_stopping();
-      const auto row = static_cast<size_t>(k);
-      if (row < rec.rows.size() && !(recording::Row::from(at.frame(), at.landing_leg()) == rec.rows[row])) {
-        differs = k;
-        return false;
-      }
-      return true;
-    });
-    if (differs >= 0) {
-      spdlog::warn("run {}: the replay of its recording differs at tick {} (a recording of another "
-                   "build?)", id, differs);
-      status = 500;
-      return "the replay of run " + id + " differs from its recording at tick " + std::to_string(differs) +
-             " (t=" + std::to_string(static_cast<double>(differs) * kTickSeconds) + " s)\n";
-    }
-    status = 200;
-    return io::summary_json(run).dump(2) + "\n";
   }
 
   // ---- state changes (LiveRun::mu held) ----
@@ -602,39 +173,10 @@ struct Manager::Impl {
     }
   }
 
-  void broadcast(LiveRun& r, v1::Event& e) {
-    e.set_run_id(r.id);
-    const bool holdable = rides_with_next_frame(e.type());
-    for (size_t i = 0; i < r.subs.size();) {
-      Subscriber& s = r.subs[i];
-      if (auto sink = s.sink.lock()) {
-        if (holdable && s.holds_events) {
-          s.held.push_back(e);
-        } else {
-          release_held(s, *sink);
-          sink->push_event(s.id, e);
-        }
-        ++i;
-      } else {
-        r.subs.erase(r.subs.begin() + static_cast<long>(i));
-        metrics.subscriptions.fetch_sub(1, std::memory_order_relaxed);
-      }
-    }
-  }
-
-  void release_held(Subscriber& s, StreamSink& sink) {
-    for (const v1::Event& e : s.held) sink.push_event(s.id, e);
-    s.held.clear();
-  }
+  void broadcast(LiveRun& r, v1::Event& e) { r.fanout.broadcast(r.id, e); }
 
   // Sends every held event now (the run stops being stepped without an event that would).
-  void release_held(LiveRun& r) {
-    for (Subscriber& s : r.subs) {
-      if (s.held.empty()) continue;
-      if (auto sink = s.sink.lock()) release_held(s, *sink);
-      s.held.clear();
-    }
-  }
+  void release_held(LiveRun& r) { r.fanout.release_held(); }
 
   void broadcast_state(LiveRun& r, v1::EventType type, const std::string& reason = "") {
     v1::Event e;
@@ -642,48 +184,6 @@ struct Manager::Impl {
     e.set_sim_time(r.sim().state().t);
     e.set_reason(reason);
     broadcast(r, e);
-  }
-
-  std::shared_ptr<const std::string> body(LiveRun& r, const Frame& f, Encoding enc) {
-    return std::make_shared<const std::string>(encode_frame_body(f, r.id, enc));
-  }
-
-  // Frames due at the current tick, encoded at most once per encoding; `current` is the tick's
-  // frame when the caller has it already.
-  void publish_frames(LiveRun& r, const Frame* current) {
-    std::shared_ptr<const std::string> bodies[2];
-    Frame frame;
-    bool have_frame = current != nullptr;
-    if (current != nullptr) frame = *current;
-    for (size_t i = 0; i < r.subs.size();) {
-      Subscriber& s = r.subs[i];
-      if (r.tick() % s.every != 0) {
-        ++i;
-        continue;
-      }
-      auto sink = s.sink.lock();
-      if (!sink) {
-        r.subs.erase(r.subs.begin() + static_cast<long>(i));
-        metrics.subscriptions.fetch_sub(1, std::memory_order_relaxed);
-        continue;
-      }
-      if (!have_frame) {
-        frame = r.sim().frame();
-        have_frame = true;
-      }
-      auto& b = bodies[s.encoding == Encoding::kBinary ? 1 : 0];
-      if (!b) b = body(r, frame, s.encoding);
-      release_held(s, *sink);
-      sink->push_frame(s.id, b, static_cast<std::uint32_t>(r.tick() / s.every));
-      ++i;
-    }
-  }
-
-  void push_snapshot(LiveRun& r, const Subscriber& s) {
-    if (auto sink = s.sink.lock()) {
-      sink->push_frame(s.id, body(r, r.sim().frame(), s.encoding),
-                       static_cast<std::uint32_t>(r.tick() / s.every));
-    }
   }
 
   void end_run_on_error(LiveRun& r, const std::string& what) {
@@ -707,9 +207,9 @@ struct Manager::Impl {
     if (r.rec) {
       const Frame frame = r.driver->frame();
       r.rec->row(frame, r.driver->landing_leg());
-      publish_frames(r, &frame);
+      r.fanout.publish(r.id, r.tick(), *r.driver, &frame);
     } else {
-      publish_frames(r, nullptr);
+      r.fanout.publish(r.id, r.tick(), *r.driver, nullptr);
     }
     bool recorded_step = false;
     for (const Event& e : r.driver->events()) {
@@ -719,7 +219,7 @@ struct Manager::Impl {
         r.rec->step(to_string(e.type), r.tick(), e.t, e.step);
         recorded_step = true;
       }
-      if (r.subs.empty()) continue;
+      if (r.fanout.empty()) continue;
       v1::Event out;
       to_proto(e, out);
       broadcast(r, out);
@@ -752,7 +252,7 @@ struct Manager::Impl {
     if (r.rec) r.rec->reset(r.driver->frame(), r.driver->landing_leg());
     if (ended(r.status)) set_status(r, v1::RUN_STATUS_RUNNING);
     broadcast_state(r, v1::EVENT_TYPE_RESET);
-    for (const Subscriber& s : r.subs) push_snapshot(r, s);
+    r.fanout.snapshot(r.id, r.tick(), r.driver->frame());
     kick(r);
   }
 
@@ -764,14 +264,10 @@ struct Manager::Impl {
   }
 
   void post_service(LiveRun& r) {
-    if (!pool || stopping_flag.load()) {
-      r.scheduled = false;
-      return;
-    }
-    boost::asio::post(*pool, [this, weak = r.self] {
-      const HandOverBatch batch;
+    const bool posted = pacer.post([this, weak = r.self] {
       if (auto run = weak.lock()) service_guarded(*run);
     });
+    if (!posted) r.scheduled = false;
   }
 
   // An exception escaping a pool task would end the process: it ends this run instead.
@@ -891,59 +387,33 @@ struct Manager::Impl {
     }
   }
 
-  std::atomic<bool> stopping_flag{false};
   std::atomic<std::int64_t> last_lag_log_ns{std::numeric_limits<std::int64_t>::min() / 2};
 
-  void pace_loop() {
-    const auto period = std::chrono::duration_cast<Clock::duration>(
-        std::chrono::duration<double>(config.tick_ms * 1e-3));
-    Clock::time_point next = Clock::now() + period;
-    Clock::time_point next_sweep = Clock::now() + std::chrono::seconds(1);
-    Clock::time_point last_rate_time = Clock::now();
-    std::uint64_t last_ticks = metrics.sim_ticks_total.load(std::memory_order_relaxed);
-    std::vector<std::shared_ptr<LiveRun>> due;
-    for (;;) {
-      {
-        std::unique_lock lock(pacer_mu);
-        if (pacer_cv.wait_until(lock, next, [this] { return stopping; })) return;
-      }
-      const Clock::time_point now = Clock::now();
-      next += period;
-      if (next < now) next = now + period;
-      due.clear();
-      {
-        std::lock_guard lock(table_mu);
-        for (auto& [id, run] : runs) {
-          if (run->paced_running.load(std::memory_order_relaxed) && !run->scheduled.exchange(true)) {
-            due.push_back(run);
-          }
-        }
-      }
-      // one job per worker, each stepping its share of the due runs in turn: far fewer
-      // hand-offs to the pool than a job per run
-      const size_t jobs = std::min<size_t>(due.size(), config.workers);
-      for (size_t j = 0; j < jobs; ++j) {
-        auto share = std::make_shared<std::vector<std::shared_ptr<LiveRun>>>();
-        for (size_t i = j; i < due.size(); i += jobs) share->push_back(due[i]);
-        boost::asio::post(*pool, [this, share] {
-          for (size_t first = 0; first < share->size(); first += kRunsPerHandOver) {
-            const HandOverBatch batch;
-            const size_t end = std::min(share->size(), first + kRunsPerHandOver);
-            for (size_t i = first; i < end; ++i) service_guarded(*(*share)[i]);
-          }
-        });
-      }
-      if (now >= next_sweep) {
-        const std::uint64_t ticks = metrics.sim_ticks_total.load(std::memory_order_relaxed);
-        metrics.sim_tick_rate.store(static_cast<double>(ticks - last_ticks) / seconds(now - last_rate_time),
-                                    std::memory_order_relaxed);
-        last_ticks = ticks;
-        last_rate_time = now;
-        next_sweep = now + std::chrono::seconds(1);
-        sweep(now);
+  // The paced runs behind their wall-clock target, marked scheduled.
+  void collect_due(std::vector<std::shared_ptr<LiveRun>>& due) {
+    std::lock_guard lock(table_mu);
+    for (auto& [id, run] : runs) {
+      if (run->paced_running.load(std::memory_order_relaxed) && !run->scheduled.exchange(true)) {
+        due.push_back(run);
       }
     }
   }
+
+  // Once a second: the tick rate, and the runs past their retention.
+  void every_second(Clock::time_point now) {
+    const std::uint64_t ticks = metrics.sim_ticks_total.load(std::memory_order_relaxed);
+    if (last_rate_ticks >= 0) {
+      metrics.sim_tick_rate.store(static_cast<double>(ticks - static_cast<std::uint64_t>(last_rate_ticks)) /
+                                      seconds(now - last_rate_time),
+                                  std::memory_order_relaxed);
+    }
+    last_rate_ticks = static_cast<std::int64_t>(ticks);
+    last_rate_time = now;
+    sweep(now);
+  }
+  std::int64_t last_rate_ticks = -1;  // (the pacer thread's)
+  Clock::time_point last_rate_time;
+  std::atomic<bool> stopped{false};
 
   // Deletes ended runs past their retention.
   void sweep(Clock::time_point now) {
@@ -983,12 +453,11 @@ struct Manager::Impl {
     set_status(r, ended(r.status) ? r.status : v1::RUN_STATUS_STOPPED);
     answer_steps(r);
     broadcast_state(r, v1::EVENT_TYPE_DELETED);
-    metrics.subscriptions.fetch_sub(static_cast<std::int64_t>(r.subs.size()), std::memory_order_relaxed);
-    r.subs.clear();
+    r.fanout.clear();
     r.deleted = true;
     if (!r.file.empty()) {
       r.rec.reset();
-      if (!keep_recording) delete_recording(r.file, r.id);
+      if (!keep_recording) Archive::delete_recording(r.file, r.id);
     }
   }
 
@@ -1008,7 +477,7 @@ struct Manager::Impl {
     }
     out.set_mean_speed(r.sim().mean_speed(10.0));
     if (!r.afap) out.set_wall_start_unix_s(unix_now() - seconds(Clock::now() - r.origin));
-    out.set_subscribers(static_cast<std::uint32_t>(r.subs.size()));
+    out.set_subscribers(static_cast<std::uint32_t>(r.fanout.size()));
     if (!r.file.empty()) {
       out.set_recorded(true);
       if (r.rec && r.rec->failed()) {
@@ -1026,7 +495,7 @@ struct Manager::Impl {
   }
 
   std::shared_ptr<LiveRun> make_run(const v1::CreateRunRequest& req, std::uint64_t owner) {
-    auto run = std::make_shared<LiveRun>();
+    auto run = std::make_shared<LiveRun>(metrics);
     run->self = run;
     const Resolved resolved = resolve(req, *model);
     const Pacing pacing = resolve_pacing(req, config.limits);
@@ -1063,8 +532,7 @@ struct Manager::Impl {
     metrics.runs.fetch_sub(1, std::memory_order_relaxed);
     std::lock_guard lock(oldest->mu);
     broadcast_state(*oldest, v1::EVENT_TYPE_DELETED);
-    metrics.subscriptions.fetch_sub(static_cast<std::int64_t>(oldest->subs.size()), std::memory_order_relaxed);
-    oldest->subs.clear();
+    oldest->fanout.clear();
     oldest->deleted = true;
     const bool recorded = !oldest->file.empty();
     if (recorded) {
@@ -1080,41 +548,19 @@ struct Manager::Impl {
 Manager::Manager(const Config& config, Metrics& metrics)
     : impl_(std::make_unique<Impl>(config, metrics)) {}
 
-HandOverBatch::HandOverBatch() { ++hand_over_depth; }
-
-HandOverBatch::~HandOverBatch() {
-  if (--hand_over_depth > 0) return;
-  // a flush may not throw (it hands over to an io thread), but stay safe if one defers again
-  while (!hand_over_flushes.empty()) {
-    std::vector<DeferredFlush> flushes;
-    flushes.swap(hand_over_flushes);
-    for (const DeferredFlush& f : flushes) f.flush(f.key);
-  }
-}
-
-bool HandOverBatch::open() { return hand_over_depth > 0; }
-
-void HandOverBatch::defer(void* key, void (*flush)(void*)) {
-  for (const DeferredFlush& f : hand_over_flushes) {
-    if (f.key == key) return;
-  }
-  hand_over_flushes.push_back({key, flush});
-}
-
 Manager::~Manager() { stop(); }
 
 void Manager::start() {
   Impl& m = *impl_;
   if (!m.config.data_dir.empty()) {
     m.data_dir = m.config.data_dir;
-    m.load_archive();
+    m.next_run = m.archive_files.open(m.data_dir);
   }
-  m.pool = std::make_unique<boost::asio::thread_pool>(m.config.workers);
-  m.downloads = std::make_unique<boost::asio::thread_pool>(std::max(1u, m.config.download_threads));
-  m.pacer = std::thread([&m] {
-    name_this_thread("biped-pacer");
-    m.pace_loop();
-  });
+  m.downloads.start();
+  m.last_rate_ticks = static_cast<std::int64_t>(m.metrics.sim_ticks_total.load());
+  m.last_rate_time = Clock::now();
+  m.pacer.start([&m](std::vector<std::shared_ptr<LiveRun>>& due) { m.collect_due(due); },
+                [&m](LiveRun& r) { m.service_guarded(r); }, [&m](Clock::time_point now) { m.every_second(now); });
   if (m.config.demo_run) {
     v1::CreateRunRequest req;
     req.set_scenario("steady");
@@ -1135,22 +581,9 @@ void Manager::start() {
 
 void Manager::stop() {
   Impl& m = *impl_;
-  {
-    std::lock_guard lock(m.pacer_mu);
-    if (m.stopping) return;
-    m.stopping = true;
-  }
-  m.stopping_flag = true;
-  m.pacer_cv.notify_all();
-  if (m.pacer.joinable()) m.pacer.join();
-  if (m.pool) {
-    m.pool->stop();
-    m.pool->join();
-  }
-  if (m.downloads) {  // waiting downloads are dropped; one being replayed gives up at its next tick
-    m.downloads->stop();
-    m.downloads->join();
-  }
+  if (m.stopped.exchange(true)) return;
+  m.pacer.stop();
+  m.downloads.stop();
   // nothing steps any more: close every recording, a run still going marked as interrupted
   std::lock_guard lock(m.table_mu);
   for (auto& [id, run] : m.runs) {
@@ -1271,7 +704,7 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
       ArchivedRun a = std::move(it->second);
       m.archive.erase(it);
       lock.unlock();
-      Impl::delete_recording(a.file, req.run_id());
+      Archive::delete_recording(a.file, req.run_id());
       spdlog::info("run {} deleted with its recording", req.run_id());
       a.info.clear_params();
       return a.info;
@@ -1416,8 +849,8 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
   auto run = m.find(req.run_id());
   std::lock_guard lock(run->mu);
   LiveRun& r = *run;
-  if (r.subs.size() >= m.config.limits.max_subscribers_per_run) {
-    throw RequestError("too_many_subscribers", "run " + r.id + " has " + std::to_string(r.subs.size()) +
+  if (r.fanout.size() >= m.config.limits.max_subscribers_per_run) {
+    throw RequestError("too_many_subscribers", "run " + r.id + " has " + std::to_string(r.fanout.size()) +
                                                    " subscribers (max-subscribers-per-run " +
                                                    std::to_string(m.config.limits.max_subscribers_per_run) + ")");
   }
@@ -1428,13 +861,12 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
   const double pace = r.afap ? 1.0 : r.speed;
   s.every = std::max(1L, std::lround(pace / (rate * kTickSeconds)));
   s.holds_events = rate >= kHeldEventsMinRateHz;
-  r.subs.push_back(s);
-  m.metrics.subscriptions.fetch_add(1, std::memory_order_relaxed);
+  const long every = s.every;
+  r.fanout.add(std::move(s), r.id, r.tick(), r.driver->frame());
   v1::SubscribeReply reply;
   reply.set_subscription_id("s" + std::to_string(subscription));
   m.info(r, *reply.mutable_run(), true);
-  reply.set_frame_interval_s(static_cast<double>(s.every) * kTickSeconds);
-  m.push_snapshot(r, s);
+  reply.set_frame_interval_s(static_cast<double>(every) * kTickSeconds);
   return reply;
 }
 
@@ -1448,13 +880,7 @@ void Manager::unsubscribe(const std::string& run_id, std::uint64_t subscription)
     run = it->second;
   }
   std::lock_guard lock(run->mu);
-  for (auto it = run->subs.begin(); it != run->subs.end(); ++it) {
-    if (it->id == subscription) {
-      run->subs.erase(it);
-      m.metrics.subscriptions.fetch_sub(1, std::memory_order_relaxed);
-      return;
-    }
-  }
+  run->fanout.remove(subscription);
 }
 
 void Manager::connection_closed(std::uint64_t owner) {
@@ -1484,7 +910,7 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
     if (it != m.archive.end()) {
       const ArchivedRun a = it->second;
       lock.unlock();
-      m.download_archived(run_id, a, kind, sink);
+      m.archive_files.download(run_id, a, kind, sink);
       return;
     }
   }
@@ -1509,33 +935,17 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
     return;
   }
   auto model = m.model;
-  m.post_download(sink, [&m, plan, model, kind](DownloadSink& out) {
+  m.downloads.post(sink, [&m, plan, model, kind](DownloadSink& out) {
     biped::Run replayed(model, plan->spec, plan->changes);
     if (kind == DownloadKind::kSummaryJson) {
       replay(replayed, plan->end_tick, [&](long, const biped::Run&) {
-        m.check_not_stopping();
+        m.downloads.check_not_stopping();
         return true;
       });
       out.complete({200, "application/json", io::summary_json(replayed).dump(2) + "\n"});
       return;
     }
-    // the trajectory leaves in pieces as it is replayed: memory stays bounded by a piece and
-    // what the connection holds unsent, whatever the run's length
-    out.begin("text/csv");
-    std::string piece = io::csv_header() + "\n";
-    bool open = true;
-    replay(replayed, plan->end_tick, [&](long, const biped::Run& at) {
-      m.check_not_stopping();
-      piece += io::csv_row(at.frame(), at.landing_leg());
-      piece += '\n';
-      if (piece.size() >= kDownloadPieceBytes) {
-        open = out.write(std::move(piece));
-        piece.clear();
-      }
-      return open;
-    });
-    if (open && !piece.empty()) open = out.write(std::move(piece));
-    out.end(open);
+    stream_trajectory(replayed, plan->end_tick, out, m.downloads);
   });
 }
 

@@ -1,0 +1,71 @@
+#pragma once
+// A run as the server holds it: the core's run driver, who owns it, how it is paced, its
+// status, its subscribers and its recording. The run's mutex guards everything it changes.
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <deque>
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <string>
+
+#include "biped/run.hpp"
+#include "biped/server/recording.hpp"
+#include "biped/v1/biped.pb.h"
+#include "fanout.hpp"
+
+namespace biped::server {
+
+using Clock = std::chrono::steady_clock;
+
+// A STEP request's ticks still to run on a worker, and who to tell when they have.
+struct StepJob {
+  long remaining = 0;
+  std::function<void(v1::RunInfo)> done;
+};
+
+struct LiveRun {
+  explicit LiveRun(Metrics& metrics) : fanout(metrics) {}
+
+  // fixed at creation
+  std::string id;
+  std::uint64_t owner = 0;  // 0: the server's own (demo) run
+  bool demo = false;
+  v1::Pacing pacing = v1::PACING_REALTIME;
+  double speed = 1.0;
+  bool afap = false;
+  std::string client_key;
+
+  std::mutex mu;  // guards everything below
+  // the run itself: its spec, tick, change log and step log
+  std::unique_ptr<biped::Run> driver;
+  std::deque<StepJob> step_jobs;  // a paused run's STEP requests, oldest first
+  v1::RunStatus status = v1::RUN_STATUS_RUNNING;
+  std::string outcome;
+  Clock::time_point origin;  // wall time of tick 0 at the run's pace
+  Clock::time_point ended_at;
+  Fanout fanout;  // its subscribers
+  bool deleted = false;
+  bool lag_logged = false;
+  // the run's recording in --data-dir (kept after the run ends: a reset appends to it)
+  std::unique_ptr<recording::Writer> rec;
+  std::filesystem::path file;  // empty: not recorded
+
+  const Simulation& sim() const { return driver->sim(); }
+  long tick() const { return driver->tick_index(); }
+  const RunSpec& spec() const { return driver->spec(); }
+
+  std::weak_ptr<LiveRun> self;
+  std::atomic<bool> scheduled{false};  // a service job is queued or running
+  std::atomic<bool> paced_running{false};
+};
+
+inline bool ended(v1::RunStatus s) {
+  return s == v1::RUN_STATUS_FINISHED || s == v1::RUN_STATUS_FALLEN || s == v1::RUN_STATUS_STOPPED ||
+         s == v1::RUN_STATUS_INTERRUPTED;
+}
+
+}  // namespace biped::server
