@@ -3,6 +3,7 @@
 #include "biped/run.hpp"
 
 #include <algorithm>
+#include <cassert>
 #include <cmath>
 #include <cstring>
 #include <stdexcept>
@@ -48,8 +49,27 @@ struct Simulation::Y {
 namespace {
 
 constexpr int kWork = 2 * kDof;
-// event slots (see event_values)
-constexpr int kSlots = 8;
+// Event slots: one event function each, firing when its value goes from > 0 to <= 0. Slots 0-2
+// mean one thing in flight and another in stance; the others mean the same in both.
+namespace slot {
+// flight
+constexpr int kFoot0Ground = 0;  // foot 0's height: touchdown of leg 0
+constexpr int kFoot1Ground = 1;  // foot 1's height: touchdown of leg 1
+constexpr int kApex = 2;         // the CM's vertical speed: the flight's apex
+constexpr int kSwingEnd = 7;     // the landing leg's planned swing ends
+// stance
+constexpr int kSwingFootGround = 0;  // the swing foot's height: it strikes the ground (a fall)
+constexpr int kRelease = 1;          // compression ends, then rule 3's release length
+constexpr int kUnloaded = 2;         // the normal ground force: the ground stops pushing
+// both
+constexpr int kHipLow = 3;        // hip height above min_hip_height
+constexpr int kPitchLimit = 4;    // torso pitch inside max_pitch
+constexpr int kLegLimit0 = 5;     // leg 0 inside the prismatic joint's range
+constexpr int kLegLimit1 = 6;     // leg 1 inside it
+constexpr int kCount = 8;
+static_assert(kCount == Simulation::kEventSlots);
+}  // namespace slot
+constexpr int kSlots = slot::kCount;
 constexpr double kInactive = 1.0;
 constexpr int kMaxEventsWithoutProgress = 32;
 
@@ -168,35 +188,35 @@ void Simulation::integrate(const Y& y0, double t0, double h, Y& y1, double* err)
   *err = worst;
 }
 
-void Simulation::event_values(const Y& y, double t, std::array<double, 8>& g) const {
+void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlots>& g) const {
   // every event fires when its value goes from > 0 to <= 0
   g.fill(kInactive);
   const VecQ q = y.q();
   const VecQ qd = y.qd();
   const ModelParams& mp = model_->params();
   const ControllerMemory& m = state_.memory;
-  g[3] = q[kZ] - config_.min_hip_height;
-  g[4] = config_.max_pitch - std::abs(q[kPitch]);
+  g[slot::kHipLow] = q[kZ] - config_.min_hip_height;
+  g[slot::kPitchLimit] = config_.max_pitch - std::abs(q[kPitch]);
   for (int i = 0; i < 2; ++i) {
     const double l = q[length_index(i)];
-    g[5 + i] = std::min(l - mp.min_leg_length, mp.max_leg_length - l);
+    g[slot::kLegLimit0 + i] = std::min(l - mp.min_leg_length, mp.max_leg_length - l);
   }
   if (state_.phase == Phase::kFlight) {
     const Trig trig(q);
-    g[0] = foot_position(q, 0, trig).y();
-    g[1] = foot_position(q, 1, trig).y();
-    if (!m.lead_extending) g[2] = cm_velocity(*model_, q, qd, trig).y();
+    g[slot::kFoot0Ground] = foot_position(q, 0, trig).y();
+    g[slot::kFoot1Ground] = foot_position(q, 1, trig).y();
+    if (!m.lead_extending) g[slot::kApex] = cm_velocity(*model_, q, qd, trig).y();
     // the landing leg's planned swing ends: its feed-forward changes, so a step must end here
-    if (!m.swing_done) g[7] = m.swing_start + m.swing_duration - t;
+    if (!m.swing_done) g[slot::kSwingEnd] = m.swing_start + m.swing_duration - t;
     return;
   }
   const int s = m.stance_leg;
-  g[0] = foot_position(q, 1 - s).y();
-  g[1] = m.compression_done ? m.release_length - q[length_index(s)] : -qd[length_index(s)];
+  g[slot::kSwingFootGround] = foot_position(q, 1 - s).y();
+  g[slot::kRelease] = m.compression_done ? m.release_length - q[length_index(s)] : -qd[length_index(s)];
   Y dy;
   Vec2 grf;
   derivative(y, t, dy, &grf);
-  g[2] = grf.y();
+  g[slot::kUnloaded] = grf.y();
 }
 
 void Simulation::take_step(double t_goal) {
@@ -227,9 +247,9 @@ void Simulation::take_step(double t_goal) {
     if (stance) project_onto_stance(y1);
     // the event values at the start are those the previous step ended with, unless an event or
     // a parameter change happened since
-    std::array<double, 8> g1;
+    std::array<double, kEventSlots> g1;
     if (!g_start_valid_) event_values(y0, state_.t, g_start_);
-    const std::array<double, 8> g0 = g_start_;
+    const std::array<double, kEventSlots> g0 = g_start_;
     // the time at the end of this step, computed once so that the state and the cached
     // evaluation carry the same bits
     const double t1 = step == remaining ? t_goal : state_.t + step;
@@ -245,7 +265,7 @@ void Simulation::take_step(double t_goal) {
         const double c = b - fb * (b - a) / (fb - fa);
         Y yc;
         integrate(y0, state_.t, c, yc, nullptr);
-        std::array<double, 8> gc;
+        std::array<double, kEventSlots> gc;
         event_values(yc, state_.t + c, gc);
         const double fc = gc[k];
         if (fc <= 0.0) {
@@ -353,25 +373,28 @@ void Simulation::apply_event(int which) {
   const ControlParams& p = config_.control;
   Event e;
   e.t = s.t;
+  assert(which >= 0 && which < kSlots);
   switch (which) {
-    case 3: fall(FallReason::kHipTooLow); return;
-    case 4: fall(FallReason::kTorsoPitch); return;
-    case 5:
-    case 6: fall(FallReason::kLegLengthLimit); return;
+    case slot::kHipLow: fall(FallReason::kHipTooLow); return;
+    case slot::kPitchLimit: fall(FallReason::kTorsoPitch); return;
+    case slot::kLegLimit0:
+    case slot::kLegLimit1: fall(FallReason::kLegLengthLimit); return;
     default: break;
   }
   if (s.phase == Phase::kFlight) {
-    if (which == 2) {
+    if (which == slot::kApex) {
       on_apex(m);
       e.type = EventType::kApex;
       emit(e);
       return;
     }
-    if (which == 7) {
+    if (which == slot::kSwingEnd) {
       m.swing_done = true;  // end of the planned swing: nothing to record
       return;
     }
-    const int leg = which;
+    static_assert(slot::kFoot0Ground == 0 && slot::kFoot1Ground == 1);
+    const int leg = which;  // the touchdown slots are the legs' numbers
+    assert(leg == 0 || leg == 1);
     const Vec2 v_cm = cm_velocity(*model_, s.q, s.qd);
     const Impact impact = touchdown_impact(*model_, s.q, s.qd, leg);
     s.qd = impact.qd_plus;
@@ -427,16 +450,17 @@ void Simulation::apply_event(int which) {
   }
   // stance
   const int leg = m.stance_leg;
-  if (which == 0) {
+  if (which == slot::kSwingFootGround) {
     fall(FallReason::kSwingFootGround);
     return;
   }
-  if (which == 1 && !m.compression_done) {
+  if (which == slot::kRelease && !m.compression_done) {
     m.compression_done = true;
     if (s.q[length_index(leg)] < m.release_length) return;
   }
-  // liftoff: rule 3's release (slot 1) or the ground force vanished (slot 2)
-  current_step_.unloaded = which == 2;
+  // liftoff: rule 3's release, or the ground force vanished
+  assert(which == slot::kRelease || which == slot::kUnloaded);
+  current_step_.unloaded = which == slot::kUnloaded;
   current_step_.t_contact = s.t - current_step_.t_touchdown;
   current_step_.liftoff_angle = s.q[angle_index(leg)];
   current_step_.liftoff_length = s.q[length_index(leg)];

@@ -122,6 +122,8 @@ struct Frame {
 class Simulation {
  public:
   static constexpr int kMaxEventsPerAdvance = 64;
+  /// Event functions located in time (touchdowns, apex, release, unloading, the fall limits).
+  static constexpr int kEventSlots = 8;
 
   /// Validates `config` (throws `InvalidParameter`) and places the biped at a flight apex.
   Simulation(std::shared_ptr<const Model> model, RunConfig config,
@@ -165,7 +167,7 @@ class Simulation {
   void take_step(double t_goal);
   void integrate(const Y& y0, double t0, double h, Y& y1, double* err) const;
   void derivative(const Y& y, double t, Y& dy, Vec2* grf) const;
-  void event_values(const Y& y, double t, std::array<double, 8>& g) const;
+  void event_values(const Y& y, double t, std::array<double, kEventSlots>& g) const;
   void apply_event(int which);
   void project_stance();
   void project_onto_stance(Y& y) const;
@@ -206,7 +208,7 @@ class Simulation {
   };
   mutable std::optional<ShapeMemo> shape_memo_;
   // event values at the start of the next step (those the last step ended with)
-  std::array<double, 8> g_start_{};
+  std::array<double, kEventSlots> g_start_{};
   bool g_start_valid_ = false;
   std::array<Event, kMaxEventsPerAdvance> events_{};
   int event_count_ = 0;
