@@ -10,16 +10,27 @@ add_library(biped_server
   src/config.cpp
   src/manager.cpp
   src/metrics.cpp
-  src/net.cpp
+  src/net/http_session.cpp
+  src/net/lingering_close.cpp
+  src/net/mailbox.cpp
+  src/net/outbound_queue.cpp
+  src/net/ws_session.cpp
   src/recording.cpp
+  src/server.cpp
   src/static_files.cpp
   src/sweeps.cpp)
 add_library(biped::server ALIAS biped_server)
 target_include_directories(biped_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(biped_server
   PUBLIC biped::proto biped::core biped::core_io
-  PRIVATE Boost::headers spdlog::spdlog fmt::fmt Threads::Threads biped_warnings)
-target_compile_definitions(biped_server PRIVATE BOOST_BEAST_USE_STD_STRING_VIEW BOOST_ASIO_NO_DEPRECATED)
+  PRIVATE biped_server_net Threads::Threads biped_warnings)
+
+# The sessions' headers (src/net) and what compiling against them takes: the session tests
+# instantiate the sessions on beast::test::stream with the same definitions as the server.
+add_library(biped_server_net INTERFACE)
+target_include_directories(biped_server_net INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(biped_server_net INTERFACE Boost::headers spdlog::spdlog fmt::fmt)
+target_compile_definitions(biped_server_net INTERFACE BOOST_BEAST_USE_STD_STRING_VIEW BOOST_ASIO_NO_DEPRECATED)
 
 add_executable(biped-server src/main.cpp)
 target_link_libraries(biped-server PRIVATE biped::server spdlog::spdlog fmt::fmt biped_warnings)

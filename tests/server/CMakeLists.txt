@@ -30,3 +30,15 @@ biped_server_test(test_server_shutdown test_shutdown.cpp)
 biped_server_test(test_server_recording test_recording.cpp)
 biped_server_test(test_server_recording_restart test_recording_restart.cpp)
 biped_server_test(test_server_hostile test_hostile.cpp)
+
+# The network side without a server: the outbound queue on its own, and the sessions on
+# beast::test::stream against a fake application (fake_session_host.hpp), no sockets.
+function(biped_net_test name)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE biped::server biped_server_net GTest::gtest GTest::gtest_main
+                        biped_warnings)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120 LABELS server)
+endfunction()
+
+biped_net_test(test_server_outbound_queue test_outbound_queue.cpp)
+biped_net_test(test_server_sessions test_ws_session.cpp test_http_session.cpp fake_session_host.cpp)

@@ -29,9 +29,8 @@ class Server {
   /// The bound port (after start).
   std::uint16_t port() const;
 
-  struct Impl;
-
  private:
+  struct Impl;
   std::unique_ptr<Impl> impl_;
 };
 

@@ -1,0 +1,153 @@
+#include "net/outbound_queue.hpp"
+
+#include <fmt/format.h>
+
+namespace biped::server::net {
+
+OutboundQueue::~OutboundQueue() {
+  metrics_.queue_bytes.fetch_sub(static_cast<std::int64_t>(control_bytes_ + stream_bytes_),
+                                 std::memory_order_relaxed);
+}
+
+const std::string& OutboundQueue::add_subscription(std::uint64_t id, std::string run_id, Encoding encoding) {
+  Subscription& s = subs_[id];
+  s.id_text = fmt::format("s{}", id);
+  s.run_id = std::move(run_id);
+  s.encoding = encoding;
+  return s.id_text;
+}
+
+void OutboundQueue::remove_subscription(std::uint64_t id) {
+  auto it = subs_.find(id);
+  if (it != subs_.end()) drop(it);
+}
+
+const std::string* OutboundQueue::run_of(std::uint64_t id) const {
+  auto it = subs_.find(id);
+  return it == subs_.end() ? nullptr : &it->second.run_id;
+}
+
+std::vector<std::pair<std::uint64_t, std::string>> OutboundQueue::take_subscriptions() {
+  std::vector<std::pair<std::uint64_t, std::string>> out;
+  out.reserve(subs_.size());
+  for (auto& [id, s] : subs_) out.emplace_back(id, std::move(s.run_id));
+  subs_.clear();
+  ready_.clear();
+  account_stream(-static_cast<std::int64_t>(stream_bytes_));
+  return out;
+}
+
+void OutboundQueue::drop(SubscriptionMap::iterator it) {
+  std::size_t bytes = 0;
+  for (const auto& f : it->second.frames) bytes += f.body->size();
+  for (const auto& e : it->second.events) bytes += e.size();
+  account_stream(-static_cast<std::int64_t>(bytes));
+  subs_.erase(it);  // a stale id left in ready_ is skipped
+}
+
+void OutboundQueue::push_control(std::string data, bool binary) {
+  control_bytes_ += data.size();
+  metrics_.queue_bytes.fetch_add(static_cast<std::int64_t>(data.size()), std::memory_order_relaxed);
+  control_.push_back({std::move(data), binary});
+}
+
+void OutboundQueue::push_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body,
+                               std::uint32_t seq) {
+  auto it = subs_.find(sub);
+  if (it == subs_.end() || streams_stopped_) return;
+  Subscription& s = it->second;
+  if (s.frames.size() >= limits_.frames_per_subscription ||
+      stream_bytes_ + body->size() > limits_.send_budget_bytes) {
+    ++s.missed;
+    metrics_.frames_dropped_total.fetch_add(1, std::memory_order_relaxed);
+    if (s.frames.empty()) return;  // over the connection's budget: this frame goes
+    // newest wins: the oldest unsent frame makes room
+    account_stream(-static_cast<std::int64_t>(s.frames.front().body->size()));
+    s.frames.pop_front();
+  }
+  s.frames.push_back({body, seq, s.next_order++});
+  account_stream(static_cast<std::int64_t>(body->size()));
+  mark_ready(sub, s);
+}
+
+void OutboundQueue::push_event(std::uint64_t sub, v1::Event event) {
+  auto it = subs_.find(sub);
+  if (it == subs_.end() || streams_stopped_) return;
+  Subscription& s = it->second;
+  if (s.events.size() >= limits_.events_per_subscription) {
+    account_stream(-static_cast<std::int64_t>(s.events.front().size()));
+    s.events.pop_front();
+    s.event_orders.pop_front();
+    ++s.events_missed;
+    metrics_.events_dropped_total.fetch_add(1, std::memory_order_relaxed);
+  }
+  if (event.type() == v1::EVENT_TYPE_DELETED) s.ended = true;
+  event.set_subscription_id(s.id_text);
+  event.set_missed(s.events_missed);
+  v1::ServerMessage m;
+  *m.mutable_event() = std::move(event);
+  s.events.push_back(encode(m, s.encoding));
+  s.event_orders.push_back(s.next_order++);
+  account_stream(static_cast<std::int64_t>(s.events.back().size()));
+  mark_ready(sub, s);
+}
+
+bool OutboundQueue::next(Message& out) {
+  if (!control_.empty()) {
+    out.data = std::move(control_.front().data);
+    out.binary = control_.front().binary;
+    out.kind = Kind::kControl;
+    control_.pop_front();
+    control_bytes_ -= out.data.size();
+    metrics_.queue_bytes.fetch_sub(static_cast<std::int64_t>(out.data.size()), std::memory_order_relaxed);
+    return true;
+  }
+  if (streams_stopped_) return false;
+  while (!ready_.empty()) {
+    const std::uint64_t sub = ready_.front();
+    ready_.pop_front();
+    auto it = subs_.find(sub);
+    if (it == subs_.end()) continue;
+    Subscription& s = it->second;
+    s.ready = false;
+    out.binary = s.encoding == Encoding::kBinary;
+    const bool event_first =
+        !s.events.empty() && (s.frames.empty() || s.event_orders.front() < s.frames.front().order);
+    if (event_first) {
+      out.data = std::move(s.events.front());
+      s.events.pop_front();
+      s.event_orders.pop_front();
+      account_stream(-static_cast<std::int64_t>(out.data.size()));
+      out.kind = Kind::kEvent;
+    } else if (!s.frames.empty()) {
+      const auto& f = s.frames.front();
+      out.data = encode_frame_message(*f.body, s.encoding, s.id_text, f.seq, s.missed);
+      account_stream(-static_cast<std::int64_t>(f.body->size()));
+      s.frames.pop_front();
+      out.kind = Kind::kFrame;
+    } else {
+      continue;
+    }
+    if (!s.events.empty() || !s.frames.empty()) {
+      mark_ready(sub, s);
+    } else if (s.ended) {
+      subs_.erase(it);
+    }
+    return true;
+  }
+  return false;
+}
+
+void OutboundQueue::mark_ready(std::uint64_t sub, Subscription& s) {
+  if (!s.ready) {
+    s.ready = true;
+    ready_.push_back(sub);
+  }
+}
+
+void OutboundQueue::account_stream(std::int64_t delta) {
+  stream_bytes_ = static_cast<std::size_t>(static_cast<std::int64_t>(stream_bytes_) + delta);
+  metrics_.queue_bytes.fetch_add(delta, std::memory_order_relaxed);
+}
+
+}  // namespace biped::server::net

@@ -1,0 +1,124 @@
+#pragma once
+// What one WebSocket connection has still to send, and in which order; no sockets here, so the
+// dropping rules are tested on their own (tests/server/test_outbound_queue.cpp).
+//
+// Control replies come first and are never dropped (the session stops reading requests while
+// too many wait). Then the subscriptions take turns, one message each: a subscription sends its
+// queued events and frames in the order they arrived. It keeps at most
+// `frames_per_subscription` unsent frames (enough to ride out a short stall); beyond that, or
+// beyond the connection's `send_budget_bytes`, the oldest unsent frame gives way to the newest
+// and is counted as missed, a count the next frame written carries. Events are kept up to
+// `events_per_subscription`, then the oldest go, counted in the next event's `missed`.
+// Every queued byte is also counted in Metrics::queue_bytes.
+
+#include <cstddef>
+#include <cstdint>
+#include <deque>
+#include <map>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "biped/server/codec.hpp"
+#include "biped/server/config.hpp"
+#include "biped/server/metrics.hpp"
+#include "biped/v1/biped.pb.h"
+
+namespace biped::server::net {
+
+class OutboundQueue {
+ public:
+  enum class Kind { kControl, kEvent, kFrame };
+
+  /// One message ready to be written as one WebSocket message.
+  struct Message {
+    std::string data;
+    bool binary = false;
+    Kind kind = Kind::kControl;
+  };
+
+  OutboundQueue(const Limits& limits, Metrics& metrics) : limits_(limits), metrics_(metrics) {}
+  ~OutboundQueue();
+  OutboundQueue(const OutboundQueue&) = delete;
+  OutboundQueue& operator=(const OutboundQueue&) = delete;
+
+  // ---- subscriptions ----
+
+  /// Registers subscription `id` of run `run_id`; its messages are encoded in `encoding`.
+  /// Returns its id as the client sees it ("s<id>").
+  const std::string& add_subscription(std::uint64_t id, std::string run_id, Encoding encoding);
+  /// Forgets a subscription and drops whatever it still had queued. Unknown ids are ignored.
+  void remove_subscription(std::uint64_t id);
+  /// The run of a subscription, or null when there is no such subscription (never was, was
+  /// removed, or its run ended and its last message has been taken).
+  const std::string* run_of(std::uint64_t id) const;
+  std::size_t subscription_count() const { return subs_.size(); }
+  /// Every subscription as (id, run id), and forgets them all with their queued messages.
+  std::vector<std::pair<std::uint64_t, std::string>> take_subscriptions();
+
+  // ---- input ----
+
+  /// A control reply (an answer, an error, sweep progress): never dropped.
+  void push_control(std::string data, bool binary);
+  /// A frame of `sub`; `body` is the shared part of the frame (codec's encode_frame_body).
+  void push_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body, std::uint32_t seq);
+  /// An event of `sub`; its subscription_id and missed fields are filled here. A run's
+  /// `deleted` event ends the subscription once it has been taken.
+  void push_event(std::uint64_t sub, v1::Event event);
+  /// From now on stream messages are neither queued nor taken: only control replies go out
+  /// (before the close handshake).
+  void stop_streams() { streams_stopped_ = true; }
+
+  // ---- output ----
+
+  /// Moves the next message to write into `out`: control replies first, then the ready
+  /// subscriptions round-robin. False when nothing is to be written.
+  bool next(Message& out);
+
+  /// Bytes of control replies waiting.
+  std::size_t control_bytes() const { return control_bytes_; }
+  /// Bytes of stream messages waiting (frame bodies as shared, events encoded).
+  std::size_t stream_bytes() const { return stream_bytes_; }
+
+ private:
+  struct PendingFrame {
+    std::shared_ptr<const std::string> body;
+    std::uint32_t seq = 0;
+    std::uint64_t order = 0;
+  };
+  struct Subscription {
+    std::string id_text;
+    std::string run_id;
+    Encoding encoding = Encoding::kJson;
+    std::deque<PendingFrame> frames;  // unsent, oldest first
+    std::uint32_t missed = 0;
+    std::uint32_t events_missed = 0;
+    std::deque<std::string> events;  // encoded
+    // arrival order of each queued event (frames carry theirs): sent in that order
+    std::deque<std::uint64_t> event_orders;
+    std::uint64_t next_order = 0;
+    bool ready = false;  // in ready_
+    bool ended = false;  // the run is gone: remove once drained
+  };
+  struct Control {
+    std::string data;
+    bool binary = false;
+  };
+  using SubscriptionMap = std::map<std::uint64_t, Subscription>;
+
+  void mark_ready(std::uint64_t sub, Subscription& s);
+  void drop(SubscriptionMap::iterator it);
+  void account_stream(std::int64_t delta);
+
+  const Limits& limits_;
+  Metrics& metrics_;
+  std::deque<Control> control_;
+  std::size_t control_bytes_ = 0;
+  std::size_t stream_bytes_ = 0;
+  SubscriptionMap subs_;
+  std::deque<std::uint64_t> ready_;  // may hold ids since removed: skipped
+  bool streams_stopped_ = false;
+};
+
+}  // namespace biped::server::net

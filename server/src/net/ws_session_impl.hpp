@@ -1,0 +1,400 @@
+#pragma once
+// The WebSocket session: reads requests, answers each through the codec and the application
+// (SessionHost), and is the single writer of its connection. What it has to send waits in an
+// OutboundQueue (control replies never dropped, frames newest-wins per subscription); the
+// writer takes as many queued messages as fit in one batch and writes them as whole frames in
+// one write, through a WriteGate that keeps Beast's own control frames out of the batches.
+// Workers hand frames and events over through the mailbox of the session's io thread; a drain
+// queues all it brings, then calls deliveries_done(), so they leave in one write.
+
+#include <utility>  // before Boost: Beast in C++20 needs std::exchange
+
+#include <boost/asio/post.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+#include <memory>
+#include <sstream>
+#include <string>
+
+#include "biped/server/access.hpp"
+#include "biped/server/codec.hpp"
+#include "biped/server/manager.hpp"
+#include "biped/server/sweeps.hpp"
+#include "net/mailbox.hpp"
+#include "net/outbound_queue.hpp"
+#include "net/session_host.hpp"
+#include "net/stream_ops.hpp"
+#include "net/write_gate.hpp"
+#include "net/ws_session.hpp"
+
+namespace biped::server::net {
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+
+template <class Stream>
+class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
+                  public StreamSink,
+                  public StreamTarget,
+                  public SweepSink,
+                  public Closable {
+ public:
+  WsSession(SessionHost& host, std::uint64_t id, Stream&& stream)
+      : host_(host),
+        limits_(host.limits()),
+        metrics_(host.metrics()),
+        id_(id),
+        mailbox_(host.mailbox_for(boost::asio::query(stream.get_executor(), boost::asio::execution::context))),
+        ws_(WriteGate<Stream>(std::move(stream))),
+        queue_(limits_, metrics_) {}
+
+  void run(http::request<http::string_body> req) {
+    metrics_.sessions.fetch_add(1, std::memory_order_relaxed);
+    websocket::stream_base::timeout t{};
+    t.handshake_timeout = std::chrono::seconds(30);
+    t.idle_timeout = std::chrono::milliseconds(static_cast<long>(limits_.idle_timeout_s * 1000));
+    t.keep_alive_pings = true;
+    ws_.set_option(t);
+    // a browser that offers subprotocols (the viewer: biped.v1 and bearer.<token>) fails the
+    // handshake unless one is selected; the token one is never echoed
+    bool offers_biped = false;
+    for (const std::string_view p : offered_subprotocols(req[http::field::sec_websocket_protocol])) {
+      offers_biped |= p == kSubprotocol;
+    }
+    ws_.set_option(websocket::stream_base::decorator([offers_biped](websocket::response_type& res) {
+      res.set(http::field::server, "biped-server");
+      if (offers_biped) res.set(http::field::sec_websocket_protocol, kSubprotocol);
+    }));
+    // Messages up to max_message_bytes are answered; larger ones are drained and refused with
+    // an error, and beyond hard_message_cap() the session closes the connection with 1009.
+    // The cap is enforced here rather than by Beast's read_message_max: Beast's own failure
+    // path tears the socket down without draining, so the peer's unsent bytes turn into a
+    // TCP reset that destroys the close frame before the client can read it.
+    ws_.read_message_max(0);
+    ws_.auto_fragment(false);
+    ws_.next_layer().on_beast_write_done([weak = this->weak_from_this(), executor = ws_.get_executor()] {
+      boost::asio::post(executor, [weak] {
+        if (auto self = weak.lock()) self->maybe_write();
+      });
+    });
+    ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, this->shared_from_this()));
+  }
+
+  // StreamSink: called from worker threads; through the io thread's mailbox.
+  void push_frame(std::uint64_t sub, std::shared_ptr<const std::string> body, std::uint32_t seq) override {
+    mailbox_.push_frame(this->shared_from_this(), sub, std::move(body), seq);
+  }
+  void push_event(std::uint64_t sub, const v1::Event& event) override {
+    mailbox_.push_event(this->shared_from_this(), sub, event);
+  }
+
+  // StreamTarget: the mailbox's drain, on this session's io thread.
+  void deliver_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body,
+                     std::uint32_t seq) override {
+    queue_.push_frame(sub, body, seq);  // written by deliveries_done, after the rest of the drain
+  }
+  void deliver_event(std::uint64_t sub, v1::Event&& event) override { queue_.push_event(sub, std::move(event)); }
+  void deliveries_done() override { maybe_write(); }
+
+  // SweepSink: called from sweep threads; progress and results are never dropped.
+  void push_sweep(const v1::ServerMessage& message, Encoding encoding) override {
+    boost::asio::post(ws_.get_executor(), [self = this->shared_from_this(), message, encoding] {
+      if (!self->finished_) self->send_control(message, encoding);
+    });
+  }
+
+  void close_for_shutdown() override {
+    boost::asio::post(ws_.get_executor(), [self = this->shared_from_this()] {
+      self->closing_ = true;
+      self->queue_.stop_streams();
+      self->maybe_write();
+    });
+  }
+
+ private:
+  void on_accept(beast::error_code ec) {
+    if (ec) {
+      spdlog::info("connection {} websocket handshake failed: {}", id_, ec.message());
+      return finish();
+    }
+    spdlog::info("connection {} websocket open", id_);
+    do_read();
+  }
+
+  std::uint64_t hard_message_cap() const { return std::uint64_t{limits_.max_message_bytes} * 16; }
+
+  void do_read() {
+    if (closing_ || read_paused_) return;
+    reading_ = true;
+    ws_.async_read_some(buffer_, 64 * 1024, beast::bind_front_handler(&WsSession::on_read, this->shared_from_this()));
+  }
+
+  void on_read(beast::error_code ec, std::size_t bytes) {
+    reading_ = false;
+    if (ec) {
+      if (ec == websocket::error::closed) {
+        spdlog::info("connection {} closed by the client ({} {})", id_, ws_.reason().code,
+                     std::string(ws_.reason().reason));
+      } else {
+        spdlog::info("connection {} read ended: {}", id_, ec.message());
+      }
+      return finish();
+    }
+    message_bytes_ += bytes;
+    if (message_bytes_ > hard_message_cap()) {
+      spdlog::info("connection {} closed: a message beyond {} bytes", id_, hard_message_cap());
+      metrics_.request_errors_total.fetch_add(1, std::memory_order_relaxed);
+      buffer_.clear();
+      close_code_ = websocket::close_code::too_big;
+      close_text_ = "message beyond " + std::to_string(hard_message_cap()) + " bytes";
+      closing_ = true;
+      queue_.stop_streams();
+      return maybe_write();  // the close handshake drains the rest of the message
+    }
+    if (message_bytes_ > limits_.max_message_bytes) {
+      oversized_ = true;
+      buffer_.clear();
+    }
+    if (ws_.is_message_done()) {
+      const Encoding enc = ws_.got_binary() ? Encoding::kBinary : Encoding::kJson;
+      if (oversized_) {
+        v1::ServerMessage reply;
+        auto* e = reply.mutable_error();
+        e->set_code("message_too_large");
+        e->set_message("the message has " + std::to_string(message_bytes_) + " bytes; the limit is " +
+                       std::to_string(limits_.max_message_bytes) + " (max-message-bytes)");
+        metrics_.request_errors_total.fetch_add(1, std::memory_order_relaxed);
+        send_control(reply, enc);
+      } else {
+        const auto data = buffer_.data();
+        handle(std::string_view(static_cast<const char*>(data.data()), data.size()), enc);
+      }
+      buffer_.clear();
+      message_bytes_ = 0;
+      oversized_ = false;
+    }
+    if (queue_.control_bytes() > limits_.control_queue_bytes) {
+      read_paused_ = true;  // resumes once the client has read its replies
+      return;
+    }
+    do_read();
+  }
+
+  // ---- requests ----
+
+  void reply_error(const std::string& request_id, Encoding enc, const std::string& code,
+                   const std::string& message, const std::string& field, bool log = true) {
+    v1::ServerMessage reply;
+    reply.set_request_id(request_id);
+    auto* e = reply.mutable_error();
+    e->set_code(code);
+    e->set_message(message);
+    e->set_field(field);
+    metrics_.request_errors_total.fetch_add(1, std::memory_order_relaxed);
+    if (log) spdlog::info("connection {} request '{}' refused: {} {}", id_, request_id, code, message);
+    send_control(reply, enc);
+  }
+
+  void handle(std::string_view data, Encoding enc) {
+    metrics_.requests_total.fetch_add(1, std::memory_order_relaxed);
+    v1::ClientMessage msg;
+    CodecError err;
+    std::string request_id;
+    const bool decoded = decode_client(data, enc, msg, err, request_id);
+    if (!take_request_token()) {  // bad requests count too
+      metrics_.requests_rate_limited_total.fetch_add(1, std::memory_order_relaxed);
+      std::ostringstream text;
+      text << "more than " << limits_.max_requests_per_s << " requests/s (max-requests-per-s, burst "
+           << limits_.request_burst << "): this request was not carried out; send it again later";
+      // logged once per refused burst, not once per request
+      const bool first = !rate_limited_;
+      rate_limited_ = true;
+      if (first) spdlog::warn("connection {} rate limited: {}", id_, text.str());
+      return reply_error(request_id, enc, "rate_limited", text.str(), "", false);
+    }
+    rate_limited_ = false;
+    if (!decoded) return reply_error(request_id, enc, err.code, err.message, err.field);
+    v1::ServerMessage reply;
+    try {
+      switch (msg.body_case()) {
+        case v1::ClientMessage::kSubscribe: subscribe(msg.subscribe(), enc, reply); break;
+        case v1::ClientMessage::kUnsubscribe: unsubscribe(msg.unsubscribe(), reply); break;
+        default: reply = host_.handle_request(msg, enc, RequestSource{id_, this->weak_from_this()}); break;
+      }
+    } catch (const RequestError& e) {
+      return reply_error(msg.request_id(), enc, e.code, e.what(), e.field);
+    } catch (const std::exception& e) {
+      spdlog::error("connection {} request '{}' failed: {}", id_, msg.request_id(), e.what());
+      return reply_error(msg.request_id(), enc, "internal", std::string("the server failed: ") + e.what(), "");
+    }
+    reply.set_request_id(msg.request_id());
+    send_control(reply, enc);
+  }
+
+  bool take_request_token() {
+    const auto now = std::chrono::steady_clock::now();
+    const double elapsed = std::chrono::duration<double>(now - request_refill_).count();
+    request_refill_ = now;
+    request_tokens_ = std::min(static_cast<double>(limits_.request_burst),
+                               request_tokens_ + elapsed * limits_.max_requests_per_s);
+    if (request_tokens_ < 1.0) return false;
+    request_tokens_ -= 1.0;
+    return true;
+  }
+
+  void subscribe(const v1::SubscribeRequest& req, Encoding enc, v1::ServerMessage& reply) {
+    if (queue_.subscription_count() >= limits_.max_subscriptions_per_connection) {
+      throw RequestError("too_many_subscriptions",
+                         "this connection has " + std::to_string(queue_.subscription_count()) +
+                             " subscriptions (max-subscriptions-per-connection " +
+                             std::to_string(limits_.max_subscriptions_per_connection) + ")");
+    }
+    const std::uint64_t id = host_.next_subscription_id();
+    // register locally first: the manager pushes the first frame before it returns
+    const std::string id_text = queue_.add_subscription(id, req.run_id(), enc);
+    try {
+      *reply.mutable_subscribed() = host_.subscribe(req, enc, id, this->weak_from_this());
+    } catch (...) {
+      queue_.remove_subscription(id);
+      throw;
+    }
+    spdlog::info("connection {} subscription {} to run {} at {} Hz", id_, id_text, req.run_id(), req.max_rate_hz());
+  }
+
+  void unsubscribe(const v1::UnsubscribeRequest& req, v1::ServerMessage& reply) {
+    const std::string& text = req.subscription_id();
+    std::uint64_t id = 0;
+    const std::string* run_id = nullptr;
+    if (text.size() > 1 && text[0] == 's') {
+      try {
+        id = std::stoull(text.substr(1));
+        run_id = queue_.run_of(id);
+      } catch (const std::exception&) {
+      }
+    }
+    if (run_id == nullptr) {
+      throw RequestError("unknown_subscription", "no subscription '" + text + "' on this connection",
+                         "unsubscribe.subscriptionId");
+    }
+    host_.unsubscribe(*run_id, id);
+    queue_.remove_subscription(id);
+    reply.mutable_unsubscribed()->set_subscription_id(text);
+  }
+
+  // ---- the single writer ----
+
+  void send_control(const v1::ServerMessage& m, Encoding enc) {
+    queue_.push_control(encode(m, enc), enc == Encoding::kBinary);
+    maybe_write();
+  }
+
+  void maybe_write() {
+    if (writing_ || finished_) return;
+    if (ws_.next_layer().beast_writing()) return;  // resumed when Beast's write completes
+    if (!ws_.is_open()) return;  // the close handshake has begun: nothing may follow it
+    // as many queued messages as fit in one batch: one write for all of them
+    batch_.clear();
+    batch_frames_ = batch_events_ = 0;
+    std::size_t messages = 0;
+    while (messages < kBatchMessages && batch_.size() < kBatchBytes && queue_.next(current_)) {
+      append_ws_frame(batch_, current_.binary, current_.data);
+      batch_frames_ += current_.kind == OutboundQueue::Kind::kFrame ? 1 : 0;
+      batch_events_ += current_.kind == OutboundQueue::Kind::kEvent ? 1 : 0;
+      ++messages;
+      current_.data.clear();
+    }
+    if (messages == 0) {
+      if (closing_ && !close_sent_) {
+        close_sent_ = true;
+        writing_ = true;
+        ws_.async_close(websocket::close_reason(close_code_, close_text_),
+                        beast::bind_front_handler(&WsSession::on_close, this->shared_from_this()));
+      }
+      return;
+    }
+    writing_ = true;
+    ws_.next_layer().write_batch(boost::asio::buffer(batch_),
+                                 beast::bind_front_handler(&WsSession::on_write, this->shared_from_this()));
+  }
+
+  void on_write(beast::error_code ec, std::size_t) {
+    writing_ = false;
+    if (ec) {
+      spdlog::info("connection {} write failed: {}", id_, ec.message());
+      return finish();
+    }
+    metrics_.ws_writes_total.fetch_add(1, std::memory_order_relaxed);
+    metrics_.frames_sent_total.fetch_add(batch_frames_, std::memory_order_relaxed);
+    metrics_.events_sent_total.fetch_add(batch_events_, std::memory_order_relaxed);
+    if (read_paused_ && queue_.control_bytes() <= limits_.control_queue_bytes / 2) {
+      read_paused_ = false;
+      if (!reading_) do_read();
+    }
+    maybe_write();
+  }
+
+  void on_close(beast::error_code ec) {
+    writing_ = false;
+    spdlog::info("connection {} closed ({}){}", id_, close_text_, ec ? " (" + ec.message() + ")" : "");
+    // the pending read completes with `closed` and finishes the session
+    if (!reading_) finish();
+  }
+
+  // Releases everything the session holds in the application; runs once.
+  void finish() {
+    if (finished_) return;
+    finished_ = true;
+    for (const auto& [id, run_id] : queue_.take_subscriptions()) host_.unsubscribe(run_id, id);
+    host_.connection_closed(id_);
+    metrics_.sessions.fetch_sub(1, std::memory_order_relaxed);
+    metrics_.connections.fetch_sub(1, std::memory_order_relaxed);
+    host_.remove_session(id_);
+    close_now(beast::get_lowest_layer(ws_));
+  }
+
+  SessionHost& host_;
+  const Limits& limits_;
+  Metrics& metrics_;
+  const std::uint64_t id_;
+  Mailbox& mailbox_;
+  websocket::stream<WriteGate<Stream>> ws_;
+  beast::flat_buffer buffer_;
+  std::size_t message_bytes_ = 0;
+  bool oversized_ = false;
+  bool reading_ = false;
+  bool read_paused_ = false;
+  bool writing_ = false;
+  bool closing_ = false;
+  bool close_sent_ = false;
+  websocket::close_code close_code_ = websocket::close_code::going_away;
+  std::string close_text_ = "server shutting down";
+  bool finished_ = false;
+  OutboundQueue queue_;
+  // token bucket of the request rate limit
+  double request_tokens_ = static_cast<double>(limits_.request_burst);
+  std::chrono::steady_clock::time_point request_refill_ = std::chrono::steady_clock::now();
+  bool rate_limited_ = false;
+  OutboundQueue::Message current_;
+  // the batch being written: whole WebSocket frames of up to kBatchMessages messages (a frame
+  // in it can no longer give way to a newer one, so a slow reader's batch stays small)
+  static constexpr std::size_t kBatchMessages = 16;
+  static constexpr std::size_t kBatchBytes = 64 * 1024;
+  std::string batch_;
+  std::uint64_t batch_frames_ = 0;
+  std::uint64_t batch_events_ = 0;
+};
+
+template <class Stream>
+void run_ws_session(SessionHost& host, std::uint64_t connection, Stream stream,
+                    http::request<http::string_body>&& request) {
+  auto session = std::make_shared<WsSession<Stream>>(host, connection, std::move(stream));
+  host.add_session(connection, session);
+  session->run(std::move(request));
+}
+
+}  // namespace biped::server::net
