@@ -1,6 +1,7 @@
 // The per-connection outbound queue on its own, without sockets: what goes first, what is
 // dropped for a slow reader and how it is counted, and where the bytes are accounted.
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <memory>
@@ -55,11 +56,11 @@ class OutboundQueueTest : public ::testing::Test {
     while (q.next(m)) {
       const v1::ServerMessage s = decoded(m);
       if (m.kind == OutboundQueue::Kind::kControl) {
-        out.push_back("c:" + s.request_id());
+        out.push_back(fmt::format("c:{}", s.request_id()));
       } else if (m.kind == OutboundQueue::Kind::kFrame) {
-        out.push_back(s.frame().subscription_id() + ":f" + std::to_string(s.frame().seq()));
+        out.push_back(fmt::format("{}:f{}", s.frame().subscription_id(), s.frame().seq()));
       } else {
-        out.push_back(s.event().subscription_id() + ":e" + std::to_string(static_cast<int>(s.event().sim_time())));
+        out.push_back(fmt::format("{}:e{}", s.event().subscription_id(), static_cast<int>(s.event().sim_time())));
       }
     }
     return out;
@@ -74,13 +75,13 @@ TEST_F(OutboundQueueTest, ControlRepliesGoFirstAndAreNeverDropped) {
   OutboundQueue q(limits, metrics);
   q.add_subscription(1, "r1", Encoding::kBinary);
   q.push_frame(1, frame_body("r1", 0.1), 1);
-  for (int i = 0; i < 100; ++i) q.push_control(control_text("c" + std::to_string(i)), false);
+  for (int i = 0; i < 100; ++i) q.push_control(control_text(fmt::format("c{}", i)), false);
   q.push_frame(1, frame_body("r1", 0.2), 2);
   EXPECT_GT(q.control_bytes(), limits.control_queue_bytes);
 
   const auto order = drain(q);
   ASSERT_EQ(order.size(), 102u);
-  for (int i = 0; i < 100; ++i) EXPECT_EQ(order[static_cast<std::size_t>(i)], "c:c" + std::to_string(i));
+  for (int i = 0; i < 100; ++i) EXPECT_EQ(order[static_cast<std::size_t>(i)], fmt::format("c:c{}", i));
   EXPECT_EQ(order[100], "s1:f1");
   EXPECT_EQ(order[101], "s1:f2");
   EXPECT_EQ(q.control_bytes(), 0u);

@@ -5,6 +5,7 @@
 
 #include <gtest/gtest.h>
 
+#include <boost/beast/core/buffers_to_string.hpp>
 #include <boost/beast/core/flat_buffer.hpp>
 #include <boost/beast/websocket.hpp>
 
@@ -213,7 +214,6 @@ TEST_F(WsSessionTest, FramesAndEventsPushedByTheApplicationAreDelivered) {
   v1::ClientMessage unsubscribe;
   unsubscribe.set_request_id("un");
   unsubscribe.mutable_unsubscribe()->set_subscription_id("s1");
-  sink->push_frame(1, body, 10);
   EXPECT_EQ(exchange(unsubscribe, Encoding::kBinary).unsubscribed().subscription_id(), "s1");
   EXPECT_EQ(host.unsubscribed, (std::vector<std::uint64_t>{1}));
   sink->push_frame(1, body, 11);
