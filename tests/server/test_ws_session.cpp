@@ -221,6 +221,27 @@ TEST_F(WsSessionTest, FramesAndEventsPushedByTheApplicationAreDelivered) {
   EXPECT_EQ(exchange(unsubscribe, Encoding::kBinary).error().code(), "unknown_subscription");
 }
 
+// the session writes its own frame headers (7, 16 and 64-bit lengths): a client reads each whole
+TEST_F(WsSessionTest, MessagesOfEverySizeArriveWhole) {
+  open();
+  ASSERT_EQ(exchange(subscribe("sub", "r1"), Encoding::kBinary).subscribed().subscription_id(), "s1");
+  auto sink = host.subscriptions.at(0).sink.lock();
+  ASSERT_TRUE(sink);
+  std::uint32_t seq = 0;
+  for (const std::size_t n : {0u, 100u, 125u, 126u, 65535u, 65536u, 200000u}) {
+    SCOPED_TRACE(n);
+    v1::Frame shared;
+    shared.set_run_id(std::string(n, 'r'));
+    sink->push_frame(1, std::make_shared<const std::string>(shared.SerializeAsString()), ++seq);
+    const Received r = receive();
+    ASSERT_FALSE(r.ec) << r.ec.message();
+    v1::ServerMessage m;
+    ASSERT_TRUE(server::decode(r.data, Encoding::kBinary, m));
+    EXPECT_EQ(m.frame().seq(), seq);
+    EXPECT_EQ(m.frame().run_id().size(), n);
+  }
+}
+
 TEST_F(WsSessionTest, ClosingReleasesTheSubscriptionsAndTheConnection) {
   open();
   ASSERT_EQ(exchange(subscribe("sub", "r1"), Encoding::kJson).subscribed().subscription_id(), "s1");
