@@ -4,6 +4,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include <filesystem>
 #include <thread>
 
 #include "biped/server/server.hpp"
@@ -18,6 +19,14 @@ inline server::Config test_config() {
   c.workers = 2;
   c.io_threads = 2;  // sessions on strands over several threads: what ThreadSanitizer checks
   c.log_level = "warn";
+  return c;
+}
+
+/// The test server recording its runs into `data_dir`, without the demo run.
+inline server::Config recording_config(const std::filesystem::path& data_dir) {
+  server::Config c = test_config();
+  c.data_dir = data_dir.string();
+  c.demo_run = false;
   return c;
 }
 

@@ -14,6 +14,7 @@
 
 #include "server_fixture.hpp"
 #include "stream_helpers.hpp"
+#include "temp_files.hpp"
 
 namespace biped::test {
 namespace {
@@ -22,11 +23,6 @@ namespace pb = google::protobuf;
 constexpr int kRuns = 50;
 constexpr double kDuration = 3.0;
 constexpr long kEvery = 100;  // ticks between frames
-
-std::string read_file(const std::filesystem::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
 
 double stance_force(int i) { return 1300.0 + 4.0 * i; }
 

@@ -18,6 +18,7 @@
 #include "biped/scenario.hpp"
 #include "biped/server/recording.hpp"
 #include "server_fixture.hpp"
+#include "temp_files.hpp"
 
 namespace biped::test {
 namespace {
@@ -25,31 +26,10 @@ namespace {
 namespace fs = std::filesystem;
 namespace rec = server::recording;
 
-std::string read_file(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
-
 void write_file(const fs::path& p, const std::string& bytes) {
   std::ofstream out(p, std::ios::binary | std::ios::trunc);
   out << bytes;
 }
-
-// A fresh folder under the temporary directory, removed with the object.
-struct TempDir {
-  fs::path path;
-  explicit TempDir(const std::string& name) {
-    static int counter = 0;
-    path = fs::temp_directory_path() /
-           ("biped-" + name + "-" + std::to_string(::getpid()) + "-" + std::to_string(counter++));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-};
 
 // Byte offsets where each record of a well-formed recording ends (the first is the magic's end).
 std::vector<size_t> record_ends(const std::string& bytes) {
@@ -332,13 +312,6 @@ TEST(Recording, GarbageAndEmptyAndUnreadableFilesAreReported) {
 }
 
 // ---- a server with --data-dir ----
-
-server::Config recording_config(const fs::path& dir) {
-  server::Config c = test_config();
-  c.data_dir = dir.string();
-  c.demo_run = false;
-  return c;
-}
 
 v1::RunInfo wait_ended(WsClient& c, const std::string& run) {
   const auto deadline = std::chrono::steady_clock::now() + 20s;

@@ -19,16 +19,12 @@
 #include "biped/io/run_record.hpp"
 #include "biped/scenario.hpp"
 #include "server_fixture.hpp"
+#include "temp_files.hpp"
 
 namespace biped::test {
 namespace {
 
 namespace fs = std::filesystem;
-
-std::string read_file(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
 
 std::vector<std::string> lines(const std::string& text) {
   std::vector<std::string> out;
