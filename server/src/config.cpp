@@ -241,13 +241,17 @@ Config parse_config(const std::vector<std::string>& args, bool& help) {
   } catch (const std::invalid_argument& e) {
     throw ConfigError(std::string("--allowed-origins: ") + e.what());
   }
-  if (config.workers == 0) config.workers = std::max(1u, std::thread::hardware_concurrency());
+  config.workers = resolved_workers(config.workers);
   config.io_threads = resolved_io_threads(config.io_threads);
   return config;
 }
 
 unsigned resolved_io_threads(unsigned io_threads) {
   return io_threads != 0 ? io_threads : std::max(2u, std::thread::hardware_concurrency() / 2);
+}
+
+unsigned resolved_workers(unsigned workers) {
+  return workers != 0 ? workers : std::max(1u, std::thread::hardware_concurrency());
 }
 
 std::string config_help() {

@@ -298,12 +298,15 @@ std::uint64_t run_number(const std::string& id) {
 }  // namespace
 
 struct Manager::Impl {
-  Impl(const Config& c, Metrics& m) : config(c), metrics(m), model(std::make_shared<const Model>()) {}
+  Impl(const Config& c, Metrics& m)
+      : config(c), workers(resolved_workers(c.workers)), metrics(m), model(std::make_shared<const Model>()) {}
   ~Impl() {
     if (data_dir_lock >= 0) ::close(data_dir_lock);
   }
 
   const Config& config;
+  // the simulation workers (config.workers, or one per core for 0)
+  const unsigned workers;
   Metrics& metrics;
   std::shared_ptr<const Model> model;
   std::unique_ptr<boost::asio::thread_pool> pool;
@@ -1042,7 +1045,7 @@ struct Manager::Impl {
       }
       // one job per worker, each stepping its share of the due runs in turn: far fewer
       // hand-offs to the pool than a job per run
-      const size_t jobs = std::min<size_t>(due.size(), config.workers);
+      const size_t jobs = std::min<size_t>(due.size(), workers);
       for (size_t j = 0; j < jobs; ++j) {
         auto share = std::make_shared<std::vector<std::shared_ptr<LiveRun>>>();
         for (size_t i = j; i < due.size(); i += jobs) share->push_back(due[i]);
@@ -1253,7 +1256,7 @@ void Manager::start() {
     m.data_dir = m.config.data_dir;
     m.load_archive();
   }
-  m.pool = std::make_unique<boost::asio::thread_pool>(m.config.workers);
+  m.pool = std::make_unique<boost::asio::thread_pool>(m.workers);
   m.downloads = std::make_unique<boost::asio::thread_pool>(std::max(1u, m.config.download_threads));
   m.pacer = std::thread([&m] {
     name_this_thread("biped-pacer");
@@ -1274,7 +1277,7 @@ void Manager::start() {
     std::lock_guard lock(m.table_mu);
     m.runs[m.demo_id]->demo = true;
   }
-  spdlog::info("manager started: {} workers, pacer {} ms", m.config.workers, m.config.tick_ms);
+  spdlog::info("manager started: {} workers, pacer {} ms", m.workers, m.config.tick_ms);
 }
 
 void Manager::stop() {

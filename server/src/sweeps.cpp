@@ -65,7 +65,7 @@ struct Sweeps::Impl {
     // by default one fewer than the simulation workers: a sweep never takes every core
     unsigned n = config.sweep_threads;
     if (n == 0) {
-      n = config.workers != 0 ? config.workers : std::thread::hardware_concurrency();
+      n = resolved_workers(config.workers);
       n = n > 1 ? n - 1 : 1;
     }
     for (unsigned i = 0; i < n; ++i) {

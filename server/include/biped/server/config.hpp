@@ -106,5 +106,7 @@ std::string config_help();
 
 /// `io_threads` as given, or for 0 the default: max(2, cores / 2).
 unsigned resolved_io_threads(unsigned io_threads);
+/// `workers` as given, or for 0 the default: one per core (at least 1).
+unsigned resolved_workers(unsigned workers);
 
 }  // namespace biped::server
