@@ -576,7 +576,7 @@ void Manager::start() {
     std::lock_guard lock(m.table_mu);
     m.runs[m.demo_id]->demo = true;
   }
-  spdlog::info("manager started: {} workers, pacer {} ms", m.config.workers, m.config.tick_ms);
+  spdlog::info("manager started: {} workers, pacer {} ms", resolved_workers(m.config.workers), m.config.tick_ms);
 }
 
 void Manager::stop() {

@@ -54,7 +54,8 @@ void Pacer::start(Collect collect, Service service, EverySecond every_second) {
   collect_ = std::move(collect);
   service_ = std::move(service);
   every_second_ = std::move(every_second);
-  pool_ = std::make_unique<boost::asio::thread_pool>(config_.workers);
+  workers_ = resolved_workers(config_.workers);
+  pool_ = std::make_unique<boost::asio::thread_pool>(workers_);
   thread_ = std::thread([this] {
     name_this_thread("biped-pacer");
     loop();
@@ -103,7 +104,7 @@ void Pacer::loop() {
     collect_(due);
     // one job per worker, each stepping its share of the due runs in turn: far fewer
     // hand-offs to the pool than a job per run
-    const size_t jobs = std::min<size_t>(due.size(), config_.workers);
+    const size_t jobs = std::min<size_t>(due.size(), workers_);
     for (size_t j = 0; j < jobs; ++j) {
       auto share = std::make_shared<std::vector<std::shared_ptr<LiveRun>>>();
       for (size_t i = j; i < due.size(); i += jobs) share->push_back(due[i]);

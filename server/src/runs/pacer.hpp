@@ -49,6 +49,7 @@ class Pacer {
   Collect collect_;
   Service service_;
   EverySecond every_second_;
+  unsigned workers_ = 1;  // config.workers, or one per core for 0
   std::unique_ptr<boost::asio::thread_pool> pool_;
   std::thread thread_;
   std::mutex mu_;
