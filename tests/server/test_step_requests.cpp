@@ -59,6 +59,9 @@ std::string paused_run(WsClient& c, double dt = 0.0) {
 TEST(StepRequests, LongStepsLeaveOtherConnectionsFramesOnTime) {
   server::Config config = test_config();
   config.workers = server::Config{}.workers;  // the default pool, as deployed
+  // one network thread for both connections: a STEP computed on it would hold A's frames back
+  // for the whole stepping (about 1.3 s here)
+  config.io_threads = 1;
   RunningServer server(config);
 
   // A watches a real-time run at 100 Hz and notes when each frame arrives
@@ -127,8 +130,9 @@ TEST(StepRequests, LongStepsLeaveOtherConnectionsFramesOnTime) {
   RecordProperty("largest_frame_gap_before_ms", std::to_string(quiet_gap_s * 1e3));
   RecordProperty("stepping_s", std::to_string(stepping_s));
   EXPECT_GE(static_cast<double>(during), 0.5 * 100.0 * stepping_s) << "the watcher's stream slowed down";
-  // on a quiet machine the gap stays under 40 ms; a shared 2-core machine is allowed more
-  EXPECT_LT(largest_gap_s, 0.100) << figure;
+  // on a quiet machine the gap stays under 40 ms; a shared 2-core machine (other tests beside
+  // this one) is allowed more, still far below the stepping's length
+  EXPECT_LT(largest_gap_s, 0.250) << figure;
 }
 
 TEST(StepRequests, AStepWhoseRunIsStoppedMeanwhileIsAnswered) {
