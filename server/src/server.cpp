@@ -139,8 +139,8 @@ struct Server::Impl final : net::SessionHost {
   void unsubscribe(const std::string& run_id, std::uint64_t subscription) override {
     manager.unsubscribe(run_id, subscription);
   }
-  void download(const std::string& run_id, DownloadKind kind, std::function<void(Download)> done) override {
-    manager.download(run_id, kind, std::move(done));
+  void download(const std::string& run_id, DownloadKind kind, const std::shared_ptr<DownloadSink>& sink) override {
+    manager.download(run_id, kind, sink);
   }
   void connection_closed(std::uint64_t connection) override {
     manager.connection_closed(connection);

@@ -53,9 +53,17 @@ v1::SubscribeReply FakeHost::subscribe(const v1::SubscribeRequest& request, serv
 void FakeHost::unsubscribe(const std::string&, std::uint64_t subscription) { unsubscribed.push_back(subscription); }
 
 void FakeHost::download(const std::string& run_id, server::DownloadKind,
-                        std::function<void(server::Download)> done) {
-  if (run_id != "r1") throw server::RequestError("unknown_run", "no run '" + run_id + "'");
-  done({200, "text/csv", "t,x\n0,1\n"});
+                        const std::shared_ptr<server::DownloadSink>& sink) {
+  if (run_id == "r1") return sink->complete({200, "text/csv", "t,x\n0,1\n"});
+  if (run_id == "r2" || run_id == "r3") {
+    sink->begin("text/csv");
+    sink->write("t,x\n");
+    if (run_id == "r3") return sink->end(false);
+    sink->write("0,1\n");
+    sink->write("1,2\n");
+    return sink->end(true);
+  }
+  throw server::RequestError("unknown_run", "no run '" + run_id + "'");
 }
 
 void FakeHost::add_session(std::uint64_t connection, const std::shared_ptr<server::net::Closable>& session) {

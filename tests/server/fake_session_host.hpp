@@ -65,9 +65,10 @@ class FakeHost final : public server::net::SessionHost {
                                std::uint64_t subscription,
                                const std::weak_ptr<server::StreamSink>& sink) override;
   void unsubscribe(const std::string& run_id, std::uint64_t subscription) override;
-  /// Run "r1" has a CSV; any other run is unknown.
+  /// Run "r1" has a CSV answered whole; "r2" one streamed in three pieces; "r3" one that breaks
+  /// off after its first piece; any other run is unknown.
   void download(const std::string& run_id, server::DownloadKind kind,
-                std::function<void(server::Download)> done) override;
+                const std::shared_ptr<server::DownloadSink>& sink) override;
   void connection_closed(std::uint64_t connection) override { closed_connections.push_back(connection); }
   void add_session(std::uint64_t connection, const std::shared_ptr<server::net::Closable>& session) override;
   void remove_session(std::uint64_t connection) override { sessions_.erase(connection); }

@@ -833,17 +833,19 @@ TEST_F(Hostile, ADownloadReadSlowerThanTheHeaderTimeoutArrivesWhole) {
   const auto head_end = bytes.find("\r\n\r\n");
   ASSERT_NE(head_end, std::string::npos) << bytes.substr(0, 200);
   ASSERT_EQ(http_status(bytes), 200) << bytes.substr(0, 200);
-  const auto cl = bytes.find("Content-Length: ");
-  ASSERT_NE(cl, std::string::npos) << bytes.substr(0, head_end);
-  const std::size_t length = std::stoul(bytes.substr(cl + 16));
-  std::size_t body = bytes.size() - head_end - 4;
+  // the trajectory is streamed as it is replayed: chunked, the end marked by the last chunk
+  ASSERT_NE(bytes.find("Transfer-Encoding: chunked"), std::string::npos) << bytes.substr(0, head_end);
+  std::string body = bytes.substr(head_end + 4);
   const auto t0 = std::chrono::steady_clock::now();
-  while (body < length && !s.peer_closed()) {
-    body += s.read_some(4096, 2s).size();
+  const auto complete = [&body] { return body.size() >= 5 && body.compare(body.size() - 5, 5, "0\r\n\r\n") == 0; };
+  while (!complete() && !s.peer_closed()) {
+    body += s.read_some(4096, 2s);
     std::this_thread::sleep_for(1ms);
   }
   const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  EXPECT_EQ(body, length) << "after " << took << " s";
+  EXPECT_TRUE(complete()) << "after " << took << " s, " << body.size() << " bytes";
+  // every row arrived: the header, a row per tick of the 40 s run
+  EXPECT_NE(body.find("\n40.000000,"), std::string::npos);
   EXPECT_GT(took, 1.5) << "read for longer than the header timeout";
   expect_undisturbed();
 }

@@ -157,6 +157,43 @@ TEST_F(HttpSessionTest, DownloadsGoToTheApplication) {
   EXPECT_EQ(get("/runs/r1/other.bin").result(), http::status::not_found);
 }
 
+TEST_F(HttpSessionTest, AStreamedDownloadArrivesWholeInChunks) {
+  auto res = get("/runs/r2/trajectory.csv");
+  EXPECT_EQ(res.result(), http::status::ok);
+  EXPECT_TRUE(res.chunked());
+  EXPECT_EQ(res.body(), "t,x\n0,1\n1,2\n");
+  EXPECT_EQ(res[http::field::content_type], "text/csv");
+  // the connection stays usable after the last chunk
+  EXPECT_EQ(get("/runs/r1/trajectory.csv").body(), "t,x\n0,1\n");
+}
+
+TEST_F(HttpSessionTest, AStreamedDownloadThatBreaksOffIsNeverComplete) {
+  beast::test::stream server_side(host.ioc);
+  auto client = std::make_unique<beast::test::stream>(host.ioc);
+  client->connect(server_side);
+  host.accept(std::move(server_side));
+  http::request<http::string_body> req{http::verb::get, "/runs/r3/trajectory.csv", 11};
+  req.set(http::field::host, "localhost");
+  bool done = false;
+  beast::error_code ec;
+  http::async_write(*client, req, [&](beast::error_code e, std::size_t) {
+    ec = e;
+    done = true;
+  });
+  ASSERT_TRUE(host.run_until([&] { return done; }));
+  http::response_parser<http::string_body> parser;
+  beast::flat_buffer buffer;
+  done = false;
+  http::async_read(*client, buffer, parser, [&](beast::error_code e, std::size_t) {
+    ec = e;
+    done = true;
+  });
+  ASSERT_TRUE(host.run_until([&] { return done; }));
+  EXPECT_TRUE(ec) << "a body cut short must not read as a whole answer";
+  EXPECT_FALSE(parser.is_done());
+  EXPECT_EQ(parser.get().result(), http::status::ok);
+}
+
 TEST_F(HttpSessionTest, TheTokenGuardsTheApiButNotTheViewer) {
   host.token = "sesame";
   EXPECT_EQ(get("/index.html").result(), http::status::ok);

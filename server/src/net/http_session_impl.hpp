@@ -8,12 +8,16 @@
 
 #include <boost/asio/dispatch.hpp>
 #include <boost/asio/post.hpp>
+#include <boost/asio/write.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket/rfc6455.hpp>
 #include <spdlog/spdlog.h>
 
+#include <condition_variable>
+#include <deque>
 #include <fstream>
+#include <mutex>
 #include <iterator>
 #include <memory>
 #include <optional>
@@ -42,6 +46,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
       : host_(host), limits_(host.limits()), metrics_(host.metrics()), id_(id), stream_(std::move(stream)) {}
 
   ~HttpSession() override {
+    if (streaming_) streaming_->gone();
     if (!handed_over_) {
       metrics_.connections.fetch_sub(1, std::memory_order_relaxed);
       host_.remove_session(id_);
@@ -59,6 +64,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
         cancel_for_shutdown(self->stream_);
       } else {
         self->close_after_ = true;
+        // a download being streamed breaks off: its replay stops at its next piece
+        if (self->streaming_) self->streaming_->gone();
       }
     });
   }
@@ -201,18 +208,146 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
     busy_ = true;
     auto shared_req = std::make_shared<Request>(std::move(req));
     try {
-      host_.download(id, kind, [self = this->shared_from_this(), shared_req, id](Download d) {
-        boost::asio::post(self->stream_.get_executor(), [self, shared_req, id, d = std::move(d)]() mutable {
-          self->busy_ = false;
-          spdlog::info("connection {} download of run {}: {} ({} bytes)", self->id_, id, d.status, d.body.size());
-          self->send(self->text_response(*shared_req, static_cast<http::status>(d.status), std::move(d.body),
-                                         d.content_type.c_str()));
-        });
-      });
+      host_.download(id, kind, std::make_shared<StreamedDownload>(this->shared_from_this(), shared_req, id));
     } catch (const RequestError& e) {
       busy_ = false;
       send(text_response(*shared_req, http::status::not_found, std::string(e.what()) + "\n"));
     }
+  }
+
+  // A download as it is made, handed over from its download thread: a whole answer, or a
+  // chunked one piece by piece. The download thread waits while more than kMaxUnsentBytes of
+  // its pieces are not yet written, so a slow reader holds the replay back instead of the
+  // server's memory filling up.
+  static constexpr std::size_t kMaxUnsentBytes = 1024 * 1024;
+
+  class StreamedDownload final : public DownloadSink, public std::enable_shared_from_this<StreamedDownload> {
+   public:
+    StreamedDownload(std::shared_ptr<HttpSession> session, std::shared_ptr<Request> req, std::string id)
+        : session_(std::move(session)), req_(std::move(req)), id_(std::move(id)) {}
+
+    void complete(Download whole) override {
+      post([req = req_, id = id_, d = std::move(whole)](HttpSession& s) mutable {
+        s.busy_ = false;
+        spdlog::info("connection {} download of run {}: {} ({} bytes)", s.id_, id, d.status, d.body.size());
+        s.send(s.text_response(*req, static_cast<http::status>(d.status), std::move(d.body), d.content_type.c_str()));
+      });
+    }
+    void begin(std::string content_type) override {
+      // the session holds the sink from here until the answer's end
+      post([req = req_, type = std::move(content_type), self = this->shared_from_this()](HttpSession& s) {
+        s.begin_stream(*req, type, self);
+      });
+    }
+    bool write(std::string piece) override {
+      {
+        std::unique_lock lock(mu_);
+        cv_.wait(lock, [this] { return gone_ || unsent_ < kMaxUnsentBytes; });
+        if (gone_) return false;
+        unsent_ += piece.size();
+      }
+      post([p = std::make_shared<std::string>(std::move(piece))](HttpSession& s) mutable {
+        s.pending_.push_back(std::move(p));
+        s.pump();
+      });
+      return true;
+    }
+    void end(bool ok) override {
+      post([ok, id = id_](HttpSession& s) {
+        s.stream_end_ = ok ? StreamEnd::kComplete : StreamEnd::kBrokenOff;
+        spdlog::info("connection {} download of run {}: streamed{}", s.id_, id, ok ? "" : ", broken off");
+        s.pump();
+      });
+    }
+    // from the session's strand
+    void sent(std::size_t bytes) {
+      std::lock_guard lock(mu_);
+      unsent_ -= bytes;
+      cv_.notify_all();
+    }
+    void gone() {
+      std::lock_guard lock(mu_);
+      gone_ = true;
+      cv_.notify_all();
+    }
+   private:
+    template <class F>
+    void post(F&& f) {
+      boost::asio::post(session_->stream_.get_executor(), [s = session_, f = std::forward<F>(f)]() mutable { f(*s); });
+    }
+
+    std::shared_ptr<HttpSession> session_;
+    std::shared_ptr<Request> req_;
+    std::string id_;
+    std::mutex mu_;
+    std::condition_variable cv_;
+    std::size_t unsent_ = 0;
+    bool gone_ = false;
+  };
+
+  enum class StreamEnd { kNotYet, kComplete, kBrokenOff };
+
+  void begin_stream(const Request& req, const std::string& type, std::shared_ptr<StreamedDownload> sink) {
+    streaming_ = std::move(sink);
+    stream_end_ = StreamEnd::kNotYet;
+    auto head = std::make_shared<http::response<http::empty_body>>(http::status::ok, req.version());
+    head->set(http::field::server, "biped-server");
+    head->set(http::field::content_type, type);
+    head->keep_alive(req.keep_alive());
+    head->chunked(true);
+    keep_alive_ = req.keep_alive();
+    auto sr = std::make_shared<http::response_serializer<http::empty_body>>(*head);
+    writing_ = true;
+    expire_after(stream_, std::chrono::seconds(60));
+    http::async_write_header(stream_, *sr, [self = this->shared_from_this(), head, sr](beast::error_code ec, std::size_t) {
+      self->writing_ = false;
+      if (ec) return self->stream_failed();
+      self->pump();
+    });
+  }
+
+  // Writes the next piece of a streamed download, or its end, one write at a time.
+  void pump() {
+    if (writing_ || !streaming_) return;
+    if (!pending_.empty()) {
+      std::shared_ptr<std::string> piece = std::move(pending_.front());
+      pending_.pop_front();
+      writing_ = true;
+      // a minute, plus a second per 256 KiB, for each piece, as for a whole answer
+      expire_after(stream_, std::chrono::seconds(60 + static_cast<long>(piece->size() / (256 * 1024))));
+      boost::asio::async_write(stream_, http::make_chunk(boost::asio::buffer(*piece)),
+                               [self = this->shared_from_this(), piece](beast::error_code ec, std::size_t) {
+                                 self->writing_ = false;
+                                 self->streaming_->sent(piece->size());
+                                 if (ec) return self->stream_failed();
+                                 self->pump();
+                               });
+      return;
+    }
+    if (stream_end_ == StreamEnd::kNotYet) return;
+    if (stream_end_ == StreamEnd::kBrokenOff) return stream_failed();  // no last chunk: incomplete
+    writing_ = true;
+    boost::asio::async_write(stream_, http::make_chunk_last(), [self = this->shared_from_this()](beast::error_code ec,
+                                                                                               std::size_t) {
+      self->writing_ = false;
+      auto done = std::move(self->streaming_);
+      self->busy_ = false;
+      if (ec) {
+        done->gone();
+        return self->do_close();
+      }
+      if (!self->keep_alive_ || self->close_after_ || self->host_.shutting_down()) {
+        return close_after_answer(self->stream_);
+      }
+      self->do_read();
+    });
+  }
+
+  void stream_failed() {
+    if (auto s = std::move(streaming_)) s->gone();
+    pending_.clear();
+    busy_ = false;
+    do_close();
   }
 
   void serve_static(Request req) {
@@ -265,6 +400,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
   bool busy_ = false;
   bool close_after_ = false;
   bool handed_over_ = false;
+  // a download being streamed: its sink, the pieces waiting, how it ends
+  std::shared_ptr<StreamedDownload> streaming_;
+  std::deque<std::shared_ptr<std::string>> pending_;
+  StreamEnd stream_end_ = StreamEnd::kNotYet;
+  bool writing_ = false;
+  bool keep_alive_ = true;
 };
 
 template <class Stream>

@@ -75,8 +75,9 @@ class SessionHost {
   virtual v1::SubscribeReply subscribe(const v1::SubscribeRequest& request, Encoding encoding,
                                        std::uint64_t subscription, const std::weak_ptr<StreamSink>& sink) = 0;
   virtual void unsubscribe(const std::string& run_id, std::uint64_t subscription) = 0;
-  /// `done` is called on some other thread with the answer. Throws RequestError (unknown run).
-  virtual void download(const std::string& run_id, DownloadKind kind, std::function<void(Download)> done) = 0;
+  /// The answer goes to `sink` from some other thread, whole or piece by piece. Throws
+  /// RequestError (unknown run).
+  virtual void download(const std::string& run_id, DownloadKind kind, const std::shared_ptr<DownloadSink>& sink) = 0;
   /// A WebSocket connection ended: what it owned (unfinished runs, sweeps) is released.
   virtual void connection_closed(std::uint64_t connection) = 0;
 
