@@ -44,8 +44,8 @@ void set_on(RunConfig& config, const Model& model, const std::string& key, bool 
 
 }  // namespace
 
-Run::Run(std::shared_ptr<const Model> model, RunSpec spec, std::vector<LiveChange> replay)
-    : model_(std::move(model)), spec_(std::move(spec)), replay_(std::move(replay)) {
+Run::Run(std::shared_ptr<const Model> model, RunSpec spec, std::vector<LiveChange> replay, RunOptions options)
+    : model_(std::move(model)), spec_(std::move(spec)), options_(options), replay_(std::move(replay)) {
   // a replayed change must be one a live client could have made: a live key, a value in range
   for (const LiveChange& c : replay_) {
     live_spec(c.key);
@@ -59,7 +59,9 @@ Run::Run(std::shared_ptr<const Model> model, RunSpec spec, std::vector<LiveChang
   }
   std::stable_sort(replay_.begin(), replay_.end(),
                    [](const LiveChange& a, const LiveChange& b) { return a.tick < b.tick; });
-  events_.reserve(Simulation::kMaxEventsPerAdvance + 8);
+  // a tick has a few events at most (a liftoff and an apex, a touchdown and a step): more
+  // than this only grows the buffer once
+  events_.reserve(8);
   reset();
 }
 
@@ -100,6 +102,7 @@ bool Run::tick() {
 
 void Run::collect(const Event& e) {
   events_.push_back(e);
+  if (!options_.keep_steps) return;
   switch (e.type) {
     case EventType::kTouchdown: steps_.push_back(e.step); break;
     case EventType::kLiftoff:

@@ -503,7 +503,9 @@ struct Manager::Impl {
     run->speed = pacing.speed;
     run->afap = pacing.afap;
     try {
-      run->driver = std::make_unique<biped::Run>(model, resolved.spec());
+      // a live run streams its steps and keeps none: its summary is made by a replay
+      run->driver = std::make_unique<biped::Run>(model, resolved.spec(), std::vector<LiveChange>{},
+                                                 RunOptions{.keep_steps = false});
     } catch (const InvalidParameter& e) {
       throw RequestError("invalid_parameter", e.what(), e.field());
     }

@@ -93,6 +93,13 @@ struct StatsOptions {
   double speed_window = kDefaultSpeedWindow;
 };
 
+/// How a run keeps its history.
+struct RunOptions {
+  /// Keep every stance's metrics (steps(), stats()). A long live run that only streams its
+  /// steps (the server's: its summary is made by a replay) keeps none and its memory stays flat.
+  bool keep_steps = true;
+};
+
 /// The kParamChange event of a change to `spec`'s key at `t` (value: the number, or a
 /// choice's index).
 Event param_change_event(double t, const ParamSpec& spec, double value);
@@ -101,7 +108,8 @@ class Run {
  public:
   /// Validates the spec (throws InvalidParameter) and places the biped at its start.
   /// `replay` is a change log to apply at its ticks (as `change()` would have), oldest first.
-  Run(std::shared_ptr<const Model> model, RunSpec spec, std::vector<LiveChange> replay = {});
+  Run(std::shared_ptr<const Model> model, RunSpec spec, std::vector<LiveChange> replay = {},
+      RunOptions options = {});
 
   /// Advances one tick of kTickSeconds (applying the replayed changes due first). Returns
   /// false, doing nothing, once the run has ended (fallen or finished).
@@ -130,7 +138,8 @@ class Run {
   int landing_leg() const { return sim_->state().memory.lead_leg; }
   /// Every live change so far, in order.
   const std::vector<LiveChange>& changes() const { return changes_; }
-  /// Every stance so far (its metrics as final as they are known), in order.
+  /// Every stance so far (its metrics as final as they are known), in order; empty when the
+  /// run keeps no steps (RunOptions::keep_steps).
   const std::vector<StepMetrics>& steps() const { return steps_; }
   RunStats stats(const StatsOptions& options = {}) const;
 
@@ -140,6 +149,7 @@ class Run {
 
   std::shared_ptr<const Model> model_;
   RunSpec spec_;
+  RunOptions options_;
   std::unique_ptr<Simulation> sim_;
   long tick_ = 0;
   std::vector<LiveChange> changes_;
