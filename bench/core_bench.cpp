@@ -1,4 +1,5 @@
 // Core throughput: simulated seconds per wall second for the steady run with each integrator,
+// driven as every product path drives it (biped::Run, the 1 ms output tick),
 // the cost of one dynamics evaluation, and the fixed-step method's accuracy against a tight
 // adaptive reference (reported as a counter, in mm, on the RK4 benchmark).
 //
@@ -10,6 +11,7 @@
 #include <random>
 
 #include "biped/dynamics.hpp"
+#include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
 
@@ -35,23 +37,27 @@ biped::RunConfig steady(IntegratorKind kind, biped::ControllerMode mode) {
   return c;
 }
 
+biped::RunSpec spec(const biped::RunConfig& c) { return {"steady", c, {}}; }
+
 biped::Vec2 final_cm(const biped::RunConfig& c) {
-  biped::Simulation sim(model(), c);
-  for (long k = 1; !sim.done(); ++k) sim.advance_to(static_cast<double>(k) * 1e-3);
-  return biped::cm_position(sim.model(), sim.state().q);
+  biped::Run run(model(), spec(c));
+  while (run.tick()) {
+  }
+  return biped::cm_position(run.sim().model(), run.sim().state().q);
 }
 
-// `grid`: the caller advances in steps of this many seconds (1 ms is biped-sim's and the
-// server's output grid; a sweep that only reads the summary advances straight to the end)
-void run_steady(benchmark::State& state, const biped::RunConfig& c, double grid) {
+// A run through the run driver, as biped-sim, sweeps and the server make it: the 1 ms output
+// tick, whatever the integrator's step
+void run_steady(benchmark::State& state, const biped::RunConfig& c) {
   double simulated = 0.0;
   std::uint64_t evaluations = 0;
   for (auto _ : state) {
-    biped::Simulation sim(model(), c);
-    for (long k = 1; !sim.done(); ++k) sim.advance_to(static_cast<double>(k) * grid);
-    benchmark::DoNotOptimize(sim.state().q);
-    simulated += sim.state().t;
-    evaluations += sim.evaluations();
+    biped::Run run(model(), spec(c));
+    while (run.tick()) {
+    }
+    benchmark::DoNotOptimize(run.sim().state().q);
+    simulated += run.sim().state().t;
+    evaluations += run.sim().evaluations();
   }
   state.counters["realtime_x"] = benchmark::Counter(simulated, benchmark::Counter::kIsRate);
   state.counters["evals_per_sim_s"] = static_cast<double>(evaluations) / simulated;
@@ -67,38 +73,27 @@ double cm_error_mm(const biped::RunConfig& c) {
 
 void BM_SteadyRk4_1msGrid(benchmark::State& state) {
   const auto c = steady(IntegratorKind::kRk4, biped::ControllerMode::kRegulated);
-  run_steady(state, c, 1e-3);
+  run_steady(state, c);
   state.counters["cm_error_mm_at_20s"] = cm_error_mm(c);
 }
 BENCHMARK(BM_SteadyRk4_1msGrid)->Unit(benchmark::kMillisecond);
 
-void BM_SteadyRk4_Dt4ms_Sweep(benchmark::State& state) {
+// RK4 asked for 4 ms steps: it still stops at every 1 ms tick
+void BM_SteadyRk4_Dt4ms_1msGrid(benchmark::State& state) {
   auto c = steady(IntegratorKind::kRk4, biped::ControllerMode::kRegulated);
   c.dt = 0.004;
-  run_steady(state, c, c.duration);
-  biped::Simulation sim(model(), c);
-  sim.advance_to(c.duration);
-  biped::RunConfig ref = steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated);
-  ref.rtol = 1e-12;
-  ref.atol = 1e-14;
-  state.counters["cm_error_mm_at_20s"] =
-      (biped::cm_position(sim.model(), sim.state().q) - final_cm(ref)).norm() * 1e3;
+  run_steady(state, c);
+  state.counters["cm_error_mm_at_20s"] = cm_error_mm(c);
 }
-BENCHMARK(BM_SteadyRk4_Dt4ms_Sweep)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_SteadyRk4_Dt4ms_1msGrid)->Unit(benchmark::kMillisecond);
 
 void BM_SteadyDopri5_1msGrid(benchmark::State& state) {
-  run_steady(state, steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated), 1e-3);
+  run_steady(state, steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated));
 }
 BENCHMARK(BM_SteadyDopri5_1msGrid)->Unit(benchmark::kMillisecond);
 
-void BM_SteadyDopri5_Sweep(benchmark::State& state) {
-  const auto c = steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated);
-  run_steady(state, c, c.duration);
-}
-BENCHMARK(BM_SteadyDopri5_Sweep)->Unit(benchmark::kMillisecond);
-
 void BM_SteadyRk4PaperMode_1msGrid(benchmark::State& state) {
-  run_steady(state, steady(IntegratorKind::kRk4, biped::ControllerMode::kPaper), 1e-3);
+  run_steady(state, steady(IntegratorKind::kRk4, biped::ControllerMode::kPaper));
 }
 BENCHMARK(BM_SteadyRk4PaperMode_1msGrid)->Unit(benchmark::kMillisecond);
 

@@ -9,6 +9,7 @@
 
 #include <memory>
 
+#include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/server/codec.hpp"
 #include "biped/simulation.hpp"
@@ -21,12 +22,12 @@ using biped::server::Encoding;
 const biped::Frame& sample() {
   static const biped::Frame frame = [] {
     auto model = std::make_shared<const biped::Model>();
-    biped::Simulation sim(model, biped::find_scenario("steady").config);
-    for (int k = 1; k <= 3000; ++k) {
-      sim.advance_to(k * 1e-3);
-      if (k > 2000 && sim.frame().phase == biped::Phase::kStance) break;
+    const biped::Scenario& sc = biped::find_scenario("steady");
+    biped::Run run(model, biped::make_run_spec(sc, sc.config));
+    while (run.tick() && run.tick_index() < 3000) {
+      if (run.tick_index() > 2000 && run.frame().phase == biped::Phase::kStance) break;
     }
-    return sim.frame();
+    return run.frame();
   }();
   return frame;
 }
@@ -101,11 +102,13 @@ void Binary(benchmark::State& state) {
 // A touchdown event with its step metrics, as a subscriber receives it.
 biped::v1::ServerMessage touchdown_event() {
   auto model = std::make_shared<const biped::Model>();
-  biped::Simulation sim(model, biped::find_scenario("steady").config);
+  const biped::Scenario& sc = biped::find_scenario("steady");
+  biped::Run run(model, biped::make_run_spec(sc, sc.config));
   biped::v1::ServerMessage m;
-  for (int k = 1; k <= 3000 && !m.has_event(); ++k) {
-    sim.advance_to(k * 1e-3);
-    for (const biped::Event* e = sim.events_begin(); e != sim.events_end(); ++e) {
+  while (!m.has_event() && run.tick() && run.tick_index() <= 3000) {
+    const long k = run.tick_index();
+    for (const biped::Event& ev_core : run.events()) {
+      const biped::Event* e = &ev_core;
       if (e->type != biped::EventType::kTouchdown || k < 1000) continue;
       auto* ev = m.mutable_event();
       ev->set_subscription_id("s456");

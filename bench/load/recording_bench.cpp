@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <memory>
 
+#include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/server/recording.hpp"
 #include "biped/simulation.hpp"
@@ -46,24 +47,24 @@ void run(benchmark::State& state, Mode mode) {
   std::uint64_t bytes = 0;
   const auto file = bench_file();
   for (auto _ : state) {
-    biped::Simulation sim(model(), steady());
+    biped::Run run(model(), {"steady", steady(), {}});
     std::unique_ptr<rec::Writer> w;
     if (mode == Mode::kRecord) {
       std::filesystem::remove(file);
-      w = std::make_unique<rec::Writer>(file, nlohmann::json{{"run_id", "r1"}}, sim.frame(), 0);
+      w = std::make_unique<rec::Writer>(file, nlohmann::json{{"run_id", "r1"}}, run.frame(), 0);
     }
-    for (long k = 1; !sim.done(); ++k) {
-      sim.advance_to(static_cast<double>(k) * 1e-3);
+    while (run.tick()) {
+      const long k = run.tick_index();
       if (mode == Mode::kFrame) {
-        const biped::Frame f = sim.frame();
-        benchmark::DoNotOptimize(rec::Row::from(f, sim.state().memory.lead_leg));
+        const biped::Frame f = run.frame();
+        benchmark::DoNotOptimize(rec::Row::from(f, run.landing_leg()));
       } else if (mode == Mode::kRecord) {
-        w->row(sim.frame(), sim.state().memory.lead_leg);
+        w->row(run.frame(), run.landing_leg());
         bool stepped = false;
-        for (const biped::Event* e = sim.events_begin(); e != sim.events_end(); ++e) {
-          if (e->type == biped::EventType::kTouchdown || e->type == biped::EventType::kLiftoff ||
-              e->type == biped::EventType::kStepComplete) {
-            w->step(biped::to_string(e->type), k, e->t, e->step);
+        for (const biped::Event& e : run.events()) {
+          if (e.type == biped::EventType::kTouchdown || e.type == biped::EventType::kLiftoff ||
+              e.type == biped::EventType::kStepComplete) {
+            w->step(biped::to_string(e.type), k, e.t, e.step);
             stepped = true;
           }
         }
