@@ -20,8 +20,6 @@ target_compile_options(biped_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshado
 if(BIPED_SANITIZE)
   add_compile_options(-fsanitize=${BIPED_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
   add_link_options(-fsanitize=${BIPED_SANITIZE})
-  # the invariants asserted inside the core and the server are checked in sanitizer builds
-  add_compile_options(-UNDEBUG)
   if(BIPED_SANITIZE MATCHES "thread")
     # g++ warns that TSan does not instrument std::atomic_thread_fence (used by Asio)
     add_compile_options(-Wno-tsan)

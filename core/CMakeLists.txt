@@ -27,3 +27,11 @@ find_package(Threads REQUIRED)
 target_link_libraries(biped-sim PRIVATE biped::core biped::core_io Threads::Threads biped_warnings)
 target_compile_definitions(biped-sim PRIVATE BIPED_VERSION="${PROJECT_VERSION}")
 install(TARGETS biped-sim RUNTIME DESTINATION bin)
+
+# the invariants the core asserts are checked in sanitizer builds too (whose RelWithDebInfo
+# defines NDEBUG); only the core's own code: Boost's headers under -UNDEBUG give GCC 12 false
+# maybe-uninitialized warnings
+if(BIPED_SANITIZE)
+  target_compile_options(biped_core PRIVATE -UNDEBUG)
+  target_compile_options(biped_core_io PRIVATE -UNDEBUG)
+endif()
