@@ -41,6 +41,11 @@ function(biped_net_test name)
   add_executable(${name} ${ARGN})
   target_link_libraries(${name} PRIVATE biped::server biped_server_net GTest::gtest GTest::gtest_main
                         biped_warnings)
+  # GCC 12 with AddressSanitizer warns falsely that Beast's HTTP response parser reads an
+  # uninitialised optional (boost/beast/http/impl/basic_parser.hpp): these tests parse responses
+  if(BIPED_SANITIZE)
+    target_compile_options(${name} PRIVATE -Wno-maybe-uninitialized)
+  endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120 LABELS server)
 endfunction()
 
