@@ -951,33 +951,6 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
   });
 }
 
-void Manager::download(const std::string& run_id, DownloadKind kind,
-                       std::function<void(Download)> done) {
-  // the whole answer in memory, for callers that want it so
-  class Collect final : public DownloadSink {
-   public:
-    explicit Collect(std::function<void(Download)> done) : done_(std::move(done)) {}
-    void complete(Download whole) override { done_(std::move(whole)); }
-    void begin(std::string content_type) override {
-      body_.status = 200;
-      body_.content_type = std::move(content_type);
-    }
-    bool write(std::string piece) override {
-      body_.body += piece;
-      return true;
-    }
-    void end(bool ok) override {
-      if (!ok) body_ = {500, "text/plain", "the download broke off\n"};
-      done_(std::move(body_));
-    }
-
-   private:
-    std::function<void(Download)> done_;
-    Download body_;
-  };
-  download(run_id, kind, std::make_shared<Collect>(std::move(done)));
-}
-
 std::string Manager::demo_run_id() const { return impl_->demo_id; }
 
 std::uint64_t Manager::next_subscription_id() { return impl_->next_subscription.fetch_add(1); }

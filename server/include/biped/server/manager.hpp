@@ -116,8 +116,6 @@ class Manager {
   /// Replays the run on a download thread (a run kept only as a recording: reads its file)
   /// into `sink`, a trajectory piece by piece as it is replayed.
   void download(const std::string& run_id, DownloadKind kind, const std::shared_ptr<DownloadSink>& sink);
-  /// The same, the whole answer collected in memory and handed to `done`.
-  void download(const std::string& run_id, DownloadKind kind, std::function<void(Download)> done);
 
   std::string demo_run_id() const;
   std::uint64_t next_subscription_id();
