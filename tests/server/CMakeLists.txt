@@ -16,7 +16,10 @@ function(biped_server_test name)
   target_compile_definitions(${name} PRIVATE
     BIPED_TEST_WEB_ROOT="${PROJECT_SOURCE_DIR}/web"
     BIPED_SIM_PATH="$<TARGET_FILE:biped-sim>"
-    BIPED_SERVER_PATH="$<TARGET_FILE:biped-server>")
+    BIPED_SERVER_PATH="$<TARGET_FILE:biped-server>"
+    # a sanitizer's quarantine and slowdown make the memory and timing bounds meaningless:
+    # those tests still run every path but leave their bounds to the release build
+    BIPED_SANITIZED=$<BOOL:${BIPED_SANITIZE}>)
   add_dependencies(${name} biped-sim biped-server)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 180 LABELS server)
 endfunction()

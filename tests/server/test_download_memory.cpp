@@ -114,6 +114,7 @@ TEST(DownloadMemory, AOneHourTrajectoryCostsTheServerBoundedMemory) {
             << " s; resident memory " << before / 1024 << " MiB before, peak growth " << growth_mib << " MiB\n";
   RecordProperty("download_mib", std::to_string(bytes / (1024 * 1024)));
   RecordProperty("rss_growth_mib", std::to_string(growth_mib));
+  if (BIPED_SANITIZED) return;  // AddressSanitizer's quarantine keeps freed memory resident
   EXPECT_LT(growth_mib, 32.0) << "of a " << bytes / (1024 * 1024) << " MiB download";
 }
 
