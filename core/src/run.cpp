@@ -65,6 +65,18 @@ Run::Run(std::shared_ptr<const Model> model, RunSpec spec, std::vector<LiveChang
   reset();
 }
 
+Run::Run(const Run& other)
+    : model_(other.model_),
+      spec_(other.spec_),
+      options_(other.options_),
+      sim_(std::make_unique<Simulation>(*other.sim_)),
+      tick_(other.tick_),
+      changes_(other.changes_),
+      replay_(other.replay_),
+      next_replay_(other.next_replay_),
+      steps_(other.steps_),
+      events_(other.events_) {}
+
 void Run::reset() {
   sim_ = std::make_unique<Simulation>(model_, spec_.config, spec_.schedule);
   tick_ = 0;

@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
 
@@ -175,6 +176,40 @@ TEST(Simulation, FixedStepResultDoesNotDependOnHowTheCallerChunksTime) {
                              2 * kDof * sizeof(double)))
         << "at chunk " << k;
   }
+}
+
+// A fork (a copy of a run mid-way, how the server copies the demo for a visitor) goes on exactly
+// as the run it copies, and a replay of its spec and change log reproduces its past and present.
+TEST(Simulation, AForkGoesOnExactlyAsTheRunItCopies) {
+  const Scenario& steady = find_scenario("steady");
+  const RunSpec spec = make_run_spec(steady, regulated(0.0));
+  biped::Run original(table_one(), spec);
+  for (int k = 0; k < 1500; ++k) original.tick();
+  original.change({{"stance_force", false, "", 1480.0}});
+  for (int k = 0; k < 700; ++k) original.tick();
+  biped::Run copy(original);
+  ASSERT_EQ(copy.tick_index(), original.tick_index());
+  ASSERT_EQ(copy.changes().size(), 1u);
+  for (int k = 0; k < 2300; ++k) {
+    if (k == 900) {
+      original.change({{"leg_extension", false, "", 0.012}});
+      copy.change({{"leg_extension", false, "", 0.012}});
+    }
+    original.tick();
+    copy.tick();
+    const State& a = original.sim().state();
+    const State& b = copy.sim().state();
+    ASSERT_EQ(0, std::memcmp(a.q.data(), b.q.data(), sizeof(double) * kDof)) << "tick " << copy.tick_index();
+    ASSERT_EQ(0, std::memcmp(a.qd.data(), b.qd.data(), sizeof(double) * kDof)) << "tick " << copy.tick_index();
+  }
+  EXPECT_EQ(copy.sim().step_count(), original.sim().step_count());
+  EXPECT_GT(copy.sim().step_count(), 10);
+  biped::Run replayed(table_one(), spec, copy.changes());
+  while (replayed.tick_index() < copy.tick_index()) replayed.tick();
+  const State& a = replayed.sim().state();
+  const State& b = copy.sim().state();
+  EXPECT_EQ(0, std::memcmp(a.q.data(), b.q.data(), sizeof(double) * kDof));
+  EXPECT_EQ(0, std::memcmp(a.qd.data(), b.qd.data(), sizeof(double) * kDof));
 }
 
 TEST(Simulation, LiveParameterChangeTakesEffectAtTheReportedTime) {

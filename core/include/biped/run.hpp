@@ -110,6 +110,10 @@ class Run {
   /// `replay` is a change log to apply at its ticks (as `change()` would have), oldest first.
   Run(std::shared_ptr<const Model> model, RunSpec spec, std::vector<LiveChange> replay = {},
       RunOptions options = {});
+  /// A fork: a copy of `other` as it is now (state, spec, change log, step log), which goes on
+  /// exactly as `other` would, and whose past a replay of its spec and log reproduces.
+  Run(const Run& other);
+  Run& operator=(const Run&) = delete;
 
   /// Advances one tick of kTickSeconds (applying the replayed changes due first). Returns
   /// false, doing nothing, once the run has ended (fallen or finished).
