@@ -11,7 +11,7 @@ work=$(mktemp -d)
 trap 'kill "$server_pid" 2>/dev/null || true; rm -rf "$work"' EXIT
 "$build/server/biped-server" --port 0 --port-file "$work/port" --web-root "$here/../../web" \
   --log-level warn --run-retention 5 --demo-run true --max-connections 1000 \
-  --max-runs-per-connection 4 > "$work/server.log" 2>&1 &
+  --max-runs-per-connection 4 --orphan-grace-s 2 > "$work/server.log" 2>&1 &
 server_pid=$!
 for _ in $(seq 1 100); do [ -s "$work/port" ] && break; sleep 0.05; done
 [ -s "$work/port" ] || { cat "$work/server.log"; echo "run-soak.sh: biped-server did not start" >&2; exit 1; }

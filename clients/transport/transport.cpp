@@ -180,6 +180,16 @@ std::optional<WsMessage> WsConnection::read(std::chrono::milliseconds timeout) {
   return out;
 }
 
+void WsConnection::abort() {
+  Impl& m = *impl_;
+  if (m.closed) return;
+  m.closed = true;
+  beast::error_code ignored;
+  auto& socket = beast::get_lowest_layer(m.ws).socket();
+  socket.set_option(asio::socket_base::linger(true, 0), ignored);
+  socket.close(ignored);
+}
+
 void WsConnection::close() {
   Impl& m = *impl_;
   if (m.closed) return;

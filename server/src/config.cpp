@@ -130,6 +130,8 @@ const std::vector<Option>& options() {
          c.token = line;
        },
        [](const Config&) { return std::string(); }},
+      secret_option("operator-token", "owner token that may control the demo run (a hello's ownerToken)",
+                    &Config::operator_token),
       string_option("allowed-origins",
                     "origins allowed to open a WebSocket, comma-separated, * for any (none: same origin)",
                     &Config::allowed_origins),
@@ -177,6 +179,8 @@ const std::vector<Option>& options() {
                    &Limits::max_downloads, 1, 1e6),
       limit_option("run-retention", "ended runs stay downloadable this long, s",
                    &Limits::run_retention_s, 0, 1e7),
+      limit_option("orphan-grace-s", "an owner's runs keep going this long after its last connection closed, s",
+                   &Limits::orphan_grace_s, 0, 1e7),
       limit_option("max-requests-per-s", "requests one connection may send per second, sustained",
                    &Limits::max_requests_per_s, 0.1, 1e6),
       limit_option("request-burst", "requests one connection may send at once above the rate",
@@ -235,6 +239,13 @@ Config parse_config(const std::vector<std::string>& args, bool& help) {
     // characters all three carry unchanged)
     if (!ok_chars || config.token.size() < 8 || config.token.size() > 256)
       throw ConfigError("--token: expected 8 to 256 characters of A-Z a-z 0-9 . _ ~ -");
+  }
+  if (!config.operator_token.empty()) {
+    const bool ok_chars = std::all_of(config.operator_token.begin(), config.operator_token.end(), [](char ch) {
+      return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_' || ch == '-';
+    });
+    if (!ok_chars || config.operator_token.size() < 16 || config.operator_token.size() > 128)
+      throw ConfigError("--operator-token: expected 16 to 128 characters of A-Z a-z 0-9 _ -");
   }
   try {
     OriginPolicy policy(config.allowed_origins);

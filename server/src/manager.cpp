@@ -4,6 +4,7 @@
 
 #include <boost/asio/post.hpp>
 #include <boost/asio/thread_pool.hpp>
+#include <google/protobuf/util/message_differencer.h>
 #include <spdlog/spdlog.h>
 
 #include <fcntl.h>
@@ -38,6 +39,7 @@
 #include "runs/fanout.hpp"
 #include "runs/pacer.hpp"
 #include "runs/live_run.hpp"
+#include "runs/owners.hpp"
 #include "runs/resolve.hpp"
 #include "runs/wire.hpp"
 #include "biped/simulation.hpp"
@@ -77,7 +79,10 @@ struct Manager::Impl {
 
   mutable std::mutex table_mu;  // guards the maps below; taken before any LiveRun::mu
   std::map<std::string, std::shared_ptr<LiveRun>> runs;
-  std::unordered_map<std::string, std::string> client_keys;
+  // (owner token, client key) -> run id
+  std::map<std::pair<std::string, std::string>, std::string> client_keys;
+  Owners owners;
+  std::string demo_owner{config.operator_token.empty() ? Owners::issue() : config.operator_token};
   // recorded runs no longer in memory: from earlier servers, or past their retention
   Archive archive_files{model, config, downloads};
   std::map<std::string, ArchivedRun>& archive = archive_files.runs();
@@ -85,6 +90,33 @@ struct Manager::Impl {
   std::string demo_id;
   std::atomic<std::uint64_t> next_subscription{1};
   std::filesystem::path data_dir;  // empty: nothing is recorded
+
+  // The owner token `connection` holds (0: the server's own, the demo's owner).
+  std::string token_of(std::uint64_t connection) {
+    return connection == 0 ? demo_owner : owners.token_of(connection);
+  }
+
+  // Refuses what only the demo's owner (the operator) may do to the demo.
+  void check_may_steer(const LiveRun& r, std::uint64_t connection, const char* field) {
+    if (r.demo && token_of(connection) != r.owner) {
+      throw RequestError("forbidden",
+                         "run " + r.id + " is the server's demo: anyone may watch it, only the operator "
+                         "may steer it; fork it (createRun with forkOf \"" + r.id + "\") for a copy of your own",
+                         field);
+    }
+  }
+
+  // Marks the unfinished runs of `token` as waiting for their owner (table_mu held).
+  void owner_away(const std::string& token, Clock::time_point now) {
+    for (auto& [id, run] : runs) {
+      if (run->owner != token || run->demo) continue;
+      std::lock_guard lock(run->mu);
+      if (ended(run->status) || run->away_since) continue;
+      run->away_since = now;
+      spdlog::info("run {} goes on without its owner for {:.0f} s (orphan-grace-s)", run->id,
+                   config.limits.orphan_grace_s);
+    }
+  }
 
   std::shared_ptr<LiveRun> find(const std::string& id) const {
     std::lock_guard lock(table_mu);
@@ -415,13 +447,43 @@ struct Manager::Impl {
   Clock::time_point last_rate_time;
   std::atomic<bool> stopped{false};
 
-  // Deletes ended runs past their retention.
+  // A run whose owner stayed away: paused after the grace period, stopped after a further
+  // retention (LiveRun::mu held).
+  void mind_orphan(LiveRun& r, Clock::time_point now) {
+    if (!r.away_since || ended(r.status)) return;
+    const double away_s = seconds(now - *r.away_since);
+    const double grace = config.limits.orphan_grace_s;
+    if (away_s >= grace + config.limits.run_retention_s) {
+      stop_run(r, "its owner has been away for " + std::to_string(static_cast<long>(away_s)) +
+                    " s (orphan-grace-s and run-retention)");
+    } else if (away_s >= grace && r.status == v1::RUN_STATUS_RUNNING) {
+      set_status(r, v1::RUN_STATUS_PAUSED);
+      release_held(r);
+      broadcast_state(r, v1::EVENT_TYPE_PAUSED,
+                      "its owner has been away for " + std::to_string(static_cast<long>(away_s)) +
+                          " s (orphan-grace-s)");
+      spdlog::info("run {} paused at t={:.3f}: its owner has been away for {:.0f} s", r.id, r.sim().state().t,
+                   away_s);
+    }
+  }
+
+  // Stops a run that is going (LiveRun::mu held).
+  void stop_run(LiveRun& r, const std::string& reason) {
+    set_status(r, v1::RUN_STATUS_STOPPED);
+    answer_steps(r);
+    release_held(r);
+    broadcast_state(r, v1::EVENT_TYPE_STOPPED, reason);
+    spdlog::info("run {} stopped at t={:.3f}: {}", r.id, r.sim().state().t, reason);
+  }
+
+  // Deletes ended runs past their retention; pauses and stops runs whose owner stayed away.
   void sweep(Clock::time_point now) {
     std::vector<std::shared_ptr<LiveRun>> expired;
     {
       std::lock_guard lock(table_mu);
       for (auto& [id, run] : runs) {
         std::lock_guard run_lock(run->mu);
+        mind_orphan(*run, now);
         if (!run->demo && ended(run->status) &&
             seconds(now - run->ended_at) > config.limits.run_retention_s) {
           expired.push_back(run);
@@ -442,7 +504,7 @@ struct Manager::Impl {
     {
       std::lock_guard lock(table_mu);
       if (runs.erase(r.id) == 0) return;
-      if (!r.client_key.empty()) client_keys.erase(r.client_key);
+      if (!r.client_key.empty()) client_keys.erase({r.owner, r.client_key});
       metrics.runs.fetch_sub(1, std::memory_order_relaxed);
       if (keep_recording && !r.file.empty()) {
         std::lock_guard run_lock(r.mu);
@@ -485,6 +547,11 @@ struct Manager::Impl {
                        std::to_string(r.rec->rows_recorded()) + " rows (see the server log)");
       }
     }
+    out.set_demo(r.demo);
+    if (!r.forked_from.empty()) {
+      out.set_forked_from(r.forked_from);
+      out.set_forked_at_sim_time(r.forked_at);
+    }
     if (with_params) add_params(r.sim().config(), out);
   }
 
@@ -494,27 +561,66 @@ struct Manager::Impl {
     return out;
   }
 
-  std::shared_ptr<LiveRun> make_run(const v1::CreateRunRequest& req, std::uint64_t owner) {
+  std::shared_ptr<LiveRun> make_run(const v1::CreateRunRequest& req, const std::string& owner) {
     auto run = std::make_shared<LiveRun>(metrics);
     run->self = run;
-    const Resolved resolved = resolve(req, *model);
     const Pacing pacing = resolve_pacing(req, config.limits);
     run->pacing = pacing.pacing;
     run->speed = pacing.speed;
     run->afap = pacing.afap;
-    try {
-      // a live run streams its steps and keeps none: its summary is made by a replay
-      run->driver = std::make_unique<biped::Run>(model, resolved.spec(), std::vector<LiveChange>{},
-                                                 RunOptions{.keep_steps = false});
-    } catch (const InvalidParameter& e) {
-      throw RequestError("invalid_parameter", e.what(), e.field());
+    if (!req.fork_of().empty()) {
+      fork_into(*run, req);
+    } else {
+      const Resolved resolved = resolve(req, *model);
+      try {
+        // a live run streams its steps and keeps none: its summary is made by a replay
+        run->driver = std::make_unique<biped::Run>(model, resolved.spec(), std::vector<LiveChange>{},
+                                                   RunOptions{.keep_steps = false});
+      } catch (const InvalidParameter& e) {
+        throw RequestError("invalid_parameter", e.what(), e.field());
+      }
     }
+    run->request = req;
     run->owner = owner;
     run->client_key = req.client_key();
-    run->origin = Clock::now();
+    // a fork's clock goes on from the tick it was copied at
+    run->origin = Clock::now() - std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(
+                                     static_cast<double>(run->tick()) * kTickSeconds / run->speed));
     run->status = req.start_paused() ? v1::RUN_STATUS_PAUSED : v1::RUN_STATUS_RUNNING;
     run->paced_running = run->status == v1::RUN_STATUS_RUNNING && !run->afap;
     return run;
+  }
+
+  // A copy of the run `req.fork_of()` names as it is now: its state, spec and change log (so a
+  // download replays the fork's whole past, the part before the fork included).
+  void fork_into(LiveRun& run, const v1::CreateRunRequest& req) {
+    const auto refuse_field = [](const char* field) {
+      throw RequestError("invalid_value",
+                         std::string("createRun.") + field + ": a fork takes the run's own; leave it out",
+                         std::string("createRun.") + field);
+    };
+    if (!req.scenario().empty()) refuse_field("scenario");
+    if (req.params_size() != 0) refuse_field("params");
+    if (!req.integrator().empty()) refuse_field("integrator");
+    if (req.has_duration_s()) refuse_field("durationS");
+    std::shared_ptr<LiveRun> source;
+    try {
+      source = find(req.fork_of());
+    } catch (RequestError& e) {
+      e.field = "createRun.forkOf";
+      throw;
+    }
+    std::lock_guard lock(source->mu);
+    if (source->deleted) throw RequestError("unknown_run", "no run '" + req.fork_of() + "'", "createRun.forkOf");
+    if (ended(source->status)) {
+      throw RequestError("invalid_state",
+                         "run " + source->id + " is " + v1::RunStatus_Name(source->status) +
+                             ": only a run that is going can be forked (download an ended one)",
+                         "createRun.forkOf");
+    }
+    run.driver = std::make_unique<biped::Run>(*source->driver);
+    run.forked_from = source->id;
+    run.forked_at = source->sim().state().t;
   }
 
   // Makes room at the server limit by forgetting the oldest ended run (table_mu held).
@@ -530,7 +636,7 @@ struct Manager::Impl {
     }
     if (!oldest) return false;
     runs.erase(oldest->id);
-    if (!oldest->client_key.empty()) client_keys.erase(oldest->client_key);
+    if (!oldest->client_key.empty()) client_keys.erase({oldest->owner, oldest->client_key});
     metrics.runs.fetch_sub(1, std::memory_order_relaxed);
     std::lock_guard lock(oldest->mu);
     broadcast_state(*oldest, v1::EVENT_TYPE_DELETED);
@@ -596,20 +702,55 @@ void Manager::stop() {
   }
 }
 
-v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uint64_t owner) {
+std::string Manager::attach_owner(std::uint64_t connection, const std::string& token) {
   Impl& m = *impl_;
+  if (token.empty()) return m.token_of(connection);
+  if (const std::string wrong = Owners::check(token); !wrong.empty()) {
+    throw RequestError("invalid_value", "hello.ownerToken: " + wrong, "hello.ownerToken");
+  }
+  std::lock_guard lock(m.table_mu);
+  const std::string away = m.owners.attach(connection, token);
+  const Clock::time_point now = Clock::now();
+  if (!away.empty()) m.owner_away(away, now);
+  int back = 0;
+  for (auto& [id, run] : m.runs) {
+    if (run->owner != token) continue;
+    std::lock_guard run_lock(run->mu);
+    if (run->away_since) ++back;
+    run->away_since.reset();
+  }
+  if (back > 0) spdlog::info("connection {} takes back {} runs of its owner", connection, back);
+  return token;
+}
+
+v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uint64_t connection) {
+  Impl& m = *impl_;
+  const std::string owner = m.token_of(connection);
   v1::CreateRunReply reply;
+  // a retry of a request with a client key gets the run it made; another request under the
+  // same key is refused (LiveRun::mu of `existing` is taken here)
+  const auto answer_existing = [&](LiveRun& existing) {
+    std::lock_guard lock(existing.mu);
+    if (!google::protobuf::util::MessageDifferencer::Equals(existing.request, req)) {
+      throw RequestError("conflict",
+                         "createRun.clientKey: '" + req.client_key() + "' already names run " + existing.id +
+                             ", created with a different request; send that request again to get it, "
+                             "or use another key",
+                         "createRun.clientKey");
+    }
+    m.info(existing, *reply.mutable_run(), true);
+    reply.set_existing(true);
+  };
+  const std::pair<std::string, std::string> key{owner, req.client_key()};
   if (!req.client_key().empty()) {
     std::shared_ptr<LiveRun> existing;
     {
       std::lock_guard lock(m.table_mu);
-      auto it = m.client_keys.find(req.client_key());
+      auto it = m.client_keys.find(key);
       if (it != m.client_keys.end()) existing = m.runs.at(it->second);
     }
     if (existing) {
-      std::lock_guard lock(existing->mu);
-      m.info(*existing, *reply.mutable_run(), true);
-      reply.set_existing(true);
+      answer_existing(*existing);
       return reply;
     }
   }
@@ -617,15 +758,12 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
   std::unique_lock<std::mutex> lock;
   {
     std::lock_guard table_lock(m.table_mu);
-    if (!req.client_key().empty() && m.client_keys.count(req.client_key()) != 0) {
+    if (!req.client_key().empty() && m.client_keys.count(key) != 0) {
       // the same key won a race a moment ago
-      auto& existing = m.runs.at(m.client_keys[req.client_key()]);
-      std::lock_guard run_lock(existing->mu);
-      m.info(*existing, *reply.mutable_run(), true);
-      reply.set_existing(true);
+      answer_existing(*m.runs.at(m.client_keys[key]));
       return reply;
     }
-    if (owner != 0) {
+    if (connection != 0) {
       std::uint32_t owned = 0;
       for (auto& [id, r] : m.runs) {
         if (r->owner != owner) continue;
@@ -634,7 +772,7 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
       }
       if (owned >= m.config.limits.max_runs_per_connection) {
         throw RequestError("too_many_runs",
-                           "this connection already has " + std::to_string(owned) +
+                           "this connection's owner already has " + std::to_string(owned) +
                                " unfinished runs (max-runs-per-connection " +
                                std::to_string(m.config.limits.max_runs_per_connection) + ")");
       }
@@ -648,16 +786,22 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
     // held until the recording has its first row: the pacer may find the run at once
     lock = std::unique_lock(run->mu);
     m.runs[run->id] = run;
-    if (!run->client_key.empty()) m.client_keys[run->client_key] = run->id;
+    if (!run->client_key.empty()) m.client_keys[key] = run->id;
     m.metrics.runs.fetch_add(1, std::memory_order_relaxed);
     m.metrics.runs_created_total.fetch_add(1, std::memory_order_relaxed);
   }
-  // the demo run (owner 0) runs forever and is not recorded
-  if (!m.data_dir.empty() && owner != 0) m.start_recording(*run, req);
+  // the demo run runs forever and is not recorded; nor is a fork (its past is another run's:
+  // it is downloadable while it is held, by a replay)
+  if (!m.data_dir.empty() && connection != 0 && run->forked_from.empty()) m.start_recording(*run, req);
   if (run->status == v1::RUN_STATUS_RUNNING) m.metrics.runs_active.fetch_add(1, std::memory_order_relaxed);
-  spdlog::info("run {} created by connection {}: scenario {}, {} overrides, duration {} s, pacing {} x{}",
-               run->id, owner, run->spec().scenario, req.params_size(), run->spec().config.duration,
-               v1::Pacing_Name(run->pacing), run->speed);
+  if (run->forked_from.empty()) {
+    spdlog::info("run {} created by connection {}: scenario {}, {} overrides, duration {} s, pacing {} x{}",
+                 run->id, connection, run->spec().scenario, req.params_size(), run->spec().config.duration,
+                 v1::Pacing_Name(run->pacing), run->speed);
+  } else {
+    spdlog::info("run {} forked from {} at t={:.3f} by connection {}: pacing {} x{}", run->id, run->forked_from,
+                 run->forked_at, connection, v1::Pacing_Name(run->pacing), run->speed);
+  }
   m.info(*run, *reply.mutable_run(), true);
   m.kick(*run);
   return reply;
@@ -695,7 +839,7 @@ v1::RunInfo Manager::get_run(const std::string& run_id) const {
   return impl_->info(*run, true);
 }
 
-std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
+std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req, std::uint64_t connection,
                                             std::function<void(v1::RunInfo)> stepped) {
   Impl& m = *impl_;
   if (req.action() == v1::CONTROL_ACTION_DELETE) {
@@ -713,6 +857,7 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
     }
   }
   auto run = m.find(req.run_id());
+  m.check_may_steer(*run, connection, "controlRun.runId");
   if (req.action() == v1::CONTROL_ACTION_DELETE) {
     if (run->demo) throw RequestError("invalid_state", "the demo run cannot be deleted", "controlRun.action");
     v1::RunInfo last;
@@ -767,10 +912,7 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
       break;
     case v1::CONTROL_ACTION_STOP:
       if (ended(r.status)) refuse("stop");
-      m.set_status(r, v1::RUN_STATUS_STOPPED);
-      m.answer_steps(r);
-      m.broadcast_state(r, v1::EVENT_TYPE_STOPPED, "stopped by a client");
-      spdlog::info("run {} stopped at t={:.3f}", r.id, r.sim().state().t);
+      m.stop_run(r, "stopped by a client");
       break;
     default:
       throw RequestError("invalid_value",
@@ -780,13 +922,14 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
   return m.info(r, false);
 }
 
-v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req) {
+v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req, std::uint64_t connection) {
   Impl& m = *impl_;
   if (req.params_size() == 0) {
     throw RequestError("invalid_value", "setParams.params: at least one parameter is required",
                        "setParams.params");
   }
   auto run = m.find(req.run_id());
+  m.check_may_steer(*run, connection, "setParams.runId");
   std::lock_guard lock(run->mu);
   LiveRun& r = *run;
   if (ended(r.status)) {
@@ -885,22 +1028,11 @@ void Manager::unsubscribe(const std::string& run_id, std::uint64_t subscription)
   run->fanout.remove(subscription);
 }
 
-void Manager::connection_closed(std::uint64_t owner) {
+void Manager::connection_closed(std::uint64_t connection) {
   Impl& m = *impl_;
-  std::vector<std::shared_ptr<LiveRun>> owned;
-  {
-    std::lock_guard lock(m.table_mu);
-    for (auto& [id, run] : m.runs) {
-      if (run->owner == owner) owned.push_back(run);
-    }
-  }
-  for (auto& run : owned) {
-    std::lock_guard lock(run->mu);
-    if (ended(run->status)) continue;
-    m.set_status(*run, v1::RUN_STATUS_STOPPED);
-    m.broadcast_state(*run, v1::EVENT_TYPE_STOPPED, "its connection closed");
-    spdlog::info("run {} stopped at t={:.3f}: connection {} closed", run->id, run->sim().state().t, owner);
-  }
+  std::lock_guard lock(m.table_mu);
+  const std::string away = m.owners.detach(connection);
+  if (!away.empty()) m.owner_away(away, Clock::now());
 }
 
 void Manager::download(const std::string& run_id, DownloadKind kind,
@@ -971,6 +1103,7 @@ void Manager::describe(v1::HelloReply& out) const {
   l->set_max_speed(c.limits.max_speed);
   l->set_send_budget_bytes(c.limits.send_budget_bytes);
   l->set_frames_per_subscription(c.limits.frames_per_subscription);
+  l->set_orphan_grace_s(c.limits.orphan_grace_s);
   for (const Scenario& s : scenarios()) {
     v1::ScenarioInfo* si = out.add_scenarios();
     si->set_name(s.name);

@@ -92,6 +92,7 @@ struct Server::Impl final : net::SessionHost {
     switch (msg.body_case()) {
       case v1::ClientMessage::kHello:
         manager.describe(*reply.mutable_hello());
+        reply.mutable_hello()->set_owner_token(manager.attach_owner(source.connection, msg.hello().owner_token()));
         spdlog::info("connection {} hello from '{}'", source.connection, msg.hello().client_name());
         break;
       case v1::ClientMessage::kCreateRun:
@@ -111,12 +112,12 @@ struct Server::Impl final : net::SessionHost {
             to->push_sweep(later, encoding);
           }
         };
-        std::optional<v1::RunInfo> info = manager.control(msg.control_run(), std::move(stepped));
+        std::optional<v1::RunInfo> info = manager.control(msg.control_run(), source.connection, std::move(stepped));
         if (!info) return std::nullopt;
         *reply.mutable_controlled()->mutable_run() = std::move(*info);
         break;
       }
-      case v1::ClientMessage::kSetParams: *reply.mutable_params_set() = manager.set_params(msg.set_params()); break;
+      case v1::ClientMessage::kSetParams: *reply.mutable_params_set() = manager.set_params(msg.set_params(), source.connection); break;
       case v1::ClientMessage::kSweep:
         *reply.mutable_sweep_started() = sweeps.start(msg.sweep(), encoding, source.connection, source.sweep_sink);
         break;

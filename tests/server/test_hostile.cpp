@@ -199,6 +199,7 @@ server::Config hostile_config() {
   server::Config c = test_config();
   c.limits.idle_timeout_s = 2.0;
   c.limits.http_header_timeout_s = 1.0;
+  c.limits.orphan_grace_s = 0.0;  // a vanished client's runs pause at once
   return c;
 }
 
@@ -312,7 +313,7 @@ TEST_F(Hostile, TruncatedFrameThenSilenceIsClosedAtTheIdleTimeout) {
   expect_undisturbed();
 }
 
-TEST_F(Hostile, ClientDisconnectingMidFrameIsForgottenAndItsRunStopped) {
+TEST_F(Hostile, ClientDisconnectingMidFrameIsForgottenAndItsRunPausedPastTheGrace) {
   const double before = metric(port(), "biped_connections");
   std::string run;
   {
@@ -337,7 +338,7 @@ TEST_F(Hostile, ClientDisconnectingMidFrameIsForgottenAndItsRunStopped) {
     if (info.status() != v1::RUN_STATUS_RUNNING) break;
     std::this_thread::sleep_for(100ms);
   }
-  EXPECT_EQ(info.status(), v1::RUN_STATUS_STOPPED) << "a closed connection's runs stop";
+  EXPECT_EQ(info.status(), v1::RUN_STATUS_PAUSED) << "an owner's runs pause once it has been away past the grace";
   EXPECT_LE(metric(port(), "biped_connections"), before + 2.0);  // this one and the metric GET's
   expect_undisturbed();
 }

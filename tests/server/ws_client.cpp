@@ -50,6 +50,11 @@ int WsClient::close_code() const { return impl_->conn.close_code(); }
 std::string WsClient::close_reason() const { return impl_->conn.close_reason(); }
 std::string WsClient::read_error() const { return impl_->read_error; }
 
+void WsClient::abort() {
+  impl_->conn.abort();
+  impl_->is_closed = true;
+}
+
 void WsClient::close() {
   impl_->conn.close();
   impl_->is_closed = true;

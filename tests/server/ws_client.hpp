@@ -43,6 +43,8 @@ class WsClient {
   std::string read_error() const;
   std::string close_reason() const;
   void close();
+  /// Drops the connection with a TCP reset (no close frame).
+  void abort();
 
   /// Sends `message` (request_id set by the caller) and reads until the reply with its
   /// request_id; stream messages read meanwhile are kept in `stream`. Throws on timeout.

@@ -10,6 +10,7 @@
 #include <functional>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 
 #include "biped/run.hpp"
@@ -32,8 +33,11 @@ struct LiveRun {
 
   // fixed at creation
   std::string id;
-  std::uint64_t owner = 0;  // 0: the server's own (demo) run
+  std::string owner;  // the owner token (owners.hpp); the demo's is the operator's
   bool demo = false;
+  v1::CreateRunRequest request;  // as created: a retry with its client key must match it
+  std::string forked_from;       // the run this one was forked from, at simulated time forked_at
+  double forked_at = 0.0;
   v1::Pacing pacing = v1::PACING_REALTIME;
   double speed = 1.0;
   bool afap = false;
@@ -50,6 +54,8 @@ struct LiveRun {
   Fanout fanout;  // its subscribers
   bool deleted = false;
   bool lag_logged = false;
+  // set while the owner has no open connection: since when (the grace period counts from it)
+  std::optional<Clock::time_point> away_since;
   // the run's recording in --data-dir (kept after the run ends: a reset appends to it)
   std::unique_ptr<recording::Writer> rec;
   std::filesystem::path file;  // empty: not recorded

@@ -45,9 +45,11 @@ struct Limits {
   std::uint32_t max_sweeps = 64;
   /// Downloads being replayed or waiting for a download thread; beyond it a download gets 503.
   std::uint32_t max_downloads = 8;
-  /// Ended runs stay listed and downloadable this long, s; a connection's unfinished runs are
-  /// stopped when it closes.
+  /// Ended runs stay listed and downloadable this long, s.
   double run_retention_s = 300.0;
+  /// An owner's unfinished runs keep going this long after its last connection closed, s; then
+  /// they pause, and after a further run_retention_s they stop.
+  double orphan_grace_s = 60.0;
   /// Requests (WebSocket messages) one connection may send per second, sustained; a burst of
   /// `request_burst` is allowed. Beyond it a request gets a rate_limited error and is not run.
   double max_requests_per_s = 200.0;
@@ -83,6 +85,9 @@ struct Config {
   /// When set, every WebSocket upgrade, download and API request must present it (Bearer
   /// header, `bearer.<token>` subprotocol or `token` query parameter); never logged.
   std::string token;
+  /// When set, the owner token (a hello's ownerToken) that owns the demo run: only a connection
+  /// presenting it may control the demo. Unset: nobody may (visitors fork it). Never logged.
+  std::string operator_token;
   /// Origins allowed to open a WebSocket, comma-separated ("*": any). Empty: only the page's
   /// own origin (the Host the request was sent to). A request without Origin (a script) is let in.
   std::string allowed_origins;

@@ -96,22 +96,30 @@ class Manager {
   /// Stops stepping and joins every thread. Runs stay readable.
   void stop();
 
-  // Requests, called from session strands; each throws RequestError.
-  v1::CreateRunReply create_run(const v1::CreateRunRequest& request, std::uint64_t owner);
+  // Requests, called from session strands; each throws RequestError. `connection` is the
+  // asking connection (0: the server itself); its runs belong to the owner token it holds.
+
+  /// Binds `connection` to `token` (a hello's ownerToken; empty: keeps the one it holds) and
+  /// returns the token it holds now. Its runs, and every run of `token`, are the connection's
+  /// to steer; the runs of a token it gave up wait for their owner (Limits::orphan_grace_s).
+  std::string attach_owner(std::uint64_t connection, const std::string& token);
+  v1::CreateRunReply create_run(const v1::CreateRunRequest& request, std::uint64_t connection);
   v1::ListRunsReply list_runs() const;
   v1::RunInfo get_run(const std::string& run_id) const;
   /// Carries out a control request. Every action but STEP is done when it returns, with the
   /// run's info; STEP's ticks run on a worker (never on the caller's thread) and `stepped` is
   /// called there with the run's info when they are done (nullopt is returned).
-  std::optional<v1::RunInfo> control(const v1::ControlRunRequest& request,
+  std::optional<v1::RunInfo> control(const v1::ControlRunRequest& request, std::uint64_t connection,
                                      std::function<void(v1::RunInfo)> stepped);
-  v1::SetParamsReply set_params(const v1::SetParamsRequest& request);
+  v1::SetParamsReply set_params(const v1::SetParamsRequest& request, std::uint64_t connection);
   /// Adds a subscriber and pushes it a frame of the run's current state.
   v1::SubscribeReply subscribe(const v1::SubscribeRequest& request, Encoding encoding,
                                std::uint64_t subscription, const std::weak_ptr<StreamSink>& sink);
   void unsubscribe(const std::string& run_id, std::uint64_t subscription);
-  /// Stops the unfinished runs a closed connection owned (they stay downloadable).
-  void connection_closed(std::uint64_t owner);
+  /// A connection closed. When it was the last to hold its owner token, that owner's unfinished
+  /// runs go on for Limits::orphan_grace_s, then pause (a later connection presenting the
+  /// token takes them back at any time).
+  void connection_closed(std::uint64_t connection);
 
   /// Replays the run on a download thread (a run kept only as a recording: reads its file)
   /// into `sink`, a trajectory piece by piece as it is replayed.

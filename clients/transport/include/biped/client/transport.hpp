@@ -56,6 +56,8 @@ class WsConnection {
   std::optional<WsMessage> read(std::chrono::milliseconds timeout);
   /// Sends a normal close and waits briefly for the server's answer.
   void close();
+  /// Drops the connection without a close handshake: a TCP reset, as a crashed client's.
+  void abort();
   /// The close code and reason the server sent (0 and empty if none yet).
   int close_code() const;
   std::string close_reason() const;
