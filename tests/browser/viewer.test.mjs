@@ -387,7 +387,8 @@ test("after the server restarts, the page reconnects and shows the new server's 
   assert.equal(await page.locator("#pane-b").getAttribute("data-run-id"), demo);
   assert.match(await text("#pane-b .pane-message"), new RegExp(`server restarted: ${demo} is a new run`));
   await snap(page, "08-reconnected");
-  const unexpected = browser.consoleErrors.filter((m) => !/WebSocket connection to .* failed|ERR_CONNECTION_REFUSED/.test(m));
+  // (a download that was in flight as the server stopped is answered 503: it is shutting down)
+  const unexpected = browser.consoleErrors.filter((m) => !/WebSocket connection to .* failed|ERR_CONNECTION_REFUSED|status of 503/.test(m));
   assert.deepEqual(unexpected, [], "only the expected connection failures were logged while the server was down");
 });
 
