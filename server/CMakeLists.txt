@@ -19,6 +19,7 @@ add_library(biped_server
   src/runs/archive.cpp
   src/runs/downloads.cpp
   src/runs/fanout.cpp
+  src/runs/history.cpp
   src/runs/owners.cpp
   src/runs/pacer.cpp
   src/runs/resolve.cpp

@@ -37,6 +37,7 @@
 #include "runs/archive.hpp"
 #include "runs/downloads.hpp"
 #include "runs/fanout.hpp"
+#include "runs/history.hpp"
 #include "runs/pacer.hpp"
 #include "runs/live_run.hpp"
 #include "runs/owners.hpp"
@@ -279,6 +280,7 @@ struct Manager::Impl {
 
   void reset(LiveRun& r) {
     r.driver->reset();
+    ++r.generation;
     r.outcome.clear();
     r.origin = Clock::now();
     if (r.rec) r.rec->reset(r.driver->frame(), r.driver->landing_leg());
@@ -410,8 +412,38 @@ struct Manager::Impl {
       }
     }
     const long start = r.tick();
-    while (r.tick() < target && r.status == v1::RUN_STATUS_RUNNING) step_once(r);
+    bool waiting = false, for_join = false;
+    std::shared_ptr<StreamCredit> wait_credit;
+    while (r.tick() < target && r.status == v1::RUN_STATUS_RUNNING) {
+      // a run that can wait does, for a lossless reader without room or one catching up
+      if (const Subscriber* s = r.fanout.waiting_for()) {
+        waiting = true;
+        for_join = s->catching_up;
+        wait_credit = s->credit;
+        break;
+      }
+      step_once(r);
+    }
     metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick() - start), std::memory_order_relaxed);
+    if (waiting) {
+      release_held(r);
+      if (!r.afap) {
+        // a paced run slows down: its clock stands still while it waits
+        r.origin = Clock::now() - std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(
+                                      static_cast<double>(r.tick()) * kTickSeconds / r.speed));
+        r.scheduled = false;
+      } else if (for_join) {
+        r.scheduled = false;  // the join goes on with it (HistoryPlan::joined)
+      } else {
+        r.scheduled = false;
+        wait_credit->wake_when_room([this, weak = r.self] {
+          if (auto run = weak.lock()) {
+            if (!run->scheduled.exchange(true)) post_service(*run);
+          }
+        });
+      }
+      return;
+    }
     if (r.afap && r.status == v1::RUN_STATUS_RUNNING) {
       post_service(r);
     } else {
@@ -587,6 +619,7 @@ struct Manager::Impl {
     run->origin = Clock::now() - std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(
                                      static_cast<double>(run->tick()) * kTickSeconds / run->speed));
     run->status = req.start_paused() ? v1::RUN_STATUS_PAUSED : v1::RUN_STATUS_RUNNING;
+    run->fanout.set_can_wait(pacing.pacing != v1::PACING_REALTIME);
     run->paced_running = run->status == v1::RUN_STATUS_RUNNING && !run->afap;
     return run;
   }
@@ -981,8 +1014,8 @@ v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req, std::uin
 }
 
 v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding encoding,
-                                      std::uint64_t subscription,
-                                      const std::weak_ptr<StreamSink>& sink) {
+                                      std::uint64_t subscription, const std::weak_ptr<StreamSink>& sink,
+                                      const std::shared_ptr<StreamCredit>& credit) {
   Impl& m = *impl_;
   const double rate = req.max_rate_hz();
   if (!(rate > 0.0 && rate <= m.config.limits.max_rate_hz)) {
@@ -991,6 +1024,14 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
         << "] is required, got " << rate;
     throw RequestError("out_of_range", msg.str(), "subscribe.maxRateHz");
   }
+  const bool history = req.has_from_sim_time();
+  if (history && !(std::isfinite(req.from_sim_time()) && req.from_sim_time() >= 0.0)) {
+    std::ostringstream msg;
+    msg << "subscribe.fromSimTime: a simulated time >= 0 s is required (0: from the start), got "
+        << req.from_sim_time();
+    throw RequestError("invalid_value", msg.str(), "subscribe.fromSimTime");
+  }
+  if ((history || req.lossless()) && !credit) throw std::logic_error("a lossless stream needs its session's credit");
   auto run = m.find(req.run_id());
   std::lock_guard lock(run->mu);
   LiveRun& r = *run;
@@ -999,19 +1040,43 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
                                                    " subscribers (max-subscribers-per-run " +
                                                    std::to_string(m.config.limits.max_subscribers_per_run) + ")");
   }
+  if (history && r.tick() + 1 > static_cast<long>(m.config.limits.max_csv_rows)) {
+    throw RequestError("out_of_range",
+                       "subscribe.fromSimTime: the run has " + std::to_string(r.tick() + 1) +
+                           " ticks to replay, more than max-csv-rows " + std::to_string(m.config.limits.max_csv_rows),
+                       "subscribe.fromSimTime");
+  }
   Subscriber s;
   s.id = subscription;
   s.sink = sink;
   s.encoding = encoding;
   const double pace = r.afap ? 1.0 : r.speed;
   s.every = std::max(1L, std::lround(pace / (rate * kTickSeconds)));
-  s.holds_events = rate >= kHeldEventsMinRateHz;
+  s.lossless = req.lossless();
+  s.catching_up = history;
+  s.credit = credit;
+  // a lossless reader's step events go as they come (each counted), not held for the next frame
+  s.holds_events = rate >= kHeldEventsMinRateHz && !s.lossless;
   const long every = s.every;
   r.fanout.add(std::move(s), r.id, r.tick(), r.driver->frame());
+  if (history) {
+    HistoryPlan plan;
+    plan.run = run;
+    plan.subscription = subscription;
+    plan.sink = sink;
+    plan.encoding = encoding;
+    plan.every = every;
+    plan.from_tick = static_cast<long>(std::ceil(req.from_sim_time() / kTickSeconds - 1e-9));
+    plan.credit = credit;
+    plan.model = m.model;
+    plan.joined = [&m](LiveRun& joined) { m.kick(joined); };
+    start_history(std::move(plan), m.downloads);
+  }
   v1::SubscribeReply reply;
   reply.set_subscription_id("s" + std::to_string(subscription));
   m.info(r, *reply.mutable_run(), true);
   reply.set_frame_interval_s(static_cast<double>(every) * kTickSeconds);
+  reply.set_lossless(req.lossless());
   return reply;
 }
 

@@ -134,8 +134,9 @@ struct Server::Impl final : net::SessionHost {
 
   std::uint64_t next_subscription_id() override { return manager.next_subscription_id(); }
   v1::SubscribeReply subscribe(const v1::SubscribeRequest& request, Encoding encoding, std::uint64_t subscription,
-                               const std::weak_ptr<StreamSink>& sink) override {
-    return manager.subscribe(request, encoding, subscription, sink);
+                               const std::weak_ptr<StreamSink>& sink,
+                               const std::shared_ptr<StreamCredit>& credit) override {
+    return manager.subscribe(request, encoding, subscription, sink, credit);
   }
   void unsubscribe(const std::string& run_id, std::uint64_t subscription) override {
     manager.unsubscribe(run_id, subscription);

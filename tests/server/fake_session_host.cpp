@@ -42,7 +42,8 @@ std::optional<v1::ServerMessage> FakeHost::handle_request(const v1::ClientMessag
 
 v1::SubscribeReply FakeHost::subscribe(const v1::SubscribeRequest& request, server::Encoding,
                                        std::uint64_t subscription,
-                                       const std::weak_ptr<server::StreamSink>& sink) {
+                                       const std::weak_ptr<server::StreamSink>& sink,
+                                       const std::shared_ptr<server::StreamCredit>&) {
   if (request.run_id() != "r1") throw server::RequestError("unknown_run", "no run '" + request.run_id() + "'");
   subscriptions.push_back({subscription, request.run_id(), sink});
   v1::SubscribeReply reply;

@@ -63,7 +63,8 @@ class FakeHost final : public server::net::SessionHost {
   std::uint64_t next_subscription_id() override { return next_subscription_++; }
   v1::SubscribeReply subscribe(const v1::SubscribeRequest& request, server::Encoding encoding,
                                std::uint64_t subscription,
-                               const std::weak_ptr<server::StreamSink>& sink) override;
+                               const std::weak_ptr<server::StreamSink>& sink,
+                               const std::shared_ptr<server::StreamCredit>& credit) override;
   void unsubscribe(const std::string& run_id, std::uint64_t subscription) override;
   /// Run "r1" has a CSV answered whole; "r2" one streamed in three pieces; "r3" one that breaks
   /// off after its first piece; any other run is unknown.

@@ -8,12 +8,13 @@
 namespace biped::server::net {
 
 void Mailbox::push_frame(std::shared_ptr<StreamTarget> to, std::uint64_t sub,
-                         std::shared_ptr<const std::string> body, std::uint32_t seq) {
-  push({std::move(to), sub, std::move(body), seq, {}});
+                         std::shared_ptr<const std::string> body, std::uint32_t seq, bool counted) {
+  push({std::move(to), sub, std::move(body), seq, counted, {}});
 }
 
-void Mailbox::push_event(std::shared_ptr<StreamTarget> to, std::uint64_t sub, const v1::Event& event) {
-  push({std::move(to), sub, nullptr, 0, event});
+void Mailbox::push_event(std::shared_ptr<StreamTarget> to, std::uint64_t sub, const v1::Event& event,
+                         bool counted) {
+  push({std::move(to), sub, nullptr, 0, counted, event});
 }
 
 void Mailbox::push(Delivery&& d) {
@@ -45,9 +46,9 @@ void Mailbox::drain() {
   }
   for (Delivery& d : draining_) {
     if (d.body) {
-      d.to->deliver_frame(d.sub, d.body, d.seq);
+      d.to->deliver_frame(d.sub, d.body, d.seq, d.counted);
     } else {
-      d.to->deliver_event(d.sub, std::move(d.event));
+      d.to->deliver_event(d.sub, std::move(d.event), d.counted);
     }
   }
   StreamTarget* last = nullptr;

@@ -26,8 +26,8 @@ class StreamTarget {
  public:
   virtual ~StreamTarget() = default;
   virtual void deliver_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body,
-                             std::uint32_t seq) = 0;
-  virtual void deliver_event(std::uint64_t sub, v1::Event&& event) = 0;
+                             std::uint32_t seq, bool counted) = 0;
+  virtual void deliver_event(std::uint64_t sub, v1::Event&& event, bool counted) = 0;
   /// After a drain's deliveries (once or more per target): starts writing what they queued, so
   /// that everything one drain brings a connection leaves in one write.
   virtual void deliveries_done() = 0;
@@ -43,8 +43,8 @@ class Mailbox {
 
   /// From any thread.
   void push_frame(std::shared_ptr<StreamTarget> to, std::uint64_t sub,
-                  std::shared_ptr<const std::string> body, std::uint32_t seq);
-  void push_event(std::shared_ptr<StreamTarget> to, std::uint64_t sub, const v1::Event& event);
+                  std::shared_ptr<const std::string> body, std::uint32_t seq, bool counted);
+  void push_event(std::shared_ptr<StreamTarget> to, std::uint64_t sub, const v1::Event& event, bool counted);
 
  private:
   struct Delivery {
@@ -52,6 +52,7 @@ class Mailbox {
     std::uint64_t sub = 0;
     std::shared_ptr<const std::string> body;  // a frame; null for an event
     std::uint32_t seq = 0;
+    bool counted = false;
     v1::Event event;
   };
 

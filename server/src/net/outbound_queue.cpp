@@ -2,6 +2,8 @@
 
 #include <fmt/format.h>
 
+#include <algorithm>
+
 namespace biped::server::net {
 
 OutboundQueue::~OutboundQueue() {
@@ -9,12 +11,24 @@ OutboundQueue::~OutboundQueue() {
                                  std::memory_order_relaxed);
 }
 
-const std::string& OutboundQueue::add_subscription(std::uint64_t id, std::string run_id, Encoding encoding) {
+const std::string& OutboundQueue::add_subscription(std::uint64_t id, std::string run_id, Encoding encoding,
+                                                   std::shared_ptr<StreamCredit> credit) {
   Subscription& s = subs_[id];
   s.id_text = fmt::format("s{}", id);
   s.run_id = std::move(run_id);
   s.encoding = encoding;
+  s.credit = std::move(credit);
   return s.id_text;
+}
+
+void OutboundQueue::give_back_all(Subscription& s) {
+  if (!s.credit) return;
+  for (const auto& f : s.frames) {
+    if (f.counted) s.credit->give_back();
+  }
+  for (const bool counted : s.event_counted) {
+    if (counted) s.credit->give_back();
+  }
 }
 
 void OutboundQueue::remove_subscription(std::uint64_t id) {
@@ -30,7 +44,10 @@ const std::string* OutboundQueue::run_of(std::uint64_t id) const {
 std::vector<std::pair<std::uint64_t, std::string>> OutboundQueue::take_subscriptions() {
   std::vector<std::pair<std::uint64_t, std::string>> out;
   out.reserve(subs_.size());
-  for (auto& [id, s] : subs_) out.emplace_back(id, std::move(s.run_id));
+  for (auto& [id, s] : subs_) {
+    give_back_all(s);
+    out.emplace_back(id, std::move(s.run_id));
+  }
   subs_.clear();
   ready_.clear();
   account_stream(-static_cast<std::int64_t>(stream_bytes_));
@@ -42,6 +59,7 @@ void OutboundQueue::drop(SubscriptionMap::iterator it) {
   for (const auto& f : it->second.frames) bytes += f.body->size();
   for (const auto& e : it->second.events) bytes += e.size();
   account_stream(-static_cast<std::int64_t>(bytes));
+  give_back_all(it->second);
   subs_.erase(it);  // a stale id left in ready_ is skipped
 }
 
@@ -52,32 +70,43 @@ void OutboundQueue::push_control(std::string data, bool binary) {
 }
 
 void OutboundQueue::push_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body,
-                               std::uint32_t seq) {
+                               std::uint32_t seq, bool counted) {
   auto it = subs_.find(sub);
-  if (it == subs_.end() || streams_stopped_) return;
+  if (it == subs_.end() || streams_stopped_) {
+    if (it != subs_.end() && counted && it->second.credit) it->second.credit->give_back();
+    return;
+  }
   Subscription& s = it->second;
-  if (s.frames.size() >= limits_.frames_per_subscription ||
-      stream_bytes_ + body->size() > limits_.send_budget_bytes) {
+  // (counted frames, a lossless stream's, are neither dropped nor count against the cap)
+  if (!counted && (s.frames.size() - s.counted_frames >= limits_.frames_per_subscription ||
+                   stream_bytes_ + body->size() > limits_.send_budget_bytes)) {
     ++s.missed;
     metrics_.frames_dropped_total.fetch_add(1, std::memory_order_relaxed);
-    if (s.frames.empty()) return;  // over the connection's budget: this frame goes
+    auto oldest = std::find_if(s.frames.begin(), s.frames.end(), [](const PendingFrame& f) { return !f.counted; });
+    if (oldest == s.frames.end()) return;  // over the connection's budget: this frame goes
     // newest wins: the oldest unsent frame makes room
-    account_stream(-static_cast<std::int64_t>(s.frames.front().body->size()));
-    s.frames.pop_front();
+    account_stream(-static_cast<std::int64_t>(oldest->body->size()));
+    s.frames.erase(oldest);
   }
-  s.frames.push_back({body, seq, s.next_order++});
+  s.frames.push_back({body, seq, s.next_order++, counted});
+  s.counted_frames += counted ? 1 : 0;
   account_stream(static_cast<std::int64_t>(body->size()));
   mark_ready(sub, s);
 }
 
-void OutboundQueue::push_event(std::uint64_t sub, v1::Event event) {
+void OutboundQueue::push_event(std::uint64_t sub, v1::Event event, bool counted) {
   auto it = subs_.find(sub);
-  if (it == subs_.end() || streams_stopped_) return;
+  if (it == subs_.end() || streams_stopped_) {
+    if (it != subs_.end() && counted && it->second.credit) it->second.credit->give_back();
+    return;
+  }
   Subscription& s = it->second;
-  if (s.events.size() >= limits_.events_per_subscription) {
+  if (!counted && s.events.size() >= limits_.events_per_subscription) {
+    if (s.event_counted.front() && s.credit) s.credit->give_back();
     account_stream(-static_cast<std::int64_t>(s.events.front().size()));
     s.events.pop_front();
     s.event_orders.pop_front();
+    s.event_counted.pop_front();
     ++s.events_missed;
     metrics_.events_dropped_total.fetch_add(1, std::memory_order_relaxed);
   }
@@ -88,6 +117,7 @@ void OutboundQueue::push_event(std::uint64_t sub, v1::Event event) {
   *m.mutable_event() = std::move(event);
   s.events.push_back(encode(m, s.encoding));
   s.event_orders.push_back(s.next_order++);
+  s.event_counted.push_back(counted);
   account_stream(static_cast<std::int64_t>(s.events.back().size()));
   mark_ready(sub, s);
 }
@@ -117,12 +147,18 @@ bool OutboundQueue::next(Message& out) {
       out.data = std::move(s.events.front());
       s.events.pop_front();
       s.event_orders.pop_front();
+      if (s.event_counted.front() && s.credit) s.credit->give_back();
+      s.event_counted.pop_front();
       account_stream(-static_cast<std::int64_t>(out.data.size()));
       out.kind = Kind::kEvent;
     } else if (!s.frames.empty()) {
       const auto& f = s.frames.front();
       out.data = encode_frame_message(*f.body, s.encoding, s.id_text, f.seq, s.missed);
       account_stream(-static_cast<std::int64_t>(f.body->size()));
+      if (f.counted) {
+        --s.counted_frames;
+        if (s.credit) s.credit->give_back();
+      }
       s.frames.pop_front();
       out.kind = Kind::kFrame;
     } else {

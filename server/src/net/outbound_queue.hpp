@@ -9,6 +9,9 @@
 // beyond the connection's `send_budget_bytes`, the oldest unsent frame gives way to the newest
 // and is counted as missed, a count the next frame written carries. Events are kept up to
 // `events_per_subscription`, then the oldest go, counted in the next event's `missed`.
+// A counted message (of a lossless stream: a lossless subscription, or a replayed past) is
+// never dropped: its producer holds credit for it (StreamCredit), given back here as the message
+// is taken for writing, so what waits stays within the credit's window.
 // Every queued byte is also counted in Metrics::queue_bytes.
 
 #include <cstddef>
@@ -22,6 +25,7 @@
 
 #include "biped/server/codec.hpp"
 #include "biped/server/config.hpp"
+#include "biped/server/manager.hpp"
 #include "biped/server/metrics.hpp"
 #include "biped/v1/biped.pb.h"
 
@@ -45,9 +49,11 @@ class OutboundQueue {
 
   // ---- subscriptions ----
 
-  /// Registers subscription `id` of run `run_id`; its messages are encoded in `encoding`.
+  /// Registers subscription `id` of run `run_id`; its messages are encoded in `encoding`;
+  /// `credit` (null when it has no lossless part) gets back what its counted messages took.
   /// Returns its id as the client sees it ("s<id>").
-  const std::string& add_subscription(std::uint64_t id, std::string run_id, Encoding encoding);
+  const std::string& add_subscription(std::uint64_t id, std::string run_id, Encoding encoding,
+                                      std::shared_ptr<StreamCredit> credit = nullptr);
   /// Forgets a subscription and drops whatever it still had queued. Unknown ids are ignored.
   void remove_subscription(std::uint64_t id);
   /// The run of a subscription, or null when there is no such subscription (never was, was
@@ -62,10 +68,12 @@ class OutboundQueue {
   /// A control reply (an answer, an error, sweep progress): never dropped.
   void push_control(std::string data, bool binary);
   /// A frame of `sub`; `body` is the shared part of the frame (codec's encode_frame_body).
-  void push_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body, std::uint32_t seq);
+  /// A counted one is never dropped.
+  void push_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body, std::uint32_t seq,
+                  bool counted = false);
   /// An event of `sub`; its subscription_id and missed fields are filled here. A run's
-  /// `deleted` event ends the subscription once it has been taken.
-  void push_event(std::uint64_t sub, v1::Event event);
+  /// `deleted` event ends the subscription once it has been taken. A counted one is never dropped.
+  void push_event(std::uint64_t sub, v1::Event event, bool counted = false);
   /// From now on stream messages are neither queued nor taken: only control replies go out
   /// (before the close handshake).
   void stop_streams() { streams_stopped_ = true; }
@@ -86,17 +94,21 @@ class OutboundQueue {
     std::shared_ptr<const std::string> body;
     std::uint32_t seq = 0;
     std::uint64_t order = 0;
+    bool counted = false;
   };
   struct Subscription {
     std::string id_text;
     std::string run_id;
     Encoding encoding = Encoding::kJson;
     std::deque<PendingFrame> frames;  // unsent, oldest first
+    std::size_t counted_frames = 0;   // of `frames`
     std::uint32_t missed = 0;
     std::uint32_t events_missed = 0;
     std::deque<std::string> events;  // encoded
     // arrival order of each queued event (frames carry theirs): sent in that order
     std::deque<std::uint64_t> event_orders;
+    std::deque<bool> event_counted;
+    std::shared_ptr<StreamCredit> credit;
     std::uint64_t next_order = 0;
     bool ready = false;  // in ready_
     bool ended = false;  // the run is gone: remove once drained
@@ -110,6 +122,8 @@ class OutboundQueue {
   void mark_ready(std::uint64_t sub, Subscription& s);
   void drop(SubscriptionMap::iterator it);
   void account_stream(std::int64_t delta);
+  // gives back the credit of every counted message `s` still holds
+  static void give_back_all(Subscription& s);
 
   const Limits& limits_;
   Metrics& metrics_;

@@ -73,7 +73,8 @@ class SessionHost {
   virtual std::uint64_t next_subscription_id() = 0;
   /// Adds a subscriber; frames and events follow through `sink`. Throws RequestError.
   virtual v1::SubscribeReply subscribe(const v1::SubscribeRequest& request, Encoding encoding,
-                                       std::uint64_t subscription, const std::weak_ptr<StreamSink>& sink) = 0;
+                                       std::uint64_t subscription, const std::weak_ptr<StreamSink>& sink,
+                                       const std::shared_ptr<StreamCredit>& credit) = 0;
   virtual void unsubscribe(const std::string& run_id, std::uint64_t subscription) = 0;
   /// The answer goes to `sink` from some other thread, whole or piece by piece. Throws
   /// RequestError (unknown run).

@@ -86,19 +86,22 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
   }
 
   // StreamSink: called from worker threads; through the io thread's mailbox.
-  void push_frame(std::uint64_t sub, std::shared_ptr<const std::string> body, std::uint32_t seq) override {
-    mailbox_.push_frame(this->shared_from_this(), sub, std::move(body), seq);
+  void push_frame(std::uint64_t sub, std::shared_ptr<const std::string> body, std::uint32_t seq,
+                  bool counted) override {
+    mailbox_.push_frame(this->shared_from_this(), sub, std::move(body), seq, counted);
   }
-  void push_event(std::uint64_t sub, const v1::Event& event) override {
-    mailbox_.push_event(this->shared_from_this(), sub, event);
+  void push_event(std::uint64_t sub, const v1::Event& event, bool counted) override {
+    mailbox_.push_event(this->shared_from_this(), sub, event, counted);
   }
 
   // StreamTarget: the mailbox's drain, on this session's io thread.
-  void deliver_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body,
-                     std::uint32_t seq) override {
-    queue_.push_frame(sub, body, seq);  // written by deliveries_done, after the rest of the drain
+  void deliver_frame(std::uint64_t sub, const std::shared_ptr<const std::string>& body, std::uint32_t seq,
+                     bool counted) override {
+    queue_.push_frame(sub, body, seq, counted);  // written by deliveries_done, after the rest of the drain
   }
-  void deliver_event(std::uint64_t sub, v1::Event&& event) override { queue_.push_event(sub, std::move(event)); }
+  void deliver_event(std::uint64_t sub, v1::Event&& event, bool counted) override {
+    queue_.push_event(sub, std::move(event), counted);
+  }
   void deliveries_done() override { maybe_write(); }
 
   // SweepSink: called from sweep threads; progress and results are never dropped.
@@ -260,10 +263,13 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
                              std::to_string(limits_.max_subscriptions_per_connection) + ")");
     }
     const std::uint64_t id = host_.next_subscription_id();
-    // register locally first: the manager pushes the first frame before it returns
-    const std::string id_text = queue_.add_subscription(id, req.run_id(), enc);
+    // a lossless stream (or a replayed past) is paced by credit the queue gives back as it
+    // writes; register locally first: the manager pushes the first frame before it returns
+    std::shared_ptr<StreamCredit> credit;
+    if (req.lossless() || req.has_from_sim_time()) credit = std::make_shared<StreamCredit>(kLosslessWindow);
+    const std::string id_text = queue_.add_subscription(id, req.run_id(), enc, credit);
     try {
-      *reply.mutable_subscribed() = host_.subscribe(req, enc, id, this->weak_from_this());
+      *reply.mutable_subscribed() = host_.subscribe(req, enc, id, this->weak_from_this(), credit);
     } catch (...) {
       queue_.remove_subscription(id);
       throw;
@@ -388,6 +394,8 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
   // the batch being written: whole WebSocket frames of up to kBatchMessages messages (a frame
   // in it can no longer give way to a newer one, so a slow reader's batch stays small)
   static constexpr std::size_t kBatchMessages = 16;
+  // counted messages (of a lossless stream) a producer may have on their way to this queue
+  static constexpr long kLosslessWindow = 64;
   static constexpr std::size_t kBatchBytes = 64 * 1024;
   std::string batch_;
   std::uint64_t batch_frames_ = 0;

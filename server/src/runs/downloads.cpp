@@ -4,6 +4,7 @@
 
 #include <boost/asio/post.hpp>
 #include <boost/asio/thread_pool.hpp>
+#include <spdlog/spdlog.h>
 
 #include <algorithm>
 #include <cassert>
@@ -36,6 +37,25 @@ void Downloads::stop() {
 
 void Downloads::check_not_stopping() const {
   if (stopping_.load(std::memory_order_relaxed)) throw Abandoned{};
+}
+
+void Downloads::post_task(std::function<void()> task) {
+  if (!pool_ || stopping_) return;
+  boost::asio::post(*pool_, [this, task = std::move(task)] {
+    thread_local bool lowered = false;
+    if (!lowered) {
+      name_this_thread("biped-download");
+      lower_this_threads_priority("download", kDownloadNice);
+      lowered = true;
+    }
+    if (stopping_) return;
+    try {
+      task();
+    } catch (const Abandoned&) {
+    } catch (const std::exception& e) {
+      spdlog::error("a replay on a download thread failed: {}", e.what());
+    }
+  });
 }
 
 void Downloads::post(const std::shared_ptr<DownloadSink>& sink, std::function<void(DownloadSink&)> make) {

@@ -39,6 +39,10 @@ class Downloads {
   /// given (complete, or begin/write.../end). An exception it throws, or an answer it never
   /// gives, ends the answer as well as it can (an error status, or a body cut short).
   void post(const std::shared_ptr<DownloadSink>& sink, std::function<void(DownloadSink&)> make);
+  /// Runs `task` on a download thread, outside the max-downloads admission (a replayed past
+  /// for a subscription, which yields its thread whenever its reader has no room). Dropped
+  /// when the server is stopping. An exception it throws is logged.
+  void post_task(std::function<void()> task);
   /// Throws (not a std::exception) when the server stops; a download's loop calls it.
   void check_not_stopping() const;
 

@@ -2,7 +2,12 @@
 // Fan-out: the subscribers of one run and what each is sent. Frames are decimated to each
 // subscriber's rate and encoded once per encoding per tick; a fast subscriber's step events
 // ride with its next frame (one write instead of several). The sink (a session's mailbox)
-// decides what a slow reader gets. Not thread-safe: the run's mutex guards it.
+// decides what a slow reader gets (newest wins), except for a lossless subscriber: its frames
+// and events are counted against its credit (StreamCredit), and a run that can wait (as fast as
+// possible, or a multiple of real time) waits while one has no room; a real-time run cannot,
+// and a lossless subscriber a second behind it is told so and gets newest-wins from then on. A
+// subscriber catching up on the run's past (history.hpp) gets no live frames until it joins;
+// its state events wait for the join. Not thread-safe: the run's mutex guards it.
 
 #include <cstdint>
 #include <memory>
@@ -31,6 +36,12 @@ struct Subscriber {
   // they wait at most one frame interval. Every other event sends them at once, ahead of it.
   bool holds_events = false;
   std::vector<v1::Event> held;
+  /// Paces a lossless subscriber, and a replayed past (null when it has neither).
+  std::shared_ptr<StreamCredit> credit;
+  bool lossless = false;
+  /// Its past is being replayed: live frames and step events are the replay's to send.
+  bool catching_up = false;
+  std::vector<v1::Event> deferred;  // state events while catching up, sent when it joins
 };
 
 class Fanout {
@@ -41,6 +52,17 @@ class Fanout {
 
   std::size_t size() const { return subs_.size(); }
   bool empty() const { return subs_.empty(); }
+  /// Whether the run may wait for its readers (false for a real-time run).
+  void set_can_wait(bool can_wait) { can_wait_ = can_wait; }
+  /// A subscriber the run should wait for: one catching up, or a lossless one without room.
+  /// Null when there is none.
+  const Subscriber* waiting_for() const;
+  /// The subscriber `id`, or null.
+  Subscriber* find(std::uint64_t id);
+  /// Ends subscriber `id`'s catching up: its deferred events go now, live frames follow.
+  void join(std::uint64_t id);
+  /// The shared body of a frame of `run_id` in `encoding`.
+  static std::shared_ptr<const std::string> encode_body(const std::string& run_id, const Frame& f, Encoding encoding);
   /// Adds a subscriber and sends it `current` (the run's state now) as its first frame.
   void add(Subscriber s, const std::string& run_id, long tick, const Frame& current);
   /// Removes subscriber `id`; false when it is not one.
@@ -59,10 +81,14 @@ class Fanout {
 
  private:
   void send_held(Subscriber& s, StreamSink& sink);
+  void send_event(Subscriber& s, StreamSink& sink, const v1::Event& e);
+  void send_frame(Subscriber& s, StreamSink& sink, const std::shared_ptr<const std::string>& body, long tick);
   void drop(std::size_t i);
 
   Metrics* metrics_;
   std::vector<Subscriber> subs_;
+  bool can_wait_ = true;
+  std::size_t pacers_ = 0;  // subscribers lossless or catching up
 };
 
 }  // namespace biped::server

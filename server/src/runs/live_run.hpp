@@ -54,6 +54,7 @@ struct LiveRun {
   Fanout fanout;  // its subscribers
   bool deleted = false;
   bool lag_logged = false;
+  std::uint64_t generation = 0;  // counts resets: a replay of an earlier generation is void
   // set while the owner has no open connection: since when (the grace period counts from it)
   std::optional<Clock::time_point> away_since;
   // the run's recording in --data-dir (kept after the run ends: a reset appends to it)

@@ -15,9 +15,11 @@
 // (recording.hpp: request, changes, steps, rows), and the recordings found there at start are
 // listed as ended runs that live only in their files, as do recorded runs past their retention.
 
+#include <atomic>
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -30,16 +32,44 @@
 
 namespace biped::server {
 
+/// Flow control of a stream that loses nothing (a lossless subscription, or a subscription's
+/// replayed history): the producer has at most `window()` counted messages on their way that
+/// the session has not yet taken for writing. The producer take()s one per counted message; the
+/// session gives it back as it takes the message (or drops it with its subscription); a producer
+/// without room asks to be woken once half the window is free. Thread-safe.
+class StreamCredit {
+ public:
+  explicit StreamCredit(long window) : window_(window) {}
+  long window() const { return window_; }
+  long outstanding() const { return outstanding_.load(std::memory_order_acquire); }
+  bool has_room() const { return outstanding() < window_; }
+  /// Producer: a counted message is on its way.
+  void take() { outstanding_.fetch_add(1, std::memory_order_acq_rel); }
+  /// Session: a counted message has been taken for writing, or dropped.
+  void give_back();
+  /// Producer: `wake` is called once (from whichever thread frees the room, or now) when at
+  /// most half the window is outstanding. A later call replaces an earlier one not yet made.
+  void wake_when_room(std::function<void()> wake);
+
+ private:
+  const long window_;
+  std::atomic<long> outstanding_{0};
+  std::mutex mu_;
+  std::function<void()> wake_;  // guarded by mu_
+};
+
 /// Where a subscription's stream goes (a WebSocket session). Called from worker threads; an
 /// implementation only hands the message over to its network thread (the session's mailbox).
+/// A `counted` message belongs to a lossless stream: it is never dropped for a slow reader
+/// (the producer has taken credit for it) and gives its credit back when taken for writing.
 class StreamSink {
  public:
   virtual ~StreamSink() = default;
   /// A frame of `subscription`; `body` is shared by every reader of the same tick and encoding.
   virtual void push_frame(std::uint64_t subscription, std::shared_ptr<const std::string> body,
-                          std::uint32_t seq) = 0;
+                          std::uint32_t seq, bool counted = false) = 0;
   /// An event of `subscription` (its subscription_id and missed fields are the sink's to fill).
-  virtual void push_event(std::uint64_t subscription, const v1::Event& event) = 0;
+  virtual void push_event(std::uint64_t subscription, const v1::Event& event, bool counted = false) = 0;
 };
 
 /// Hand-overs held back while a worker steps a group of runs. A sink pushed to while a batch
@@ -112,9 +142,13 @@ class Manager {
   std::optional<v1::RunInfo> control(const v1::ControlRunRequest& request, std::uint64_t connection,
                                      std::function<void(v1::RunInfo)> stepped);
   v1::SetParamsReply set_params(const v1::SetParamsRequest& request, std::uint64_t connection);
-  /// Adds a subscriber and pushes it a frame of the run's current state.
+  /// Adds a subscriber and pushes it a frame of the run's current state; or, when it asks for
+  /// the run's past (from_sim_time), replays that first on a download thread and joins the live
+  /// stream after it. `credit` (the session's, registered with its queue) paces a lossless
+  /// subscription and a replayed past; it is required for either.
   v1::SubscribeReply subscribe(const v1::SubscribeRequest& request, Encoding encoding,
-                               std::uint64_t subscription, const std::weak_ptr<StreamSink>& sink);
+                               std::uint64_t subscription, const std::weak_ptr<StreamSink>& sink,
+                               const std::shared_ptr<StreamCredit>& credit = nullptr);
   void unsubscribe(const std::string& run_id, std::uint64_t subscription);
   /// A connection closed. When it was the last to hold its owner token, that owner's unfinished
   /// runs go on for Limits::orphan_grace_s, then pause (a later connection presenting the
