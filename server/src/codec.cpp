@@ -6,10 +6,13 @@
 #include <cstdlib>
 #include <cstring>
 #include <iomanip>
+#include <limits>
 #include <sstream>
 #include <unordered_map>
 
+#include <google/protobuf/io/coded_stream.h>
 #include <google/protobuf/util/json_util.h>
+#include <google/protobuf/wire_format_lite.h>
 #include <nlohmann/json.hpp>
 
 #include "biped/simulation.hpp"
@@ -48,6 +51,27 @@ std::string json_kind(const Json& j) {
     case Json::value_t::number_unsigned: return "an integer";
     default: return "an unsupported value";
   }
+}
+
+// The values of an integer field's type (exact as doubles for the 32-bit types).
+struct IntegerRange {
+  double lo, hi;
+};
+
+IntegerRange integer_range(const pb::FieldDescriptor* f) {
+  switch (f->cpp_type()) {
+    case pb::FieldDescriptor::CPPTYPE_UINT32: return {0.0, 4294967295.0};
+    case pb::FieldDescriptor::CPPTYPE_UINT64: return {0.0, 18446744073709551615.0};
+    case pb::FieldDescriptor::CPPTYPE_INT64: return {-9223372036854775808.0, 9223372036854775807.0};
+    default: return {-2147483648.0, 2147483647.0};  // int32, and enums (their numbers are int32)
+  }
+}
+
+bool integer_out_of_range(CodecError& err, const std::string& path, const IntegerRange& range,
+                          const std::string& got) {
+  std::ostringstream text;
+  text << std::fixed << std::setprecision(0) << "[" << range.lo << ", " << range.hi << "]";
+  return fail(err, "invalid_value", path + ": must be an integer in " + text.str() + ", got " + got, path);
 }
 
 // Checks one JSON value against a (non-repeated) field type.
@@ -156,24 +180,15 @@ bool check_json_value(const Json& j, const pb::FieldDescriptor* f, const std::st
       if (!std::isfinite(v) || v != std::floor(v)) {
         return fail(err, "wrong_type", path + ": expected an integer, got " + j.dump(), path);
       }
-      const auto type = f->cpp_type();
-      const bool is_unsigned = type == pb::FieldDescriptor::CPPTYPE_UINT32 || type == pb::FieldDescriptor::CPPTYPE_UINT64;
-      const bool wide = type == pb::FieldDescriptor::CPPTYPE_INT64 || type == pb::FieldDescriptor::CPPTYPE_UINT64;
-      const double lo = is_unsigned ? 0.0 : (wide ? -9223372036854775808.0 : -2147483648.0);
-      const double hi = is_unsigned ? (wide ? 18446744073709551615.0 : 4294967295.0)
-                                    : (wide ? 9223372036854775807.0 : 2147483647.0);
-      if (v < lo || v > hi) {
-        std::ostringstream range;
-        range << std::fixed << std::setprecision(0) << "[" << lo << ", " << hi << "]";
-        return fail(err, "invalid_value", path + ": must be an integer in " + range.str() + ", got " + j.dump(), path);
-      }
+      const IntegerRange range = integer_range(f);
+      if (v < range.lo || v > range.hi) return integer_out_of_range(err, path, range, j.dump());
       return true;
     }
     case pb::FieldDescriptor::CPPTYPE_BOOL:
       return j.is_boolean() ? true : wrong("true or false");
     case pb::FieldDescriptor::CPPTYPE_STRING:
       return j.is_string() ? true : wrong("a string");
-    case pb::FieldDescriptor::CPPTYPE_ENUM:
+    case pb::FieldDescriptor::CPPTYPE_ENUM: {
       if (j.is_string()) {
         if (f->enum_type()->FindValueByName(j.get<std::string>()) == nullptr) {
           std::string names;
@@ -185,41 +200,125 @@ bool check_json_value(const Json& j, const pb::FieldDescriptor* f, const std::st
         }
         return true;
       }
-      return j.is_number_integer() ? true : wrong("an enum name");
+      if (!j.is_number_integer()) return wrong("an enum name");
+      const IntegerRange range = integer_range(f);
+      const double v = j.get<double>();
+      return (v >= range.lo && v <= range.hi) || integer_out_of_range(err, path, range, j.dump());
+    }
   }
   return true;
 }
 
-bool check_unknown_binary(const pb::Message& m, const std::string& path, CodecError& err) {
-  const pb::Reflection* r = m.GetReflection();
-  const pb::UnknownFieldSet& unknown = r->GetUnknownFields(m);
-  if (!unknown.empty()) {
-    const std::string number = std::to_string(unknown.field(0).number());
-    if (path.empty()) {
-      return fail(err, "unknown_message",
-                  "unknown message or field number " + number + " in " + m.GetDescriptor()->name(),
-                  "#" + number);
+// ---- binary: the wire against the schema ------------------------------------------------------
+// protobuf's parser takes what the JSON decoder refuses: a second member of a oneof and a field
+// given twice (the last wins, or two messages merge), and a varint too wide for its 32-bit
+// field (cut to its low 32 bits: `steps` 2^32 + 5 reads as 5). A parsed message no longer shows
+// any of it, so the bytes are walked against the descriptors, after protobuf has found them
+// well-formed, and refused with the codes and paths JSON gives. The walk also names an unknown
+// field, or a known one with another wire type, which protobuf keeps as unknown.
+
+using pb::internal::WireFormatLite;
+
+bool not_protobuf(CodecError& err) {
+  return fail(err, "malformed_protobuf", "binary message is not a valid biped.v1.ClientMessage", "");
+}
+
+// Whether varint `v` is a value of `f`'s type (of a 32-bit type protobuf keeps the low 32 bits
+// only); `got` is what it holds, read with 64 bits. A negative int32 or enum comes
+// sign-extended to ten bytes, and fits.
+bool varint_fits(const pb::FieldDescriptor* f, std::uint64_t v, std::string& got) {
+  switch (f->type()) {
+    case pb::FieldDescriptor::TYPE_INT32:
+    case pb::FieldDescriptor::TYPE_ENUM: {
+      const auto s = static_cast<std::int64_t>(v);
+      got = std::to_string(s);
+      return s >= std::numeric_limits<std::int32_t>::min() && s <= std::numeric_limits<std::int32_t>::max();
     }
-    return fail(err, "unknown_field",
-                "unknown field number " + number + " in " + m.GetDescriptor()->name(),
-                join(path, "#" + number));
+    case pb::FieldDescriptor::TYPE_SINT32: {
+      const std::int64_t s = WireFormatLite::ZigZagDecode64(v);
+      got = std::to_string(s);
+      return s >= std::numeric_limits<std::int32_t>::min() && s <= std::numeric_limits<std::int32_t>::max();
+    }
+    case pb::FieldDescriptor::TYPE_UINT32:
+      got = std::to_string(v);
+      return v <= std::numeric_limits<std::uint32_t>::max();
+    default: return true;
   }
-  std::vector<const pb::FieldDescriptor*> fields;
-  r->ListFields(m, &fields);
-  for (const pb::FieldDescriptor* f : fields) {
-    if (f->cpp_type() != pb::FieldDescriptor::CPPTYPE_MESSAGE) continue;
-    if (f->is_repeated()) {
-      for (int i = 0; i < r->FieldSize(m, f); ++i) {
-        if (!check_unknown_binary(r->GetRepeatedMessage(m, f, i),
-                                  join(path, f->json_name()) + "[" + std::to_string(i) + "]", err)) {
-          return false;
-        }
+}
+
+WireFormatLite::WireType wire_type_of(const pb::FieldDescriptor* f) {
+  return WireFormatLite::WireTypeForFieldType(static_cast<WireFormatLite::FieldType>(f->type()));
+}
+
+bool check_varint(pb::io::CodedInputStream& in, const pb::FieldDescriptor* f, const std::string& path,
+                  CodecError& err) {
+  std::uint64_t v = 0;
+  if (!in.ReadVarint64(&v)) return not_protobuf(err);
+  std::string got;
+  return varint_fits(f, v, got) || integer_out_of_range(err, path, integer_range(f), got);
+}
+
+// The fields of one message of type `d`, to the end of `in` or its limit; `path` names the message.
+bool check_wire(pb::io::CodedInputStream& in, const pb::Descriptor* d, const std::string& path,
+                CodecError& err) {
+  std::vector<std::pair<int, int>> occurrences;  // field number, times seen
+  std::vector<const pb::OneofDescriptor*> oneofs;
+  for (std::uint32_t tag = in.ReadTag(); tag != 0; tag = in.ReadTag()) {
+    const int number = WireFormatLite::GetTagFieldNumber(tag);
+    const WireFormatLite::WireType wire = WireFormatLite::GetTagWireType(tag);
+    const pb::FieldDescriptor* f = d->FindFieldByNumber(number);
+    const bool packed = f != nullptr && f->is_packable() && wire == WireFormatLite::WIRETYPE_LENGTH_DELIMITED;
+    if (f == nullptr || (!packed && wire != wire_type_of(f))) {
+      const std::string n = std::to_string(number);
+      const std::string what =
+          f != nullptr ? "field number " + n + " of " + d->name() + " ('" + f->name() +
+                             "') arrives with another wire type than its type's"
+                       : (path.empty() ? "unknown message or field number " : "unknown field number ") + n +
+                             " in " + d->name();
+      if (path.empty()) return fail(err, "unknown_message", what, "#" + n);
+      return fail(err, "unknown_field", what, join(path, "#" + n));
+    }
+    auto seen = std::find_if(occurrences.begin(), occurrences.end(),
+                             [number](const auto& o) { return o.first == number; });
+    if (seen == occurrences.end()) seen = occurrences.insert(occurrences.end(), {number, 0});
+    std::string p = join(path, f->json_name());
+    if (!f->is_repeated() && seen->second > 0) {
+      return fail(err, "duplicate_key", "'" + p + "' appears twice in one message", p);
+    }
+    if (const pb::OneofDescriptor* o = f->real_containing_oneof()) {
+      if (std::find(oneofs.begin(), oneofs.end(), o) != oneofs.end()) {
+        return fail(err, "invalid_message",
+                    "only one of '" + o->name() + "' may be set, got a second: '" + f->json_name() + "'", p);
       }
-    } else if (!check_unknown_binary(r->GetMessage(m, f), join(path, f->json_name()), err)) {
-      return false;
+      oneofs.push_back(o);
+    }
+    if (packed) {
+      std::uint32_t length = 0;
+      if (!in.ReadVarint32(&length)) return not_protobuf(err);
+      const auto limit = in.PushLimit(static_cast<int>(length));
+      const bool varints = wire_type_of(f) == WireFormatLite::WIRETYPE_VARINT;
+      if (!varints && !in.Skip(static_cast<int>(length))) return not_protobuf(err);
+      while (varints && in.BytesUntilLimit() > 0) {
+        if (!check_varint(in, f, p + "[" + std::to_string(seen->second++) + "]", err)) return false;
+      }
+      in.PopLimit(limit);
+      continue;
+    }
+    if (f->is_repeated()) p = p + "[" + std::to_string(seen->second) + "]";
+    ++seen->second;
+    if (wire == WireFormatLite::WIRETYPE_VARINT) {
+      if (!check_varint(in, f, p, err)) return false;
+    } else if (f->cpp_type() == pb::FieldDescriptor::CPPTYPE_MESSAGE) {
+      std::uint32_t length = 0;
+      if (!in.ReadVarint32(&length)) return not_protobuf(err);
+      const auto limit = in.PushLimit(static_cast<int>(length));
+      if (!check_wire(in, f->message_type(), p, err)) return false;
+      in.PopLimit(limit);
+    } else if (!WireFormatLite::SkipField(&in, tag)) {
+      return not_protobuf(err);
     }
   }
-  return true;
+  return in.ConsumedEntireMessage() || not_protobuf(err);
 }
 
 // NaN and infinities can arrive in binary messages (and as JSON strings): refuse them all.
@@ -357,17 +456,27 @@ struct JsonShapeError {
 Json parse_strict_json(std::string_view data, std::string& request_id) {
   struct Level {
     bool object;
-    std::vector<std::string> keys;
+    std::vector<std::string> keys;  // an object's keys so far
+    std::size_t elements = 0;       // an array's elements read so far
   };
   std::vector<Level> levels;
-  auto path = [&levels](const std::string& last) {
+  // the path of the value the parser is in, within the first `n` levels
+  auto path = [&levels](std::size_t n) {
     std::string out;
-    for (const Level& l : levels) {
-      if (l.object && !l.keys.empty() && &l != &levels.back()) out = join(out, l.keys.back());
+    for (std::size_t i = 0; i < n; ++i) {
+      const Level& l = levels[i];
+      if (!l.object) {
+        out = out + "[" + std::to_string(l.elements) + "]";
+      } else if (!l.keys.empty()) {
+        out = join(out, l.keys.back());
+      }
     }
-    return join(out, last);
+    return out;
   };
-  return Json::parse(data.begin(), data.end(), [&](int depth, Json::parse_event_t event, Json& parsed) {
+  auto element_done = [&levels] {
+    if (!levels.empty() && !levels.back().object) ++levels.back().elements;
+  };
+  auto on_event = [&](int depth, Json::parse_event_t event, Json& parsed) {
     switch (event) {
       case Json::parse_event_t::object_start:
       case Json::parse_event_t::array_start:
@@ -382,12 +491,13 @@ Json parse_strict_json(std::string_view data, std::string& request_id) {
       case Json::parse_event_t::object_end:
       case Json::parse_event_t::array_end:
         if (!levels.empty()) levels.pop_back();
+        element_done();
         break;
       case Json::parse_event_t::key: {
         const std::string& key = parsed.get_ref<const std::string&>();
         Level& level = levels.back();
         if (std::find(level.keys.begin(), level.keys.end(), key) != level.keys.end()) {
-          const std::string field = path(key);
+          const std::string field = join(path(levels.size() - 1), key);
           throw JsonShapeError{"duplicate_key", "'" + field + "' appears twice in one object", field};
         }
         level.keys.push_back(key);
@@ -399,10 +509,23 @@ Json parse_strict_json(std::string_view data, std::string& request_id) {
             request_id.empty()) {
           request_id = parsed.get<std::string>();
         }
+        element_done();
         break;
     }
     return true;
-  });
+  };
+  try {
+    return Json::parse(data.begin(), data.end(), on_event);
+  } catch (const Json::out_of_range&) {
+    // the parser refuses a number whose value is beyond a double (1e400) before any callback
+    // sees it: the levels still say where it stands
+    const std::string field = path(levels.size());
+    throw JsonShapeError{"invalid_value",
+                         (field.empty() ? std::string("") : field + ": ") +
+                             "a number beyond the range of a double (magnitude at most "
+                             "1.7976931348623157e308)",
+                         field};
+  }
 }
 
 }  // namespace
@@ -412,19 +535,17 @@ bool decode_client(std::string_view data, Encoding encoding, v1::ClientMessage& 
   out.Clear();
   request_id.clear();
   if (encoding == Encoding::kBinary) {
-    if (!out.ParseFromArray(data.data(), static_cast<int>(data.size()))) {
-      return fail(err, "malformed_protobuf", "binary message is not a valid biped.v1.ClientMessage", "");
-    }
+    if (!out.ParseFromArray(data.data(), static_cast<int>(data.size()))) return not_protobuf(err);
     request_id = out.request_id();
-    if (!check_unknown_binary(out, "", err)) return false;
+    pb::io::CodedInputStream wire(reinterpret_cast<const std::uint8_t*>(data.data()),
+                                  static_cast<int>(data.size()));
+    if (!check_wire(wire, out.GetDescriptor(), "", err)) return false;
   } else {
     Json j;
     try {
       j = parse_strict_json(data, request_id);
     } catch (const JsonShapeError& e) {
       return fail(err, e.code, e.message, e.field);
-    } catch (const Json::out_of_range& e) {
-      return fail(err, "invalid_value", std::string("a number is out of range: ") + e.what(), "");
     } catch (const Json::exception& e) {
       return fail(err, "malformed_json", std::string("text message is not JSON: ") + e.what(), "");
     }

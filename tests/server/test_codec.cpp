@@ -12,11 +12,14 @@
 #include "biped/scenario.hpp"
 #include "biped/server/codec.hpp"
 #include "biped/simulation.hpp"
+#include "wire_bytes.hpp"
 
 namespace biped::server {
 namespace {
 
 namespace pb = google::protobuf;
+using test::field_bytes;
+using test::varint_bytes;
 
 // Frames from a real run, in flight and in stance.
 std::vector<Frame> sample_frames() {
@@ -270,7 +273,7 @@ TEST(Decode, EachBadInputGetsItsOwnError) {
       {"{\"requestId\":\"1\",\"controlRun\":{\"steps\":1.5}}", Encoding::kJson, "wrong_type", "controlRun.steps"},
       {"{\"requestId\":\"1\",\"subscribe\":{\"maxRateHz\":\"NaN\"}}", Encoding::kJson, "invalid_value", "subscribe.maxRateHz"},
       {"{\"requestId\":\"1\",\"subscribe\":{\"maxRateHz\":\"-Infinity\"}}", Encoding::kJson, "invalid_value", "subscribe.maxRateHz"},
-      {"{\"requestId\":\"1\",\"subscribe\":{\"maxRateHz\":1e999}}", Encoding::kJson, "invalid_value", ""},
+      {"{\"requestId\":\"1\",\"subscribe\":{\"maxRateHz\":1e999}}", Encoding::kJson, "invalid_value", "subscribe.maxRateHz"},
       {"{\"requestId\":\"1\",\"createRun\":{\"pacing\":\"PACING_WARP\"}}", Encoding::kJson, "invalid_value", "createRun.pacing"},
       {"{\"requestId\":\"1\",\"hello\":{},\"listRuns\":{}}", Encoding::kJson, "invalid_message", "listRuns"},
       {"{\"requestId\":\"1\"}", Encoding::kJson, "missing_body", ""},
@@ -287,6 +290,169 @@ TEST(Decode, EachBadInputGetsItsOwnError) {
     EXPECT_EQ(err.code, c.code) << c.data << " -> " << err.message;
     EXPECT_EQ(err.field, c.field) << c.data << " -> " << err.message;
     EXPECT_FALSE(err.message.empty());
+  }
+}
+
+TEST(Decode, ANumberBeyondADoubleNamesItsField) {
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {R"({"requestId":"a","createRun":{"durationS":1e400}})", "createRun.durationS"},
+      {R"({"requestId":"a","createRun":{"durationS":-1e400}})", "createRun.durationS"},
+      {R"({"requestId":"a","createRun":{"params":[{"key":"stance_force","number":1e400}]}})",
+       "createRun.params[0].number"},
+      {R"({"requestId":"a","createRun":{"params":[{"key":"eta","number":0.9},{"key":"stance_force","number":1e400}]}})",
+       "createRun.params[1].number"},
+      {R"({"requestId":"a","setParams":{"runId":"r1","params":[{"key":"eta","text":"x"},{"number":1e400}]}})",
+       "setParams.params[1].number"},
+      {R"(1e400)", ""},
+  };
+  for (const auto& [text, field] : cases) {
+    v1::ClientMessage out;
+    CodecError err;
+    std::string request_id;
+    EXPECT_FALSE(decode_client(text, Encoding::kJson, out, err, request_id)) << text;
+    EXPECT_EQ(err.code, "invalid_value") << text;
+    EXPECT_EQ(err.field, field) << text;
+    EXPECT_NE(err.message.find("beyond the range of a double"), std::string::npos) << err.message;
+    EXPECT_EQ(err.message.find("json.exception"), std::string::npos) << err.message;
+    if (!field.empty()) {
+      EXPECT_EQ(err.message.rfind(field + ": ", 0), 0u) << err.message;
+      EXPECT_EQ(request_id, "a");
+    }
+  }
+  // the array positions name a repeated key as well
+  v1::ClientMessage out;
+  CodecError err;
+  std::string request_id;
+  EXPECT_FALSE(decode_client(R"({"requestId":"a","createRun":{"params":[{"key":"eta","number":1},{"key":"x","key":"y"}]}})",
+                             Encoding::kJson, out, err, request_id));
+  EXPECT_EQ(err.code, "duplicate_key");
+  EXPECT_EQ(err.field, "createRun.params[1].key");
+}
+
+// ClientMessage{request_id "b", control_run{run_id "r1", then `inner_extra`}}.
+std::string control_run_bytes(const std::string& inner_extra) {
+  v1::ControlRunRequest c;
+  c.set_run_id("r1");
+  v1::ClientMessage m;
+  m.set_request_id("b");
+  return m.SerializeAsString() + field_bytes(6, c.SerializeAsString() + inner_extra);
+}
+
+// What protobuf's parser takes and JSON refuses is refused in binary too, with JSON's code and
+// field: two bodies, a field twice, a varint beyond its 32-bit field, two members of a oneof.
+TEST(Decode, BinaryRefusesWhatJsonRefusesWithTheSameCodeAndField) {
+  v1::ClientMessage hello_only, list_only;
+  hello_only.set_request_id("b");
+  hello_only.mutable_hello()->set_client_name("x");
+  list_only.mutable_list_runs();
+  v1::ClientMessage create_only;
+  create_only.mutable_create_run()->set_duration_s(2.0);
+  v1::ClientMessage id_only;
+  id_only.set_request_id("b");
+  v1::ParamValue both;
+  both.set_key("eta");
+  both.set_number(0.9);
+  const std::string text_field = field_bytes(3, "x");  // ParamValue.text after its number
+  const std::string param = both.SerializeAsString() + text_field;
+  struct Pair {
+    std::string binary, json, code, field;
+  };
+  const std::vector<Pair> cases = {
+      {hello_only.SerializeAsString() + list_only.SerializeAsString(),
+       R"({"requestId":"b","hello":{"clientName":"x"},"listRuns":{}})", "invalid_message", "listRuns"},
+      {control_run_bytes(varint_bytes(2, v1::CONTROL_ACTION_STEP) + varint_bytes(3, (1ULL << 32) + 5)),
+       R"({"requestId":"b","controlRun":{"runId":"r1","action":"CONTROL_ACTION_STEP","steps":4294967301}})",
+       "invalid_value", "controlRun.steps"},
+      {control_run_bytes(varint_bytes(2, v1::CONTROL_ACTION_STEP) + varint_bytes(3, ~0ULL)),
+       R"({"requestId":"b","controlRun":{"runId":"r1","action":"CONTROL_ACTION_STEP","steps":-1}})",
+       "invalid_value", "controlRun.steps"},
+      {control_run_bytes(varint_bytes(2, (1ULL << 32) + 5)),
+       R"({"requestId":"b","controlRun":{"runId":"r1","action":4294967301}})", "invalid_value",
+       "controlRun.action"},
+      {create_only.SerializeAsString() + create_only.SerializeAsString(),
+       R"({"createRun":{"durationS":2},"createRun":{"durationS":2}})", "duplicate_key", "createRun"},
+      {field_bytes(3, create_only.create_run().SerializeAsString() + create_only.create_run().SerializeAsString()),
+       R"({"createRun":{"durationS":2,"durationS":2}})", "duplicate_key", "createRun.durationS"},
+      {id_only.SerializeAsString() + field_bytes(3, field_bytes(2, both.SerializeAsString()) + field_bytes(2, param)),
+       R"({"requestId":"b","createRun":{"params":[{"key":"eta","number":0.9},{"key":"eta","number":0.9,"text":"x"}]}})",
+       "invalid_message", "createRun.params[1].text"},
+  };
+  for (const Pair& c : cases) {
+    // protobuf's own parser takes every one of them
+    v1::ClientMessage parsed;
+    ASSERT_TRUE(parsed.ParseFromString(c.binary)) << c.json;
+    for (const auto& [bytes, enc] : {std::pair{c.binary, Encoding::kBinary}, std::pair{c.json, Encoding::kJson}}) {
+      v1::ClientMessage out;
+      CodecError err;
+      std::string request_id;
+      const char* name = enc == Encoding::kBinary ? "binary" : "JSON";
+      EXPECT_FALSE(decode_client(bytes, enc, out, err, request_id)) << name << " " << c.json;
+      EXPECT_EQ(err.code, c.code) << name << " " << c.json << " -> " << err.message;
+      EXPECT_EQ(err.field, c.field) << name << " " << c.json << " -> " << err.message;
+      EXPECT_NE(err.message.find(c.field.substr(c.field.rfind('.') + 1)), std::string::npos)
+          << name << ": " << err.message;
+    }
+  }
+}
+
+v1::ClientMessage control_step() {
+  v1::ClientMessage m;
+  m.set_request_id("c");
+  m.mutable_control_run()->set_run_id("r1");
+  m.mutable_control_run()->set_action(v1::CONTROL_ACTION_STEP);
+  return m;
+}
+
+TEST(Decode, BinaryTakesWhatProtobufWritesAndNamesWhatItDoesNotKnow) {
+  // every body, every field set (two of each repeated one), in both encodings
+  const pb::OneofDescriptor* body = v1::ClientMessage::descriptor()->FindOneofByName("body");
+  for (int i = 0; i < body->field_count(); ++i) {
+    v1::ClientMessage filled;
+    filled.set_request_id("f");
+    fill(*filled.GetReflection()->MutableMessage(&filled, body->field(i)), 3);
+    for (Encoding enc : {Encoding::kJson, Encoding::kBinary}) {
+      v1::ClientMessage back;
+      CodecError err;
+      std::string request_id;
+      ASSERT_TRUE(decode_client(encode(filled, enc), enc, back, err, request_id))
+          << body->field(i)->name() << ": " << err.code << ": " << err.message;
+      EXPECT_TRUE(pb::util::MessageDifferencer::Equals(filled, back)) << body->field(i)->name();
+    }
+  }
+  // a negative enum value is a ten-byte varint, in range; the manager refuses the action
+  v1::ClientMessage negative = control_step();
+  negative.mutable_control_run()->set_action(static_cast<v1::ControlAction>(-1));
+  v1::ClientMessage out;
+  CodecError err;
+  std::string request_id;
+  ASSERT_TRUE(decode_client(negative.SerializeAsString(), Encoding::kBinary, out, err, request_id)) << err.message;
+  EXPECT_EQ(static_cast<int>(out.control_run().action()), -1);
+  // the largest uint32 is a uint32
+  v1::ClientMessage most = control_step();
+  most.mutable_control_run()->set_steps(4294967295u);
+  ASSERT_TRUE(decode_client(most.SerializeAsString(), Encoding::kBinary, out, err, request_id)) << err.message;
+  EXPECT_EQ(out.control_run().steps(), 4294967295u);
+  // a repeated message field may come many times
+  v1::ClientMessage params;
+  params.set_request_id("p");
+  for (int i = 0; i < 3; ++i) {
+    auto* p = params.mutable_set_params()->add_params();
+    p->set_key("eta");
+    p->set_number(0.9);
+  }
+  ASSERT_TRUE(decode_client(params.SerializeAsString(), Encoding::kBinary, out, err, request_id)) << err.message;
+  EXPECT_EQ(out.set_params().params_size(), 3);
+  // an unknown field inside an element of a repeated field is named with its index, and a
+  // known field with another wire type is unknown to protobuf too
+  const std::vector<std::pair<std::string, std::string>> unknown = {
+      {field_bytes(7, field_bytes(2, field_bytes(1, "eta")) + field_bytes(2, field_bytes(1, "eta") + varint_bytes(9, 1))),
+       "setParams.params[1].#9"},
+      {control_run_bytes(field_bytes(3, "five")), "controlRun.#3"},
+  };
+  for (const auto& [bytes, field] : unknown) {
+    EXPECT_FALSE(decode_client(bytes, Encoding::kBinary, out, err, request_id));
+    EXPECT_EQ(err.code, "unknown_field") << err.message;
+    EXPECT_EQ(err.field, field) << err.message;
   }
 }
 

@@ -27,6 +27,7 @@
 
 #include "server_fixture.hpp"
 #include "stream_helpers.hpp"
+#include "wire_bytes.hpp"
 
 namespace biped::test {
 namespace {
@@ -416,7 +417,11 @@ TEST_F(Hostile, HugeNumbersAreRefusedNamingTheField) {
     std::string text, code, field;
   };
   for (const Case& k : std::vector<Case>{
-           {R"({"requestId":"u1","createRun":{"durationS":1e400}})", "invalid_value", ""},
+           {R"({"requestId":"u1","createRun":{"durationS":1e400}})", "invalid_value", "createRun.durationS"},
+           {R"({"requestId":"u7","createRun":{"params":[{"key":"stance_force","number":1e400}]}})", "invalid_value",
+            "createRun.params[0].number"},
+           {R"({"requestId":"u8","setParams":{"runId":"r1","params":[{"key":"eta","number":0.9},{"key":"stance_force","number":-1e400}]}})",
+            "invalid_value", "setParams.params[1].number"},
            {R"({"requestId":"u2","createRun":{"durationS":1e300}})", "invalid_parameter", "duration"},
            {R"({"requestId":"u3","createRun":{"pacing":"PACING_MULTIPLE","speed":1e300}})", "out_of_range", "createRun.speed"},
            {R"({"requestId":"u4","subscribe":{"runId":"r1","maxRateHz":1e300}})", "out_of_range", "subscribe.maxRateHz"},
@@ -425,11 +430,64 @@ TEST_F(Hostile, HugeNumbersAreRefusedNamingTheField) {
        }) {
     const auto m = reply_to(c, k.text);
     EXPECT_EQ(error_code(m), k.code) << k.text << " -> " << m.DebugString();
-    if (!k.field.empty()) {
-      EXPECT_EQ(m.error().field(), k.field) << k.text;
-    }
+    EXPECT_EQ(m.error().field(), k.field) << k.text;
     EXPECT_FALSE(m.error().message().empty());
+    EXPECT_EQ(m.error().message().find("json.exception"), std::string::npos) << m.error().message();
+    EXPECT_EQ(m.request_id(), k.text.substr(14, 2));
   }
+  EXPECT_TRUE(c.request(hello("alive"), Encoding::kJson).has_hello());
+  expect_undisturbed();
+}
+
+// Bytes protobuf's parser takes but the JSON decoder would refuse: each is refused with the
+// code and field JSON gives, carries out nothing, and the connection carries on.
+TEST_F(Hostile, BinaryMessagesJsonWouldRefuseAreRefusedTheSameWay) {
+  WsClient c(port());
+  const std::string run = c.request(create_run("c", 0.0, v1::PACING_REALTIME, 0.0, true), Encoding::kBinary)
+                              .run_created().run().run_id();
+  auto with_id = [](const std::string& id) {
+    v1::ClientMessage m;
+    m.set_request_id(id);
+    return m.SerializeAsString();
+  };
+  auto control_bytes = [&](const std::string& id, const std::string& extra) {
+    v1::ControlRunRequest body;
+    body.set_run_id(run);
+    return with_id(id) + field_bytes(6, body.SerializeAsString() + extra);
+  };
+  v1::ClientMessage list;
+  list.mutable_list_runs();
+  v1::ClientMessage create = create_run("", 1.0, v1::PACING_AS_FAST_AS_POSSIBLE);
+  struct Case {
+    std::string id, bytes, code, field;
+  };
+  for (const Case& k : std::vector<Case>{
+           // hello and listRuns: protobuf keeps the last
+           {"t1", hello("t1").SerializeAsString() + list.SerializeAsString(), "invalid_message", "listRuns"},
+           // steps 2^32 + 5: protobuf reads 5
+           {"t2", control_bytes("t2", varint_bytes(2, v1::CONTROL_ACTION_STEP) + varint_bytes(3, (1ULL << 32) + 5)),
+            "invalid_value", "controlRun.steps"},
+           // action 2^32 + 5: protobuf reads 5, a STOP
+           {"t3", control_bytes("t3", varint_bytes(2, (1ULL << 32) + 5)), "invalid_value", "controlRun.action"},
+           // createRun twice: protobuf merges them
+           {"t4", with_id("t4") + create.SerializeAsString() + create.SerializeAsString(), "duplicate_key", "createRun"},
+       }) {
+    const auto m = reply_to(c, k.bytes, true);
+    EXPECT_EQ(error_code(m), k.code) << k.id << " -> " << m.DebugString();
+    EXPECT_EQ(m.error().field(), k.field) << k.id;
+    EXPECT_NE(m.error().message().find(k.field.substr(k.field.rfind('.') + 1)), std::string::npos)
+        << m.error().message();
+    EXPECT_EQ(m.request_id(), k.id);
+  }
+  // nothing was carried out: the run is where it was, paused, and no run was created
+  const v1::RunInfo info = c.request(get_run("g", run), Encoding::kBinary).run().run();
+  EXPECT_EQ(info.status(), v1::RUN_STATUS_PAUSED);
+  EXPECT_EQ(info.sim_time(), 0.0);
+  v1::ClientMessage list_request;
+  list_request.set_request_id("l");
+  list_request.mutable_list_runs();
+  EXPECT_EQ(c.request(list_request, Encoding::kBinary).runs().runs_size(), 2) << "the demo run and this one";
+  EXPECT_TRUE(c.request(control("k", run, v1::CONTROL_ACTION_STEP, 5), Encoding::kBinary).has_controlled());
   expect_undisturbed();
 }
 
