@@ -314,7 +314,7 @@ struct Manager::Impl {
       }
       const bool still_paused = r.status == v1::RUN_STATUS_PAUSED && !r.deleted;
       if (job.remaining > 0 && still_paused) break;  // the budget is spent: the rest next turn
-      answers.emplace_back(std::move(job.done), info(r, false));
+      answers.emplace_back(std::move(job.done), info(r, true));
       r.step_jobs.pop_front();
     }
     metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick() - start), std::memory_order_relaxed);
@@ -336,7 +336,7 @@ struct Manager::Impl {
     while (!r.step_jobs.empty()) {
       StepJob job = std::move(r.step_jobs.front());
       r.step_jobs.pop_front();
-      if (job.done) job.done(info(r, false));
+      if (job.done) job.done(info(r, true));
     }
   }
 
@@ -708,7 +708,6 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
       lock.unlock();
       Archive::delete_recording(a.file, req.run_id());
       spdlog::info("run {} deleted with its recording", req.run_id());
-      a.info.clear_params();
       return a.info;
     }
   }
@@ -718,7 +717,7 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
     v1::RunInfo last;
     {
       std::lock_guard lock(run->mu);
-      last = m.info(*run, false);
+      last = m.info(*run, true);
     }
     m.remove(*run, false);
     spdlog::info("run {} deleted{}", run->id, last.recorded() ? " with its recording" : "");
@@ -777,7 +776,7 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req,
                          "controlRun.action: one of PAUSE, RESUME, STEP, RESET, STOP, DELETE is required",
                          "controlRun.action");
   }
-  return m.info(r, false);
+  return m.info(r, true);
 }
 
 v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req) {

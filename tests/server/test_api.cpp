@@ -517,6 +517,52 @@ TEST(Api, AFallingRunEndsWithAnEventSayingWhyAndTheServerCarriesOn) {
   EXPECT_TRUE(c.request(hello("after"), Encoding::kJson).has_hello());
 }
 
+double param_number(const v1::RunInfo& info, const std::string& key) {
+  for (const auto& p : info.params()) {
+    if (p.key() == key) return p.number();
+  }
+  return std::nan("");
+}
+
+TEST(Api, EveryControlledReplyCarriesTheRunsParams) {
+  RunningServer server;
+  WsClient c(server.port());
+  v1::ClientMessage create = create_run("c", 0.0, v1::PACING_REALTIME, 0.0, true);
+  auto* p = create.mutable_create_run()->add_params();
+  p->set_key("stance_force");
+  p->set_number(1450.0);
+  const v1::RunInfo created = c.request(create, Encoding::kBinary).run_created().run();
+  const std::string run = created.run_id();
+  ASSERT_GT(created.params_size(), 5);
+  auto ctl = [&](v1::ControlAction a, std::uint32_t steps = 0) {
+    const auto reply = c.request(control("k", run, a, steps), Encoding::kJson);
+    EXPECT_TRUE(reply.has_controlled()) << reply.DebugString();
+    EXPECT_EQ(reply.controlled().run().params_size(), created.params_size()) << v1::ControlAction_Name(a);
+    return reply.controlled().run();
+  };
+  EXPECT_EQ(param_number(ctl(v1::CONTROL_ACTION_STEP, 5), "stance_force"), 1450.0);
+  ASSERT_TRUE(c.request(set_param("p", run, "stance_force", 1500.0), Encoding::kJson).has_params_set());
+  EXPECT_EQ(param_number(ctl(v1::CONTROL_ACTION_RESUME), "stance_force"), 1500.0);
+  EXPECT_EQ(param_number(ctl(v1::CONTROL_ACTION_PAUSE), "stance_force"), 1500.0);
+  // a STEP that a RESET cuts short is answered with the params too
+  c.send(server::encode(control("long", run, v1::CONTROL_ACTION_STEP, 60000), Encoding::kJson), false);
+  c.send(server::encode(control("reset", run, v1::CONTROL_ACTION_RESET), Encoding::kJson), false);
+  std::map<std::string, v1::RunInfo> replies;
+  while (replies.size() < 2) {
+    auto r = c.read(10s);
+    ASSERT_TRUE(r) << "a reply is missing";
+    v1::ServerMessage m;
+    ASSERT_TRUE(server::decode(r->data, Encoding::kJson, m));
+    ASSERT_TRUE(m.has_controlled()) << m.DebugString();
+    replies[m.request_id()] = m.controlled().run();
+  }
+  EXPECT_EQ(replies["long"].params_size(), created.params_size());
+  EXPECT_EQ(param_number(replies["reset"], "stance_force"), 1450.0) << "a reset forgets live changes";
+  EXPECT_EQ(replies["reset"].params_size(), created.params_size());
+  EXPECT_EQ(param_number(ctl(v1::CONTROL_ACTION_STOP), "stance_force"), 1450.0);
+  EXPECT_EQ(param_number(ctl(v1::CONTROL_ACTION_DELETE), "stance_force"), 1450.0);
+}
+
 TEST(Api, ConnectionLimitAndIdleTimeoutCloseOnlyTheConnectionConcerned) {
   server::Config config = test_config();
   config.limits.max_connections = 2;

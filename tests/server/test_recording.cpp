@@ -461,8 +461,15 @@ TEST(Recording, RecordedRunsOutliveRetentionAndShutdownAndDeleteTakesTheFile) {
   const std::string fresh = c.request(create_run("c3", 0.1, v1::PACING_AS_FAST_AS_POSSIBLE), Encoding::kJson)
                                 .run_created().run().run_id();
   EXPECT_EQ(fresh, "r" + std::to_string(std::stoi(running.substr(1)) + 1));
-  // deleting a recorded run deletes its file
-  ASSERT_TRUE(c.request(control("d", finished, v1::CONTROL_ACTION_DELETE), Encoding::kJson).has_controlled());
+  // deleting a recorded run deletes its file; the reply has the run as listed, with its params
+  const auto deleted = c.request(control("d", finished, v1::CONTROL_ACTION_DELETE), Encoding::kJson);
+  ASSERT_TRUE(deleted.has_controlled()) << deleted.DebugString();
+  EXPECT_EQ(deleted.controlled().run().status(), v1::RUN_STATUS_FINISHED);
+  bool stance_force = false;
+  for (const auto& p : deleted.controlled().run().params()) {
+    if (p.key() == "stance_force") stance_force = p.number() == 1400.0;
+  }
+  EXPECT_TRUE(stance_force) << deleted.DebugString();
   EXPECT_FALSE(fs::exists(dir.path / (finished + ".bipedrun")));
   EXPECT_EQ(http_get(server.port(), "/runs/" + finished + "/trajectory.csv").status, 404);
   ASSERT_TRUE(c.request(control("d2", fresh, v1::CONTROL_ACTION_DELETE), Encoding::kJson).has_controlled());
