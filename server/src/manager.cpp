@@ -179,6 +179,8 @@ struct Manager::Impl {
   void release_held(LiveRun& r) { r.fanout.release_held(); }
 
   void broadcast_state(LiveRun& r, v1::EventType type, const std::string& reason = "") {
+    // however a run is stopped, its readers get the state it stopped in before the event
+    if (type == v1::EVENT_TYPE_STOPPED) r.fanout.publish_final(r.id, r.tick(), r.driver->frame());
     v1::Event e;
     e.set_type(type);
     e.set_sim_time(r.sim().state().t);
@@ -211,6 +213,8 @@ struct Manager::Impl {
     } else {
       r.fanout.publish(r.id, r.tick(), *r.driver, nullptr);
     }
+    // a run ending between two of a reader's frames sends it the end state as one more frame
+    if (r.driver->done()) r.fanout.publish_final(r.id, r.tick(), r.driver->frame());
     bool recorded_step = false;
     for (const Event& e : r.driver->events()) {
       if (e.type == EventType::kTouchdown) metrics.steps_total.fetch_add(1, std::memory_order_relaxed);

@@ -563,6 +563,125 @@ TEST(Api, EveryControlledReplyCarriesTheRunsParams) {
   EXPECT_EQ(param_number(ctl(v1::CONTROL_ACTION_DELETE), "stance_force"), 1450.0);
 }
 
+// A subscription's frames and events in the order they arrived.
+struct Arrivals {
+  std::vector<v1::Frame> frames;
+  std::vector<v1::ServerMessage> stream;
+};
+
+// Reads every subscription's stream until each got an event that ends it (or 60 s).
+std::map<std::string, Arrivals> read_to_end(WsClient& c, std::size_t subscriptions) {
+  std::map<std::string, Arrivals> by_sub;
+  std::size_t ended = 0;
+  const auto deadline = std::chrono::steady_clock::now() + 60s;
+  while (ended < subscriptions && std::chrono::steady_clock::now() < deadline) {
+    auto m = c.next_stream(100ms);
+    if (!m) continue;
+    const std::string sub = m->has_frame() ? m->frame().subscription_id() : m->event().subscription_id();
+    Arrivals& a = by_sub[sub];
+    a.stream.push_back(*m);
+    if (m->has_frame()) a.frames.push_back(m->frame());
+    if (m->has_event()) {
+      const auto t = m->event().type();
+      ended += t == v1::EVENT_TYPE_FINISHED || t == v1::EVENT_TYPE_FALL || t == v1::EVENT_TYPE_STOPPED;
+    }
+  }
+  EXPECT_EQ(ended, subscriptions) << "not every subscription saw its run end";
+  return by_sub;
+}
+
+// The frames arrive in seq order, once each, the last of them at the run's end (`end_time`,
+// seq `last_seq`) and just before the event that ends the stream.
+void expect_ends_with_frame_at(const Arrivals& a, double end_time, std::uint32_t last_seq) {
+  ASSERT_FALSE(a.frames.empty());
+  for (std::size_t i = 1; i < a.frames.size(); ++i) {
+    EXPECT_GT(a.frames[i].seq(), a.frames[i - 1].seq()) << "frame " << i;
+    EXPECT_GT(a.frames[i].sim_time(), a.frames[i - 1].sim_time()) << "frame " << i;
+  }
+  EXPECT_EQ(a.frames.back().sim_time(), end_time);
+  EXPECT_EQ(a.frames.back().seq(), last_seq);
+  // after the last frame only events, the end among them
+  std::size_t last_frame = 0;
+  for (std::size_t i = 0; i < a.stream.size(); ++i) {
+    if (a.stream[i].has_frame()) last_frame = i;
+  }
+  ASSERT_TRUE(a.stream.back().has_event());
+  EXPECT_LT(last_frame, a.stream.size() - 1);
+}
+
+TEST(Api, ARunEndingBetweenTwoFramesSendsItsEndStateAsOneMoreFrame) {
+  RunningServer server;
+  WsClient c(server.port());
+  // 7 s as fast as possible: at 30 Hz a frame every 33 ticks, the grid's last at 6.996 s, so
+  // the end at 7.000 s is one more frame; at 40 Hz (every 25 ticks) it is on the grid already
+  {
+    const std::string run = c.request(create_run("c", 7.0, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true), Encoding::kJson)
+                                .run_created().run().run_id();
+    const auto at30 = c.request(subscribe("s30", run, 30), Encoding::kJson).subscribed();
+    const auto at40 = c.request(subscribe("s40", run, 40), Encoding::kBinary).subscribed();
+    EXPECT_DOUBLE_EQ(at30.frame_interval_s(), 0.033);
+    ASSERT_TRUE(c.request(control("go", run, v1::CONTROL_ACTION_RESUME), Encoding::kJson).has_controlled());
+    auto seen = read_to_end(c, 2);
+    expect_ends_with_frame_at(seen[at30.subscription_id()], 7.0, 213);  // ceil(7000 / 33)
+    expect_ends_with_frame_at(seen[at40.subscription_id()], 7.0, 280);
+    // the end state is the core's
+    const CoreRun core = run_core("steady", {}, 7.0, 25);
+    EXPECT_TRUE(pb::util::MessageDifferencer::Equals(content(seen[at30.subscription_id()].frames.back()),
+                                                     core.frames.at(280)));
+  }
+  // a fall between two frames: its frame is at the fall's time, off the grid
+  {
+    const std::vector<std::pair<std::string, double>> falling = {{"dt", 0.02}, {"length_kp", 1e6}, {"length_kd", 0.0}};
+    auto model = std::make_shared<const Model>();
+    RunConfig config = find_scenario("steady").config;
+    for (const auto& [k, v] : falling) set_param(config, *model, k, v);
+    config.duration = 5.0;
+    Simulation sim(model, config, scenario_schedule(find_scenario("steady"), config));
+    long end_tick = 0;
+    while (!sim.done()) sim.advance_to(static_cast<double>(++end_tick) * 1e-3);
+    ASSERT_TRUE(sim.state().fallen);
+    long every = 10;
+    while (end_tick % every == 0) --every;
+    ASSERT_GT(every, 1);
+    v1::Frame core_end;
+    server::to_proto(sim.frame(), "", core_end);
+
+    v1::ClientMessage create = create_run("c", 5.0, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true);
+    for (const auto& [key, value] : falling) {
+      auto* p = create.mutable_create_run()->add_params();
+      p->set_key(key);
+      p->set_number(value);
+    }
+    const std::string run = c.request(create, Encoding::kJson).run_created().run().run_id();
+    const auto sub = c.request(subscribe("s", run, 1000.0 / static_cast<double>(every)), Encoding::kJson).subscribed();
+    ASSERT_NEAR(sub.frame_interval_s(), static_cast<double>(every) * 1e-3, 1e-12);
+    ASSERT_TRUE(c.request(control("go", run, v1::CONTROL_ACTION_RESUME), Encoding::kJson).has_controlled());
+    auto seen = read_to_end(c, 1);
+    const Arrivals& a = seen[sub.subscription_id()];
+    expect_ends_with_frame_at(a, sim.state().t, static_cast<std::uint32_t>((end_tick + every - 1) / every));
+    EXPECT_TRUE(pb::util::MessageDifferencer::Equals(content(a.frames.back()), core_end));
+    EXPECT_EQ(a.stream.back().event().type(), v1::EVENT_TYPE_FALL);
+  }
+  // a stop: off the grid it sends the state it stopped in, on it (or where the subscriber's
+  // first frame was) nothing more
+  for (const std::uint32_t steps : {50u, 0u}) {
+    const std::string run = c.request(create_run("c", 0.0, v1::PACING_REALTIME, 0.0, true), Encoding::kJson)
+                                .run_created().run().run_id();
+    const auto sub = c.request(subscribe("s", run, 30), Encoding::kJson).subscribed();
+    if (steps > 0) {
+      const auto stepped = c.request(control("k", run, v1::CONTROL_ACTION_STEP, steps), Encoding::kJson);
+      ASSERT_TRUE(stepped.has_controlled()) << stepped.DebugString();
+    }
+    ASSERT_TRUE(c.request(control("x", run, v1::CONTROL_ACTION_STOP), Encoding::kJson).has_controlled());
+    auto seen = read_to_end(c, 1);
+    const Arrivals& a = seen[sub.subscription_id()];
+    // frames at ticks 0 and 33, then the stop at tick 50; or only the subscriber's first
+    expect_ends_with_frame_at(a, steps * 1e-3, steps > 0 ? 2 : 0);
+    EXPECT_EQ(a.frames.size(), steps > 0 ? 3u : 1u);
+    EXPECT_EQ(a.stream.back().event().type(), v1::EVENT_TYPE_STOPPED);
+  }
+}
+
 TEST(Api, ConnectionLimitAndIdleTimeoutCloseOnlyTheConnectionConcerned) {
   server::Config config = test_config();
   config.limits.max_connections = 2;

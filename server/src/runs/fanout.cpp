@@ -18,6 +18,7 @@ std::uint32_t seq(long tick, const Subscriber& s) { return static_cast<std::uint
 
 void Fanout::add(Subscriber s, const std::string& run_id, long tick, const Frame& current) {
   if (auto sink = s.sink.lock()) sink->push_frame(s.id, body(run_id, current, s.encoding), seq(tick, s));
+  s.last_frame_tick = tick;
   subs_.push_back(std::move(s));
   metrics_->subscriptions.fetch_add(1, std::memory_order_relaxed);
 }
@@ -90,6 +91,29 @@ void Fanout::publish(const std::string& run_id, long tick, const biped::Run& run
     if (!b) b = body(run_id, frame, s.encoding);
     send_held(s, *sink);
     sink->push_frame(s.id, b, seq(tick, s));
+    s.last_frame_tick = tick;
+    ++i;
+  }
+}
+
+void Fanout::publish_final(const std::string& run_id, long tick, const Frame& last) {
+  std::shared_ptr<const std::string> bodies[2];
+  for (std::size_t i = 0; i < subs_.size();) {
+    Subscriber& s = subs_[i];
+    if (s.last_frame_tick == tick) {
+      ++i;
+      continue;
+    }
+    auto sink = s.sink.lock();
+    if (!sink) {
+      drop(i);
+      continue;
+    }
+    auto& b = bodies[s.encoding == Encoding::kBinary ? 1 : 0];
+    if (!b) b = body(run_id, last, s.encoding);
+    send_held(s, *sink);
+    sink->push_frame(s.id, b, static_cast<std::uint32_t>((tick + s.every - 1) / s.every));
+    s.last_frame_tick = tick;
     ++i;
   }
 }
@@ -103,8 +127,9 @@ void Fanout::release_held() {
 }
 
 void Fanout::snapshot(const std::string& run_id, long tick, const Frame& current) {
-  for (const Subscriber& s : subs_) {
+  for (Subscriber& s : subs_) {
     if (auto sink = s.sink.lock()) sink->push_frame(s.id, body(run_id, current, s.encoding), seq(tick, s));
+    s.last_frame_tick = tick;
   }
 }
 

@@ -31,6 +31,8 @@ struct Subscriber {
   // they wait at most one frame interval. Every other event sends them at once, ahead of it.
   bool holds_events = false;
   std::vector<v1::Event> held;
+  /// The tick of the last frame it was sent (-1: none yet).
+  long last_frame_tick = -1;
 };
 
 class Fanout {
@@ -52,6 +54,11 @@ class Fanout {
   /// The frames due at `tick` for `run`, encoded at most once per encoding; `current` is the
   /// tick's frame when the caller has it already.
   void publish(const std::string& run_id, long tick, const biped::Run& run, const Frame* current);
+  /// The run ended at `tick` (fell, finished or stopped) in state `last`: every subscriber
+  /// whose last frame is of an earlier tick gets `last` as one more frame, numbered with the
+  /// next multiple of its interval (seq = ceil(tick / every)). Call it before the event that
+  /// says the run ended.
+  void publish_final(const std::string& run_id, long tick, const Frame& last);
   /// Sends every held event now (the run stops being stepped without an event that would).
   void release_held();
   /// Sends every subscriber `current` as a frame of `tick` (after a reset).
