@@ -212,6 +212,8 @@ struct Manager::Impl {
   void release_held(LiveRun& r) { r.fanout.release_held(); }
 
   void broadcast_state(LiveRun& r, v1::EventType type, const std::string& reason = "") {
+    // however a run is stopped, its readers get the state it stopped in before the event
+    if (type == v1::EVENT_TYPE_STOPPED) r.fanout.publish_final(r.id, r.tick(), r.driver->frame());
     v1::Event e;
     e.set_type(type);
     e.set_sim_time(r.sim().state().t);
@@ -244,6 +246,8 @@ struct Manager::Impl {
     } else {
       r.fanout.publish(r.id, r.tick(), *r.driver, nullptr);
     }
+    // a run ending between two of a reader's frames sends it the end state as one more frame
+    if (r.driver->done()) r.fanout.publish_final(r.id, r.tick(), r.driver->frame());
     bool recorded_step = false;
     for (const Event& e : r.driver->events()) {
       if (e.type == EventType::kTouchdown) metrics.steps_total.fetch_add(1, std::memory_order_relaxed);
@@ -348,7 +352,7 @@ struct Manager::Impl {
       }
       const bool still_paused = r.status == v1::RUN_STATUS_PAUSED && !r.deleted;
       if (job.remaining > 0 && still_paused) break;  // the budget is spent: the rest next turn
-      answers.emplace_back(std::move(job.done), info(r, false));
+      answers.emplace_back(std::move(job.done), info(r, true));
       r.step_jobs.pop_front();
     }
     metrics.sim_ticks_total.fetch_add(static_cast<std::uint64_t>(r.tick() - start), std::memory_order_relaxed);
@@ -370,7 +374,7 @@ struct Manager::Impl {
     while (!r.step_jobs.empty()) {
       StepJob job = std::move(r.step_jobs.front());
       r.step_jobs.pop_front();
-      if (job.done) job.done(info(r, false));
+      if (job.done) job.done(info(r, true));
     }
   }
 
@@ -885,7 +889,6 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req, st
       lock.unlock();
       Archive::delete_recording(a.file, req.run_id());
       spdlog::info("run {} deleted with its recording", req.run_id());
-      a.info.clear_params();
       return a.info;
     }
   }
@@ -896,7 +899,7 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req, st
     v1::RunInfo last;
     {
       std::lock_guard lock(run->mu);
-      last = m.info(*run, false);
+      last = m.info(*run, true);
     }
     m.remove(*run, false);
     spdlog::info("run {} deleted{}", run->id, last.recorded() ? " with its recording" : "");
@@ -952,7 +955,7 @@ std::optional<v1::RunInfo> Manager::control(const v1::ControlRunRequest& req, st
                          "controlRun.action: one of PAUSE, RESUME, STEP, RESET, STOP, DELETE is required",
                          "controlRun.action");
   }
-  return m.info(r, false);
+  return m.info(r, true);
 }
 
 v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req, std::uint64_t connection) {

@@ -60,7 +60,7 @@ std::shared_ptr<const std::string> Fanout::encode_body(const std::string& run_id
 
 void Fanout::add(Subscriber s, const std::string& run_id, long tick, const Frame& current) {
   if (!s.catching_up) {
-    if (auto sink = s.sink.lock()) send_frame(s, *sink, encode_body(run_id, current, s.encoding), tick);
+    if (auto sink = s.sink.lock()) send_frame(s, *sink, encode_body(run_id, current, s.encoding), tick, seq(tick, s));
   }
   pacers_ += is_pacer(s) ? 1 : 0;
   subs_.push_back(std::move(s));
@@ -124,7 +124,9 @@ void Fanout::send_event(Subscriber& s, StreamSink& sink, const v1::Event& e) {
   }
 }
 
-void Fanout::send_frame(Subscriber& s, StreamSink& sink, const std::shared_ptr<const std::string>& body, long tick) {
+void Fanout::send_frame(Subscriber& s, StreamSink& sink, const std::shared_ptr<const std::string>& body, long tick,
+                        std::uint32_t seq) {
+  s.last_frame_tick = tick;
   if (s.lossless && !can_wait_ && s.credit->outstanding() > lossless_limit(s)) {
     // a real-time run cannot wait: a lossless reader a second behind it gets newest-wins
     s.lossless = false;
@@ -137,9 +139,9 @@ void Fanout::send_frame(Subscriber& s, StreamSink& sink, const std::shared_ptr<c
   }
   if (s.lossless) {
     s.credit->take();
-    sink.push_frame(s.id, body, seq(tick, s), true);
+    sink.push_frame(s.id, body, seq, true);
   } else {
-    sink.push_frame(s.id, body, seq(tick, s));
+    sink.push_frame(s.id, body, seq);
   }
 }
 
@@ -197,7 +199,28 @@ void Fanout::publish(const std::string& run_id, long tick, const biped::Run& run
     auto& b = bodies[s.encoding == Encoding::kBinary ? 1 : 0];
     if (!b) b = encode_body(run_id, frame, s.encoding);
     send_held(s, *sink);
-    send_frame(s, *sink, b, tick);
+    send_frame(s, *sink, b, tick, seq(tick, s));
+    ++i;
+  }
+}
+
+void Fanout::publish_final(const std::string& run_id, long tick, const Frame& last) {
+  std::shared_ptr<const std::string> bodies[2];
+  for (std::size_t i = 0; i < subs_.size();) {
+    Subscriber& s = subs_[i];
+    if (s.last_frame_tick == tick || s.catching_up) {
+      ++i;
+      continue;
+    }
+    auto sink = s.sink.lock();
+    if (!sink) {
+      drop(i);
+      continue;
+    }
+    auto& b = bodies[s.encoding == Encoding::kBinary ? 1 : 0];
+    if (!b) b = encode_body(run_id, last, s.encoding);
+    send_held(s, *sink);
+    send_frame(s, *sink, b, tick, static_cast<std::uint32_t>((tick + s.every - 1) / s.every));
     ++i;
   }
 }
@@ -213,7 +236,7 @@ void Fanout::release_held() {
 void Fanout::snapshot(const std::string& run_id, long tick, const Frame& current) {
   for (Subscriber& s : subs_) {
     if (s.catching_up) continue;
-    if (auto sink = s.sink.lock()) send_frame(s, *sink, encode_body(run_id, current, s.encoding), tick);
+    if (auto sink = s.sink.lock()) send_frame(s, *sink, encode_body(run_id, current, s.encoding), tick, seq(tick, s));
   }
 }
 

@@ -42,6 +42,8 @@ struct Subscriber {
   /// Its past is being replayed: live frames and step events are the replay's to send.
   bool catching_up = false;
   std::vector<v1::Event> deferred;  // state events while catching up, sent when it joins
+  /// The tick of the last frame it was sent (-1: none yet).
+  long last_frame_tick = -1;
 };
 
 class Fanout {
@@ -74,6 +76,11 @@ class Fanout {
   /// The frames due at `tick` for `run`, encoded at most once per encoding; `current` is the
   /// tick's frame when the caller has it already.
   void publish(const std::string& run_id, long tick, const biped::Run& run, const Frame* current);
+  /// The run ended at `tick` (fell, finished or stopped) in state `last`: every subscriber
+  /// whose last frame is of an earlier tick gets `last` as one more frame, numbered with the
+  /// next multiple of its interval (seq = ceil(tick / every)). Call it before the event that
+  /// says the run ended. (One catching up gets it from its replay.)
+  void publish_final(const std::string& run_id, long tick, const Frame& last);
   /// Sends every held event now (the run stops being stepped without an event that would).
   void release_held();
   /// Sends every subscriber `current` as a frame of `tick` (after a reset).
@@ -82,7 +89,8 @@ class Fanout {
  private:
   void send_held(Subscriber& s, StreamSink& sink);
   void send_event(Subscriber& s, StreamSink& sink, const v1::Event& e);
-  void send_frame(Subscriber& s, StreamSink& sink, const std::shared_ptr<const std::string>& body, long tick);
+  void send_frame(Subscriber& s, StreamSink& sink, const std::shared_ptr<const std::string>& body, long tick,
+                  std::uint32_t seq);
   void drop(std::size_t i);
 
   Metrics* metrics_;
