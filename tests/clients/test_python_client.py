@@ -1,5 +1,6 @@
 """The Python client (clients/python/biped_client) against a real biped-server: each API call in
-both encodings, its errors, server sweeps (same table as biped-sim, shards concatenate,
+both encodings, its errors, owner tokens (runs taken back by a later connection, client keys per
+owner), forks of the read-only demo, server sweeps (same table as biped-sim, shards concatenate,
 cancellation) and a sweep beside a real-time run (frame delay)."""
 import asyncio
 import json
@@ -9,6 +10,8 @@ import statistics
 import time
 
 import pytest
+import websockets
+from google.protobuf import json_format
 
 import biped_client
 from biped_client import BipedConnectionError, BipedError, pb
@@ -189,6 +192,199 @@ def test_closed_connection_raises(server):
         with pytest.raises(BipedConnectionError):
             await c.hello()
     run(body())
+
+
+ORPHAN_GRACE_S = 2.0
+
+
+@pytest.fixture(scope="module")
+def short_grace(bins):
+    """A server whose runs pause 2 s after their owner's last connection closed."""
+    s = Server(bins["server"], "--orphan-grace-s", str(ORPHAN_GRACE_S))
+    yield s
+    s.stop()
+
+
+def test_a_later_connection_with_the_owner_token_takes_the_runs_back(short_grace, binary):
+    async def body():
+        async with await biped_client.connect(short_grace.url, binary=binary) as first:
+            assert first.owner_token is None  # not known before a hello
+            hello = await first.hello()
+            token = first.owner_token
+            assert token and hello.owner_token == token and len(token) >= 16
+            assert hello.limits.orphan_grace_s == ORPHAN_GRACE_S
+            kept = await first.create_run("steady", {"controller": "regulated"}, duration=0)
+            left = await first.create_run("steady", {"controller": "regulated"}, duration=0)
+        # `left`'s owner never comes back; `kept`'s comes back within the grace
+        # a connection that brings no token is given a new one
+        async with await biped_client.connect(short_grace.url, binary=binary) as other:
+            await other.hello()
+            assert other.owner_token != token
+        async with await biped_client.connect(short_grace.url, binary=binary, owner_token=token) as again:
+            assert again.owner_token == token
+            await asyncio.sleep(ORPHAN_GRACE_S + 1.0)
+            # taken back: going on past the grace, and steered by its owner
+            assert (await again.get_run(kept.run_id)).status == pb.RUN_STATUS_RUNNING
+            assert (await again.pause(kept.run_id)).status == pb.RUN_STATUS_PAUSED
+            assert (await again.resume(kept.run_id)).status == pb.RUN_STATUS_RUNNING
+            assert (await again.set_params(kept.run_id, {"target_speed": 3.2})).params[0].number == 3.2
+            # a hello on the same connection keeps the token it holds
+            assert (await again.hello()).owner_token == token
+            await again.stop(kept.run_id)
+            await again.stop(left.run_id)
+    run(body())
+
+
+def test_a_run_whose_owner_stays_away_pauses_after_the_grace(short_grace):
+    async def body():
+        async with await biped_client.connect(short_grace.url) as c:
+            await c.hello()
+            token = c.owner_token
+            r = await c.create_run("steady", duration=0)
+        async with await biped_client.connect(short_grace.url) as watcher:
+            # going on without its owner for the grace, paused after it
+            assert (await watcher.get_run(r.run_id)).status == pb.RUN_STATUS_RUNNING
+            deadline = time.time() + ORPHAN_GRACE_S + 10
+            while (await watcher.get_run(r.run_id)).status == pb.RUN_STATUS_RUNNING:
+                assert time.time() < deadline, "the orphan was not paused"
+                await asyncio.sleep(0.2)
+            assert (await watcher.get_run(r.run_id)).status == pb.RUN_STATUS_PAUSED
+        # its owner, back later, finds it paused and resumes it
+        async with await biped_client.connect(short_grace.url, owner_token=token) as back:
+            assert (await back.resume(r.run_id)).status == pb.RUN_STATUS_RUNNING
+            await back.stop(r.run_id)
+    run(body())
+
+
+def test_a_refused_owner_token_raises(server, binary):
+    async def body():
+        for bad in ["short", "has spaces in it, too many", "x" * 129]:
+            with pytest.raises(BipedError) as e:
+                await biped_client.connect(server.url, binary=binary, owner_token=bad)
+            assert e.value.code == "invalid_value" and e.value.field == "hello.ownerToken", bad
+    run(body())
+
+
+def test_client_keys_belong_to_their_owner(server, binary):
+    async def body():
+        key = f"study-{binary}-{time.time_ns()}"
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            await c.hello()
+            token = c.owner_token
+            r = await c.create_run("steady", {"stance_force": 1450}, duration=1, pacing="afap", client_key=key)
+            # the same request again is the same run; another request under the key is refused
+            again = await c.create_run("steady", {"stance_force": 1450}, duration=1, pacing="afap", client_key=key)
+            assert again.run_id == r.run_id
+            with pytest.raises(BipedError) as e:
+                await c.create_run("steady", {"stance_force": 1500}, duration=1, pacing="afap", client_key=key)
+            assert e.value.code == "conflict" and e.value.field == "createRun.clientKey"
+            assert r.run_id in e.value.message
+        # a later connection of the same owner gets the same run; another owner's key is its own
+        async with await biped_client.connect(server.url, binary=binary, owner_token=token) as same:
+            retried = await same.create_run("steady", {"stance_force": 1450}, duration=1, pacing="afap",
+                                            client_key=key)
+            assert retried.run_id == r.run_id
+        async with await biped_client.connect(server.url, binary=binary) as other:
+            theirs = await other.create_run("steady", {"stance_force": 1500}, duration=1, pacing="afap",
+                                            client_key=key)
+            assert theirs.run_id != r.run_id
+    run(body())
+
+
+def test_the_demo_is_read_only_and_a_fork_is_steerable(server, binary):
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            demo_id = (await c.hello()).demo_run_id
+            demo = await c.get_run(demo_id)
+            assert demo.demo and not demo.forked_from
+            for call, field in [(c.pause(demo_id), "controlRun.runId"), (c.stop(demo_id), "controlRun.runId"),
+                                (c.reset(demo_id), "controlRun.runId"), (c.delete(demo_id), "controlRun.runId"),
+                                (c.set_params(demo_id, {"stance_force": 1500}), "setParams.runId")]:
+                with pytest.raises(BipedError) as e:
+                    await call
+                assert e.value.code == "forbidden" and e.value.field == field
+                assert "fork" in e.value.message
+            assert (await c.get_run(demo_id)).status == pb.RUN_STATUS_RUNNING
+            # a fork: a copy at the demo's current state, owned by this connection
+            fork = await c.create_run(fork_of=demo_id, start_paused=True)
+            assert fork.run_id != demo_id and fork.forked_from == demo_id and not fork.demo
+            assert fork.forked_at_sim_time >= demo.sim_time and fork.sim_time == fork.forked_at_sim_time
+            assert fork.status == pb.RUN_STATUS_PAUSED and fork.scenario == demo.scenario
+            assert {p.key: (p.text or p.number) for p in fork.params}["stance_force"] == 1400
+            stepped = await c.step(fork.run_id, 100)
+            assert stepped.sim_time == pytest.approx(fork.forked_at_sim_time + 0.1)
+            assert (await c.set_params(fork.run_id, {"stance_force": 1500})).params[0].number == 1500
+            assert (await c.resume(fork.run_id)).status == pb.RUN_STATUS_RUNNING
+            assert {p.key: p.number for p in (await c.get_run(demo_id)).params}["stance_force"] == 1400
+            await c.stop(fork.run_id)
+            # a fork takes the run's own scenario, parameters, integrator and duration
+            for kwargs, field in [({"scenario": "steady"}, "createRun.scenario"),
+                                  ({"params": {"stance_force": 1500}}, "createRun.params"),
+                                  ({"duration": 5}, "createRun.durationS")]:
+                with pytest.raises(BipedError) as e:
+                    await c.create_run(fork_of=demo_id, **kwargs)
+                assert e.value.code == "invalid_value" and e.value.field == field, kwargs
+            with pytest.raises(BipedError) as e:
+                await c.create_run(fork_of="r999999")
+            assert e.value.code == "unknown_run" and e.value.field == "createRun.forkOf"
+            with pytest.raises(BipedError) as e:
+                await c.create_run(fork_of=fork.run_id)  # stopped: nothing going to copy
+            assert e.value.code == "invalid_state"
+    run(body())
+
+
+def test_the_operator_token_steers_the_demo(bins):
+    operator = "operator-token-0123456789"
+    s = Server(bins["server"], "--operator-token", operator)
+    try:
+        async def body():
+            async with await biped_client.connect(s.url, owner_token=operator) as op:
+                demo_id = (await op.hello()).demo_run_id
+                assert (await op.pause(demo_id)).status == pb.RUN_STATUS_PAUSED
+                assert (await op.resume(demo_id)).status == pb.RUN_STATUS_RUNNING
+            async with await biped_client.connect(s.url) as visitor:
+                with pytest.raises(BipedError) as e:
+                    await visitor.pause(demo_id)
+                assert e.value.code == "forbidden"
+        run(body())
+    finally:
+        s.stop()
+
+
+def test_subscribe_sends_the_history_and_lossless_fields(binary):
+    """What subscribe() puts on the wire, seen by a stand-in server: from_sim_time only when
+    given (unset means "from now on", not 0), lossless as asked."""
+    seen = []
+
+    async def answer(ws, path=None):
+        async for data in ws:
+            msg = pb.ClientMessage()
+            if isinstance(data, bytes):
+                msg.ParseFromString(data)
+            else:
+                json_format.Parse(data, msg)
+            seen.append(msg)
+            reply = pb.ServerMessage(request_id=msg.request_id)
+            reply.subscribed.subscription_id = f"s{len(seen)}"
+            reply.subscribed.lossless = msg.subscribe.lossless
+            await ws.send(reply.SerializeToString() if isinstance(data, bytes)
+                          else json_format.MessageToJson(reply, indent=None))
+
+    async def body():
+        async with websockets.serve(answer, "127.0.0.1", 0) as stand_in:
+            port = stand_in.sockets[0].getsockname()[1]
+            async with await biped_client.connect(f"ws://127.0.0.1:{port}/ws", binary=binary) as c:
+                plain = await c.subscribe("r1", rate_hz=20)
+                replay = await c.subscribe("r1", rate_hz=20, from_sim_time=0, lossless=True)
+                later = await c.subscribe("r1", from_sim_time=12.5)
+                return plain, replay, later
+
+    plain, replay, later = run(body())
+    a, b, c = (m.subscribe for m in seen)
+    assert not a.HasField("from_sim_time") and not a.lossless and not plain.lossless
+    assert b.HasField("from_sim_time") and b.from_sim_time == 0 and b.lossless and replay.lossless
+    assert c.from_sim_time == 12.5 and not c.lossless and not later.lossless
+    assert (a.run_id, a.max_rate_hz, c.max_rate_hz) == ("r1", 20, 30)
 
 
 SWEEP = {"scenario": "steady", "set": {"controller": "regulated", "dt": 0.004}, "duration": 4,

@@ -71,6 +71,7 @@ class Subscription:
         self.id = reply.subscription_id
         self.run = reply.run
         self.frame_interval_s = reply.frame_interval_s
+        self.lossless = reply.lossless
         self._queue = collections.deque()
         self._wake = asyncio.Event()
         self.ended_by = None  # the Event that ended the run, once seen
@@ -199,10 +200,15 @@ class Sweep:
 
 
 class Client:
+    """One connection. `owner_token` is the token this connection's runs belong to, known after
+    hello() (connect() with `owner_token` says hello at once): present it in a later connection
+    to take the runs back."""
+
     def __init__(self, ws, url, token, binary, timeout):
         self._ws = ws
         self.url = url
         self._token = token
+        self.owner_token = None
         self.binary = binary
         self.timeout = timeout
         self._ids = itertools.count(1)
@@ -298,8 +304,14 @@ class Client:
 
     # ---- requests ----
 
-    async def hello(self, client_name="biped_client"):
-        return (await self._request("hello", pb.HelloRequest(client_name=client_name))).hello
+    async def hello(self, client_name="biped_client", owner_token=None):
+        """The server's HelloReply. `owner_token` (else the one this client already holds)
+        takes that owner's runs back; without one the server gives the connection its own.
+        Either way the reply's token is kept in `self.owner_token`."""
+        token = owner_token if owner_token is not None else (self.owner_token or "")
+        reply = (await self._request("hello", pb.HelloRequest(client_name=client_name, owner_token=token))).hello
+        self.owner_token = reply.owner_token or None
+        return reply
 
     async def list_runs(self):
         return list((await self._request("list_runs", pb.ListRunsRequest())).runs.runs)
@@ -307,13 +319,17 @@ class Client:
     async def get_run(self, run_id):
         return (await self._request("get_run", pb.GetRunRequest(run_id=run_id))).run.run
 
-    async def create_run(self, scenario="steady", params=None, *, duration=None, pacing="realtime",
-                         speed=None, integrator="", client_key="", start_paused=False):
+    async def create_run(self, scenario=None, params=None, *, duration=None, pacing="realtime",
+                         speed=None, integrator="", client_key="", start_paused=False, fork_of=None):
         """Creates a run; `params` maps keys to numbers or text ("controller": "regulated").
-        `pacing` is "realtime", "afap", or "multiple" with `speed` (a number alone means
-        "multiple" at that speed). The run lives as long as this connection."""
-        req = pb.CreateRunRequest(scenario=scenario, integrator=integrator, client_key=client_key,
-                                  start_paused=start_paused)
+        `scenario` None (or "") is the server's default, "steady". `pacing` is "realtime",
+        "afap", or "multiple" with `speed` (a number alone means "multiple" at that speed).
+        `fork_of` names a going run to copy at its current state (the way to steer the demo);
+        a fork takes its scenario, parameters, integrator and duration from that run, so those
+        stay unset. The run belongs to this connection's owner token and outlives the connection
+        by the server's orphan grace (Limits.orphan_grace_s); `client_key` is per owner."""
+        req = pb.CreateRunRequest(scenario=scenario or "", integrator=integrator, client_key=client_key,
+                                  start_paused=start_paused, fork_of=fork_of or "")
         for k, v in (params or {}).items():
             req.params.append(_param(k, v))
         if duration is not None:
@@ -359,10 +375,16 @@ class Client:
     async def delete(self, run_id):
         return await self.control(run_id, "delete")
 
-    async def subscribe(self, run_id, rate_hz=30.0):
+    async def subscribe(self, run_id, rate_hz=30.0, from_sim_time=None, lossless=False):
         """A Subscription to the run's frames (at most rate_hz per second of wall time at the
-        run's pace) and events."""
-        reply = (await self._request("subscribe", pb.SubscribeRequest(run_id=run_id, max_rate_hz=rate_hz))).subscribed
+        run's pace) and events. `from_sim_time` (s) replays the run's past from that time
+        before the live stream (an EVENT_TYPE_HISTORY_END event marks the join); `lossless`
+        asks for every frame at the rate (a real-time run that this reader falls behind says so
+        with EVENT_TYPE_LOSSLESS_ENDED); `Subscription.lossless` is what the server granted."""
+        req = pb.SubscribeRequest(run_id=run_id, max_rate_hz=rate_hz, lossless=lossless)
+        if from_sim_time is not None:
+            req.from_sim_time = float(from_sim_time)
+        reply = (await self._request("subscribe", req)).subscribed
         sub = Subscription(self, reply)
         self._subs[sub.id] = sub
         self._adopt(sub.id, sub)
@@ -436,9 +458,12 @@ def _unchunk(body):
     return out
 
 
-async def connect(url="ws://127.0.0.1:8080/ws", *, token=None, binary=True, timeout=30.0):
+async def connect(url="ws://127.0.0.1:8080/ws", *, token=None, binary=True, timeout=30.0,
+                  owner_token=None):
     """Opens a connection. `binary` picks protobuf frames (the default) or JSON text frames;
-    `token` goes out as "Authorization: Bearer <token>"."""
+    `token` (the server's access token) goes out as "Authorization: Bearer <token>".
+    `owner_token` (an earlier client's `owner_token`) is presented in a hello at once, so the
+    runs it owns are this connection's again; a token the server refuses raises BipedError."""
     headers = {"Authorization": f"Bearer {token}"} if token else None
     try:
         ws = await asyncio.wait_for(
@@ -452,4 +477,11 @@ async def connect(url="ws://127.0.0.1:8080/ws", *, token=None, binary=True, time
         elif getattr(e, "status_code", None) == 403:
             why += ": this origin may not open a WebSocket here"
         raise BipedConnectionError(f"cannot connect to {url}: {why}") from e
-    return Client(ws, url, token, binary, timeout)
+    client = Client(ws, url, token, binary, timeout)
+    if owner_token is not None:
+        try:
+            await client.hello(owner_token=owner_token)
+        except BaseException:
+            await client.close()
+            raise
+    return client
