@@ -61,14 +61,16 @@ struct Outcome {
 std::atomic<bool> g_interrupted{false};
 extern "C" void on_signal(int) { g_interrupted = true; }
 
-const char* kUsage = R"(usage: bipedctl [--url ws://HOST:PORT/ws] [--token T] [--binary] [--timeout S]
-                SUBCOMMAND [ARGS] [--help]
+const char* kUsage = R"(usage: bipedctl [--url ws://HOST:PORT/ws] [--token T] [--owner-token O] [--binary]
+                [--timeout S] SUBCOMMAND [ARGS] [--help]
 
 Talks to a running biped-server over its WebSocket API (docs/protocol.md).
 
 global options (before the subcommand):
   --url URL      server WebSocket URL (default $BIPED_URL or ws://127.0.0.1:8080/ws)
   --token T      sent as "Authorization: Bearer T" (default $BIPED_TOKEN)
+  --owner-token O  presented in the hello: this connection acts for (and takes back the runs
+                 of) owner O, 16 to 128 of A-Z a-z 0-9 _ - (default $BIPED_OWNER_TOKEN)
   --binary       protobuf binary frames instead of JSON text frames
   --timeout S    longest wait for a reply, s (default 30)
 
@@ -77,6 +79,7 @@ subcommands:
   list [--json]               the runs, one per line: id status scenario sim_time steps mean_speed
   get RUN                     one run's state as JSON
   create [SCENARIO] ...       create a run and stay with it until it ends (prints its id first)
+  fork RUN ...                create a copy of a going run (the demo: steer a copy), as create
   follow RUN ...              stream a run's frames as CSV (and its events)
   set RUN KEY=VALUE...        change parameters live (all together or none)
   control RUN ACTION          pause | resume | step | reset | stop | delete
@@ -95,11 +98,14 @@ exit codes:
   5  no such run, subscription or sweep (code unknown_run, ...; HTTP 404 for downloads)
   6  the run fell (create, follow)
   7  the sweep was cancelled before it finished
-  130 interrupted (Ctrl-C); runs this command created stop with its connection
+  130 interrupted (Ctrl-C); a run 'create' or 'fork' made is stopped
 )";
 
 const std::map<std::string, std::string> kHelp = {
-    {"hello", "usage: bipedctl hello\n  Prints the server's HelloReply as JSON.\n"},
+    {"hello",
+     "usage: bipedctl hello\n"
+     "  Prints the server's HelloReply as JSON; its ownerToken is the token this connection\n"
+     "  held (--owner-token's, or a new one the server issued).\n"},
     {"list",
      "usage: bipedctl list [--json]\n"
      "  One line per run, tab-separated: id status scenario sim_time steps mean_speed pacing.\n"
@@ -107,19 +113,28 @@ const std::map<std::string, std::string> kHelp = {
     {"get", "usage: bipedctl get RUN\n  Prints the run's RunInfo (with every parameter) as JSON.\n"},
     {"create",
      "usage: bipedctl create [SCENARIO] [--set KEY=VALUE]... [--duration S] [--integrator NAME]\n"
-     "                       [--realtime | --speed X | --afap] [--paused] [--key K]\n"
+     "                       [--fork-of RUN] [--realtime | --speed X | --afap] [--paused] [--key K]\n"
      "                       [--csv FILE] [--rate HZ] [--summary FILE] [--json] [--quiet]\n"
      "  Creates a run (SCENARIO defaults to steady) and prints its id on the first line of\n"
-     "  standard output. A run lives as long as the connection that created it, so create\n"
-     "  stays connected until the run ends (finished, fell, stopped or deleted by anyone), then\n"
-     "  prints one line: id status sim_time steps mean_speed. Ctrl-C stops the run.\n"
+     "  standard output. The run belongs to this connection's owner token: --owner-token's, or\n"
+     "  one the server issues, printed on standard error (unless --quiet). create stays\n"
+     "  connected until the run ends (finished, fell, stopped or deleted by anyone), then\n"
+     "  prints one line: id status sim_time steps mean_speed. Ctrl-C stops the run. Should the\n"
+     "  connection be lost, the run goes on for the server's orphan grace (then pauses); a\n"
+     "  connection presenting the token ('bipedctl --owner-token O follow RUN') takes it back.\n"
      "  --set KEY=VALUE  override a parameter (repeatable; keys of 'bipedctl hello')\n"
      "  --duration S     simulated seconds (0: open-ended; default: the scenario's)\n"
      "  --integrator N   rk4 or dopri5\n"
+     "  --fork-of RUN    a copy of the going run RUN at its current state (the same trajectory\n"
+     "                   so far), its scenario, parameters, integrator and duration: leave\n"
+     "                   SCENARIO, --set, --duration and --integrator out ('bipedctl fork RUN')\n"
      "  --realtime       real-time pacing (default); --speed X: X times real time;\n"
      "  --afap           as fast as possible\n"
-     "  --paused         create it paused at t = 0 (resume it with 'bipedctl resume RUN')\n"
-     "  --key K          idempotency key: a retry with the same key joins the existing run\n"
+     "  --paused         create it paused at t = 0, a fork at the time it was copied (resume it\n"
+     "                   with 'bipedctl resume RUN')\n"
+     "  --key K          idempotency key, per owner: a retry with the same key and owner token\n"
+     "                   joins the existing run (give --owner-token to retry from another\n"
+     "                   bipedctl); another request under the same key is refused (conflict)\n"
      "  --csv FILE       record the run's frames as CSV while it goes (see 'follow'); an --afap\n"
      "                   run outruns any reader, so its stream skips frames ('missed' counts\n"
      "                   them): use 'download' for every tick\n"
@@ -128,6 +143,13 @@ const std::map<std::string, std::string> kHelp = {
      "  --json           print the final RunInfo as JSON instead of the status line\n"
      "  --quiet          print only the run id\n"
      "  Exit 0 when the run finished or was stopped, 6 when it fell.\n"},
+    {"fork",
+     "usage: bipedctl fork RUN [--realtime | --speed X | --afap] [--paused] [--key K]\n"
+     "                     [--csv FILE] [--rate HZ] [--summary FILE] [--json] [--quiet]\n"
+     "  The same as 'bipedctl create --fork-of RUN': a copy of the going run RUN at its current\n"
+     "  state, owned by this connection's owner, which may steer it (the server's demo run may\n"
+     "  only be watched: fork it to steer a copy). Prints the fork's id first and stays with it\n"
+     "  until it ends, as create.\n"},
     {"follow",
      "usage: bipedctl follow RUN [--rate HZ] [--csv FILE] [--events] [--count N] [--for S]\n"
      "  Subscribes to RUN and writes its frames as CSV (standard output or FILE): sim_time,seq,\n"
@@ -272,6 +294,8 @@ class Output {
 struct Globals {
   std::string url = "ws://127.0.0.1:8080/ws";
   std::string token;
+  /// Presented in the hello when not empty (--owner-token, $BIPED_OWNER_TOKEN).
+  std::string owner_token;
   bool binary = false;
   std::chrono::milliseconds timeout = 30s;
 };
@@ -308,6 +332,19 @@ class Api {
       if (msg->request_id().empty()) stream_.push_back(std::move(*msg));
     }
   }
+
+  /// Says hello, presenting --owner-token if given; afterwards owner_token() is the token this
+  /// connection holds.
+  v1::HelloReply hello() {
+    v1::ClientMessage m;
+    m.mutable_hello()->set_client_name("bipedctl");
+    m.mutable_hello()->set_owner_token(g_.owner_token);
+    v1::HelloReply reply = request(m).hello();
+    owner_token_ = reply.owner_token();
+    return reply;
+  }
+  /// Empty until hello().
+  const std::string& owner_token() const { return owner_token_; }
 
   /// The next stream message (frame, event, sweep progress or result), or nothing after
   /// `timeout`.
@@ -359,6 +396,7 @@ class Api {
   biped::client::WsConnection conn_;
   std::deque<v1::ServerMessage> stream_;
   long next_id_ = 1;
+  std::string owner_token_;
 };
 
 // ---- argument walking ----
@@ -424,9 +462,7 @@ std::optional<int> end_of_run(const v1::Event& e) {
 // ---- subcommands ----
 
 int cmd_hello(Api& api, Args&) {
-  v1::ClientMessage m;
-  m.mutable_hello()->set_client_name("bipedctl");
-  std::cout << to_json(api.request(m).hello()) << "\n";
+  std::cout << to_json(api.hello()) << "\n";
   return kExitOk;
 }
 
@@ -525,66 +561,27 @@ int cmd_follow(Api& api, Args& args) {
   return code;
 }
 
-int cmd_create(Api& api, Args& args, const Globals& g) {
-  v1::ClientMessage m;
-  v1::CreateRunRequest& c = *m.mutable_create_run();
-  std::string csv, summary;
-  double rate = 100;
-  bool json = false, quiet = false, scenario_set = false;
-  while (!args.done()) {
-    const std::string a = args.next();
-    if (a == "--set") {
-      auto [k, v] = split_kv(args.value(a), "--set");
-      set_value(*c.add_params(), k, v);
-    } else if (a == "--duration") {
-      c.set_duration_s(parse_double(args.value(a), "--duration", 0, 1e9));
-    } else if (a == "--integrator") {
-      c.set_integrator(args.value(a));
-    } else if (a == "--realtime") {
-      c.set_pacing(v1::PACING_REALTIME);
-    } else if (a == "--speed") {
-      c.set_pacing(v1::PACING_MULTIPLE);
-      c.set_speed(parse_double(args.value(a), "--speed", 0, 1e12));
-    } else if (a == "--afap") {
-      c.set_pacing(v1::PACING_AS_FAST_AS_POSSIBLE);
-    } else if (a == "--paused") {
-      c.set_start_paused(true);
-    } else if (a == "--key") {
-      c.set_client_key(args.value(a));
-    } else if (a == "--csv") {
-      csv = args.value(a);
-    } else if (a == "--rate") {
-      rate = parse_double(args.value(a), "--rate", 1e-3, 1e6);
-    } else if (a == "--summary") {
-      summary = args.value(a);
-    } else if (a == "--json") {
-      json = true;
-    } else if (a == "--quiet") {
-      quiet = true;
-    } else if (is_flag(a)) {
-      args.unknown(a);
-    } else if (!scenario_set) {
-      c.set_scenario(a);
-      scenario_set = true;
-    } else {
-      args.extra(a);
-    }
-  }
-  std::optional<Output> out;
-  if (!csv.empty()) out.emplace(csv);
-  // record from t = 0: create paused, subscribe, then resume (unless asked to stay paused)
-  const bool stay_paused = c.start_paused();
-  if (out) c.set_start_paused(true);
-  const v1::ServerMessage created = api.request(m);
+// What create does once its run exists, as its options say.
+struct Stay {
+  std::optional<Output> csv;  // the frames, recorded while the run goes
+  double rate = 100;          // frames per second for `csv`
+  bool stay_paused = false;   // asked for --paused (the run is created paused for `csv` anyway)
+  std::string summary;        // a file for the summary JSON at the end
+  bool json = false;
+  bool quiet = false;
+};
+
+// The rest of create: records the run's frames while it goes, waits for its end, prints it.
+int stay_with(Api& api, const Globals& g, const v1::ServerMessage& created, Stay& stay) {
   const std::string id = created.run_created().run().run_id();
-  std::cout << id << std::endl;
+  std::optional<Output>& out = stay.csv;
   int code = kExitOk;
   if (out) {
     v1::ClientMessage s;
     s.mutable_subscribe()->set_run_id(id);
-    s.mutable_subscribe()->set_max_rate_hz(rate);
+    s.mutable_subscribe()->set_max_rate_hz(stay.rate);
     const v1::ServerMessage sub = api.request(s);
-    if (!stay_paused && created.run_created().run().status() == v1::RUN_STATUS_PAUSED &&
+    if (!stay.stay_paused && created.run_created().run().status() == v1::RUN_STATUS_PAUSED &&
         !created.run_created().existing()) {
       v1::ClientMessage resume;
       resume.mutable_control_run()->set_run_id(id);
@@ -618,21 +615,106 @@ int cmd_create(Api& api, Args& args, const Globals& g) {
     }
   }
   if (last.status() == v1::RUN_STATUS_FALLEN) code = kExitFell;
-  if (!summary.empty()) {
+  if (!stay.summary.empty()) {
     const auto r = biped::client::http_get(api.url(), "/runs/" + id + "/summary.json", g.token, g.timeout);
     if (r.status != 200) throw ServerError("http_" + std::to_string(r.status), r.body, "");
-    Output s(summary);
+    Output s(stay.summary);
     s.stream() << r.body;
     s.finish();
   }
-  if (json) {
+  if (stay.json) {
     std::cout << to_json(last) << "\n";
-  } else if (!quiet) {
+  } else if (!stay.quiet) {
     std::cout << id << "\t" << lower_status(last.status()) << "\t" << num(last.sim_time()) << "\t"
               << last.step_count() << "\t" << num(last.mean_speed())
               << (last.outcome().empty() ? "" : "\t" + last.outcome()) << "\n";
   }
   return code;
+}
+
+// Stops `run_id` (the run this command made) as it is interrupted, then passes the interruption on.
+[[noreturn]] void stop_interrupted(Api& api, const std::string& run_id) {
+  v1::ClientMessage stop;
+  stop.mutable_control_run()->set_run_id(run_id);
+  stop.mutable_control_run()->set_action(v1::CONTROL_ACTION_STOP);
+  try {
+    api.request(stop, false);
+  } catch (const ServerError&) {
+    // it ended meanwhile
+  } catch (const biped::client::ConnectionError&) {
+    // the server will pause it once its owner has been away for the grace
+  }
+  throw Outcome{kExitInterrupted};
+}
+
+int cmd_create(Api& api, Args& args, const Globals& g, bool fork) {
+  v1::ClientMessage m;
+  v1::CreateRunRequest& c = *m.mutable_create_run();
+  if (fork) c.set_fork_of(need_run(args, "fork"));
+  Stay stay;
+  std::string csv;
+  bool scenario_set = false;
+  while (!args.done()) {
+    const std::string a = args.next();
+    if (a == "--set") {
+      auto [k, v] = split_kv(args.value(a), "--set");
+      set_value(*c.add_params(), k, v);
+    } else if (a == "--duration") {
+      c.set_duration_s(parse_double(args.value(a), "--duration", 0, 1e9));
+    } else if (a == "--integrator") {
+      c.set_integrator(args.value(a));
+    } else if (a == "--fork-of") {
+      c.set_fork_of(args.value(a));
+    } else if (a == "--realtime") {
+      c.set_pacing(v1::PACING_REALTIME);
+    } else if (a == "--speed") {
+      c.set_pacing(v1::PACING_MULTIPLE);
+      c.set_speed(parse_double(args.value(a), "--speed", 0, 1e12));
+    } else if (a == "--afap") {
+      c.set_pacing(v1::PACING_AS_FAST_AS_POSSIBLE);
+    } else if (a == "--paused") {
+      c.set_start_paused(true);
+    } else if (a == "--key") {
+      c.set_client_key(args.value(a));
+    } else if (a == "--csv") {
+      csv = args.value(a);
+    } else if (a == "--rate") {
+      stay.rate = parse_double(args.value(a), "--rate", 1e-3, 1e6);
+    } else if (a == "--summary") {
+      stay.summary = args.value(a);
+    } else if (a == "--json") {
+      stay.json = true;
+    } else if (a == "--quiet") {
+      stay.quiet = true;
+    } else if (is_flag(a)) {
+      args.unknown(a);
+    } else if (!scenario_set && !fork) {
+      c.set_scenario(a);
+      scenario_set = true;
+    } else {
+      args.extra(a);
+    }
+  }
+  if (!csv.empty()) stay.csv.emplace(csv);
+  // record from the start (t = 0, or a fork's time of copy): create paused, subscribe, then
+  // resume (unless asked to stay paused)
+  stay.stay_paused = c.start_paused();
+  if (stay.csv) c.set_start_paused(true);
+  // the owner token the run will belong to: --owner-token's (presented already), or the server's
+  if (api.owner_token().empty()) api.hello();
+  const v1::ServerMessage created = api.request(m);
+  const std::string id = created.run_created().run().run_id();
+  std::cout << id << std::endl;
+  if (g.owner_token.empty() && !stay.quiet) {
+    std::cerr << id << ": owner token " << api.owner_token() << "; 'bipedctl --owner-token "
+              << api.owner_token() << " follow " << id << "' takes it back if this connection is lost\n";
+  }
+  try {
+    return stay_with(api, g, created, stay);
+  } catch (const Outcome& o) {
+    if (o.code == kExitInterrupted) stop_interrupted(api, id);
+    throw;
+  }
 }
 
 int cmd_set(Api& api, Args& args) {
@@ -881,18 +963,21 @@ int cmd_download(const Globals& g, Args& args) {
 
 int dispatch(const Globals& g, const std::string& sub, Args& args) {
   if (sub == "download") return cmd_download(g, args);
-  static const std::vector<std::string> known = {"hello",  "list",   "get",  "create",  "follow", "set",
-                                                 "control", "pause", "resume", "step",  "reset",  "stop",
-                                                 "delete", "sweep", "cancel-sweep"};
+  static const std::vector<std::string> known = {"hello",  "list",   "get",   "create", "fork",  "follow",
+                                                 "set",    "control", "pause", "resume", "step",  "reset",
+                                                 "stop",   "delete", "sweep", "cancel-sweep"};
   if (std::find(known.begin(), known.end(), sub) == known.end()) {
     throw UsageError("unknown subcommand '" + sub + "' (see 'bipedctl --help')");
   }
   Api api(g);
+  // a given owner token first, so that every request acts for that owner
+  if (!g.owner_token.empty() && sub != "hello") api.hello();
   int code = kExitOk;
   if (sub == "hello") code = cmd_hello(api, args);
   else if (sub == "list") code = cmd_list(api, args);
   else if (sub == "get") code = cmd_get(api, args);
-  else if (sub == "create") code = cmd_create(api, args, g);
+  else if (sub == "create") code = cmd_create(api, args, g, false);
+  else if (sub == "fork") code = cmd_create(api, args, g, true);
   else if (sub == "follow") code = cmd_follow(api, args);
   else if (sub == "set") code = cmd_set(api, args);
   else if (sub == "control") code = cmd_control(api, args, "");
@@ -907,6 +992,7 @@ int run_main(int argc, char** argv) {
   Globals g;
   if (const char* u = std::getenv("BIPED_URL"); u && *u) g.url = u;
   if (const char* t = std::getenv("BIPED_TOKEN"); t && *t) g.token = t;
+  if (const char* o = std::getenv("BIPED_OWNER_TOKEN"); o && *o) g.owner_token = o;
   int i = 1;
   for (; i < argc; ++i) {
     const std::string a = argv[i];
@@ -916,6 +1002,7 @@ int run_main(int argc, char** argv) {
     };
     if (a == "--url") g.url = value();
     else if (a == "--token") g.token = value();
+    else if (a == "--owner-token") g.owner_token = value();
     else if (a == "--binary") g.binary = true;
     else if (a == "--json") g.binary = false;
     else if (a == "--timeout") {

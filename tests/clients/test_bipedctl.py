@@ -3,6 +3,7 @@ and the exit codes documented in `bipedctl --help` and docs/clients.md."""
 import csv
 import io
 import json
+import signal
 import subprocess
 import time
 
@@ -35,17 +36,17 @@ def ctl(request, bins, server):
 
 def test_help_lists_every_subcommand_and_exit_code(bins):
     p = subprocess.run([bins["bipedctl"], "--help"], capture_output=True, text=True, check=True)
-    for word in ["hello", "list", "get", "create", "follow", "set", "control", "sweep", "cancel-sweep",
-                 "download", "exit codes", "130"]:
+    for word in ["hello", "list", "get", "create", "fork", "follow", "set", "control", "sweep", "cancel-sweep",
+                 "download", "exit codes", "130", "--owner-token"]:
         assert word in p.stdout
-    for sub in ["create", "follow", "set", "control", "sweep", "download", "list"]:
+    for sub in ["create", "fork", "follow", "set", "control", "sweep", "download", "list"]:
         h = subprocess.run([bins["bipedctl"], sub, "--help"], capture_output=True, text=True, check=True)
         assert h.stdout.startswith(f"usage: bipedctl {sub}"), h.stdout
 
 
 def test_usage_errors_exit_2(bins, server):
     for args in (["nosuch"], [], ["--nosuch", "list"], ["control", "r1", "jump"], ["create", "--set", "x"],
-                 ["follow"], ["list", "extra"], ["--url", "http://x", "list"]):
+                 ["follow"], ["fork"], ["list", "extra"], ["--url", "http://x", "list"], ["--owner-token"]):
         p = subprocess.run([bins["bipedctl"], "--url", server.url, *args], capture_output=True, text=True)
         assert p.returncode == EXIT_USAGE, (args, p.stderr)
         assert p.stderr.startswith("bipedctl: usage: "), p.stderr
@@ -170,6 +171,141 @@ def test_live_control_of_a_run(ctl):
         if owner.poll() is None:
             owner.kill()
             owner.wait()
+
+
+def test_ctrl_c_stops_the_run_create_made(ctl):
+    owner = ctl.popen("create", "steady", "--duration", "0")
+    try:
+        run_id = owner.stdout.readline().strip()
+        assert run_id.startswith("r"), owner.stderr.read()
+        owner.send_signal(signal.SIGINT)
+        _, err = owner.communicate(timeout=30)
+        assert owner.returncode == 130 and err.splitlines()[-1] == "bipedctl: interrupted", err
+        # stopped by bipedctl, not left to go on without its owner
+        assert json.loads(ctl("get", run_id, check=EXIT_OK).stdout)["status"] == "RUN_STATUS_STOPPED"
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+            owner.wait()
+
+
+def test_owner_token_option_and_environment(ctl, bins, server):
+    token = f"bipedctl-owner-{ctl.mode}-0123"
+    assert json.loads(ctl("--owner-token", token, "hello", check=EXIT_OK).stdout)["ownerToken"] == token
+    issued = json.loads(ctl("hello", check=EXIT_OK).stdout)["ownerToken"]
+    assert len(issued) >= 16 and issued != token
+    env = {"BIPED_URL": server.url, "BIPED_OWNER_TOKEN": token, "PATH": "/usr/bin:/bin"}
+    p = subprocess.run([bins["bipedctl"], "hello"], capture_output=True, text=True, env=env, timeout=30)
+    assert p.returncode == EXIT_OK and json.loads(p.stdout)["ownerToken"] == token
+    # a token the server refuses: it says why, before anything else is asked
+    for bad in ["short", "with spaces in the token"]:
+        p = ctl("--owner-token", bad, "list")
+        assert p.returncode == EXIT_REFUSED, p.stderr
+        assert p.stderr.startswith("bipedctl: invalid_value: ") and "[field hello.ownerToken]" in p.stderr
+        assert "id\tstatus" not in p.stdout
+
+
+def test_the_owner_token_create_prints_takes_its_run_back(ctl, bins):
+    grace = 2.0
+    s = Server(bins["server"], "--orphan-grace-s", str(grace))
+    mode = ["--binary"] if ctl.mode == "binary" else []
+
+    def run(*args, check=None):
+        p = subprocess.run([bins["bipedctl"], "--url", s.url, *mode, *args], capture_output=True, text=True,
+                           timeout=60)
+        if check is not None:
+            assert p.returncode == check, f"{args}: exit {p.returncode}\n{p.stdout}\n{p.stderr}"
+        return p
+
+    def status(run_id):
+        return json.loads(run("get", run_id, check=EXIT_OK).stdout)["status"]
+
+    owner = subprocess.Popen([bins["bipedctl"], "--url", s.url, *mode, "create", "steady", "--duration", "0",
+                              "--set", "controller=regulated"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        run_id = owner.stdout.readline().strip()
+        told = owner.stderr.readline()
+        assert told.startswith(f"{run_id}: owner token "), told
+        token = told.split()[3].rstrip(";")
+        assert f"--owner-token {token} follow {run_id}" in told
+        assert json.loads(run("--owner-token", token, "hello", check=EXIT_OK).stdout)["ownerToken"] == token
+        # a lost connection (a killed bipedctl sends no stop): the run goes on without its owner
+        owner.kill()
+        owner.wait()
+        assert status(run_id) == "RUN_STATUS_RUNNING"
+        # a connection presenting the token holds it past the grace
+        rows = run("--owner-token", token, "follow", run_id, "--rate", "5", "--for", str(grace + 1.5),
+                   check=EXIT_OK).stdout.splitlines()
+        assert len(rows) > 5
+        assert status(run_id) == "RUN_STATUS_RUNNING"
+        assert run("--owner-token", token, "pause", run_id, check=EXIT_OK).stdout.split("\t")[1] == "paused"
+        assert run("--owner-token", token, "resume", run_id, check=EXIT_OK).stdout.split("\t")[1] == "running"
+        # once no connection presents it, the run pauses after the grace
+        deadline = time.time() + grace + 15
+        while status(run_id) == "RUN_STATUS_RUNNING":
+            assert time.time() < deadline, "the run of an owner away went on past the grace"
+            time.sleep(0.2)
+        assert status(run_id) == "RUN_STATUS_PAUSED"
+        run("--owner-token", token, "stop", run_id, check=EXIT_OK)
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+            owner.wait()
+        s.stop()
+
+
+def test_the_demo_refuses_steering_and_a_fork_of_it_is_steerable(ctl):
+    demo = json.loads(ctl("hello", check=EXIT_OK).stdout)["demoRunId"]
+    assert json.loads(ctl("get", demo, check=EXIT_OK).stdout)["demo"] is True
+    for args, field in [(["pause", demo], "controlRun.runId"), (["stop", demo], "controlRun.runId"),
+                        (["set", demo, "stance_force=1500"], "setParams.runId")]:
+        p = ctl(*args)
+        assert p.returncode == EXIT_REFUSED, (args, p.stderr)
+        assert p.stderr.startswith("bipedctl: forbidden: ") and f"[field {field}]" in p.stderr, p.stderr
+    forker = ctl.popen("fork", demo, "--paused")
+    try:
+        fork_id = forker.stdout.readline().strip()
+        assert fork_id.startswith("r") and fork_id != demo, forker.stderr.read()
+        info = json.loads(ctl("get", fork_id, check=EXIT_OK).stdout)
+        assert info["forkedFrom"] == demo and info["forkedAtSimTime"] > 0 and "demo" not in info
+        assert info["status"] == "RUN_STATUS_PAUSED"
+        stepped = ctl("step", fork_id, "--steps", "100", check=EXIT_OK).stdout.split("\t")
+        assert float(stepped[2]) == pytest.approx(info["forkedAtSimTime"] + 0.1)
+        ctl("set", fork_id, "stance_force=1500", check=EXIT_OK)
+        assert ctl("resume", fork_id, check=EXIT_OK).stdout.split("\t")[1] == "running"
+        assert ctl("stop", fork_id, check=EXIT_OK).stdout.split("\t")[1] == "stopped"
+        out, err = forker.communicate(timeout=20)
+        assert forker.returncode == EXIT_OK, err
+        assert out.splitlines()[-1].split("\t")[:2] == [fork_id, "stopped"]
+    finally:
+        if forker.poll() is None:
+            forker.kill()
+            forker.wait()
+    # the demo went on untouched
+    demo_info = json.loads(ctl("get", demo, check=EXIT_OK).stdout)
+    assert demo_info["status"] == "RUN_STATUS_RUNNING"
+    assert {"key": "stance_force", "number": 1400} in demo_info["params"]
+    # create --fork-of is the same; a fork takes the run's own parameters
+    p = ctl("create", "--fork-of", demo, "--set", "stance_force=1500")
+    assert p.returncode == EXIT_REFUSED and p.stderr.startswith("bipedctl: invalid_value: ")
+    assert "[field createRun.params]" in p.stderr
+    p = ctl("fork", "r999999")
+    assert p.returncode == EXIT_NOT_FOUND and "[field createRun.forkOf]" in p.stderr
+
+
+def test_client_keys_belong_to_their_owner(ctl):
+    token = f"keys-{ctl.mode}-{time.time_ns()}"
+    key = f"study-{ctl.mode}-{time.time_ns()}"
+    same = ["create", "steady", "--afap", "--duration", "0.5", "--key", key, "--quiet"]
+    first = ctl("--owner-token", token, *same, check=EXIT_OK).stdout.strip()
+    # a retry from another bipedctl of the same owner joins the run
+    assert ctl("--owner-token", token, *same, check=EXIT_OK).stdout.strip() == first
+    p = ctl("--owner-token", token, "create", "steady", "--afap", "--duration", "0.7", "--key", key)
+    assert p.returncode == EXIT_REFUSED, p.stderr
+    assert p.stderr.startswith("bipedctl: conflict: ") and "[field createRun.clientKey]" in p.stderr
+    # another owner's keys are its own
+    assert ctl(*same, check=EXIT_OK).stdout.strip() != first
 
 
 def test_follow_until_the_run_ends_with_events(ctl, tmp_path):
