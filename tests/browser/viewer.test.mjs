@@ -515,3 +515,162 @@ describe("a server that needs an access token", () => {
     assert.equal(response.status(), 200);
   });
 });
+
+describe("the page's runs belong to its owner token; the demo is watched and forked", () => {
+  // runs pause this long after their owner's last connection closed: short, so that a run still
+  // going past it was taken back
+  const GRACE_S = 3;
+  let owned, ownedApi, ownedDemo, viewer;
+  const badge = (on) => on.locator("#connection").textContent();
+  const shows = async (on, runId) => {
+    await waitFor(async () => (await badge(on)) === "connected", { what: "connected badge" });
+    await waitFor(async () => (await on.locator("#pane-a").getAttribute("data-run-id")) === runId, { what: `${runId} in the main pane` });
+  };
+  const statusOf = async (runId) => (await ownedApi.getRun(runId)).status;
+  const keptToken = (on) => on.evaluate(() => localStorage.getItem("biped.ownerToken"));
+
+  before(async () => {
+    owned = await startServer({ args: ["--orphan-grace-s", String(GRACE_S)] });
+    ownedApi = await ApiClient.connect(owned.port);
+    ownedDemo = (await ownedApi.request("hello", { clientName: "browser-test" })).hello.demoRunId;
+    assert.ok(ownedDemo, "the server has a demo run");
+    viewer = await openBrowser();
+  });
+
+  after(async () => {
+    await viewer?.close();
+    ownedApi?.close();
+    await owned?.stop();
+  });
+
+  test("the demo pane shows no steering controls but a Fork button; the fork opens in its place, steerable", async () => {
+    const tab = await viewer.newTab();
+    const p = tab.page;
+    try {
+      await p.goto(owned.url);
+      await shows(p, ownedDemo);
+      await drawnAdvance("a", 0.2, p);
+      const pane = p.locator("#pane-a");
+      await waitFor(async () => (await pane.getAttribute("data-read-only")) !== null, { what: "the demo shown read-only" });
+      for (const action of ["pause", "resume", "step", "reset", "stop"]) {
+        assert.equal(await pane.locator(`button[data-action="${action}"]`).isVisible(), false, `no ${action} button on the demo`);
+      }
+      assert.equal(await pane.locator(".steer").isVisible(), false, "no live parameter controls on the demo");
+      assert.equal(await pane.locator('.steer-row[data-key="stance_force"] input[type="range"]').isVisible(), false);
+      const fork = pane.locator('button[data-action="fork"]');
+      assert.equal(await fork.isVisible(), true, "a Fork button");
+      assert.match(await pane.locator(".run-origin .origin-text").textContent(), new RegExp(`${ownedDemo} is the server's demo run`));
+      await waitFor(async () => /demo/.test(await p.locator(`#runs tr[data-run-id="${ownedDemo}"]`).textContent()), { what: "the demo marked in the list" });
+      await snap(pane, "11-demo-read-only");
+
+      // should a steering request still reach the server, its refusal is said plainly
+      await p.evaluate(() => document.querySelector('#pane-a button[data-action="pause"]').click());
+      await waitFor(async () => /pause refused \(forbidden\)/.test(await p.locator("#pane-a .pane-message").textContent()), { what: "the refusal shown" });
+      const refusal = await p.locator("#pane-a .pane-message").textContent();
+      assert.match(refusal, new RegExp(`${ownedDemo} is the server's demo run, which only its operator may steer\\. Fork it`), refusal);
+      assert.equal(await statusOf(ownedDemo), "RUN_STATUS_RUNNING", "the demo goes on");
+
+      const demoBefore = await ownedApi.getRun(ownedDemo);
+      await fork.click();
+      const forkId = await waitFor(async () => { const id = await pane.getAttribute("data-run-id"); return id !== ownedDemo && id; }, { what: "the fork in the pane" });
+      const forked = await waitFor(async () => { const r = await ownedApi.getRun(forkId); return r.status === "RUN_STATUS_RUNNING" && r; }, { what: "the fork running" });
+      assert.equal(forked.forkedFrom, ownedDemo, "the fork's forkedFrom is the demo");
+      assert.ok(forked.forkedAtSimTime >= demoBefore.simTime, `forked at ${forked.forkedAtSimTime} s, after the demo's ${demoBefore.simTime} s`);
+      assert.ok(!forked.demo, "the fork is not the demo");
+      assert.equal(new URL(p.url()).searchParams.get("run"), forkId, "the address names the fork");
+      await waitFor(async () => (await pane.getAttribute("data-read-only")) === null, { what: "the fork shown steerable" });
+      assert.equal(await pane.locator(".run-origin .origin-text").textContent(), `fork of ${ownedDemo} at ${forked.forkedAtSimTime.toFixed(1)} s`);
+      assert.equal(await pane.locator(".run-origin").isVisible(), true, "where the fork came from, shown");
+      assert.equal(await fork.isVisible(), false, "no Fork button on the fork");
+      assert.equal(await pane.locator(".pane-message").textContent(), "", "the refusal is gone with the demo");
+      await drawnAdvance("a", 0.2, p);
+      await waitFor(async () => new RegExp(`fork of ${ownedDemo}`).test(await p.locator(`#runs tr[data-run-id="${forkId}"]`).textContent()), { what: "the fork marked in the list" });
+      await snap(pane, "11-fork");
+
+      // the fork is steered: buttons and the live parameters
+      await pane.locator('button[data-action="pause"]').click();
+      await waitFor(async () => (await statusOf(forkId)) === "RUN_STATUS_PAUSED", { what: "the fork paused" });
+      const row = pane.locator('.steer-row[data-key="stance_force"]');
+      await row.locator('input[type="range"]').fill("1500");
+      await waitFor(async () => /✓/.test(await row.locator(".field-note").textContent()), { what: "the change acknowledged" });
+      assert.equal(paramValue(await ownedApi.getRun(forkId), "stance_force"), 1500, "R changed on the fork");
+      await pane.locator('button[data-action="resume"]').click();
+      await waitFor(async () => (await statusOf(forkId)) === "RUN_STATUS_RUNNING", { what: "the fork resumed" });
+      const demoAfter = await ownedApi.getRun(ownedDemo);
+      assert.equal(demoAfter.status, "RUN_STATUS_RUNNING");
+      assert.equal(paramValue(demoAfter, "stance_force"), 1400, "the demo keeps its R");
+      await pane.locator('button[data-action="stop"]').click();
+      await waitFor(async () => (await statusOf(forkId)) === "RUN_STATUS_STOPPED", { what: "the fork stopped" });
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+    } finally {
+      await p.close();
+    }
+  });
+
+  test("a reload, or the tab closed and opened again, takes the page's run back: it goes on past the grace and the page steers it", async () => {
+    let tab = await viewer.newTab();
+    try {
+      await tab.page.goto(owned.url);
+      await shows(tab.page, ownedDemo);
+      const form = (selector) => tab.page.locator(`#start-form ${selector}`);
+      await form("select[name=scenario]").selectOption("steady");
+      await form(".params summary").click();
+      await form('.param-row[data-key="duration"] input').fill("0");
+      await form('.param-row[data-key="controller"] select').selectOption("regulated");
+      await form("select[name=pacing]").selectOption("PACING_REALTIME");
+      await form("button[type=submit]").click();
+      const started = await waitFor(async () => /started (r\d+)/.exec(await form(".form-status").textContent()), { what: "started" });
+      const runId = started[1];
+      await shows(tab.page, runId);
+      await drawnAdvance("a", 0.2, tab.page);
+      const token = await keptToken(tab.page);
+      assert.ok(/^[A-Za-z0-9_-]{16,128}$/.test(token || ""), `an owner token kept for the origin: ${token}`);
+
+      await tab.page.reload();
+      await shows(tab.page, runId);
+      await drawnAdvance("a", 0.2, tab.page);
+      assert.equal(await keptToken(tab.page), token, "the same token after the reload");
+      await sleep((GRACE_S + 1.5) * 1000);
+      assert.equal(await statusOf(runId), "RUN_STATUS_RUNNING", "taken back by the reloaded page: going on past the grace");
+      await tab.page.click('#pane-a button[data-action="pause"]');
+      await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_PAUSED", { what: "paused from the reloaded page" });
+      await waitFor(async () => (await tab.page.locator("#pane-a").getAttribute("data-status")) === "paused", { what: "paused shown" });
+      await tab.page.click('#pane-a button[data-action="resume"]');
+      await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_RUNNING", { what: "resumed" });
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+
+      // the tab closed, and opened again on its address
+      await tab.page.close();
+      tab = await viewer.newTab();
+      await tab.page.goto(`${owned.url}?run=${runId}`);
+      await shows(tab.page, runId);
+      await drawnAdvance("a", 0.2, tab.page);
+      await sleep((GRACE_S + 1.5) * 1000);
+      assert.equal(await statusOf(runId), "RUN_STATUS_RUNNING", "taken back by the reopened tab: going on past the grace");
+      const row = tab.page.locator('#pane-a .steer-row[data-key="stance_force"]');
+      await row.locator('input[type="range"]').fill("1500");
+      await waitFor(async () => /✓/.test(await row.locator(".field-note").textContent()), { what: "the change acknowledged" });
+      assert.equal(paramValue(await ownedApi.getRun(runId), "stance_force"), 1500);
+      await snap(tab.page.locator("#pane-a"), "12-taken-back");
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+
+      // with no page of its owner open, the run pauses once the grace is over
+      await tab.page.close();
+      const closedAt = Date.now();
+      await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_PAUSED", { what: "the orphan paused", timeoutMs: (GRACE_S + 10) * 1000 });
+      assert.ok(Date.now() - closedAt >= (GRACE_S - 0.5) * 1000, "paused only after the grace");
+      // and the owner's next page finds it paused and resumes it
+      tab = await viewer.newTab();
+      await tab.page.goto(`${owned.url}?run=${runId}`);
+      await shows(tab.page, runId);
+      await waitFor(async () => (await tab.page.locator("#pane-a").getAttribute("data-status")) === "paused", { what: "paused shown" });
+      await tab.page.click('#pane-a button[data-action="resume"]');
+      await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_RUNNING", { what: "resumed by its owner" });
+      await tab.page.click('#pane-a button[data-action="stop"]');
+      await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_STOPPED", { what: "stopped" });
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+    } finally {
+      if (!tab.page.isClosed()) await tab.page.close();
+    }
+  });
+});

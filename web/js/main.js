@@ -2,8 +2,11 @@
 // parameters, the demo run), opens the demo run, and keeps the run list current. Streams are
 // routed to the pane that subscribed; everything visible is drawn from one animation-frame loop.
 // A server that needs an access token gets it from the address, this tab's storage or the form.
+// Every hello presents the page's owner token, so the runs the page made stay its own across
+// reloads and reconnects; the demo run is only watched, and forked to be steered.
 import { Connection } from "./connection.js";
 import { loadToken, setToken, hasToken, socketAddress, tokenRefused, TokenForm } from "./access.js";
+import { loadOwnerToken, keepOwnerToken, forgetOwnerToken } from "./owner.js";
 import { RunView } from "./runview.js";
 import { StartForm } from "./startform.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
@@ -65,8 +68,25 @@ function paneOf(subscriptionId) {
   return Object.values(app.panes).find((p) => p && p.subscriptionId === subscriptionId);
 }
 
+// The hello, presenting the owner token kept for this origin (the server issues one the first
+// time); a kept token the server refuses is forgotten and the page takes a new one.
+async function sayHello() {
+  const kept = loadOwnerToken();
+  let hello;
+  try {
+    hello = await app.connection.request("hello", { clientName: "biped viewer", ...(kept ? { ownerToken: kept } : {}) });
+  } catch (error) {
+    if (!kept || error.field !== "hello.ownerToken") throw error;
+    forgetOwnerToken();
+    showServerMessage(`The server refused this page's owner token (${error.message}); the runs it owned are not this page's any more.`);
+    hello = await app.connection.request("hello", { clientName: "biped viewer" });
+  }
+  keepOwnerToken(hello.ownerToken);
+  return hello;
+}
+
 async function start() {
-  const hello = await app.connection.request("hello", { clientName: "biped viewer" });
+  const hello = await sayHello();
   const firstTime = !app.hello;
   app.hello = hello;
   document.getElementById("server-version").textContent = `${hello.schemaVersion} · server ${hello.serverVersion}`;
@@ -75,7 +95,7 @@ async function start() {
     app.stepMetrics = hello.stepMetrics;
     const form = new StartForm(hello, createRun);
     formHost.replaceChildren(form.element);
-    app.panes.a = new RunView("a", app);
+    app.panes.a = new RunView("a", paneContext("a"));
     panesHost.append(app.panes.a.element);
     app.wanted.a = query.get("run") || hello.demoRunId;
     if (query.get("compare")) app.wanted.b = query.get("compare");
@@ -98,9 +118,15 @@ async function start() {
   refreshRuns();
 }
 
+// What a pane needs of the app: the connection, the server's lists, and forking into itself.
+function paneContext(name) {
+  return { connection: app.connection, params: app.params, stepMetrics: app.stepMetrics,
+           onFork: (runId) => forkInto(name, runId) };
+}
+
 function comparePane() {
   if (!app.panes.b) {
-    app.panes.b = new RunView("b", { connection: app.connection, params: app.params, stepMetrics: app.stepMetrics, onClose: closeCompare });
+    app.panes.b = new RunView("b", { ...paneContext("b"), onClose: closeCompare });
     panesHost.append(app.panes.b.element);
     panesHost.classList.add("two");
   }
@@ -147,6 +173,12 @@ async function createRun(body, target) {
   return reply.run;
 }
 
+// A copy of the going run `runId` (the demo, which only its operator may steer), owned by this
+// page and opened in the pane it was asked from, in place of the original.
+function forkInto(name, runId) {
+  return createRun({ forkOf: runId }, name);
+}
+
 let runsTimer = null;
 async function refreshRuns() {
   clearTimeout(runsTimer);
@@ -155,7 +187,9 @@ async function refreshRuns() {
   let runs;
   try { runs = (await app.connection.request("listRuns", {})).runs || []; } catch { return; }
   runsBody.replaceChildren(...runs.map((run) => h("tr", { dataset: { runId: run.runId, status: statusName(run.status) } },
-    h("td", {}, h("strong", {}, run.runId), run.runId === app.hello?.demoRunId ? h("small", {}, " demo") : null,
+    h("td", {}, h("strong", {}, run.runId),
+      run.demo || run.runId === app.hello?.demoRunId ? h("small", { class: "demo-mark" }, " demo") : null,
+      run.forkedFrom ? h("small", { class: "fork-mark" }, ` fork of ${run.forkedFrom}`) : null,
       h("div", { class: "actions" },
         h("button", { type: "button", "data-open": "a", onclick: () => openIn("a", run.runId).catch((e) => showServerMessage(e.message)) }, "open"),
         h("button", { type: "button", "data-open": "b", onclick: () => openIn("b", run.runId).catch((e) => showServerMessage(e.message)) }, "compare"))),

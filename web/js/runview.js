@@ -1,6 +1,8 @@
-// One run on screen: its status line, controls, downloads, the drawn runner, the live plots, the
-// table of its last steps and the steering panel. The app routes the run's stream here; the pane keeps only the newest
-// frame for drawing, feeds every frame to the plots, and draws from the animation frame.
+// One run on screen: its status line, where it came from, controls, downloads, the drawn runner,
+// the live plots, the table of its last steps and the steering panel. The app routes the run's
+// stream here; the pane keeps only the newest frame for drawing, feeds every frame to the plots,
+// and draws from the animation frame. The server's demo run is read-only (only its operator
+// steers it): the pane shows it without controls and offers a fork, a copy this page may steer.
 import { Figure } from "./figure.js";
 import { RunPlots } from "./plots.js";
 import { SteerPanel } from "./steer.js";
@@ -14,7 +16,8 @@ const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the 
 export class RunView {
   /**
    * @param {string} name "a" or "b", used in element ids
-   * @param {{connection, params: object[], stepMetrics?: object[], onClose?: () => void}} app
+   * @param {{connection, params: object[], stepMetrics?: object[], onClose?: () => void,
+   *          onFork: (runId: string) => Promise}} app
    */
   constructor(name, app) {
     this.name = name;
@@ -22,6 +25,7 @@ export class RunView {
     this.runId = null;
     this.subscriptionId = null;
     this.run = null;
+    this.refusedAsDemo = false;  // a control of this run was refused as the demo's (forbidden)
     this.frame = null;
     this.frameDirty = false;
     this.labels = new Map(app.params.map((p) => [p.key, p]));
@@ -38,6 +42,9 @@ export class RunView {
     this.csvLink = h("a", { class: "download", "data-download": "csv", download: true }, "CSV");
     this.summaryLink = h("a", { class: "download", "data-download": "summary", download: true }, "summary");
     this.message = h("p", { class: "pane-message", role: "alert" });
+    this.forkButton = h("button", { type: "button", class: "primary", "data-action": "fork", onclick: () => this.fork() }, "Fork: steer a copy");
+    this.originText = h("span", { class: "origin-text" });
+    this.origin = h("p", { class: "run-origin", "data-origin": "", hidden: true }, this.originText, " ", this.forkButton);
     this.canvas = h("canvas", { class: "figure", "aria-label": "the runner" });
     this.figure = new Figure(this.canvas);
     const plotHost = h("div", { class: "plots" });
@@ -48,10 +55,12 @@ export class RunView {
         h("h2", {}, name === "a" ? "Run" : "Compared run"),
         app.onClose ? h("button", { type: "button", class: "close", "aria-label": "close this pane", onclick: app.onClose }, "×") : null),
       this.statusList,
+      this.origin,
       h("div", { class: "controls" },
-        button("Pause", "pause"), button("Resume", "resume"),
-        h("span", { class: "step" }, button("Step", "step"), this.stepTicks, h("span", { class: "unit" }, "ms")),
-        button("Reset", "reset"), button("Stop", "stop"),
+        h("span", { class: "run-controls" },
+          button("Pause", "pause"), button("Resume", "resume"),
+          h("span", { class: "step" }, button("Step", "step"), this.stepTicks, h("span", { class: "unit" }, "ms")),
+          button("Reset", "reset"), button("Stop", "stop")),
         h("span", { class: "downloads" }, "download: ", this.csvLink, " ", this.summaryLink)),
       this.message,
       this.canvas,
@@ -70,6 +79,7 @@ export class RunView {
     if (this.runId !== runId) {
       this.values.clear();
       this.run = null;
+      this.refusedAsDemo = false;
       this.plots.reset();
       this.steps.reset();
       this.steer.clearNotes();
@@ -140,6 +150,45 @@ export class RunView {
     set("leg_extension", value("leg_extension", " m"));
     set("outcome", run.status === "RUN_STATUS_FALLEN" ? `fell: ${run.outcome || "?"}` : run.outcome || "–");
     this.element.dataset.status = statusName(run.status);
+    this.showOrigin(run);
+  }
+
+  /** The demo (read-only, with the fork offered) or the run a fork was copied from. */
+  showOrigin(run) {
+    const readOnly = run.demo === true || this.refusedAsDemo;
+    this.element.toggleAttribute("data-read-only", readOnly);
+    this.forkButton.hidden = !readOnly;
+    if (readOnly) {
+      this.originText.textContent = run.demo === true
+        ? `${run.runId} is the server's demo run: anyone may watch it, only its operator may steer it.`
+        : `${run.runId ?? this.runId} may only be watched from here.`;
+    } else if (run.forkedFrom) {
+      this.originText.textContent = `fork of ${run.forkedFrom} at ${fixed(run.forkedAtSimTime ?? 0, 1)} s`;
+    } else {
+      this.originText.textContent = "";
+    }
+    this.origin.hidden = this.originText.textContent === "";
+  }
+
+  /** Forks this (read-only) run; the fork opens in this pane. */
+  async fork() {
+    this.forkButton.disabled = true;
+    this.say(`forking ${this.runId}…`, "info");
+    try {
+      await this.app.onFork(this.runId);
+    } catch (error) {
+      this.say(`fork refused: ${error.message}${error.code ? ` (${error.code})` : ""}`);
+    } finally {
+      this.forkButton.disabled = false;
+    }
+  }
+
+  // A refusal because only the demo's operator may steer it: said plainly, and the pane turns
+  // read-only with the fork offered (the server's answer is the last word on who may steer).
+  refusedSteering(what, error) {
+    this.refusedAsDemo = true;
+    this.showStatus();
+    this.say(`${what} refused (${error.code}): ${this.runId} is the server's demo run, which only its operator may steer. Fork it to steer a copy of your own.`);
   }
 
   say(text, kind = "error") {
@@ -155,7 +204,8 @@ export class RunView {
       this.setRun(reply.run);
       this.say("");
     } catch (error) {
-      this.say(`${action} refused: ${error.message}${error.code ? ` (${error.code})` : ""}`);
+      if (error.code === "forbidden") this.refusedSteering(action, error);
+      else this.say(`${action} refused: ${error.message}${error.code ? ` (${error.code})` : ""}`);
     }
   }
 
@@ -163,8 +213,12 @@ export class RunView {
     const param = this.labels.get(key);
     const entry = param?.isChoice ? { key, text: String(value) } : { key, number: value };
     if (!param?.isChoice && !Number.isFinite(value)) throw new Error(`${key}: enter a number`);
-    const reply = await this.app.connection.request("setParams", { runId: this.runId, params: [entry] });
-    return reply;
+    try {
+      return await this.app.connection.request("setParams", { runId: this.runId, params: [entry] });
+    } catch (error) {
+      if (error.code === "forbidden") this.refusedSteering(`the change of ${key}`, error);
+      throw error;
+    }
   }
 
   // stream messages of this pane's subscription
