@@ -38,6 +38,7 @@ biped_server_test(test_server_same_run_everywhere test_same_run_everywhere.cpp)
 biped_server_test(test_server_step_requests test_step_requests.cpp)
 biped_server_test(test_server_download_memory test_download_memory.cpp)
 biped_server_test(test_server_ownership test_ownership.cpp)
+biped_server_test(test_server_history test_history.cpp)
 
 # The network side without a server: the outbound queue on its own, and the sessions on
 # beast::test::stream against a fake application (fake_session_host.hpp), no sockets.
