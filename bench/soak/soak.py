@@ -4,8 +4,8 @@
 Each of --connections workers loops: connect (JSON or protobuf, alternating), hello, create a
 real-time run, subscribe at 4 Hz, read frames for 1-3 s, change a live parameter, then mostly delete the
 run and close; now and then it sends a provoked bad request (expects its error), or drops the
-connection without closing (its run is stopped by the server and forgotten after
---run-retention). The server's RSS and open file descriptors are sampled from /proc; after the
+connection without closing (its run goes on for the server's --orphan-grace-s, which
+run-soak.sh sets to 2 s, then pauses, stops after --run-retention and is forgotten after another). The server's RSS and open file descriptors are sampled from /proc; after the
 warm-up the RSS may not grow more than --rss-tolerance and the descriptors must come back.
 
 Exit 0 when every criterion holds; the report (JSON) goes to --report and stdout.
