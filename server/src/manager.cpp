@@ -237,6 +237,10 @@ struct Manager::Impl {
       end_run_on_error(r, e.what());
       return;
     }
+    if (r.tick() % kCheckpointTicks == 0) {
+      r.checkpoints.push_back(std::make_shared<const biped::Run>(*r.driver));
+      if (r.checkpoints.size() > kCheckpoints) r.checkpoints.pop_front();
+    }
     // the frame at the end of the tick goes out before the tick's events, so that a reader
     // stopping at a run's last event (finished, fall) has seen its last frame
     if (r.rec) {
@@ -285,6 +289,7 @@ struct Manager::Impl {
   void reset(LiveRun& r) {
     r.driver->reset();
     ++r.generation;
+    r.checkpoints.clear();
     r.outcome.clear();
     r.origin = Clock::now();
     if (r.rec) r.rec->reset(r.driver->frame(), r.driver->landing_leg());
@@ -1043,10 +1048,19 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
                                                    " subscribers (max-subscribers-per-run " +
                                                    std::to_string(m.config.limits.max_subscribers_per_run) + ")");
   }
-  if (history && r.tick() + 1 > static_cast<long>(m.config.limits.max_csv_rows)) {
+  const long from_tick = history ? static_cast<long>(std::ceil(req.from_sim_time() / kTickSeconds - 1e-9)) : 0;
+  // the replay starts at the latest checkpoint at or before the past asked for (or at tick 0)
+  std::shared_ptr<const biped::Run> start;
+  for (const auto& c : r.checkpoints) {
+    if (c->tick_index() <= from_tick) start = c;
+  }
+  const long replayed = r.tick() - (start ? start->tick_index() : 0);
+  if (history && replayed + 1 > static_cast<long>(m.config.limits.max_csv_rows)) {
     throw RequestError("out_of_range",
-                       "subscribe.fromSimTime: the run has " + std::to_string(r.tick() + 1) +
-                           " ticks to replay, more than max-csv-rows " + std::to_string(m.config.limits.max_csv_rows),
+                       "subscribe.fromSimTime: the past from there is " + std::to_string(replayed + 1) +
+                           " ticks to replay, more than max-csv-rows " + std::to_string(m.config.limits.max_csv_rows) +
+                           " (the last " + std::to_string(kCheckpoints * kCheckpointTicks / 1000) +
+                           " s of a run are replayed from a recent copy)",
                        "subscribe.fromSimTime");
   }
   Subscriber s;
@@ -1069,7 +1083,8 @@ v1::SubscribeReply Manager::subscribe(const v1::SubscribeRequest& req, Encoding 
     plan.sink = sink;
     plan.encoding = encoding;
     plan.every = every;
-    plan.from_tick = static_cast<long>(std::ceil(req.from_sim_time() / kTickSeconds - 1e-9));
+    plan.from_tick = from_tick;
+    plan.start = std::move(start);
     plan.credit = credit;
     plan.model = m.model;
     plan.joined = [&m](LiveRun& joined) { m.kick(joined); };

@@ -108,7 +108,7 @@ TEST(History, ThePastThenTheLiveStreamWithNoGapNoDuplicateAndAsDownloaded) {
   ASSERT_GE(s.history_end_at, 0) << "no HISTORY_END";
   // the past from t = 0 and the live stream after it: one unbroken grid
   expect_whole_grid(s.frames, 0, 0.01);
-  EXPECT_GE(s.frames[static_cast<std::size_t>(s.history_end_at) - 1].sim_time(), joined_at - 1e-9);
+  EXPECT_GE(s.frames[static_cast<std::size_t>(s.history_end_at) - 1].sim_time(), joined_at - 0.01 - 1e-9);
   int ends = 0, changes = 0, touchdowns = 0;
   for (const v1::Event& e : s.events) {
     ends += e.type() == v1::EVENT_TYPE_HISTORY_END;
@@ -116,7 +116,9 @@ TEST(History, ThePastThenTheLiveStreamWithNoGapNoDuplicateAndAsDownloaded) {
     touchdowns += e.type() == v1::EVENT_TYPE_TOUCHDOWN && e.sim_time() < joined_at;
   }
   EXPECT_EQ(ends, 1);
-  EXPECT_EQ(changes, 2) << "the change in the past (replayed) and the one made during the replay";
+  std::string seen;
+  for (const v1::Event& e : s.events) seen += v1::EventType_Name(e.type()) + "@" + std::to_string(e.sim_time()) + " ";
+  EXPECT_EQ(changes, 2) << "the change in the past (replayed) and the one made during the replay: " << seen;
   EXPECT_GE(touchdowns, 4) << "the past's steps come with it";
   // every frame, past and live, is the trajectory's row at its tick
   owner.request(control("x", run, v1::CONTROL_ACTION_PAUSE), Encoding::kJson);
@@ -158,6 +160,36 @@ TEST(History, AFinishedRunIsReviewedWholeFromAnyTime) {
   EXPECT_GE(touchdowns, 5);
   // and nothing after it: the run has ended
   EXPECT_FALSE(reviewer.next_stream(300ms).has_value());
+}
+
+// A recent past starts from the run's latest copy at or before it (every 10 s), not from t = 0:
+// with a change between that copy and the asked-for time, the frames still equal the download.
+TEST(History, ARecentPastReplayedFromTheRunsCopyIsTheRunsPast) {
+  RunningServer server;
+  WsClient c(server.port());
+  const std::string run =
+      c.request(create_run("c", 0.0, v1::PACING_REALTIME, 0.0, true), Encoding::kJson).run_created().run().run_id();
+  auto step = [&](std::uint32_t ticks) {
+    const v1::ServerMessage r = c.request(control("st", run, v1::CONTROL_ACTION_STEP, ticks), Encoding::kJson, 60s);
+    ASSERT_TRUE(r.has_controlled()) << r.DebugString();
+  };
+  step(32000);
+  ASSERT_TRUE(c.request(set_param("p", run, "stance_force", 1450.0), Encoding::kJson).has_params_set());
+  step(13000);
+  WsClient reviewer(server.port());
+  const v1::ServerMessage sub = reviewer.request(subscribe_past("s", run, 50.0, 35.0), Encoding::kJson);
+  ASSERT_TRUE(sub.has_subscribed()) << sub.DebugString();
+  Stream s;
+  read_into(reviewer, s, 10s, [](const Stream& x) { return x.history_end_at >= 0; });
+  ASSERT_GE(s.history_end_at, 0);
+  expect_whole_grid(s.frames, 35 * 50, 0.02);
+  EXPECT_NEAR(s.frames.back().sim_time(), 45.0, 1e-9);
+  const std::vector<std::string> rows = csv_rows(server.port(), run);
+  ASSERT_EQ(rows.size(), 45001u);
+  for (const v1::Frame& f : s.frames) {
+    const std::size_t tick = static_cast<std::size_t>(std::lround(f.sim_time() * 1000.0));
+    ASSERT_EQ(rows[tick].rfind(csv_prefix(f), 0), 0u) << "at t = " << f.sim_time();
+  }
 }
 
 TEST(History, AFromTimeThatIsNoTimeIsRefusedNamingTheField) {

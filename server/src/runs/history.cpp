@@ -56,16 +56,33 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
     {
       std::lock_guard lock(r.mu);
       if (r.deleted || r.fanout.find(plan_.subscription) == nullptr) return false;
-      spec = r.spec();
-      changes = r.driver->changes();
+      if (!plan_.start) {
+        spec = r.spec();
+        changes = r.driver->changes();
+        // a change at the run's tick now is applied as a live one: a logged change's event comes
+        // with the tick after it, which the replay may never take
+        while (!changes.empty() && changes.back().tick >= r.tick()) {
+          later_.insert(later_.begin(), changes.back());
+          changes.pop_back();
+        }
+      } else {
+        // the checkpoint holds the changes before it; the later ones are applied at their ticks
+        const std::vector<LiveChange>& all = r.driver->changes();
+        later_.assign(all.begin() + static_cast<long>(plan_.start->changes().size()), all.end());
+      }
+      known_changes_ = r.driver->changes().size();
       generation_ = r.generation;
       target_ = r.tick();
       run_id_ = r.id;
     }
-    known_changes_ = changes.size();
-    replay_ = std::make_unique<biped::Run>(plan_.model, std::move(spec), std::move(changes),
-                                           RunOptions{.keep_steps = false});
-    if (plan_.from_tick == 0) add_frame();
+    if (plan_.start) {
+      replay_ = std::make_unique<biped::Run>(*plan_.start);
+      plan_.start.reset();
+    } else {
+      replay_ = std::make_unique<biped::Run>(plan_.model, std::move(spec), std::move(changes),
+                                             RunOptions{.keep_steps = false});
+    }
+    if (replay_->tick_index() >= plan_.from_tick && replay_->tick_index() % plan_.every == 0) add_frame();
     return true;
   }
 
@@ -79,12 +96,7 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
   void produce(std::size_t room) {
     long since_check = 0;
     while (batch_.size() < room && replay_->tick_index() < target_ && !replay_->done()) {
-      // a change made live after the copy, due now (the run driver applies the copied ones)
-      while (next_later_ < later_.size() && later_[next_later_].tick == replay_->tick_index()) {
-        const LiveChange& c = later_[next_later_++];
-        replay_->change({{c.key, c.is_text, c.text, c.number}});
-        collect();
-      }
+      apply_due_changes();
       replay_->tick();
       const long tick = replay_->tick_index();
       if (tick < plan_.from_tick) {
@@ -96,6 +108,16 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
       }
       collect();
       if (tick % plan_.every == 0) add_frame();
+    }
+  }
+
+  // The changes the run made live after the copy that are due now, and their events (the run
+  // driver applies the copied ones itself).
+  void apply_due_changes() {
+    while (next_later_ < later_.size() && later_[next_later_].tick == replay_->tick_index()) {
+      const LiveChange& c = later_[next_later_++];
+      replay_->change({{c.key, c.is_text, c.text, c.number}});
+      collect();
     }
   }
 
@@ -137,6 +159,10 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
     for (; known_changes_ < all.size(); ++known_changes_) later_.push_back(all[known_changes_]);
     target_ = r.tick();
     if (replay_->tick_index() < target_ && !replay_->done()) return true;
+    // caught up: a change the run made at this very tick is the past's last word
+    apply_due_changes();
+    for (Item& item : batch_) send(*sink, item);
+    batch_.clear();
     finish(r, *sink, "");
     return false;
   }

@@ -31,6 +31,8 @@ struct HistoryPlan {
   Encoding encoding = Encoding::kJson;
   long every = 1;      // the subscription's grid, ticks
   long from_tick = 0;  // the first tick of the past it asked for
+  /// Where the replay starts: a checkpoint of the run at or before from_tick (null: tick 0).
+  std::shared_ptr<const biped::Run> start;
   std::shared_ptr<StreamCredit> credit;
   std::shared_ptr<const Model> model;
   /// Called with the run's lock held once the subscriber has joined (a run that waited for it

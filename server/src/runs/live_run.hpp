@@ -28,6 +28,11 @@ struct StepJob {
   std::function<void(v1::RunInfo)> done;
 };
 
+/// A live run keeps a copy of itself every this many ticks (10 s)...
+inline constexpr long kCheckpointTicks = 10000;
+/// ...and the latest this many: a past that starts within them is replayed from one of them.
+inline constexpr std::size_t kCheckpoints = 6;
+
 struct LiveRun {
   explicit LiveRun(Metrics& metrics) : fanout(metrics) {}
 
@@ -55,6 +60,9 @@ struct LiveRun {
   bool deleted = false;
   bool lag_logged = false;
   std::uint64_t generation = 0;  // counts resets: a replay of an earlier generation is void
+  // copies of the run at the latest multiples of kCheckpointTicks, oldest first: where a
+  // replay of a recent past starts (history.hpp)
+  std::deque<std::shared_ptr<const biped::Run>> checkpoints;
   // set while the owner has no open connection: since when (the grace period counts from it)
   std::optional<Clock::time_point> away_since;
   // the run's recording in --data-dir (kept after the run ends: a reset appends to it)
