@@ -1109,6 +1109,7 @@ void Manager::unsubscribe(const std::string& run_id, std::uint64_t subscription)
   }
   std::lock_guard lock(run->mu);
   run->fanout.remove(subscription);
+  m.kick(*run);  // a run that waited for that reader goes on
 }
 
 void Manager::connection_closed(std::uint64_t connection) {
