@@ -9,6 +9,12 @@ target_link_libraries(biped_ws_client PUBLIC biped::server biped::client_transpo
 find_package(spdlog REQUIRED)
 find_package(fmt REQUIRED)
 
+if(BIPED_SANITIZE)
+  set(_biped_sanitized 1)
+else()
+  set(_biped_sanitized 0)
+endif()
+
 function(biped_server_test name)
   add_executable(${name} ${ARGN})
   target_link_libraries(${name} PRIVATE biped_ws_client biped::server biped::core biped::core_io
@@ -19,7 +25,7 @@ function(biped_server_test name)
     BIPED_SERVER_PATH="$<TARGET_FILE:biped-server>"
     # a sanitizer's quarantine and slowdown make the memory and timing bounds meaningless:
     # those tests still run every path but leave their bounds to the release build
-    BIPED_SANITIZED=$<BOOL:${BIPED_SANITIZE}>)
+    BIPED_SANITIZED=${_biped_sanitized})
   add_dependencies(${name} biped-sim biped-server)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 180 LABELS server)
 endfunction()

@@ -248,5 +248,66 @@ TEST(Lossless, AnAsFastAsPossibleRunWaitsForItsLosslessReaderWhoGetsEveryFrame) 
   }
 }
 
+TEST(Lossless, AMultipleSpeedRunSlowsDownForItsLosslessReader) {
+  RunningServer server;
+  WsClient c(server.port(), 16 * 1024);
+  // 40 s at 20 times real time is 2 s alone; at 10 frames per simulated second (200 a wall
+  // second at that pace) and a reader taking 10 ms a frame, about 4 s
+  const std::string run = c.request(create_run("c", 40.0, v1::PACING_MULTIPLE, 20.0, true), Encoding::kJson)
+                              .run_created().run().run_id();
+  v1::ClientMessage sub = subscribe("s", run, 200.0);
+  sub.mutable_subscribe()->set_lossless(true);
+  const v1::ServerMessage subscribed = c.request(sub, Encoding::kJson);
+  ASSERT_TRUE(subscribed.has_subscribed()) << subscribed.DebugString();
+  ASSERT_NEAR(subscribed.subscribed().frame_interval_s(), 0.1, 1e-12);
+  ASSERT_TRUE(c.request(control("r", run, v1::CONTROL_ACTION_RESUME), Encoding::kJson).has_controlled());
+  WsClient watcher(server.port());
+  Stream s;
+  double ahead_s = -1.0;
+  const auto began = Clock::now();
+  read_into(c, s, 60s, [&](const Stream& x) {
+    if (x.frames.size() == 150 && ahead_s < 0.0) {
+      ahead_s = watcher.request(get_run("g", run), Encoding::kJson).run().run().sim_time() - x.frames.back().sim_time();
+    }
+    return x.ended;
+  }, 10ms);
+  const double took = std::chrono::duration<double>(Clock::now() - began).count();
+  ASSERT_TRUE(s.ended);
+  expect_whole_grid(s.frames, 0, 0.1);
+  EXPECT_EQ(s.frames.size(), 401u);
+  EXPECT_GT(took, 3.0);
+  EXPECT_GE(ahead_s, 0.0);
+  EXPECT_LT(ahead_s, 15.0) << "the run did not slow down for its lossless reader";
+}
+
+TEST(Lossless, AReaderFallingBehindARealTimeRunIsToldSoAndGetsTheNewest) {
+  RunningServer server;
+  WsClient c(server.port(), 4096);
+  const std::string run =
+      c.request(create_run("c", 0.0, v1::PACING_REALTIME), Encoding::kJson).run_created().run().run_id();
+  v1::ClientMessage sub = subscribe("s", run, 100.0);
+  sub.mutable_subscribe()->set_lossless(true);
+  ASSERT_TRUE(c.request(sub, Encoding::kBinary).has_subscribed());
+  std::this_thread::sleep_for(3s);  // not reading: the run cannot wait
+  Stream s;
+  read_into(c, s, 10s, [](const Stream& x) {
+    for (const v1::Event& e : x.events) {
+      if (e.type() == v1::EVENT_TYPE_LOSSLESS_ENDED) return x.frames.size() > 0 && x.frames.back().missed() > 0;
+    }
+    return false;
+  });
+  const v1::Event* ended = nullptr;
+  for (const v1::Event& e : s.events) {
+    if (e.type() == v1::EVENT_TYPE_LOSSLESS_ENDED) ended = &e;
+  }
+  ASSERT_NE(ended, nullptr) << "no LOSSLESS_ENDED";
+  EXPECT_NE(ended->reason().find("real-time"), std::string::npos) << ended->reason();
+  EXPECT_GT(ended->sim_time(), 0.9);
+  EXPECT_LT(ended->sim_time(), 2.5) << "about a second of frames behind";
+  // newest-wins from there: frames are dropped and counted
+  ASSERT_FALSE(s.frames.empty());
+  EXPECT_GT(s.frames.back().missed(), 0u);
+}
+
 }  // namespace
 }  // namespace biped::test
