@@ -28,6 +28,7 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
     std::shared_ptr<const std::string> body;
     std::uint32_t seq = 0;
     v1::Event event;
+    long tick = -1;  // a frame's
   };
 
   // One turn on a download thread: replays and hands over while the reader has room.
@@ -89,7 +90,7 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
   void add_frame() {
     const long tick = replay_->tick_index();
     batch_.push_back({Fanout::encode_body(run_id_, replay_->frame(), plan_.encoding),
-                      static_cast<std::uint32_t>(tick / plan_.every), {}});
+                      static_cast<std::uint32_t>(tick / plan_.every), {}, tick});
   }
 
   // Replays up to the run's tick as last seen, until `room` items are ready.
@@ -135,6 +136,7 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
 
   void send(StreamSink& sink, Item& item) {
     plan_.credit->take();
+    if (item.body) last_frame_tick_ = item.tick;
     if (item.body) {
       sink.push_frame(plan_.subscription, std::move(item.body), item.seq, true);
     } else {
@@ -172,7 +174,7 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
     // a run that ended off this subscription's grid: its last state too, as the next seq
     if (reason.empty() && ended(r.status) && tick % plan_.every != 0) {
       Item last{Fanout::encode_body(run_id_, replay_->frame(), plan_.encoding),
-                static_cast<std::uint32_t>((tick + plan_.every - 1) / plan_.every), {}};
+                static_cast<std::uint32_t>((tick + plan_.every - 1) / plan_.every), {}, tick};
       send(sink, last);
     }
     Item end;
@@ -181,6 +183,8 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
     end.event.set_sim_time(replay_->sim().state().t);
     end.event.set_reason(reason);
     send(sink, end);
+    // the live stream knows which frame was the last (a stop sends none it has had)
+    if (Subscriber* s = r.fanout.find(plan_.subscription)) s->last_frame_tick = last_frame_tick_;
     r.fanout.join(plan_.subscription);
     if (plan_.joined) plan_.joined(r);
   }
@@ -195,6 +199,7 @@ class HistoryJob : public std::enable_shared_from_this<HistoryJob> {
   std::size_t next_later_ = 0;
   long target_ = 0;                 // the run's tick when last seen
   std::vector<Item> batch_;
+  long last_frame_tick_ = -1;
 };
 
 }  // namespace
