@@ -93,6 +93,7 @@ async function start() {
   if (firstTime) {
     app.params = hello.params;
     app.stepMetrics = hello.stepMetrics;
+    app.maxRateHz = hello.limits?.maxRateHz;
     const form = new StartForm(hello, createRun);
     formHost.replaceChildren(form.element);
     app.panes.a = new RunView("a", paneContext("a"));
@@ -120,7 +121,7 @@ async function start() {
 
 // What a pane needs of the app: the connection, the server's lists, and forking into itself.
 function paneContext(name) {
-  return { connection: app.connection, params: app.params, stepMetrics: app.stepMetrics,
+  return { connection: app.connection, params: app.params, stepMetrics: app.stepMetrics, maxRateHz: app.maxRateHz,
            onFork: (runId) => forkInto(name, runId) };
 }
 

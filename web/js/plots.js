@@ -3,8 +3,18 @@
 // per step with the regulator's target (Fig. 13). Data is kept columnar (uPlot's format),
 // appended as the stream arrives and handed to uPlot only from the animation frame.
 // Live parameter changes are drawn on the time plots as labelled vertical lines at the
-// simulated time they took effect.
+// simulated time they took effect. A pane that joins a run fills the plots with the run's past
+// first (the server replays it): PAST_S says how much of it the plots can show.
 import uPlot from "../vendor/uPlot.esm.js";
+
+// simulated time each time plot shows, s, ending at the newest frame
+const VELOCITY_WINDOW_S = 6;
+const ERI_WINDOW_S = 30;
+const SPEED_WINDOW_S = 60;
+/** The run's past worth asking for when a pane joins it, s: what the widest time plot shows. */
+export const PAST_S = Math.max(VELOCITY_WINDOW_S, ERI_WINDOW_S, SPEED_WINDOW_S);
+// the live settings the plotted target speed depends on
+const TARGET_KEYS = ["target_speed", "controller"];
 
 /** A y range at least `min_span` wide around the data (and a default when there is none). */
 function paddedRange(minSpan) {
@@ -70,6 +80,9 @@ export class RunPlots {
     this.lastTouchdown = null;                // {t, x} of the last touchdown, for stride speed
     this.targetSpeed = null;
     this.regulated = true;
+    this.pastFrom = 0;                        // where the replayed past began, s
+    this.assumed = new Set();                 // of TARGET_KEYS, those only assumed since then
+    this.start = null;                        // {t, [key]: value or undefined if unknown} then
     const plugins = [markerPlugin(() => this.marks)];
     const timeAxis = { label: "sim time (s)", values: (u, ticks) => ticks.map((t) => t.toFixed(1)) };
     this.charts = {
@@ -136,12 +149,55 @@ export class RunPlots {
     for (const c of [this.velocity, this.eri, this.grf, this.speed]) c.clear();
     this.marks = [];
     this.lastTouchdown = null;
+    this.assumed.clear();
+    this.start = null;
     this.dirty = true;
   }
 
-  setTargetSpeed(v) { this.targetSpeed = v; }
+  /**
+   * The run's target speed from now on; `at`, the simulated time of a change streamed (live or
+   * replayed), settles what the past had (see beginPast).
+   */
+  setTargetSpeed(v, at) { this.settle("target_speed", at); this.targetSpeed = v; }
   /** The target speed is the regulator's: drawn only while the run's controller is "regulated". */
-  setRegulated(on) { this.regulated = on; }
+  setRegulated(on, at) { this.settle("controller", at); this.regulated = on; }
+
+  /**
+   * The run's past streams in from simulated time `t`. The target speed and controller held here
+   * are then the run's current ones: when `assumed`, they are taken to have held since `t`, and
+   * a change of one in that past makes the target drawn for the strides before it unknown (the
+   * stream says what a setting became, not what it was).
+   */
+  beginPast(t, assumed) {
+    this.pastFrom = t;
+    this.assumed = new Set(assumed ? TARGET_KEYS : []);
+    if (assumed) this.start = { t, target_speed: this.targetSpeed, controller: this.regulated };
+  }
+
+  /**
+   * Clears the plots for the past replayed again from `t`. The settings found to hold at `t`
+   * when it streamed in before are taken up again; any other is assumed as in beginPast.
+   */
+  replayPast(t) {
+    const start = this.start?.t === t ? this.start : null;
+    this.reset();
+    if (start?.target_speed !== undefined) this.targetSpeed = start.target_speed;
+    if (start?.controller !== undefined) this.regulated = start.controller;
+    this.pastFrom = t;
+    this.assumed = new Set(TARGET_KEYS.filter((key) => start?.[key] === undefined));
+    this.start = { t, target_speed: this.targetSpeed, controller: this.regulated };
+  }
+
+  /** The past has streamed in: what was assumed of it stands. */
+  endPast() { this.assumed.clear(); }
+
+  settle(key, at) {
+    if (at == null || !this.assumed.delete(key)) return;
+    if (this.start) this.start[key] = undefined;
+    const [t, , target] = this.speed.cols;
+    for (let i = 0; i < t.length; i++) if (t[i] >= this.pastFrom && t[i] < at) target[i] = null;
+    this.dirty = true;
+  }
 
   addFrame(frame) {
     const v = frame.cmVelocity || {};
@@ -157,13 +213,6 @@ export class RunPlots {
     this.lastCmX = frame.cm?.x ?? 0;
     this.lastTime = frame.simTime;
     this.dirty = true;
-  }
-
-  /** Replaces the plotted frames (velocity, GRF against leg angle) by `frames`. */
-  replaceFrames(frames) {
-    this.velocity.clear();
-    this.grf.clear();
-    for (const frame of frames) this.addFrame(frame);
   }
 
   /** A touchdown: its ERI, and the stride-average speed since the previous touchdown. */
@@ -196,11 +245,11 @@ export class RunPlots {
     const velocity = this.velocity.cols;
     this.charts.velocity.batch(() => {
       this.charts.velocity.setData(velocity, false);
-      this.charts.velocity.setScale("x", { min: Math.max(0, simNow - 6), max: Math.max(6, simNow) });
+      this.charts.velocity.setScale("x", { min: Math.max(0, simNow - VELOCITY_WINDOW_S), max: Math.max(VELOCITY_WINDOW_S, simNow) });
     });
     this.charts.eri.batch(() => {
       this.charts.eri.setData(this.eri.cols, false);
-      this.charts.eri.setScale("x", { min: Math.max(0, simNow - 30), max: Math.max(30, simNow) });
+      this.charts.eri.setScale("x", { min: Math.max(0, simNow - ERI_WINDOW_S), max: Math.max(ERI_WINDOW_S, simNow) });
     });
     const order = this.grf.cols[0].map((_, i) => i).sort((a, b) => this.grf.cols[0][a] - this.grf.cols[0][b]);
     const legs = order.map((i) => this.grf.cols[0][i]);
@@ -208,12 +257,15 @@ export class RunPlots {
     const span = Math.max(simNow, 20);
     this.charts.speed.batch(() => {
       this.charts.speed.setData(this.speed.cols, false);
-      this.charts.speed.setScale("x", { min: Math.max(0, span - 60), max: span });
+      this.charts.speed.setScale("x", { min: Math.max(0, span - SPEED_WINDOW_S), max: span });
     });
     for (const [name, columns] of [["velocity", this.velocity], ["eri", this.eri], ["grf", this.grf], ["speed", this.speed]]) {
       const box = this.charts[name].box;
       box.dataset.points = String(columns.length);
       box.dataset.marks = String(this.marks.length);
+      // the simulated time (or, for the GRF, the leg angle) of the oldest and newest points held
+      box.dataset.first = columns.length ? String(columns.cols[0][0]) : "";
+      box.dataset.last = columns.length ? String(columns.cols[0][columns.length - 1]) : "";
     }
     // the latest points, as [touchdown time, ERI], for anyone checking the plot against the stream
     const n = this.eri.length, from = Math.max(0, n - 40);

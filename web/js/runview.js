@@ -1,10 +1,13 @@
 // One run on screen: its status line, where it came from, controls, downloads, the drawn runner,
 // the live plots, the table of its last steps and the steering panel. The app routes the run's
 // stream here; the pane keeps only the newest frame for drawing, feeds every frame to the plots,
-// and draws from the animation frame. The server's demo run is read-only (only its operator
-// steers it): the pane shows it without controls and offers a fork, a copy this page may steer.
+// and draws from the animation frame. Opening a run asks the server for the past the plots show
+// (history on join): the plots and the step table fill with it at once, the runner is drawn in
+// its latest state once the past is in, and the live stream follows with no gap. The server's
+// demo run is read-only (only its operator steers it): the pane shows it without controls and
+// offers a fork, a copy this page may steer.
 import { Figure } from "./figure.js";
-import { RunPlots } from "./plots.js";
+import { RunPlots, PAST_S } from "./plots.js";
 import { SteerPanel } from "./steer.js";
 import { StepTable } from "./steptable.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
@@ -12,12 +15,15 @@ import { withToken } from "./access.js";
 
 const SHORT_NAMES = { stance_force: "R", leg_extension: "Δl", target_speed: "v target" };
 const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the GRF plot
+const TICK_S = 0.001;       // the server's tick: a stream taken up again starts at the next one
+const RECORDING_MAX_S = 600;  // longest recording whose trajectory download the pane reads
+const ENDED = ["RUN_STATUS_FINISHED", "RUN_STATUS_FALLEN", "RUN_STATUS_STOPPED", "RUN_STATUS_INTERRUPTED"];
 
 export class RunView {
   /**
    * @param {string} name "a" or "b", used in element ids
-   * @param {{connection, params: object[], stepMetrics?: object[], onClose?: () => void,
-   *          onFork: (runId: string) => Promise}} app
+   * @param {{connection, params: object[], stepMetrics?: object[], maxRateHz?: number,
+   *          onClose?: () => void, onFork: (runId: string) => Promise}} app
    */
   constructor(name, app) {
     this.name = name;
@@ -26,8 +32,14 @@ export class RunView {
     this.subscriptionId = null;
     this.run = null;
     this.refusedAsDemo = false;  // a control of this run was refused as the demo's (forbidden)
-    this.frame = null;
+    this.frame = null;        // the frame drawn
+    this.newest = null;       // the newest frame streamed (the past's too)
     this.frameDirty = false;
+    this.missed = 0;          // frames and events this subscription lost (newest wins)
+    this.catchingUp = false;  // the run's past is streaming in, up to EVENT_TYPE_HISTORY_END
+    this.pastFrom = 0;        // where that past begins, s
+    this.held = null;         // the past replayed in place of what is shown, held until it is all in
+    this.opening = 0;         // counts open() calls: an older one that finds it moved on gives up
     this.labels = new Map(app.params.map((p) => [p.key, p]));
 
     const field = (key, label) => h("div", { class: "stat" }, h("dt", {}, label), h("dd", { "data-field": key }, "–"));
@@ -42,6 +54,7 @@ export class RunView {
     this.csvLink = h("a", { class: "download", "data-download": "csv", download: true }, "CSV");
     this.summaryLink = h("a", { class: "download", "data-download": "summary", download: true }, "summary");
     this.message = h("p", { class: "pane-message", role: "alert" });
+    this.pastNote = h("p", { class: "past-note", "data-past-note": "", hidden: true });
     this.forkButton = h("button", { type: "button", class: "primary", "data-action": "fork", onclick: () => this.fork() }, "Fork: steer a copy");
     this.originText = h("span", { class: "origin-text" });
     this.origin = h("p", { class: "run-origin", "data-origin": "", hidden: true }, this.originText, " ", this.forkButton);
@@ -63,30 +76,30 @@ export class RunView {
           button("Reset", "reset"), button("Stop", "stop")),
         h("span", { class: "downloads" }, "download: ", this.csvLink, " ", this.summaryLink)),
       this.message,
+      this.pastNote,
       this.canvas,
       h("div", { class: "pane-body" }, plotHost, this.steps.element, this.steer.element));
     this.plots = new RunPlots(plotHost);
   }
 
-  /** Shows `runId`: subscribes to its stream (and drops the previous one). */
-  async open(runId) {
+  /**
+   * Shows `runId`: subscribes to its stream from the past the plots show, and drops the previous
+   * subscription. The run shown already (a reconnect, opened again) is taken up where its stream
+   * stopped; `replay` has the server replay the past again, and the plots and the table show
+   * what they hold until all of it is in, then only the replay.
+   */
+  async open(runId, { replay = false } = {}) {
     const connection = this.app.connection;
-    if (this.subscriptionId) {
-      const old = this.subscriptionId;
-      this.subscriptionId = null;
-      connection.request("unsubscribe", { subscriptionId: old }).catch(() => {});
-    }
+    const ticket = ++this.opening;
+    this.unsubscribe();
+    this.endPast();
     if (this.runId !== runId) {
-      this.values.clear();
+      this.forget();
       this.run = null;
       this.refusedAsDemo = false;
-      this.plots.reset();
-      this.steps.reset();
       this.steer.clearNotes();
-      this.frame = null;
-      this.frameDirty = true;
-      delete this.canvas.dataset.drawn;
     }
+    let takeUp = this.runId === runId && !replay ? this.newest?.simTime : undefined;
     this.runId = runId;
     this.element.dataset.runId = runId;
     // the links carry the access token, if any (a download cannot send a header)
@@ -94,24 +107,111 @@ export class RunView {
     this.summaryLink.href = withToken(`/runs/${encodeURIComponent(runId)}/summary.json`);
     this.csvLink.setAttribute("download", `${runId}-trajectory.csv`);
     this.summaryLink.setAttribute("download", `${runId}-summary.json`);
-    this.say("");
-    const shownUpTo = this.runId === runId ? (this.frame?.simTime ?? 0) : 0;
-    const reply = await connection.request("subscribe", { runId, maxRateHz: FRAME_RATE_HZ });
-    this.subscriptionId = reply.subscriptionId;
-    // run ids start again at r1 when the server restarts: the same id, earlier in time and not
-    // reset by anyone, is another run
-    if ((reply.run.simTime ?? 0) + 1e-9 < shownUpTo) {
-      this.plots.reset();
-      this.steps.reset();
+    if (!replay) this.say("");
+    const run = (await connection.request("getRun", { runId })).run;
+    if (ticket !== this.opening) return null;
+    const simTime = run.simTime ?? 0;
+    if (takeUp !== undefined && simTime + 1e-9 < takeUp) {
+      // run ids start again at r1 when the server restarts: the same id, earlier in time and not
+      // reset by anyone, is another run
+      this.forget();
       this.steer.clearNotes();
-      this.values.clear();
-      this.frame = null;
-      this.say(`The server restarted: ${runId} is a new run now (it was at t = ${shownUpTo.toFixed(1)} s).`, "info");
+      this.say(`The server restarted: ${runId} is a new run now (it was at t = ${takeUp.toFixed(1)} s).`, "info");
+      takeUp = undefined;
+    } else if (takeUp !== undefined && simTime - PAST_S > takeUp) {
+      this.forget();  // away longer than the plots show: start them again from the run's past
+      takeUp = undefined;
     }
+    const ended = ENDED.includes(run.status);
+    const from = takeUp !== undefined ? takeUp + TICK_S : Math.max(0, simTime - PAST_S);
+    // an ended run streams nothing live: its past on a grid of 10 ms of simulated time whatever
+    // its pace (the rate is per second of wall time at the run's pace)
+    const pace = run.pacing === "PACING_MULTIPLE" ? (run.speed || 1) : 1;
+    const rate = ended ? Math.min(FRAME_RATE_HZ * pace, this.app.maxRateHz || 1000) : FRAME_RATE_HZ;
+    // the plots take the run's current settings as those of its past, unless taken up
+    if (takeUp === undefined) this.setRun(run);
+    this.missed = 0;
+    this.held = replay ? [] : null;
+    this.beginPast(from, takeUp === undefined);
+    let reply;
+    try {
+      reply = await connection.request("subscribe", { runId, maxRateHz: rate, fromSimTime: from });
+    } catch (error) {
+      if (ticket !== this.opening) return null;
+      this.held = null;
+      this.endPast();
+      if (error.code === "out_of_range" && error.field === "subscribe.fromSimTime") {
+        // too long a run for the server to replay: from now on
+        reply = await connection.request("subscribe", { runId, maxRateHz: rate });
+        this.element.dataset.history = "refused";
+        this.say(`The server does not replay this run's past (${error.message}): the plots start now.`, "info");
+      } else if (error.code === "invalid_state" && run.recorded) {
+        return this.showRecording(run, ticket);
+      } else {
+        throw error;
+      }
+    }
+    if (ticket !== this.opening) {
+      connection.request("unsubscribe", { subscriptionId: reply.subscriptionId }).catch(() => {});
+      return null;
+    }
+    this.subscriptionId = reply.subscriptionId;
     this.setRun(reply.run);
-    if (reply.run.lastStep && this.plots.eri.length === 0) this.plots.addTouchdown(reply.run.lastStep, null);
-    this.steps.add(reply.run.lastStep);
+    if (!this.catchingUp && !this.newest) {
+      // no past streamed: the last step the run reports stands for it
+      if (reply.run.lastStep && this.plots.eri.length === 0) this.plots.addTouchdown(reply.run.lastStep, null);
+      this.steps.add(reply.run.lastStep);
+    }
     return reply;
+  }
+
+  unsubscribe() {
+    if (!this.subscriptionId) return;
+    const old = this.subscriptionId;
+    this.subscriptionId = null;
+    this.app.connection.request("unsubscribe", { subscriptionId: old }).catch(() => {});
+  }
+
+  /** Clears what the pane shows of a run: plots, steps, the runner. */
+  forget() {
+    this.values.clear();
+    this.plots.reset();
+    this.steps.reset();
+    this.frame = null;
+    this.newest = null;
+    this.frameDirty = true;
+    delete this.canvas.dataset.drawn;
+  }
+
+  // the past streams in from `from` (s) until EVENT_TYPE_HISTORY_END; `assumed`: the plots
+  // hold the run's current settings, not those it had then
+  beginPast(from, assumed) {
+    this.catchingUp = true;
+    this.pastFrom = from;
+    if (!this.held) this.plots.beginPast(from, assumed);  // a replay in place: when it is all in
+    this.element.dataset.history = "loading";
+    this.pastNote.textContent = `Loading the past of ${this.runId} from t = ${from.toFixed(1)} s…`;
+    this.pastNote.hidden = false;
+  }
+
+  endPast() {
+    this.pastNote.hidden = true;
+    if (!this.catchingUp) return;
+    const held = this.held;
+    this.held = null;
+    if (held) {
+      // the replay in place of what was shown, in one go
+      this.plots.replayPast(this.pastFrom);
+      this.steps.reset();
+      this.newest = null;
+      for (const m of held) if (m.frame) this.onFrame(m.frame); else this.onEvent(m.event);
+    }
+    this.catchingUp = false;
+    this.plots.endPast();
+    this.element.dataset.history = "joined";
+    // the runner as it is now, not animated through its past
+    if (this.newest) this.frame = this.newest;
+    this.frameDirty = true;
   }
 
   /** A full RunInfo replaces what is shown; an event's `partial` update merges into it. */
@@ -120,10 +220,11 @@ export class RunView {
     if (run.params) {
       for (const p of run.params) this.values.set(p.key, p.text ?? p.number ?? 0);
       this.steer.setValues(run.params);
+      // while the past streams in, its changes set the plots' (they end at the current values)
       const target = run.params.find((p) => p.key === "target_speed");
-      if (target) this.plots.setTargetSpeed(target.number ?? 0);
+      if (target && !this.catchingUp) this.plots.setTargetSpeed(target.number ?? 0);
       const controller = run.params.find((p) => p.key === "controller");
-      if (controller) this.plots.setRegulated(controller.text === "regulated");
+      if (controller && !this.catchingUp) this.plots.setRegulated(controller.text === "regulated");
     }
     this.showStatus();
   }
@@ -225,17 +326,28 @@ export class RunView {
   onFrame(frame) {
     // proto3 JSON leaves out zero values: the first frame of a run has no simTime at all
     frame.simTime ??= 0; frame.seq ??= 0; frame.steps ??= 0; frame.eri ??= 0;
+    if (this.held) { this.held.push({ frame }); return; }
+    // a state already plotted (the past and the live stream overlap by a frame) is not a new point
+    if (this.newest && frame.simTime <= this.newest.simTime) return;
+    this.newest = frame;
+    this.missed = Math.max(this.missed, frame.missed ?? 0);
+    this.plots.addFrame(frame);
+    if (this.catchingUp) return;  // the past is plotted, not drawn at full speed
     this.frame = frame;
     this.frameDirty = true;
-    this.plots.addFrame(frame);
   }
 
   onEvent(event) {
     event.simTime ??= 0;
+    if (this.held && event.type !== "EVENT_TYPE_HISTORY_END" && event.type !== "EVENT_TYPE_DELETED") {
+      this.held.push({ event });
+      return;
+    }
+    this.missed = Math.max(this.missed, event.missed ?? 0);
     switch (event.type) {
       case "EVENT_TYPE_TOUCHDOWN": {
         // CM x at the touchdown, from the newest frame carried forward at its velocity
-        const f = this.frame;
+        const f = this.newest;
         const x = f ? (f.cm?.x ?? 0) + (f.cmVelocity?.x ?? 0) * (event.simTime - f.simTime) : null;
         if (event.step) this.plots.addTouchdown(event.step, x);
         this.steps.add(event.step);
@@ -249,18 +361,22 @@ export class RunView {
         const param = this.labels.get(event.key);
         const value = event.value ?? 0;
         const shown = param?.isChoice ? (param.choices?.[value] ?? value) : Number(value.toPrecision(6));
-        this.plots.addMark(event.simTime ?? 0, `${SHORT_NAMES[event.key] || event.key} = ${shown}`);
+        this.plots.addMark(event.simTime, `${SHORT_NAMES[event.key] || event.key} = ${shown}`);
         this.steer.setValues([{ key: event.key, value: shown }]);
         this.values.set(event.key, shown);
         this.showStatus();
-        if (event.key === "target_speed") this.plots.setTargetSpeed(value);
-        if (event.key === "controller") this.plots.setRegulated(shown === "regulated");
+        if (event.key === "target_speed") this.plots.setTargetSpeed(value, event.simTime);
+        if (event.key === "controller") this.plots.setRegulated(shown === "regulated", event.simTime);
         break;
       }
+      case "EVENT_TYPE_HISTORY_END":
+        this.endPast();
+        break;
       case "EVENT_TYPE_RESET":
         this.plots.reset();
         this.steps.reset();
         this.frame = null;
+        this.newest = null;
         this.setRun({ status: "RUN_STATUS_RUNNING", simTime: 0, outcome: "" }, true);
         this.refresh();
         break;
@@ -268,19 +384,20 @@ export class RunView {
       case "EVENT_TYPE_RESUMED": this.setRun({ status: "RUN_STATUS_RUNNING" }, true); break;
       case "EVENT_TYPE_FINISHED":
         this.setRun({ status: "RUN_STATUS_FINISHED" }, true);
-        this.backfill();
+        this.replayMissed();
         break;
       case "EVENT_TYPE_STOPPED":
         this.setRun({ status: "RUN_STATUS_STOPPED", outcome: event.reason || "" }, true);
-        this.backfill();
+        this.replayMissed();
         break;
       case "EVENT_TYPE_FALL":
         this.setRun({ status: "RUN_STATUS_FALLEN", outcome: event.reason || "" }, true);
         this.say(`The runner fell at t = ${fixed(event.simTime, 3)} s: ${event.reason}.`, "info");
-        this.backfill();
+        this.replayMissed();
         break;
       case "EVENT_TYPE_DELETED":
         this.subscriptionId = null;
+        this.endPast();
         this.say(`Run ${this.runId} was deleted on the server.`, "info");
         break;
       default:
@@ -289,30 +406,53 @@ export class RunView {
   }
 
   /**
-   * A run faster than the connection loses frames (newest wins). Once it has ended, its plots of
-   * frames are redrawn from the run's recording (the trajectory download) at the stream's rate.
+   * A run faster than the connection loses frames and events live (newest wins). Once it has
+   * ended, the server replays its past to the pane, every frame of the grid and every step.
    */
-  async backfill() {
-    if (!this.frame?.missed || this.frame.simTime > 600) return;
-    const runId = this.runId;
+  async replayMissed() {
+    if (!this.missed) return;
+    const missed = this.missed;
+    try {
+      if (!(await this.open(this.runId, { replay: true }))) return;
+    } catch (error) {
+      if (error.code !== "disconnected") this.say(`${this.runId}: ${error.message}`);
+      return;
+    }
+    const before = this.message.textContent;
+    this.say(`${before} This run was faster than the connection (${missed} frames and events skipped live); its plots are redrawn from the server's replay of its past.`.trim(), "info");
+  }
+
+  /**
+   * A run the server keeps only as its recording (made by an earlier server) cannot be
+   * subscribed to: its plots of frames are drawn from its trajectory download (the last
+   * PAST_S of it, on the stream's grid; not for a run so long that the download is hundreds
+   * of megabytes), its step table holds the last step it reports.
+   */
+  async showRecording(run, ticket) {
+    this.element.dataset.history = "recording";
+    this.forget();  // opened again (a reconnect): drawn again from the download
+    this.setRun(run);
+    this.steps.add(run.lastStep);
+    if (run.lastStep) this.plots.addTouchdown(run.lastStep, null);
+    const long = (run.simTime ?? 0) > RECORDING_MAX_S;
+    this.say(`${run.runId} is kept only as a recording by the server: nothing streams${long ? "" : "; its plots are drawn from its trajectory download"}.`, "info");
+    if (long) return null;
+    const from = Math.max(0, (run.simTime ?? 0) - PAST_S);
     const response = await fetch(this.csvLink.href).catch(() => null);
-    if (!response?.ok || runId !== this.runId) return;
+    if (!response?.ok || ticket !== this.opening) return null;
     const [header, ...rows] = (await response.text()).trim().split("\n");
+    if (ticket !== this.opening) return null;
     const col = Object.fromEntries(header.split(",").map((name, i) => [name, i]));
-    const every = Math.max(1, Math.round(1000 / FRAME_RATE_HZ));
-    const frames = [];
+    const every = Math.round(1 / (FRAME_RATE_HZ * TICK_S));
     rows.forEach((line, i) => {
-      if (i % every) return;
       const v = line.split(",");
       const num = (name) => Number(v[col[name]]);
-      const stance = v[col.phase] === "stance";
-      frames.push({ simTime: num("t"), cm: { x: num("x"), z: num("z") }, cmVelocity: { x: num("vx"), z: num("vz") },
-                    phase: stance ? "PHASE_STANCE" : "PHASE_FLIGHT", stanceLeg: 0,
-                    legAngle: [num("leg_angle")], grf: { x: num("grf_x"), z: num("grf_z") } });
+      const t = num("t");
+      if (t < from - 1e-9 || (Math.round(t / TICK_S) % every && i !== rows.length - 1)) return;
+      this.onFrame(frameOfRow(num, v[col.phase] === "stance", t / (every * TICK_S)));
     });
-    this.plots.replaceFrames(frames);
-    const before = this.message.textContent;
-    this.say(`${before} This run was faster than the connection (${this.frame.missed} frames skipped live); its plots are redrawn from the run's recording.`.trim(), "info");
+    if (this.frame) this.frame.steps = run.stepCount ?? 0;
+    return null;
   }
 
   /** Re-reads the run's state (status, mean speed, params) from the server. */
@@ -333,9 +473,21 @@ export class RunView {
       this.figure.draw(this.frame);
       const d = this.frame && this.figure.drawn;
       if (d) this.canvas.dataset.drawn = JSON.stringify({ simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, grfPx: d.grfPx, scale: d.scale, groundY: d.groundY, steps: this.frame.steps ?? 0, eriPoints: this.plots.eri.length });
+      this.element.dataset.missed = String(this.missed);
       this.showStatus();
     }
     this.plots.render();
     this.steps.render();
   }
+}
+
+/** A frame as the stream has it, from a row of the trajectory CSV (`num` reads a column). */
+function frameOfRow(num, stance, seq) {
+  const hip = { x: num("hip_x"), z: num("hip_z") };
+  const legAngle = [num("angle_0"), num("angle_1")], legLength = [num("length_0"), num("length_1")];
+  const leg = stance ? num("stance_leg") : -1;
+  const foot = stance ? { x: hip.x + legLength[leg] * Math.sin(legAngle[leg]), z: hip.z - legLength[leg] * Math.cos(legAngle[leg]) } : {};
+  return { simTime: num("t"), seq: Math.ceil(seq - 1e-9), cm: { x: num("x"), z: num("z") }, cmVelocity: { x: num("vx"), z: num("vz") },
+           pitch: num("pitch"), phase: stance ? "PHASE_STANCE" : "PHASE_FLIGHT", stanceLeg: leg, hip, legAngle, legLength,
+           grf: { x: num("grf_x"), z: num("grf_z") }, stanceFoot: foot, eri: num("eri") };
 }
