@@ -31,6 +31,6 @@ add_test(NAME browser_viewer
          COMMAND ${BIPED_NODE_EXECUTABLE} --test --test-concurrency=1 --test-reporter=spec viewer.test.mjs
          WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
 set_tests_properties(browser_viewer PROPERTIES
-  TIMEOUT 300
+  TIMEOUT 420
   LABELS browser
   ENVIRONMENT "BIPED_SERVER_PATH=$<TARGET_FILE:biped-server>;BIPED_WEB_ROOT=${PROJECT_SOURCE_DIR}/web;BIPED_CHROMIUM=${BIPED_CHROMIUM_EXECUTABLE};BIPED_BROWSER_ARTIFACTS=${CMAKE_CURRENT_BINARY_DIR}/artifacts")

@@ -116,12 +116,14 @@ export class ApiClient {
     return reply.run.run;
   }
 
-  async subscribe(runId, maxRateHz) {
-    const reply = await this.request("subscribe", { runId, maxRateHz });
+  /** `extra`: more of the SubscribeRequest, e.g. {fromSimTime: 0} for the run's past first. */
+  async subscribe(runId, maxRateHz, extra = {}) {
+    const reply = await this.request("subscribe", { runId, maxRateHz, ...extra });
     if (!reply.subscribed) throw new Error(`subscribe ${runId}: ${JSON.stringify(reply.error)}`);
     const id = reply.subscribed.subscriptionId;
-    this.frames.set(id, []);
-    this.events.set(id, []);
+    // the messages of one read may all be handled before this line runs: keep any already here
+    if (!this.frames.has(id)) this.frames.set(id, []);
+    if (!this.events.has(id)) this.events.set(id, []);
     return { id, frames: () => this.frames.get(id), events: () => this.events.get(id) };
   }
 

@@ -3,7 +3,9 @@
 // Screenshots of each state are kept under $BIPED_BROWSER_ARTIFACTS.
 import { test, describe, before, after } from "node:test";
 import assert from "node:assert/strict";
-import { readFileSync } from "node:fs";
+import { readFileSync, mkdtempSync, rmSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { join } from "node:path";
 import { checkPrerequisites, startServer, ApiClient, openBrowser, snap, waitFor, sleep, paramValue } from "./support.mjs";
 
 let server, api, browser, page, demoRunId;
@@ -12,6 +14,42 @@ const FRAME_RATE_HZ = 100;  // the viewer's subscription rate: frames on the sam
 const drawn = (pane = "a", on = page) => on.locator(`#pane-${pane} canvas.figure`).getAttribute("data-drawn").then((s) => (s ? JSON.parse(s) : null));
 const plotData = (pane, name, key) => page.locator(`#pane-${pane} figure[data-plot="${name}"]`).getAttribute(`data-${key}`);
 const text = (selector) => page.locator(selector).first().textContent();
+/** A plot's points and the times of its oldest and newest, read in one go (they change together). */
+const plotState = (pane, name, on = page) => on.locator(`#pane-${pane} figure[data-plot="${name}"]`).evaluate((box) => ({
+  points: Number(box.dataset.points), first: box.dataset.first === "" ? null : Number(box.dataset.first),
+  last: box.dataset.last === "" ? null : Number(box.dataset.last) }));
+/** Waits until the pane shows `runId` with its past streamed in (the server's EVENT_TYPE_HISTORY_END). */
+async function joined(pane, runId, on = page) {
+  const el = on.locator(`#pane-${pane}`);
+  await waitFor(async () => (await el.getAttribute("data-run-id")) === runId && (await el.getAttribute("data-history")) === "joined",
+                { what: `pane ${pane} to show ${runId} with its past` });
+}
+/**
+ * Records, from before the page's scripts run, every value the figure's data-drawn and the pane's
+ * data-history take, and the frames and events the page's WebSocket receives.
+ */
+const recordPaneChanges = (on) => on.addInitScript(() => {
+  window.__drawnTimes = [];
+  window.__history = [];
+  window.__stream = [];  // {seq, simTime} of each frame, {type} of each event, in the order received
+  const Native = window.WebSocket;
+  window.WebSocket = class extends Native {
+    constructor(...args) {
+      super(...args);
+      this.addEventListener("message", (e) => {
+        const m = typeof e.data === "string" ? JSON.parse(e.data) : {};
+        if (m.frame) window.__stream.push({ seq: m.frame.seq ?? 0, simTime: m.frame.simTime ?? 0 });
+        else if (m.event) window.__stream.push({ type: m.event.type });
+      });
+    }
+  };
+  new MutationObserver((changes) => {
+    for (const c of changes) {
+      if (c.attributeName === "data-drawn" && c.target.dataset.drawn) window.__drawnTimes.push(JSON.parse(c.target.dataset.drawn).simTime);
+      if (c.attributeName === "data-history" && c.target.id === "pane-a") window.__history.push(c.target.dataset.history);
+    }
+  }).observe(document, { attributes: true, subtree: true, attributeFilter: ["data-drawn", "data-history"] });
+});
 
 /** Waits until the pane (of `on`, the page by default) has drawn frames spanning `seconds` of simulated time; returns [first, last]. */
 async function drawnAdvance(pane, seconds, on = page) {
@@ -100,6 +138,58 @@ test("the page loads without console errors and shows the demo run moving, CM ma
   const footPx = d.cssWidth / 2 + ((stanceFrame.stanceFoot.x ?? 0) - stanceFrame.cm.x) * stance.scale;
   assert.ok(Math.abs(stance.grfPx.from.x - footPx) < 0.5 && Math.abs(stance.grfPx.from.y - stance.groundY) < 0.5, "arrow at the stance foot");
   assert.deepEqual(browser.consoleErrors, [], "no console errors");
+});
+
+test("on page load the demo pane holds the demo's past from before the page opened, drawn at its latest state, then goes on live with no gap", async () => {
+  // the demo has been going a while: more than the page could have seen itself
+  await waitFor(async () => (await api.getRun(demoRunId)).simTime >= 3, { what: "the demo past 3 s", timeoutMs: 20000 });
+  const tab = await browser.newTab();
+  const p = tab.page;
+  try {
+    await recordPaneChanges(p);
+    const atLoad = await api.getRun(demoRunId);
+    await p.goto(server.url);
+    await joined("a", demoRunId, p);
+    const velocity = await waitFor(async () => { const v = await plotState("a", "velocity", p); return v.last >= atLoad.simTime && v; }, { what: "the velocity plot past the time of the page load" });
+    // the demo is younger than the plots' widest window (60 s): its whole past, from t = 0
+    assert.equal(velocity.first, 0, `the velocity plot starts at the demo's start, not at ${velocity.first} s`);
+    assert.ok(velocity.points >= Math.floor(atLoad.simTime * 100), `${velocity.points} points for the ${atLoad.simTime} s before the page opened`);
+    const eri = await plotState("a", "eri", p);
+    assert.ok(eri.points >= atLoad.stepCount, `an ERI point for each of the ${atLoad.stepCount} touchdowns before the page opened (${eri.points})`);
+    assert.ok(eri.first < atLoad.simTime - 2, `the first ERI point (${eri.first} s) is well before the page opened (${atLoad.simTime} s)`);
+    // the step before the page opened is in the table, as the server had it
+    const step = atLoad.lastStep;
+    const row = p.locator(`#pane-a [data-step-table] tbody tr[data-index="${step.index ?? 0}"]`);
+    assert.equal(await row.count(), 1, `step ${step.index} in the table`);
+    assert.equal(await row.locator('td[data-column="eri"]').textContent(), step.eri.toFixed(3));
+    assert.equal(await row.locator('td[data-column="vx_i"]').textContent(), step.vxI.toFixed(3));
+    // the runner was drawn in its latest state, not run through its past
+    const drawnTimes = await p.evaluate(() => window.__drawnTimes);
+    assert.ok(drawnTimes.length > 0 && Math.min(...drawnTimes) >= atLoad.simTime,
+              `the first frame drawn (${drawnTimes[0]} s) is the run as it is now, not its past (the page opened at ${atLoad.simTime} s)`);
+    assert.deepEqual((await p.evaluate(() => window.__history)).slice(0, 2), ["loading", "joined"], "the past was loading, then joined");
+    assert.equal(await p.locator("#pane-a [data-past-note]").isVisible(), false, "the loading note is gone");
+    // live from there, on the same grid: the past was every frame from seq 0, the live stream
+    // goes on at the next seq, and the plot has each frame received once
+    await drawnAdvance("a", 0.5, p);
+    const { live, stream } = await p.evaluate(() => {  // one snapshot of both
+      const box = document.querySelector('#pane-a figure[data-plot="velocity"]').dataset;
+      return { live: { points: Number(box.points), last: Number(box.last) }, stream: window.__stream };
+    });
+    assert.ok(live.last > velocity.last);
+    const end = stream.findIndex((m) => m.type === "EVENT_TYPE_HISTORY_END");
+    const pastFrames = stream.slice(0, end).filter((m) => m.seq !== undefined);
+    assert.ok(end > 0 && pastFrames.every((f, i) => f.seq === i), "the past: every frame from seq 0");
+    const next = stream.slice(end).find((m) => m.seq !== undefined);
+    assert.equal(next?.seq, pastFrames.at(-1).seq + 1, "the live stream joins at the next seq");
+    const received = stream.filter((m) => m.seq !== undefined && m.simTime <= live.last + 1e-9).length;
+    assert.equal(live.points, received, `a point per frame received up to ${live.last} s`);
+    await snap(p.locator("#pane-a"), "01-demo-past-on-load");
+    assert.deepEqual(tab.consoleErrors, [], "no console errors");
+  } finally {
+    await p.close();
+    await page.bringToFront();  // a page in the background draws no animation frames
+  }
 });
 
 test("the plots receive points and the ERI plot gains one point per step, with the stream's ERI", async () => {
@@ -310,6 +400,107 @@ test("a run that falls shows its status and the fall reason the server gives", a
   const velocity = Number(await plotData("a", "velocity", "points"));
   assert.ok(velocity >= Math.floor(run.simTime * 100) - 1, `every frame of the fallen run plotted (${velocity} for ${run.simTime} s)`);
   await snap(page.locator("#pane-a"), "05-fallen");
+});
+
+test("a finished run, opened from the list or loaded from its address, shows its whole past: plots over 0–3 s and its steps", async () => {
+  const created = await api.request("createRun", { scenario: "steady", durationS: 3, pacing: "PACING_AS_FAST_AS_POSSIBLE" });
+  const runId = created.runCreated.run.runId;
+  const run = await waitFor(async () => { const r = await api.getRun(runId); return r.status === "RUN_STATUS_FINISHED" && r; }, { what: "the 3 s run to finish" });
+  assert.ok(Math.abs(run.simTime - 3) < 1e-9);
+  // what the server replays of it, as a script sees it
+  const past = await api.subscribe(runId, FRAME_RATE_HZ, { fromSimTime: 0 });
+  await waitFor(() => past.events().some((e) => e.type === "EVENT_TYPE_HISTORY_END"), { what: "the script's replay" });
+  const touchdowns = past.events().filter((e) => e.type === "EVENT_TYPE_TOUCHDOWN");
+  const completed = past.events().filter((e) => e.type === "EVENT_TYPE_STEP_COMPLETE");
+  assert.ok(touchdowns.length >= 5 && completed.length >= 4, `${touchdowns.length} touchdowns, ${completed.length} completed steps in 3 s`);
+
+  const shown = async (how, on) => {
+    await joined("a", runId, on);
+    const pane = on.locator("#pane-a");
+    const velocity = await waitFor(async () => { const v = await plotState("a", "velocity", on); return v.last >= 3 - 1e-9 && v; }, { what: `the whole run plotted (${how})` });
+    assert.equal(velocity.first, 0, `${how}: the velocity plot starts at t = 0`);
+    assert.ok(Math.abs(velocity.last - 3) < 1e-9, `${how}: and ends at the run's end, 3 s (${velocity.last})`);
+    assert.equal(velocity.points, past.frames().length, `${how}: every frame of the 10 ms grid (${past.frames().length})`);
+    assert.ok(velocity.points >= 300, `${how}: ${velocity.points} points, not one`);
+    assert.ok((await plotState("a", "grf", on)).points > 50, `${how}: the GRF plot holds the stances`);
+    const eri = JSON.parse(await pane.locator('figure[data-plot="eri"]').getAttribute("data-latest"));
+    assert.deepEqual(eri, touchdowns.map((e) => [e.step.tTouchdown, e.step.eri]).slice(-40), `${how}: one ERI point per touchdown, the server's`);
+    assert.equal(Number(await pane.locator('figure[data-plot="speed"]').getAttribute("data-points")), touchdowns.length - 1, `${how}: a stride speed per stride`);
+    const table = pane.locator("[data-step-table]");
+    const indices = await table.locator("tbody tr").evaluateAll((rows) => rows.map((r) => Number(r.dataset.index)));
+    const expected = touchdowns.map((e) => e.step.index ?? 0).reverse().slice(0, 12);
+    assert.deepEqual(indices, expected, `${how}: the run's last steps, newest on top`);
+    const step = completed.at(-1).step;
+    const cell = (name) => table.locator(`tbody tr[data-index="${step.index}"] td[data-column="${name}"]`).textContent();
+    assert.equal(await cell("t_flight"), step.tFlight.toFixed(3), `${how}: a completed step's flight time`);
+    assert.equal(await cell("eta_measured"), step.etaMeasured.toFixed(3));
+    const d = await waitFor(() => drawn("a", on), { what: "the runner drawn" });
+    assert.ok(Math.abs(d.simTime - 3) < 1e-9, `${how}: the runner drawn as the run ended (${d.simTime} s)`);
+    assert.match(await pane.locator('[data-field="status"]').textContent(), /finished/);
+    assert.equal(await pane.locator("[data-past-note]").isVisible(), false);
+  };
+  await waitFor(async () => (await page.locator(`#runs tr[data-run-id="${runId}"]`).count()) === 1, { what: "the run in the list" });
+  await page.locator(`#runs tr[data-run-id="${runId}"] button[data-open="a"]`).click();
+  await shown("opened from the list", page);
+  await snap(page.locator("#pane-a"), "05-finished-run-past");
+  await waitFor(() => new URL(page.url()).searchParams.get("run") === runId, { what: "the address to name the run" });
+  // the page's address loaded again, in a tab of its own (this page's form stays as the later tests expect it)
+  const tab = await browser.newTab();
+  try {
+    await tab.page.goto(page.url());
+    await shown("loaded again from its address", tab.page);
+    assert.deepEqual(tab.consoleErrors, [], "no console errors");
+  } finally {
+    await tab.page.close();
+    await page.bringToFront();  // a page in the background draws no animation frames
+  }
+});
+
+test("a finished run with changes, opened afterwards, marks them; a stride's target speed is drawn only where the replay says what it was", async () => {
+  const created = await api.request("createRun", { scenario: "accelerate", pacing: "PACING_AS_FAST_AS_POSSIBLE", params: [{ key: "controller", text: "regulated" }] });
+  const runId = created.runCreated.run.runId;
+  await waitFor(async () => (await api.getRun(runId)).status === "RUN_STATUS_FINISHED", { what: "the 40 s run to finish" });
+  await waitFor(async () => (await page.locator(`#runs tr[data-run-id="${runId}"]`).count()) === 1, { what: "the run in the list" });
+  await page.locator(`#runs tr[data-run-id="${runId}"] button[data-open="a"]`).click();
+  await joined("a", runId);
+  const speed = await waitFor(async () => { const s = JSON.parse(await plotData("a", "speed", "latest")); return s.at(-1)?.[0] > 39 && s; }, { what: "the speed plot to the run's end" });
+  const marks = JSON.parse(await plotData("a", "velocity", "mark-times"));
+  for (const t of [4, 6, 18]) assert.ok(marks.includes(t), `the scenario's change at ${t} s is marked (${marks})`);
+  // the stream says what a setting became, not what it was: before the change of the target at
+  // 4 s (from 3 to 4 m/s) the pane does not know it, and draws none
+  const before = speed.filter(([t]) => t < 4), after = speed.filter(([t]) => t >= 4);
+  assert.ok(before.length >= 5 && before.every(([, , target]) => target === null), `no target before 4 s: ${JSON.stringify(before.slice(0, 3))}`);
+  assert.ok(after.length > 50 && after.every(([, , target]) => target === 4), "4 m/s from 4 s on");
+  const late = after.filter(([t]) => t >= 30);
+  assert.ok(Math.abs(late.reduce((sum, [, v]) => sum + v, 0) / late.length - 4) < 0.3, "about 4 m/s at the end");
+});
+
+test("a paused run opened mid-way shows its past up to where it stands; stopped, it stays shown", async () => {
+  const created = await api.request("createRun", { scenario: "steady", durationS: 0, pacing: "PACING_REALTIME" });
+  const runId = created.runCreated.run.runId;
+  await waitFor(async () => (await api.getRun(runId)).simTime >= 1.5, { what: "the run past 1.5 s" });
+  const paused = (await api.request("controlRun", { runId, action: "CONTROL_ACTION_PAUSE" })).controlled.run;
+  assert.equal(paused.status, "RUN_STATUS_PAUSED");
+  const pausedAt = paused.simTime;
+  await waitFor(async () => (await page.locator(`#runs tr[data-run-id="${runId}"]`).count()) === 1, { what: "the run in the list" });
+  await page.locator(`#runs tr[data-run-id="${runId}"] button[data-open="b"]`).click();
+  await joined("b", runId);
+  const grid = Math.floor(Math.round(pausedAt * 1000) / 10);  // the last frame of the 10 ms grid
+  const velocity = await waitFor(async () => { const v = await plotState("b", "velocity"); return v.points === grid + 1 && v; }, { what: "the paused run's past plotted" });
+  assert.equal(velocity.first, 0);
+  assert.ok(Math.abs(velocity.last - grid * 0.01) < 1e-9, `up to ${velocity.last} s, the last grid frame before the pause at ${pausedAt} s`);
+  assert.ok(Number(await plotData("b", "eri", "points")) >= 3, "its touchdowns");
+  assert.ok(Number(await page.locator("#pane-b [data-step-table]").getAttribute("data-rows")) >= 3, "its steps");
+  assert.ok(Math.abs((await drawn("b")).simTime - velocity.last) < 1e-9, "the runner where the past ends");
+  await waitFor(async () => (await page.locator("#pane-b").getAttribute("data-status")) === "paused", { what: "paused shown" });
+  await api.request("controlRun", { runId, action: "CONTROL_ACTION_STOP" });
+  await waitFor(async () => (await page.locator("#pane-b").getAttribute("data-status")) === "stopped", { what: "stopped shown" });
+  // stopped between two frames of the grid, the run sends its end state as one frame more (on
+  // the grid, the server sends its last frame again: the pane plots it once)
+  const offGrid = Math.round(pausedAt * 1000) % 10 !== 0;
+  const stopped = await waitFor(async () => { const v = await plotState("b", "velocity"); return Math.abs(v.last - pausedAt) < 1e-9 && v; }, { what: "the end state plotted" });
+  assert.equal(stopped.points, grid + 1 + (offGrid ? 1 : 0), "what was shown stays, with the end state");
+  await page.locator("#pane-b button.close").click();
 });
 
 test("two runs side by side each update (R = 1400 N against R = 1750 N)", async () => {
@@ -577,7 +768,8 @@ describe("the page's runs belong to its owner token; the demo is watched and for
       assert.equal(forked.forkedFrom, ownedDemo, "the fork's forkedFrom is the demo");
       assert.ok(forked.forkedAtSimTime >= demoBefore.simTime, `forked at ${forked.forkedAtSimTime} s, after the demo's ${demoBefore.simTime} s`);
       assert.ok(!forked.demo, "the fork is not the demo");
-      assert.equal(new URL(p.url()).searchParams.get("run"), forkId, "the address names the fork");
+      // (playwright learns of the page's history.replaceState a moment later, the page being busy with the fork's past)
+      await waitFor(() => new URL(p.url()).searchParams.get("run") === forkId, { what: "the address to name the fork" });
       await waitFor(async () => (await pane.getAttribute("data-read-only")) === null, { what: "the fork shown steerable" });
       assert.equal(await pane.locator(".run-origin .origin-text").textContent(), `fork of ${ownedDemo} at ${forked.forkedAtSimTime.toFixed(1)} s`);
       assert.equal(await pane.locator(".run-origin").isVisible(), true, "where the fork came from, shown");
@@ -671,6 +863,77 @@ describe("the page's runs belong to its owner token; the demo is watched and for
       assert.deepEqual(tab.consoleErrors, [], "no console errors");
     } finally {
       if (!tab.page.isClosed()) await tab.page.close();
+    }
+  });
+});
+
+describe("a past the server does not replay: a run too long for it, a run kept only as a recording", () => {
+  let viewer;
+  before(async () => { viewer = await openBrowser(); });
+  after(async () => { await viewer?.close(); });
+
+  test("a run longer than the server's max-csv-rows is shown from now on, saying why", async () => {
+    const short = await startServer({ args: ["--max-csv-rows", "500"] });
+    const shortApi = await ApiClient.connect(short.port);
+    const tab = await viewer.newTab();
+    try {
+      const demo = (await shortApi.request("hello", { clientName: "browser-test" })).hello.demoRunId;
+      await waitFor(async () => (await shortApi.getRun(demo)).simTime >= 0.6, { what: "the demo past 500 ticks" });
+      const atLoad = await shortApi.getRun(demo);
+      await tab.page.goto(short.url);
+      const pane = tab.page.locator("#pane-a");
+      await waitFor(async () => (await pane.getAttribute("data-run-id")) === demo && (await pane.getAttribute("data-history")) === "refused",
+                    { what: "the replay refused" });
+      assert.match(await pane.locator(".pane-message").textContent(), /does not replay this run's past.*max-csv-rows/);
+      assert.equal(await pane.locator("[data-past-note]").isVisible(), false, "no loading note left");
+      await drawnAdvance("a", 0.3, tab.page);
+      const velocity = await plotState("a", "velocity", tab.page);
+      assert.ok(velocity.points > 10 && velocity.first >= atLoad.simTime, `live from the page load on (${velocity.first} s ≥ ${atLoad.simTime} s)`);
+      await snap(pane, "13-past-refused");
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+    } finally {
+      await tab.page.close();
+      shortApi.close();
+      await short.stop();
+    }
+  });
+
+  test("a run kept only as a recording by an earlier server is drawn from its trajectory download", async () => {
+    const dataDir = mkdtempSync(join(tmpdir(), "biped-browser-data-"));
+    let recorder = await startServer({ args: ["--data-dir", dataDir] });
+    let recorderApi = await ApiClient.connect(recorder.port);
+    const tab = await viewer.newTab();
+    try {
+      const created = await recorderApi.request("createRun", { scenario: "steady", durationS: 3, pacing: "PACING_AS_FAST_AS_POSSIBLE" });
+      const runId = created.runCreated.run.runId;
+      await waitFor(async () => (await recorderApi.getRun(runId)).status === "RUN_STATUS_FINISHED", { what: "the 3 s run to finish" });
+      recorderApi.close();
+      await recorder.stop();
+      recorder = await startServer({ args: ["--data-dir", dataDir] });
+      recorderApi = await ApiClient.connect(recorder.port);
+      const run = await recorderApi.getRun(runId);
+      assert.equal(run.recorded, true);
+      assert.equal((await recorderApi.request("subscribe", { runId, maxRateHz: 100, fromSimTime: 0 })).error?.code, "invalid_state",
+                   "the server does not stream a recording");
+      await tab.page.goto(`${recorder.url}?run=${runId}`);
+      const pane = tab.page.locator("#pane-a");
+      await waitFor(async () => (await pane.getAttribute("data-run-id")) === runId && (await pane.getAttribute("data-history")) === "recording",
+                    { what: "the recording shown" });
+      const velocity = await waitFor(async () => { const v = await plotState("a", "velocity", tab.page); return v.last >= 3 - 1e-9 && v; }, { what: "the recording plotted" });
+      assert.equal(velocity.first, 0);
+      assert.equal(velocity.points, 301, "a point every 10 ms from 0 to 3 s");
+      assert.ok((await plotState("a", "grf", tab.page)).points > 50, "the stances in the GRF plot");
+      assert.ok(Math.abs((await drawn("a", tab.page)).simTime - 3) < 1e-9, "the runner as the run ended");
+      assert.match(await pane.locator(".pane-message").textContent(), /kept only as a recording/);
+      assert.match(await pane.locator('[data-field="status"]').textContent(), /finished/);
+      assert.equal(await pane.locator(`[data-step-table] tbody tr[data-index="${run.lastStep.index}"]`).count(), 1, "its last step in the table");
+      await snap(pane, "14-recording");
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+    } finally {
+      await tab.page.close();
+      recorderApi.close();
+      await recorder.stop();
+      rmSync(dataDir, { recursive: true, force: true });
     }
   });
 });
