@@ -7,6 +7,10 @@
 
 #include <boost/beast/core/tcp_stream.hpp>
 
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <sys/socket.h>
+
 #include <chrono>
 #include <string>
 #include <type_traits>
@@ -27,6 +31,21 @@ void expire_after(Stream& stream, std::chrono::steady_clock::duration d) {
 template <class Stream>
 void expire_never(Stream& stream) {
   if constexpr (kIsTcp<Stream>) stream.expires_never();
+}
+
+/// Keeps at most about `bytes` unsent in the kernel for this connection (TCP_NOTSENT_LOWAT): a
+/// write completes only as the reader takes what went before, so what waits for a slow reader
+/// waits in the server's own queue (where frames give way to newer ones and lossless streams
+/// are paced), not in the socket. False when the kernel does not offer it.
+template <class Stream>
+bool limit_unsent(Stream& stream, int bytes) {
+  if constexpr (kIsTcp<Stream>) {
+    return ::setsockopt(stream.socket().native_handle(), IPPROTO_TCP, TCP_NOTSENT_LOWAT, &bytes, sizeof bytes) == 0;
+  } else {
+    (void)stream;
+    (void)bytes;
+    return true;
+  }
 }
 
 /// Shuts both directions and closes: the session is over.

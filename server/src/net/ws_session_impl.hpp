@@ -77,6 +77,9 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
     // TCP reset that destroys the close frame before the client can read it.
     ws_.read_message_max(0);
     ws_.auto_fragment(false);
+    if (!limit_unsent(beast::get_lowest_layer(ws_), kUnsentBytes)) {
+      spdlog::debug("connection {}: the kernel keeps its own backlog (no TCP_NOTSENT_LOWAT)", id_);
+    }
     ws_.next_layer().on_beast_write_done([weak = this->weak_from_this(), executor = ws_.get_executor()] {
       boost::asio::post(executor, [weak] {
         if (auto self = weak.lock()) self->maybe_write();
@@ -396,6 +399,8 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
   static constexpr std::size_t kBatchMessages = 16;
   // counted messages (of a lossless stream) a producer may have on their way to this queue
   static constexpr long kLosslessWindow = 64;
+  // what the kernel may hold unsent for this connection beyond what the reader's window takes
+  static constexpr int kUnsentBytes = 16 * 1024;
   static constexpr std::size_t kBatchBytes = 64 * 1024;
   std::string batch_;
   std::uint64_t batch_frames_ = 0;
