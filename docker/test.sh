@@ -3,7 +3,13 @@
 #   - lints docker/Dockerfile (npm dockerfile-utils, offline once installed)
 #   - makes a local Debian base with debootstrap (no registry is needed), cached between runs in
 #     ${BIPED_CACHE_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/biped} (BIPED_REFRESH_BASE=1 makes it anew)
-#   - builds the image (its build stage compiles with warnings as errors and runs the core tests)
+#   - builds the image: from source (its build stage compiles with warnings as errors and runs the
+#     core tests), or with BIPED_PREBUILT=BUILD_DIR from the programs already built there (a
+#     Release build on this Debian 12: `cmake --install BUILD_DIR --strip` into docker/prebuilt/,
+#     passed as the Dockerfile's PREBUILT; scripts/test passes build-test, where every test has
+#     run). Then the from-source build stage is checked without running it
+#     (docker/source_stage.py: its sources configure alone, its targets and packages exist).
+#   - checks that every library the programs link resolves in the image
 #   - starts it with --network=host on a free port, as the Deployment runs it (non-root, read-only
 #     root filesystem, no capabilities), and waits for the image's own HEALTHCHECK
 #   - checks /healthz, /readyz, /metrics, the viewer page and its vendored uPlot
@@ -43,13 +49,30 @@ apt_install() {  # packages...: installs those that are missing
 apt_install podman buildah runc debootstrap podman-compose uidmap curl ca-certificates python3
 command -v npm >/dev/null || apt_install nodejs npm
 
+# programs already built (BIPED_PREBUILT): a Release build without sanitizers, on the Debian 12
+# the image is based on, so that it links the runtime stage's libraries
+prebuilt=${BIPED_PREBUILT:-}
+if [ -n "$prebuilt" ]; then
+  [ -f "$prebuilt/CMakeCache.txt" ] || die "BIPED_PREBUILT=$prebuilt is not a CMake build folder"
+  cache_value() { sed -n "s/^$1:[A-Z]*=//p" "$prebuilt/CMakeCache.txt"; }
+  [ "$(cache_value CMAKE_BUILD_TYPE)" = Release ] ||
+    die "BIPED_PREBUILT=$prebuilt is a '$(cache_value CMAKE_BUILD_TYPE)' build; the image takes Release programs"
+  [ -z "$(cache_value BIPED_SANITIZE)" ] ||
+    die "BIPED_PREBUILT=$prebuilt is built with sanitizers ($(cache_value BIPED_SANITIZE)); the image has no sanitizer runtimes"
+  os=$(. /etc/os-release && echo "${ID:-?} ${VERSION_ID:-?}")
+  [ "$os" = "debian 12" ] ||
+    die "BIPED_PREBUILT needs programs built on Debian 12, the image's base; this machine is $os (unset it to build from source)"
+fi
+
 work=$(mktemp -d /tmp/biped-docker-test.XXXXXX)
 ctr="biped-test-$$"
 client_pid=""
+stage=""
 cleanup() {
   local rc=$?
   [ -n "$client_pid" ] && kill "$client_pid" 2>/dev/null || true
   podman rm -f -t 0 "$ctr" >/dev/null 2>&1 || true
+  [ -n "$stage" ] && rm -rf "$stage"
   rm -rf "$work"
   exit $rc
 }
@@ -82,6 +105,28 @@ $lint_out"
 [ -z "$lint_out" ] || die "dockerfile-utils lint reports:
 $lint_out"
 say "Dockerfile: dockerfile-utils lint clean"
+
+# ---- programs already built: staged in the build context, and the from-source stage checked
+# without running it (the image build below does not compile)
+build_args=(--build-arg BASE_IMAGE="$base" --build-arg BUILD_JOBS="${BIPED_JOBS:-2}")
+ignorefile=docker/Dockerfile.dockerignore
+if [ -n "$prebuilt" ]; then
+  # up to date with this checkout (nothing to do after scripts/test's build)
+  cmake --build "$prebuilt" -j"${BIPED_JOBS:-2}" --target biped-server biped-sim bipedctl >"$work/prebuilt-build.log" 2>&1 ||
+    { tail -40 "$work/prebuilt-build.log"; die "cmake --build $prebuilt failed"; }
+  stage=$(mktemp -d "$repo/docker/prebuilt/tree.XXXXXX")
+  chmod 0755 "$stage"
+  cmake --install "$prebuilt" --prefix "$stage" --strip >"$work/install.log" 2>&1 ||
+    { cat "$work/install.log"; die "cmake --install $prebuilt failed"; }
+  stage_rel=${stage#"$repo/"}
+  # the ignore file leaves docker/prebuilt/ out of the context: let this tree in
+  { cat docker/Dockerfile.dockerignore; echo "!$stage_rel"; } > "$work/dockerignore"
+  ignorefile=$work/dockerignore
+  build_args+=(--build-arg PREBUILT="$stage_rel")
+  say "programs from $prebuilt: $(cd "$stage" && find . -type f | sed 's|^\./||' | sort | tr '\n' ' ')($(du -sm "$stage" | cut -f1) MB, stripped) in $stage_rel"
+  /usr/bin/python3 docker/source_stage.py docker/Dockerfile "$work/source-stage" ||
+    die "the Dockerfile's from-source build stage would fail (above)"
+fi
 
 # ---- local Debian base: debootstrap minbase, trimmed like the slim images, cached as a tarball
 base_tar="$cache/debian-bookworm-minbase.tar"
@@ -136,10 +181,13 @@ ca_secret=()
 [ -s /etc/ssl/certs/ca-certificates.crt ] &&
   ca_secret=(--secret id=ca-certificates,src=/etc/ssl/certs/ca-certificates.crt)
 t_build=$(date +%s)
-say "podman build (BASE_IMAGE=$base, -j${BIPED_JOBS:-2})"
-podman build --network=host --pull=never --format docker \
-  --build-arg BASE_IMAGE="$base" --build-arg BUILD_JOBS="${BIPED_JOBS:-2}" \
-  "${ca_secret[@]}" --ignorefile docker/Dockerfile.dockerignore -f docker/Dockerfile -t "$image" . \
+if [ -n "$prebuilt" ]; then
+  say "podman build (BASE_IMAGE=$base, PREBUILT=$stage_rel: no toolchain, no compile)"
+else
+  say "podman build (BASE_IMAGE=$base, from source, -j${BIPED_JOBS:-2})"
+fi
+podman build --network=host --pull=never --format docker "${build_args[@]}" \
+  "${ca_secret[@]}" --ignorefile "$ignorefile" -f docker/Dockerfile -t "$image" . \
   >"$work/build.log" 2>&1 ||
   { tail -40 "$work/build.log"; die "podman build failed (log above)"; }
 grep -E "tests passed|tests failed" "$work/build.log" || true
@@ -154,6 +202,13 @@ grep -q '"BIPED_BIND=0.0.0.0"' <<<"$(podman image inspect --format '{{json .Conf
   die "the image does not set BIPED_BIND=0.0.0.0"
 grep -q biped-healthcheck <<<"$(podman image inspect --format '{{json .Config.Healthcheck}}' "$image")" ||
   die "the image has no HEALTHCHECK"
+# every library the three programs link is in the image (the runtime stage's packages)
+podman run --rm --network=none --no-healthcheck "$image" \
+  ldd /usr/local/bin/biped-server /usr/local/bin/biped-sim /usr/local/bin/bipedctl > "$work/ldd.txt" ||
+  { cat "$work/ldd.txt"; die "ldd failed in the image"; }
+! grep -q "not found" "$work/ldd.txt" ||
+  { grep "not found" "$work/ldd.txt"; die "the image lacks libraries its programs link (above)"; }
+say "libraries: every one the programs link resolves in the image: $(awk '$2 == "=>" {print $1}' "$work/ldd.txt" | sort -u | tr '\n' ' ')"
 
 # ---- run it as the Deployment does, on a free port of the host network
 port=$(/usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
@@ -310,4 +365,4 @@ grep -q "shutting down" "$work/server.log" ||
 say "SIGTERM: exit code 0 after ${term_ms} ms; the connected client was closed: $(tr '\n' ' ' < "$work/follow.err")"
 
 total_s=$(( $(date +%s) - t_start ))
-say "passed: image ${size_mb} MB, build ${build_s} s, total ${total_s} s"
+say "passed: image ${size_mb} MB, build ${build_s} s ($([ -n "$prebuilt" ] && echo "programs from $prebuilt" || echo "from source")), total ${total_s} s"
