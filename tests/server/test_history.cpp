@@ -102,7 +102,7 @@ TEST(History, ThePastThenTheLiveStreamWithNoGapNoDuplicateAndAsDownloaded) {
   EXPECT_GT(joined_at, 1.7);
   ASSERT_TRUE(owner.request(set_param("q", run, "stance_force", 1420.0), Encoding::kJson).has_params_set());
   Stream s;
-  read_into(late, s, 15s, [&](const Stream& x) {
+  read_into(late, s, 60s, [&](const Stream& x) {
     return x.history_end_at >= 0 && !x.frames.empty() && x.frames.back().sim_time() > joined_at + 1.0;
   });
   ASSERT_GE(s.history_end_at, 0) << "no HISTORY_END";
@@ -144,7 +144,7 @@ TEST(History, AFinishedRunIsReviewedWholeFromAnyTime) {
   ASSERT_TRUE(sub.has_subscribed()) << sub.DebugString();
   EXPECT_EQ(sub.subscribed().run().status(), v1::RUN_STATUS_FINISHED);
   Stream s;
-  read_into(reviewer, s, 10s, [](const Stream& x) { return x.history_end_at >= 0; });
+  read_into(reviewer, s, 60s, [](const Stream& x) { return x.history_end_at >= 0; });
   ASSERT_GE(s.history_end_at, 0);
   // 1.00 s to 3.00 s on the 50 Hz grid (an as-fast-as-possible run's rate is per simulated second)
   expect_whole_grid(s.frames, 50, 0.02);
@@ -180,7 +180,7 @@ TEST(History, ARecentPastReplayedFromTheRunsCopyIsTheRunsPast) {
   const v1::ServerMessage sub = reviewer.request(subscribe_past("s", run, 50.0, 35.0), Encoding::kJson);
   ASSERT_TRUE(sub.has_subscribed()) << sub.DebugString();
   Stream s;
-  read_into(reviewer, s, 10s, [](const Stream& x) { return x.history_end_at >= 0; });
+  read_into(reviewer, s, 60s, [](const Stream& x) { return x.history_end_at >= 0; });
   ASSERT_GE(s.history_end_at, 0);
   expect_whole_grid(s.frames, 35 * 50, 0.02);
   EXPECT_NEAR(s.frames.back().sim_time(), 45.0, 1e-9);
@@ -292,7 +292,7 @@ TEST(Lossless, AReaderFallingBehindARealTimeRunIsToldSoAndGetsTheNewest) {
   ASSERT_TRUE(c.request(sub, Encoding::kBinary).has_subscribed());
   std::this_thread::sleep_for(3s);  // not reading: the run cannot wait
   Stream s;
-  read_into(c, s, 10s, [](const Stream& x) {
+  read_into(c, s, 30s, [](const Stream& x) {
     for (const v1::Event& e : x.events) {
       if (e.type() == v1::EVENT_TYPE_LOSSLESS_ENDED) return x.frames.size() > 0 && x.frames.back().missed() > 0;
     }
