@@ -22,7 +22,9 @@ const plotState = (pane, name, on = page) => on.locator(`#pane-${pane} figure[da
 async function joined(pane, runId, on = page) {
   const el = on.locator(`#pane-${pane}`);
   await waitFor(async () => (await el.getAttribute("data-run-id")) === runId && (await el.getAttribute("data-history")) === "joined",
-                { what: `pane ${pane} to show ${runId} with its past` });
+                // the past is replayed on the server's download threads, below live runs in
+                // priority: on a busy machine it takes a while
+                { what: `pane ${pane} to show ${runId} with its past`, timeoutMs: 30000 });
 }
 /**
  * Records, from before the page's scripts run, every value the figure's data-drawn and the pane's
