@@ -76,6 +76,15 @@ std::string csv_prefix(const v1::Frame& f) {
   return buf;
 }
 
+// Every frame is the trajectory's row at its tick.
+void expect_frames_are_rows(const std::vector<v1::Frame>& frames, const std::vector<std::string>& rows) {
+  for (const v1::Frame& f : frames) {
+    const std::size_t tick = static_cast<std::size_t>(std::lround(f.sim_time() * 1000.0));
+    ASSERT_LT(tick, rows.size());
+    ASSERT_EQ(rows[tick].rfind(csv_prefix(f), 0), 0u) << "at t = " << f.sim_time() << ": " << rows[tick];
+  }
+}
+
 // Frames numbered 0, 1, 2, ... with their time on the grid; none missed.
 void expect_whole_grid(const std::vector<v1::Frame>& frames, std::uint32_t first, double interval) {
   ASSERT_FALSE(frames.empty());
@@ -123,11 +132,7 @@ TEST(History, ThePastThenTheLiveStreamWithNoGapNoDuplicateAndAsDownloaded) {
   // every frame, past and live, is the trajectory's row at its tick
   owner.request(control("x", run, v1::CONTROL_ACTION_PAUSE), Encoding::kJson);
   const std::vector<std::string> rows = csv_rows(server.port(), run);
-  for (const v1::Frame& f : s.frames) {
-    const std::size_t tick = static_cast<std::size_t>(std::lround(f.sim_time() * 1000.0));
-    ASSERT_LT(tick, rows.size());
-    ASSERT_EQ(rows[tick].rfind(csv_prefix(f), 0), 0u) << "at t = " << f.sim_time() << ": " << rows[tick];
-  }
+  expect_frames_are_rows(s.frames, rows);
 }
 
 TEST(History, AFinishedRunIsReviewedWholeFromAnyTime) {
@@ -186,10 +191,7 @@ TEST(History, ARecentPastReplayedFromTheRunsCopyIsTheRunsPast) {
   EXPECT_NEAR(s.frames.back().sim_time(), 45.0, 1e-9);
   const std::vector<std::string> rows = csv_rows(server.port(), run);
   ASSERT_EQ(rows.size(), 45001u);
-  for (const v1::Frame& f : s.frames) {
-    const std::size_t tick = static_cast<std::size_t>(std::lround(f.sim_time() * 1000.0));
-    ASSERT_EQ(rows[tick].rfind(csv_prefix(f), 0), 0u) << "at t = " << f.sim_time();
-  }
+  expect_frames_are_rows(s.frames, rows);
 }
 
 TEST(History, AFromTimeThatIsNoTimeIsRefusedNamingTheField) {
@@ -244,10 +246,7 @@ TEST(Lossless, AnAsFastAsPossibleRunWaitsForItsLosslessReaderWhoGetsEveryFrame) 
   EXPECT_EQ(s.frames.size(), 2001u);
   const std::vector<std::string> rows = csv_rows(server.port(), run);
   ASSERT_EQ(rows.size(), 20001u);
-  for (const v1::Frame& f : s.frames) {
-    const std::size_t tick = static_cast<std::size_t>(std::lround(f.sim_time() * 1000.0));
-    ASSERT_EQ(rows[tick].rfind(csv_prefix(f), 0), 0u) << "at t = " << f.sim_time();
-  }
+  expect_frames_are_rows(s.frames, rows);
 }
 
 TEST(Lossless, AMultipleSpeedRunSlowsDownForItsLosslessReader) {
