@@ -971,6 +971,7 @@ void Manager::describe(v1::HelloReply& out) const {
   l->set_max_speed(c.limits.max_speed);
   l->set_send_budget_bytes(c.limits.send_budget_bytes);
   l->set_frames_per_subscription(c.limits.frames_per_subscription);
+  l->set_frame_queue_s(c.limits.frame_queue_s);
   for (const Scenario& s : scenarios()) {
     v1::ScenarioInfo* si = out.add_scenarios();
     si->set_name(s.name);

@@ -129,6 +129,36 @@ TEST_F(OutboundQueueTest, NewestFramesWinAndTheNextFrameReportsTheMissed) {
   EXPECT_EQ(s.frame().missed(), 3u);
 }
 
+TEST_F(OutboundQueueTest, ASubscriptionKeepsItsFrameQueueTimeOfFrames) {
+  limits.frames_per_subscription = 4;
+  limits.frame_queue_s = 0.5;
+  EXPECT_EQ(frames_kept(limits, 100.0), 50u);  // half a second at 100 Hz
+  EXPECT_EQ(frames_kept(limits, 30.0), 15u);
+  EXPECT_EQ(frames_kept(limits, 1.0), 4u) << "frames-per-subscription is the floor";
+  EXPECT_EQ(frames_kept(limits, 0.0), 4u) << "a rate the manager refuses";
+  limits.max_rate_hz = 200.0;
+  EXPECT_EQ(frames_kept(limits, 1000.0), 100u) << "no more than the highest rate allowed";
+  limits.frame_queue_s = 0.0;
+  EXPECT_EQ(frames_kept(limits, 100.0), 4u) << "a count only, as before frame-queue-time";
+
+  limits.frame_queue_s = 0.1;
+  OutboundQueue q(limits, metrics);
+  q.add_subscription(1, "r1", Encoding::kBinary, 100.0);  // keeps 10
+  q.add_subscription(2, "r1", Encoding::kBinary, 10.0);   // keeps 4
+  for (std::uint32_t seq = 1; seq <= 12; ++seq) {
+    q.push_frame(1, frame_body("r1", seq * 0.01), seq);
+    q.push_frame(2, frame_body("r1", seq * 0.1), seq);
+  }
+  std::vector<std::uint32_t> kept1, kept2;
+  OutboundQueue::Message m;
+  while (q.next(m)) {
+    const v1::Frame f = decoded(m).frame();
+    (f.subscription_id() == "s1" ? kept1 : kept2).push_back(f.seq());
+  }
+  EXPECT_EQ(kept1, (std::vector<std::uint32_t>{3, 4, 5, 6, 7, 8, 9, 10, 11, 12}));
+  EXPECT_EQ(kept2, (std::vector<std::uint32_t>{9, 10, 11, 12}));
+}
+
 TEST_F(OutboundQueueTest, JsonFramesCarryTheMissedCountToo) {
   OutboundQueue q(limits, metrics);
   q.add_subscription(2, "r1", Encoding::kJson);

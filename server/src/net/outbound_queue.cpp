@@ -2,18 +2,31 @@
 
 #include <fmt/format.h>
 
+#include <algorithm>
+#include <cmath>
+
 namespace biped::server::net {
+
+std::size_t frames_kept(const Limits& limits, double rate_hz) {
+  const std::size_t floor = std::max<std::size_t>(1, limits.frames_per_subscription);
+  // (a rate the manager will refuse still gets a sane queue until it does)
+  if (!(rate_hz > 0.0)) return floor;
+  const double frames = std::ceil(std::min(rate_hz, limits.max_rate_hz) * limits.frame_queue_s);
+  return std::max(floor, static_cast<std::size_t>(std::min(frames, 1e9)));
+}
 
 OutboundQueue::~OutboundQueue() {
   metrics_.queue_bytes.fetch_sub(static_cast<std::int64_t>(control_bytes_ + stream_bytes_),
                                  std::memory_order_relaxed);
 }
 
-const std::string& OutboundQueue::add_subscription(std::uint64_t id, std::string run_id, Encoding encoding) {
+const std::string& OutboundQueue::add_subscription(std::uint64_t id, std::string run_id, Encoding encoding,
+                                                  double rate_hz) {
   Subscription& s = subs_[id];
   s.id_text = fmt::format("s{}", id);
   s.run_id = std::move(run_id);
   s.encoding = encoding;
+  s.max_frames = frames_kept(limits_, rate_hz);
   return s.id_text;
 }
 
@@ -56,7 +69,7 @@ void OutboundQueue::push_frame(std::uint64_t sub, const std::shared_ptr<const st
   auto it = subs_.find(sub);
   if (it == subs_.end() || streams_stopped_) return;
   Subscription& s = it->second;
-  if (s.frames.size() >= limits_.frames_per_subscription ||
+  if (s.frames.size() >= s.max_frames ||
       stream_bytes_ + body->size() > limits_.send_budget_bytes) {
     ++s.missed;
     metrics_.frames_dropped_total.fetch_add(1, std::memory_order_relaxed);

@@ -4,10 +4,12 @@
 //
 // Control replies come first and are never dropped (the session stops reading requests while
 // too many wait). Then the subscriptions take turns, one message each: a subscription sends its
-// queued events and frames in the order they arrived. It keeps at most
-// `frames_per_subscription` unsent frames (enough to ride out a short stall); beyond that, or
-// beyond the connection's `send_budget_bytes`, the oldest unsent frame gives way to the newest
-// and is counted as missed, a count the next frame written carries. Events are kept up to
+// queued events and frames in the order they arrived. It keeps at most `frame_queue_s` of
+// unsent frames at its rate, and at least `frames_per_subscription` (frames_kept): enough to
+// ride out a stall of the server or the network without a loss, little enough that a reader
+// that stalls resumes with frames no older than that. Beyond it, or beyond the connection's
+// `send_budget_bytes`, the oldest unsent frame gives way to the newest and is counted as
+// missed, a count the next frame written carries. Events are kept up to
 // `events_per_subscription`, then the oldest go, counted in the next event's `missed`.
 // Every queued byte is also counted in Metrics::queue_bytes.
 
@@ -27,6 +29,10 @@
 
 namespace biped::server::net {
 
+/// Unsent frames a subscription at `rate_hz` (frames per second of wall time) keeps: its
+/// `frame_queue_s` of frames, at least `frames_per_subscription`.
+std::size_t frames_kept(const Limits& limits, double rate_hz);
+
 class OutboundQueue {
  public:
   enum class Kind { kControl, kEvent, kFrame };
@@ -45,9 +51,10 @@ class OutboundQueue {
 
   // ---- subscriptions ----
 
-  /// Registers subscription `id` of run `run_id`; its messages are encoded in `encoding`.
-  /// Returns its id as the client sees it ("s<id>").
-  const std::string& add_subscription(std::uint64_t id, std::string run_id, Encoding encoding);
+  /// Registers subscription `id` of run `run_id` at `rate_hz`; its messages are encoded in
+  /// `encoding`. Returns its id as the client sees it ("s<id>").
+  const std::string& add_subscription(std::uint64_t id, std::string run_id, Encoding encoding,
+                                      double rate_hz = 0.0);
   /// Forgets a subscription and drops whatever it still had queued. Unknown ids are ignored.
   void remove_subscription(std::uint64_t id);
   /// The run of a subscription, or null when there is no such subscription (never was, was
@@ -91,6 +98,7 @@ class OutboundQueue {
     std::string id_text;
     std::string run_id;
     Encoding encoding = Encoding::kJson;
+    std::size_t max_frames = 1;       // unsent frames kept (frames_kept)
     std::deque<PendingFrame> frames;  // unsent, oldest first
     std::uint32_t missed = 0;
     std::uint32_t events_missed = 0;

@@ -261,7 +261,7 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
     }
     const std::uint64_t id = host_.next_subscription_id();
     // register locally first: the manager pushes the first frame before it returns
-    const std::string id_text = queue_.add_subscription(id, req.run_id(), enc);
+    const std::string id_text = queue_.add_subscription(id, req.run_id(), enc, req.max_rate_hz());
     try {
       *reply.mutable_subscribed() = host_.subscribe(req, enc, id, this->weak_from_this());
     } catch (...) {

@@ -27,8 +27,13 @@ struct Limits {
   std::uint32_t send_budget_bytes = 256 * 1024;
   /// Control replies queued per connection beyond which the server stops reading its requests.
   std::uint32_t control_queue_bytes = 1024 * 1024;
-  /// Unsent frames kept per subscription; beyond this the oldest is dropped (newest wins).
+  /// Unsent frames kept per subscription, at least; beyond them the oldest is dropped (newest
+  /// wins). A subscription keeps `frame_queue_s` of its frames when that is more.
   std::uint32_t frames_per_subscription = 4;
+  /// Unsent frames kept per subscription as a time, s: a subscription at f Hz keeps up to
+  /// ceil(f x frame_queue_s) frames (at least frames_per_subscription). What a reader that
+  /// keeps up rides out without losing a frame, and the most a reader that stalls gets stale.
+  double frame_queue_s = 0.5;
   /// Events queued per subscription beyond which the oldest are dropped.
   std::uint32_t events_per_subscription = 256;
   /// HTTP request header limit, bytes.
