@@ -14,6 +14,7 @@ add_library(biped_server
   src/net/lingering_close.cpp
   src/net/mailbox.cpp
   src/net/outbound_queue.cpp
+  src/net/send_queue.cpp
   src/net/ws_session.cpp
   src/recording.cpp
   src/runs/archive.cpp

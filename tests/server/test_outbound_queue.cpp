@@ -159,6 +159,32 @@ TEST_F(OutboundQueueTest, ASubscriptionKeepsItsFrameQueueTimeOfFrames) {
   EXPECT_EQ(kept2, (std::vector<std::uint32_t>{9, 10, 11, 12}));
 }
 
+// The session takes a stream message only when the reader's window takes it whole; one that
+// does not fit stays queued, where newer frames still replace older ones.
+TEST_F(OutboundQueueTest, AStreamMessageThatDoesNotFitTheRoomStaysQueued) {
+  OutboundQueue q(limits, metrics);  // 2 frames per subscription
+  q.add_subscription(1, "r1", Encoding::kBinary);
+  q.push_frame(1, frame_body("r1", 0.1), 1);
+  q.push_control(control_text("c"), false);
+  OutboundQueue::Message m;
+  ASSERT_TRUE(q.next(m, 0));
+  EXPECT_EQ(m.kind, OutboundQueue::Kind::kControl) << "control replies go whatever the room";
+  EXPECT_FALSE(q.next(m, 4));
+  EXPECT_TRUE(q.stream_waiting());
+  q.push_frame(1, frame_body("r1", 0.2), 2);
+  q.push_frame(1, frame_body("r1", 0.3), 3);  // 1 gives way
+  ASSERT_TRUE(q.next(m, 1000));
+  const v1::Frame f = decoded(m).frame();
+  EXPECT_EQ(f.seq(), 2u);
+  EXPECT_EQ(f.missed(), 1u);
+  q.push_event(1, event_of(v1::EVENT_TYPE_APEX, 4));
+  EXPECT_EQ(drain(q), (std::vector<std::string>{"s1:f3", "s1:e4"}));
+  EXPECT_FALSE(q.stream_waiting());
+  q.push_frame(1, std::make_shared<const std::string>(), 5);
+  EXPECT_TRUE(q.stream_waiting()) << "a frame whose shared part is empty still waits";
+  EXPECT_EQ(drain(q), (std::vector<std::string>{"s1:f5"}));
+}
+
 TEST_F(OutboundQueueTest, JsonFramesCarryTheMissedCountToo) {
   OutboundQueue q(limits, metrics);
   q.add_subscription(2, "r1", Encoding::kJson);

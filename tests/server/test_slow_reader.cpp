@@ -1,7 +1,7 @@
 // Readers that fall behind, over real sockets. A subscriber that stops reading: the server drops
 // its frames (newest wins) instead of queueing them, another subscriber of the same run keeps
-// its rate, and the run keeps its pace. A subscriber that keeps up on a loaded server loses
-// none.
+// its rate, and the run keeps its pace; when it reads again its frames are fresh, and `missed`
+// says how many it lost. A subscriber that keeps up on a loaded server loses none.
 
 #include <gtest/gtest.h>
 #include <poll.h>
@@ -152,6 +152,94 @@ TEST(SlowReader, KeepsMemoryBoundedAndOthersOnTime) {
   const double wall_total = wall + 1.5;
   EXPECT_GT(sim_advance, 0.8 * wall_total) << sim_advance << " s simulated in " << wall_total << " s";
   EXPECT_LT(sim_advance, 1.2 * wall_total + 0.1);
+}
+
+// The user's case: 100 Hz, a 4 KiB receive buffer, not reading for seconds. What the kernel
+// had already delivered into the reader's receive buffer is old and unavoidable; every frame
+// after it must be fresh (no older than two frame intervals and the server's queue), because
+// the server's queue, where newest wins, is the only queue; and the frames lost meanwhile are
+// all counted: the gaps in seq are exactly the growth of `missed`.
+TEST(SlowReader, AStalledReaderResumesWithFreshFramesAndCountsWhatItMissed) {
+  server::Config config = test_config();
+  config.demo_run = false;
+  RunningServer server(config);
+  WsClient owner(server.port());
+  const std::string run = owner.request(create_run("c", 0.0, v1::PACING_REALTIME), Encoding::kJson)
+                              .run_created().run().run_id();
+  constexpr double kHz = 100.0;
+  ByteStreamClient reader(server.port(), 4096);
+  reader.send(subscribe("s", run, kHz), Encoding::kJson);
+  double wall_start = 0.0;
+  double interval = 0.0;
+  ASSERT_TRUE(reader.read(5s, [&](ByteStreamClient::Arrival&& a) {
+    if (!a.message.has_subscribed()) return false;
+    wall_start = a.message.subscribed().run().wall_start_unix_s();
+    interval = a.message.subscribed().frame_interval_s();
+    return true;
+  }));
+  ASSERT_GT(wall_start, 0.0);
+  ASSERT_DOUBLE_EQ(interval, 1.0 / kHz);
+
+  // how late a frame arrived: its run is real time, so its simulated instant was due at
+  // wall_start + sim_time
+  std::vector<ByteStreamClient::Arrival> frames;
+  auto keep = [&](ByteStreamClient::Arrival&& a) {
+    if (a.message.has_frame()) frames.push_back(std::move(a));
+    return false;
+  };
+  auto age = [&](const ByteStreamClient::Arrival& a) {
+    return a.arrived_unix_s - (wall_start + a.message.frame().sim_time());
+  };
+  reader.read(1s, keep);
+  const std::size_t read_before = frames.size();
+  EXPECT_GT(read_before, 50u);
+
+  // the reader stalls
+  std::this_thread::sleep_for(8s);
+  const std::size_t in_receive_buffer = reader.unread_bytes();
+  const std::size_t fresh_from = reader.offset_after_received();
+  reader.read(1500ms, keep);
+  ASSERT_GT(frames.size(), read_before);
+
+  // fresh after the bytes already received
+  const double bound = 2.0 * interval + queue_seconds(config.limits, kHz);
+  const double tolerance = 0.1;  // a shared 2-core machine
+  std::size_t stale = 0, after = 0;
+  double oldest_received = 0.0, oldest_after = 0.0;
+  for (std::size_t i = read_before; i < frames.size(); ++i) {
+    const double late = age(frames[i]);
+    if (frames[i].offset < fresh_from) {
+      ++stale;
+      oldest_received = std::max(oldest_received, late);
+      continue;
+    }
+    ++after;
+    oldest_after = std::max(oldest_after, late);
+    EXPECT_LE(late, bound + tolerance) << "frame seq " << frames[i].message.frame().seq() << " at offset "
+                                       << frames[i].offset << " (fresh from " << fresh_from << ")";
+  }
+  EXPECT_GT(after, 100u) << "frames after the resume";
+  EXPECT_LE(stale, in_receive_buffer / 100 + 1) << "the frames already on their way fit in those bytes";
+
+  // every frame lost is counted: the gaps in seq are the growth of `missed`, frame by frame
+  std::uint64_t gaps = 0;
+  const std::uint32_t missed_first = frames.front().message.frame().missed();
+  for (std::size_t i = 1; i < frames.size(); ++i) {
+    const v1::Frame& previous = frames[i - 1].message.frame();
+    const v1::Frame& f = frames[i].message.frame();
+    ASSERT_GT(f.seq(), previous.seq());
+    gaps += f.seq() - previous.seq() - 1;
+    ASSERT_EQ(f.missed() - missed_first, gaps) << "frame seq " << f.seq();
+  }
+  EXPECT_GT(gaps, 400u) << "the stall dropped frames";
+  char figure[256];
+  std::snprintf(figure, sizeof figure,
+                "receive buffer %zu bytes (%zu frames, up to %.2f s old); then %zu frames, the oldest %.3f s "
+                "(bound %.3f s); %llu missed",
+                in_receive_buffer, stale, oldest_received, after, oldest_after, bound,
+                static_cast<unsigned long long>(gaps));
+  std::cout << figure << '\n';
+  RecordProperty("oldest_after_resume_ms", std::to_string(oldest_after * 1e3));
 }
 
 // Many real-time runs streamed at 100 Hz to connections that read everything (the load

@@ -105,7 +105,8 @@ void OutboundQueue::push_event(std::uint64_t sub, v1::Event event) {
   mark_ready(sub, s);
 }
 
-bool OutboundQueue::next(Message& out) {
+bool OutboundQueue::next(Message& out, std::size_t stream_room) {
+  refused_bytes_ = 0;
   if (!control_.empty()) {
     out.data = std::move(control_.front().data);
     out.binary = control_.front().binary;
@@ -118,32 +119,43 @@ bool OutboundQueue::next(Message& out) {
   if (streams_stopped_) return false;
   while (!ready_.empty()) {
     const std::uint64_t sub = ready_.front();
-    ready_.pop_front();
     auto it = subs_.find(sub);
-    if (it == subs_.end()) continue;
-    Subscription& s = it->second;
-    s.ready = false;
-    out.binary = s.encoding == Encoding::kBinary;
-    const bool event_first =
-        !s.events.empty() && (s.frames.empty() || s.event_orders.front() < s.frames.front().order);
-    if (event_first) {
-      out.data = std::move(s.events.front());
-      s.events.pop_front();
-      s.event_orders.pop_front();
-      account_stream(-static_cast<std::int64_t>(out.data.size()));
-      out.kind = Kind::kEvent;
-    } else if (!s.frames.empty()) {
-      const auto& f = s.frames.front();
-      out.data = encode_frame_message(*f.body, s.encoding, s.id_text, f.seq, s.missed);
-      account_stream(-static_cast<std::int64_t>(f.body->size()));
-      s.frames.pop_front();
-      out.kind = Kind::kFrame;
-    } else {
+    Subscription* s = it == subs_.end() ? nullptr : &it->second;
+    const bool event_first = s != nullptr && !s->events.empty() &&
+                             (s->frames.empty() || s->event_orders.front() < s->frames.front().order);
+    if (s == nullptr || (!event_first && s->frames.empty())) {
+      ready_.pop_front();
+      if (s != nullptr) s->ready = false;
       continue;
     }
-    if (!s.events.empty() || !s.frames.empty()) {
-      mark_ready(sub, s);
-    } else if (s.ended) {
+    if (event_first) {
+      if (s->events.front().size() > stream_room) {
+        refused_bytes_ = s->events.front().size();
+        return false;
+      }
+      out.data = std::move(s->events.front());
+      s->events.pop_front();
+      s->event_orders.pop_front();
+      account_stream(-static_cast<std::int64_t>(out.data.size()));
+      out.kind = Kind::kEvent;
+    } else {
+      const auto& f = s->frames.front();
+      std::string data = encode_frame_message(*f.body, s->encoding, s->id_text, f.seq, s->missed);
+      if (data.size() > stream_room) {
+        refused_bytes_ = data.size();
+        return false;
+      }
+      out.data = std::move(data);
+      account_stream(-static_cast<std::int64_t>(f.body->size()));
+      s->frames.pop_front();
+      out.kind = Kind::kFrame;
+    }
+    out.binary = s->encoding == Encoding::kBinary;
+    ready_.pop_front();
+    s->ready = false;
+    if (!s->events.empty() || !s->frames.empty()) {
+      mark_ready(sub, *s);
+    } else if (s->ended) {
       subs_.erase(it);
     }
     return true;

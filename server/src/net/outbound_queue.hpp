@@ -11,11 +11,14 @@
 // `send_budget_bytes`, the oldest unsent frame gives way to the newest and is counted as
 // missed, a count the next frame written carries. Events are kept up to
 // `events_per_subscription`, then the oldest go, counted in the next event's `missed`.
-// Every queued byte is also counted in Metrics::queue_bytes.
+// Every queued byte is also counted in Metrics::queue_bytes. This is the connection's only
+// queue of stream messages: the session hands the kernel no more than the reader's window
+// takes (ws_session_impl.hpp).
 
 #include <cstddef>
 #include <cstdint>
 #include <deque>
+#include <limits>
 #include <map>
 #include <memory>
 #include <string>
@@ -80,11 +83,18 @@ class OutboundQueue {
   // ---- output ----
 
   /// Moves the next message to write into `out`: control replies first, then the ready
-  /// subscriptions round-robin. False when nothing is to be written.
-  bool next(Message& out);
+  /// subscriptions round-robin. A stream message is taken only if it has at most `stream_room`
+  /// bytes (the session passes what the reader's receive window still takes); otherwise it
+  /// stays queued, where a newer frame may replace it. False when nothing is taken.
+  bool next(Message& out, std::size_t stream_room = std::numeric_limits<std::size_t>::max());
+  /// The size of the stream message the last next() left queued for want of room; 0 if none.
+  std::size_t refused_bytes() const { return refused_bytes_; }
 
   /// Bytes of control replies waiting.
   std::size_t control_bytes() const { return control_bytes_; }
+  /// Whether stream messages wait to be taken (none do once streams are stopped). Exact after
+  /// a next() that took nothing.
+  bool stream_waiting() const { return !streams_stopped_ && !ready_.empty(); }
   /// Bytes of stream messages waiting (frame bodies as shared, events encoded).
   std::size_t stream_bytes() const { return stream_bytes_; }
 
@@ -127,6 +137,7 @@ class OutboundQueue {
   SubscriptionMap subs_;
   std::deque<std::uint64_t> ready_;  // may hold ids since removed: skipped
   bool streams_stopped_ = false;
+  std::size_t refused_bytes_ = 0;
 };
 
 }  // namespace biped::server::net

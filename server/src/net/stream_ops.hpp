@@ -1,7 +1,8 @@
 #pragma once
 // The few things a session does to its stream that only a TCP stream has: timeouts, shutting a
-// direction of the socket, lingering closes. Sessions are templates on their stream so the
-// tests run them on beast::test::stream, whose close() stands in for all of these.
+// direction of the socket, lingering closes, the kernel's send queue. Sessions are templates on
+// their stream so the tests run them on beast::test::stream, whose close() stands in for all of
+// these (and whose send queue has no bound and no peer window).
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
@@ -12,6 +13,7 @@
 #include <type_traits>
 
 #include "net/lingering_close.hpp"
+#include "net/send_queue.hpp"
 
 namespace biped::server::net {
 
@@ -27,6 +29,27 @@ void expire_after(Stream& stream, std::chrono::steady_clock::duration d) {
 template <class Stream>
 void expire_never(Stream& stream) {
   if constexpr (kIsTcp<Stream>) stream.expires_never();
+}
+
+/// At most about `bytes` written may wait unsent in the kernel (net/send_queue.hpp); false
+/// when a TCP socket would not take the option.
+template <class Stream>
+bool limit_unsent(Stream& stream, int bytes) {
+  if constexpr (kIsTcp<Stream>) {
+    return socket_limit_unsent(stream.socket().native_handle(), bytes);
+  } else {
+    return true;
+  }
+}
+
+/// The peer's receive window: what it still takes beyond what is written (net/send_queue.hpp).
+template <class Stream>
+PeerWindow peer_window(Stream& stream) {
+  if constexpr (kIsTcp<Stream>) {
+    return socket_peer_window(stream.socket().native_handle());
+  } else {
+    return {};
+  }
 }
 
 /// Shuts both directions and closes: the session is over.

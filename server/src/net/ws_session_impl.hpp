@@ -6,10 +6,25 @@
 // one write, through a WriteGate that keeps Beast's own control frames out of the batches.
 // Workers hand frames and events over through the mailbox of the session's io thread; a drain
 // queues all it brings, then calls deliveries_done(), so they leave in one write.
+//
+// The OutboundQueue is the only queue of stream messages. Whatever has been handed to the
+// kernel can no longer give way to a newer frame, so a reader that stops reading must not find
+// seconds of frames waiting there when it resumes. Two things see to it: the kernel keeps at
+// most kUnsentBytes unsent (TCP_NOTSENT_LOWAT; without it a stalled 100 Hz reader's send queue
+// held 10 s of frames, 290 KiB), and a stream message is written only if the room the reader's receive window
+// has left takes it whole (peer_window), so that it is sent at once: a frame never waits in the
+// kernel for a reader that has stopped; it waits here, where a newer one replaces it. Control
+// replies are written whatever the window (they are never dropped, so they may as well wait in
+// the kernel); a reply of megabytes goes out as the reader takes it, a few KiB at a time. While
+// stream messages wait for the window, each delivery looks again, and a timer every
+// kWindowPoll when none comes. SO_SNDBUF is left to the kernel's tuning: it bounds the bytes in
+// flight, which a fast reader at the end of a long path needs, and with the two rules above a
+// stalled reader's send queue stays empty whatever the buffer may grow to.
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
 #include <boost/asio/post.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
@@ -18,6 +33,7 @@
 #include <algorithm>
 #include <chrono>
 #include <memory>
+#include <optional>
 #include <sstream>
 #include <string>
 
@@ -51,7 +67,8 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
         id_(id),
         mailbox_(host.mailbox_for(boost::asio::query(stream.get_executor(), boost::asio::execution::context))),
         ws_(WriteGate<Stream>(std::move(stream))),
-        queue_(limits_, metrics_) {}
+        queue_(limits_, metrics_),
+        window_timer_(ws_.get_executor()) {}
 
   void run(http::request<http::string_body> req) {
     metrics_.sessions.fetch_add(1, std::memory_order_relaxed);
@@ -77,6 +94,9 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
     // TCP reset that destroys the close frame before the client can read it.
     ws_.read_message_max(0);
     ws_.auto_fragment(false);
+    if (!limit_unsent(beast::get_lowest_layer(ws_), kUnsentBytes)) {
+      spdlog::debug("connection {}: the kernel keeps its own backlog (no TCP_NOTSENT_LOWAT)", id_);
+    }
     ws_.next_layer().on_beast_write_done([weak = this->weak_from_this(), executor = ws_.get_executor()] {
       boost::asio::post(executor, [weak] {
         if (auto self = weak.lock()) self->maybe_write();
@@ -306,14 +326,17 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
     batch_.clear();
     batch_frames_ = batch_events_ = 0;
     std::size_t messages = 0;
-    while (messages < kBatchMessages && batch_.size() < kBatchBytes && queue_.next(current_)) {
+    std::optional<PeerWindow> looked;  // the reader's window, once looked at for this batch
+    while (messages < kBatchMessages && batch_.size() < kBatchBytes && take_next(looked)) {
       append_ws_frame(batch_, current_.binary, current_.data);
       batch_frames_ += current_.kind == OutboundQueue::Kind::kFrame ? 1 : 0;
       batch_events_ += current_.kind == OutboundQueue::Kind::kEvent ? 1 : 0;
       ++messages;
       current_.data.clear();
     }
+    window_credit_ -= std::min(window_credit_, batch_.size());
     if (messages == 0) {
+      if (queue_.stream_waiting()) return look_at_window_later();
       if (closing_ && !close_sent_) {
         close_sent_ = true;
         writing_ = true;
@@ -343,6 +366,38 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
     maybe_write();
   }
 
+  // The next message for the batch, into current_: a control reply, or a stream message that
+  // the reader's receive window takes whole after the batch so far (newest wins for the rest,
+  // in the queue). The window is looked at (two system calls) only when the room known from
+  // the last look does not take the message, at most once per batch.
+  bool take_next(std::optional<PeerWindow>& looked) {
+    for (;;) {
+      const std::size_t used = batch_.size() + kMaxWsHeaderBytes;
+      if (queue_.next(current_, window_credit_ > used ? window_credit_ - used : 0)) return true;
+      if (!queue_.stream_waiting() || looked) break;
+      looked = peer_window(beast::get_lowest_layer(ws_));
+      window_credit_ = looked->room;
+      largest_window_ = std::max(largest_window_, looked->window);
+    }
+    // a message larger than this reader's window has ever been would never fit: it goes alone,
+    // once the window is all open (nothing outstanding), and the kernel sends it in pieces
+    const bool never_fits = queue_.refused_bytes() + kMaxWsHeaderBytes > largest_window_;
+    const bool all_open = looked && looked->room > 0 && looked->room >= largest_window_;
+    return batch_.empty() && never_fits && all_open && queue_.next(current_);
+  }
+
+  // Stream messages wait for the reader's window: looked at again in kWindowPoll, unless a
+  // delivery (which looks at once) comes first.
+  void look_at_window_later() {
+    if (window_timer_pending_) return;
+    window_timer_pending_ = true;
+    window_timer_.expires_after(kWindowPoll);
+    window_timer_.async_wait([self = this->shared_from_this()](beast::error_code) {
+      self->window_timer_pending_ = false;
+      self->maybe_write();
+    });
+  }
+
   void on_close(beast::error_code ec) {
     writing_ = false;
     spdlog::info("connection {} closed ({}){}", id_, close_text_, ec ? " (" + ec.message() + ")" : "");
@@ -354,6 +409,7 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
   void finish() {
     if (finished_) return;
     finished_ = true;
+    window_timer_.cancel();
     for (const auto& [id, run_id] : queue_.take_subscriptions()) host_.unsubscribe(run_id, id);
     host_.connection_closed(id_);
     metrics_.sessions.fetch_sub(1, std::memory_order_relaxed);
@@ -392,6 +448,18 @@ class WsSession : public std::enable_shared_from_this<WsSession<Stream>>,
   std::string batch_;
   std::uint64_t batch_frames_ = 0;
   std::uint64_t batch_events_ = 0;
+  // Unsent bytes the kernel may hold for this connection: a few frames (JSON frames are about
+  // 560 bytes, binary ones 190), and enough that a reply of megabytes leaves in writes of a few
+  // KiB without a wake-up per segment.
+  static constexpr int kUnsentBytes = 4 * 1024;
+  static constexpr std::size_t kMaxWsHeaderBytes = 10;  // append_ws_frame's, at most
+  // bytes known to fit in the reader's receive window (its room when last looked, less what has
+  // been written since); looked at again only when a stream message would not fit
+  std::size_t window_credit_ = 0;
+  std::size_t largest_window_ = 0;  // the reader's widest advertised window seen
+  static constexpr std::chrono::milliseconds kWindowPoll{10};
+  boost::asio::steady_timer window_timer_;
+  bool window_timer_pending_ = false;
 };
 
 template <class Stream>
