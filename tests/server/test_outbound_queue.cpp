@@ -129,6 +129,62 @@ TEST_F(OutboundQueueTest, NewestFramesWinAndTheNextFrameReportsTheMissed) {
   EXPECT_EQ(s.frame().missed(), 3u);
 }
 
+TEST_F(OutboundQueueTest, ASubscriptionKeepsItsFrameQueueTimeOfFrames) {
+  limits.frames_per_subscription = 4;
+  limits.frame_queue_s = 0.5;
+  EXPECT_EQ(frames_kept(limits, 100.0), 50u);  // half a second at 100 Hz
+  EXPECT_EQ(frames_kept(limits, 30.0), 15u);
+  EXPECT_EQ(frames_kept(limits, 1.0), 4u) << "frames-per-subscription is the floor";
+  EXPECT_EQ(frames_kept(limits, 0.0), 4u) << "a rate the manager refuses";
+  limits.max_rate_hz = 200.0;
+  EXPECT_EQ(frames_kept(limits, 1000.0), 100u) << "no more than the highest rate allowed";
+  limits.frame_queue_s = 0.0;
+  EXPECT_EQ(frames_kept(limits, 100.0), 4u) << "a count only, as before frame-queue-time";
+
+  limits.frame_queue_s = 0.1;
+  OutboundQueue q(limits, metrics);
+  q.add_subscription(1, "r1", Encoding::kBinary, 100.0);  // keeps 10
+  q.add_subscription(2, "r1", Encoding::kBinary, 10.0);   // keeps 4
+  for (std::uint32_t seq = 1; seq <= 12; ++seq) {
+    q.push_frame(1, frame_body("r1", seq * 0.01), seq);
+    q.push_frame(2, frame_body("r1", seq * 0.1), seq);
+  }
+  std::vector<std::uint32_t> kept1, kept2;
+  OutboundQueue::Message m;
+  while (q.next(m)) {
+    const v1::Frame f = decoded(m).frame();
+    (f.subscription_id() == "s1" ? kept1 : kept2).push_back(f.seq());
+  }
+  EXPECT_EQ(kept1, (std::vector<std::uint32_t>{3, 4, 5, 6, 7, 8, 9, 10, 11, 12}));
+  EXPECT_EQ(kept2, (std::vector<std::uint32_t>{9, 10, 11, 12}));
+}
+
+// The session takes a stream message only when the reader's window takes it whole; one that
+// does not fit stays queued, where newer frames still replace older ones.
+TEST_F(OutboundQueueTest, AStreamMessageThatDoesNotFitTheRoomStaysQueued) {
+  OutboundQueue q(limits, metrics);  // 2 frames per subscription
+  q.add_subscription(1, "r1", Encoding::kBinary);
+  q.push_frame(1, frame_body("r1", 0.1), 1);
+  q.push_control(control_text("c"), false);
+  OutboundQueue::Message m;
+  ASSERT_TRUE(q.next(m, 0));
+  EXPECT_EQ(m.kind, OutboundQueue::Kind::kControl) << "control replies go whatever the room";
+  EXPECT_FALSE(q.next(m, 4));
+  EXPECT_TRUE(q.stream_waiting());
+  q.push_frame(1, frame_body("r1", 0.2), 2);
+  q.push_frame(1, frame_body("r1", 0.3), 3);  // 1 gives way
+  ASSERT_TRUE(q.next(m, 1000));
+  const v1::Frame f = decoded(m).frame();
+  EXPECT_EQ(f.seq(), 2u);
+  EXPECT_EQ(f.missed(), 1u);
+  q.push_event(1, event_of(v1::EVENT_TYPE_APEX, 4));
+  EXPECT_EQ(drain(q), (std::vector<std::string>{"s1:f3", "s1:e4"}));
+  EXPECT_FALSE(q.stream_waiting());
+  q.push_frame(1, std::make_shared<const std::string>(), 5);
+  EXPECT_TRUE(q.stream_waiting()) << "a frame whose shared part is empty still waits";
+  EXPECT_EQ(drain(q), (std::vector<std::string>{"s1:f5"}));
+}
+
 TEST_F(OutboundQueueTest, JsonFramesCarryTheMissedCountToo) {
   OutboundQueue q(limits, metrics);
   q.add_subscription(2, "r1", Encoding::kJson);

@@ -3,8 +3,17 @@
 #include <fmt/format.h>
 
 #include <algorithm>
+#include <cmath>
 
 namespace biped::server::net {
+
+std::size_t frames_kept(const Limits& limits, double rate_hz) {
+  const std::size_t floor = std::max<std::size_t>(1, limits.frames_per_subscription);
+  // (a rate the manager will refuse still gets a sane queue until it does)
+  if (!(rate_hz > 0.0)) return floor;
+  const double frames = std::ceil(std::min(rate_hz, limits.max_rate_hz) * limits.frame_queue_s);
+  return std::max(floor, static_cast<std::size_t>(std::min(frames, 1e9)));
+}
 
 OutboundQueue::~OutboundQueue() {
   metrics_.queue_bytes.fetch_sub(static_cast<std::int64_t>(control_bytes_ + stream_bytes_),
@@ -12,12 +21,13 @@ OutboundQueue::~OutboundQueue() {
 }
 
 const std::string& OutboundQueue::add_subscription(std::uint64_t id, std::string run_id, Encoding encoding,
-                                                   std::shared_ptr<StreamCredit> credit) {
+                                                   double rate_hz, std::shared_ptr<StreamCredit> credit) {
   Subscription& s = subs_[id];
   s.id_text = fmt::format("s{}", id);
   s.run_id = std::move(run_id);
   s.encoding = encoding;
   s.credit = std::move(credit);
+  s.max_frames = frames_kept(limits_, rate_hz);
   return s.id_text;
 }
 
@@ -78,7 +88,7 @@ void OutboundQueue::push_frame(std::uint64_t sub, const std::shared_ptr<const st
   }
   Subscription& s = it->second;
   // (counted frames, a lossless stream's, are neither dropped nor count against the cap)
-  if (!counted && (s.frames.size() - s.counted_frames >= limits_.frames_per_subscription ||
+  if (!counted && (s.frames.size() - s.counted_frames >= s.max_frames ||
                    stream_bytes_ + body->size() > limits_.send_budget_bytes)) {
     ++s.missed;
     metrics_.frames_dropped_total.fetch_add(1, std::memory_order_relaxed);
@@ -122,7 +132,8 @@ void OutboundQueue::push_event(std::uint64_t sub, v1::Event event, bool counted)
   mark_ready(sub, s);
 }
 
-bool OutboundQueue::next(Message& out) {
+bool OutboundQueue::next(Message& out, std::size_t stream_room) {
+  refused_bytes_ = 0;
   if (!control_.empty()) {
     out.data = std::move(control_.front().data);
     out.binary = control_.front().binary;
@@ -135,38 +146,49 @@ bool OutboundQueue::next(Message& out) {
   if (streams_stopped_) return false;
   while (!ready_.empty()) {
     const std::uint64_t sub = ready_.front();
-    ready_.pop_front();
     auto it = subs_.find(sub);
-    if (it == subs_.end()) continue;
-    Subscription& s = it->second;
-    s.ready = false;
-    out.binary = s.encoding == Encoding::kBinary;
-    const bool event_first =
-        !s.events.empty() && (s.frames.empty() || s.event_orders.front() < s.frames.front().order);
-    if (event_first) {
-      out.data = std::move(s.events.front());
-      s.events.pop_front();
-      s.event_orders.pop_front();
-      if (s.event_counted.front() && s.credit) s.credit->give_back();
-      s.event_counted.pop_front();
-      account_stream(-static_cast<std::int64_t>(out.data.size()));
-      out.kind = Kind::kEvent;
-    } else if (!s.frames.empty()) {
-      const auto& f = s.frames.front();
-      out.data = encode_frame_message(*f.body, s.encoding, s.id_text, f.seq, s.missed);
-      account_stream(-static_cast<std::int64_t>(f.body->size()));
-      if (f.counted) {
-        --s.counted_frames;
-        if (s.credit) s.credit->give_back();
-      }
-      s.frames.pop_front();
-      out.kind = Kind::kFrame;
-    } else {
+    Subscription* s = it == subs_.end() ? nullptr : &it->second;
+    const bool event_first = s != nullptr && !s->events.empty() &&
+                             (s->frames.empty() || s->event_orders.front() < s->frames.front().order);
+    if (s == nullptr || (!event_first && s->frames.empty())) {
+      ready_.pop_front();
+      if (s != nullptr) s->ready = false;
       continue;
     }
-    if (!s.events.empty() || !s.frames.empty()) {
-      mark_ready(sub, s);
-    } else if (s.ended) {
+    if (event_first) {
+      if (s->events.front().size() > stream_room) {
+        refused_bytes_ = s->events.front().size();
+        return false;
+      }
+      out.data = std::move(s->events.front());
+      s->events.pop_front();
+      s->event_orders.pop_front();
+      if (s->event_counted.front() && s->credit) s->credit->give_back();
+      s->event_counted.pop_front();
+      account_stream(-static_cast<std::int64_t>(out.data.size()));
+      out.kind = Kind::kEvent;
+    } else {
+      const auto& f = s->frames.front();
+      std::string data = encode_frame_message(*f.body, s->encoding, s->id_text, f.seq, s->missed);
+      if (data.size() > stream_room) {
+        refused_bytes_ = data.size();
+        return false;
+      }
+      out.data = std::move(data);
+      account_stream(-static_cast<std::int64_t>(f.body->size()));
+      if (f.counted) {
+        --s->counted_frames;
+        if (s->credit) s->credit->give_back();
+      }
+      s->frames.pop_front();
+      out.kind = Kind::kFrame;
+    }
+    out.binary = s->encoding == Encoding::kBinary;
+    ready_.pop_front();
+    s->ready = false;
+    if (!s->events.empty() || !s->frames.empty()) {
+      mark_ready(sub, *s);
+    } else if (s->ended) {
       subs_.erase(it);
     }
     return true;

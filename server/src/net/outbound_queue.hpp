@@ -4,19 +4,24 @@
 //
 // Control replies come first and are never dropped (the session stops reading requests while
 // too many wait). Then the subscriptions take turns, one message each: a subscription sends its
-// queued events and frames in the order they arrived. It keeps at most
-// `frames_per_subscription` unsent frames (enough to ride out a short stall); beyond that, or
-// beyond the connection's `send_budget_bytes`, the oldest unsent frame gives way to the newest
-// and is counted as missed, a count the next frame written carries. Events are kept up to
+// queued events and frames in the order they arrived. It keeps at most `frame_queue_s` of
+// unsent frames at its rate, and at least `frames_per_subscription` (frames_kept): enough to
+// ride out a stall of the server or the network without a loss, little enough that a reader
+// that stalls resumes with frames no older than that. Beyond it, or beyond the connection's
+// `send_budget_bytes`, the oldest unsent frame gives way to the newest and is counted as
+// missed, a count the next frame written carries. Events are kept up to
 // `events_per_subscription`, then the oldest go, counted in the next event's `missed`.
 // A counted message (of a lossless stream: a lossless subscription, or a replayed past) is
 // never dropped: its producer holds credit for it (StreamCredit), given back here as the message
 // is taken for writing, so what waits stays within the credit's window.
-// Every queued byte is also counted in Metrics::queue_bytes.
+// Every queued byte is also counted in Metrics::queue_bytes. This is the connection's only
+// queue of stream messages: the session hands the kernel no more than the reader's window
+// takes (ws_session_impl.hpp).
 
 #include <cstddef>
 #include <cstdint>
 #include <deque>
+#include <limits>
 #include <map>
 #include <memory>
 #include <string>
@@ -30,6 +35,10 @@
 #include "biped/v1/biped.pb.h"
 
 namespace biped::server::net {
+
+/// Unsent frames a subscription at `rate_hz` (frames per second of wall time) keeps: its
+/// `frame_queue_s` of frames, at least `frames_per_subscription`.
+std::size_t frames_kept(const Limits& limits, double rate_hz);
 
 class OutboundQueue {
  public:
@@ -49,10 +58,11 @@ class OutboundQueue {
 
   // ---- subscriptions ----
 
-  /// Registers subscription `id` of run `run_id`; its messages are encoded in `encoding`;
-  /// `credit` (null when it has no lossless part) gets back what its counted messages took.
-  /// Returns its id as the client sees it ("s<id>").
+  /// Registers subscription `id` of run `run_id` at `rate_hz`; its messages are encoded in
+  /// `encoding`; `credit` (null when it has no lossless part) gets back what its counted
+  /// messages took. Returns its id as the client sees it ("s<id>").
   const std::string& add_subscription(std::uint64_t id, std::string run_id, Encoding encoding,
+                                      double rate_hz = 0.0,
                                       std::shared_ptr<StreamCredit> credit = nullptr);
   /// Forgets a subscription and drops whatever it still had queued. Unknown ids are ignored.
   void remove_subscription(std::uint64_t id);
@@ -81,11 +91,18 @@ class OutboundQueue {
   // ---- output ----
 
   /// Moves the next message to write into `out`: control replies first, then the ready
-  /// subscriptions round-robin. False when nothing is to be written.
-  bool next(Message& out);
+  /// subscriptions round-robin. A stream message is taken only if it has at most `stream_room`
+  /// bytes (the session passes what the reader's receive window still takes); otherwise it
+  /// stays queued, where a newer frame may replace it. False when nothing is taken.
+  bool next(Message& out, std::size_t stream_room = std::numeric_limits<std::size_t>::max());
+  /// The size of the stream message the last next() left queued for want of room; 0 if none.
+  std::size_t refused_bytes() const { return refused_bytes_; }
 
   /// Bytes of control replies waiting.
   std::size_t control_bytes() const { return control_bytes_; }
+  /// Whether stream messages wait to be taken (none do once streams are stopped). Exact after
+  /// a next() that took nothing.
+  bool stream_waiting() const { return !streams_stopped_ && !ready_.empty(); }
   /// Bytes of stream messages waiting (frame bodies as shared, events encoded).
   std::size_t stream_bytes() const { return stream_bytes_; }
 
@@ -100,6 +117,7 @@ class OutboundQueue {
     std::string id_text;
     std::string run_id;
     Encoding encoding = Encoding::kJson;
+    std::size_t max_frames = 1;       // unsent frames kept (frames_kept)
     std::deque<PendingFrame> frames;  // unsent, oldest first
     std::size_t counted_frames = 0;   // of `frames`
     std::uint32_t missed = 0;
@@ -133,6 +151,7 @@ class OutboundQueue {
   SubscriptionMap subs_;
   std::deque<std::uint64_t> ready_;  // may hold ids since removed: skipped
   bool streams_stopped_ = false;
+  std::size_t refused_bytes_ = 0;
 };
 
 }  // namespace biped::server::net

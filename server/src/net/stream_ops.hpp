@@ -1,7 +1,8 @@
 #pragma once
 // The few things a session does to its stream that only a TCP stream has: timeouts, shutting a
-// direction of the socket, lingering closes. Sessions are templates on their stream so the
-// tests run them on beast::test::stream, whose close() stands in for all of these.
+// direction of the socket, lingering closes, the kernel's send queue. Sessions are templates on
+// their stream so the tests run them on beast::test::stream, whose close() stands in for all of
+// these (and whose send queue has no bound and no peer window).
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
@@ -16,6 +17,7 @@
 #include <type_traits>
 
 #include "net/lingering_close.hpp"
+#include "net/send_queue.hpp"
 
 namespace biped::server::net {
 
@@ -33,18 +35,24 @@ void expire_never(Stream& stream) {
   if constexpr (kIsTcp<Stream>) stream.expires_never();
 }
 
-/// Keeps at most about `bytes` unsent in the kernel for this connection (TCP_NOTSENT_LOWAT): a
-/// write completes only as the reader takes what went before, so what waits for a slow reader
-/// waits in the server's own queue (where frames give way to newer ones and lossless streams
-/// are paced), not in the socket. False when the kernel does not offer it.
+/// At most about `bytes` written may wait unsent in the kernel (net/send_queue.hpp); false
+/// when a TCP socket would not take the option.
 template <class Stream>
 bool limit_unsent(Stream& stream, int bytes) {
   if constexpr (kIsTcp<Stream>) {
-    return ::setsockopt(stream.socket().native_handle(), IPPROTO_TCP, TCP_NOTSENT_LOWAT, &bytes, sizeof bytes) == 0;
+    return socket_limit_unsent(stream.socket().native_handle(), bytes);
   } else {
-    (void)stream;
-    (void)bytes;
     return true;
+  }
+}
+
+/// The peer's receive window: what it still takes beyond what is written (net/send_queue.hpp).
+template <class Stream>
+PeerWindow peer_window(Stream& stream) {
+  if constexpr (kIsTcp<Stream>) {
+    return socket_peer_window(stream.socket().native_handle());
+  } else {
+    return {};
   }
 }
 
