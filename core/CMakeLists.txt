@@ -6,6 +6,7 @@ add_library(biped_core
   src/controller.cpp
   src/simulation.cpp
   src/run.cpp
+  src/orbit.cpp
   src/scenario.cpp)
 add_library(biped::core ALIAS biped_core)
 target_include_directories(biped_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
@@ -16,7 +17,8 @@ target_compile_definitions(biped_core PUBLIC EIGEN_MPL2_ONLY)
 add_library(biped_core_io
   io/src/model_json.cpp
   io/src/run_record.cpp
-  io/src/sweep.cpp)
+  io/src/sweep.cpp
+  io/src/orbit_json.cpp)
 add_library(biped::core_io ALIAS biped_core_io)
 target_include_directories(biped_core_io PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/io/include)
 target_link_libraries(biped_core_io PUBLIC biped::core nlohmann_json::nlohmann_json

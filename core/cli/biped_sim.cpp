@@ -6,6 +6,8 @@
 //   biped-sim run SCENARIO [--set key=value]... [--change T:key=value]... [--duration S]
 //                          [--model FILE] [--csv FILE] [--summary FILE] [--events] [--quiet]
 //   biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--describe]
+//   biped-sim orbit SCENARIO [--set key=value]... [--period N] [--json FILE] [--tolerance X]
+//                            [--warmup N] [--jacobian-step H] [--model FILE] [--quiet]
 //
 // Exit codes: 0 success, 2 bad usage or bad input (the message names the key), 1 I/O failure.
 
@@ -21,8 +23,10 @@
 #include <thread>
 
 #include "biped/io/model_json.hpp"
+#include "biped/io/orbit_json.hpp"
 #include "biped/io/run_record.hpp"
 #include "biped/io/sweep.hpp"
+#include "biped/orbit.hpp"
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 
@@ -48,6 +52,9 @@ const char* kUsage =
     "                              [--events] [--quiet]\n"
     "       biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--quiet]\n"
     "                            [--describe]\n"
+    "       biped-sim orbit SCENARIO [--set key=value]... [--period N] [--json FILE]\n"
+    "                                [--tolerance X] [--warmup N] [--jacobian-step H]\n"
+    "                                [--model FILE] [--quiet]\n"
     "\n"
     "  version     print the version of biped-sim\n"
     "  scenarios   list the scenarios (the paper's experiments)\n"
@@ -68,7 +75,14 @@ const char* kUsage =
     "    --out FILE        the table (default: standard output)\n"
     "    --jobs K          points computed in parallel (default 1)\n"
     "    --describe        run nothing; print as JSON the version, the point count, the table's\n"
-    "                      header, every parameter of the base run and the model\n";
+    "                      header, every parameter of the base run and the model\n"
+    "  orbit       find the periodic gait (a fixed point of the stride map at the flight apex)\n"
+    "              and its Floquet multipliers (docs/stability.md); not converging is an answer\n"
+    "    --period N        steps per period (default 1; 2 for a limping gait)\n"
+    "    --json FILE       the orbit as JSON\n"
+    "    --tolerance X     max |P(s) - s| accepted (default 1e-9)\n"
+    "    --warmup N        steps of a plain run that make the starting guess (default 20)\n"
+    "    --jacobian-step H relative finite-difference step (default 1e-6)\n";
 
 struct RunOptions {
   std::string scenario;
@@ -320,6 +334,129 @@ int cmd_sweep(int argc, char** argv) {
   return kExitOk;
 }
 
+// A number flag's value: the whole text a finite number in [lo, hi], or InvalidParameter.
+double number_flag(const std::string& key, const std::string& v, double lo, double hi) {
+  char* end = nullptr;
+  const double x = std::strtod(v.c_str(), &end);
+  if (v.empty() || *end != '\0' || !std::isfinite(x) || x < lo || x > hi) {
+    char buf[96];
+    std::snprintf(buf, sizeof buf, "must be a number in [%g, %g], got '", lo, hi);
+    throw biped::InvalidParameter(key, buf + v + "'");
+  }
+  return x;
+}
+
+int integer_flag(const std::string& key, const std::string& v, int lo, int hi) {
+  const double x = number_flag(key, v, lo, hi);
+  if (x != std::floor(x)) throw biped::InvalidParameter(key, "must be an integer, got '" + v + "'");
+  return static_cast<int>(x);
+}
+
+// The analysis commands' shared part: a scenario, --set overrides and a model.
+struct AnalysisSetup {
+  std::string scenario;
+  std::vector<std::pair<std::string, std::string>> sets;
+  std::string model_file;
+  std::shared_ptr<const biped::Model> model;
+  biped::RunConfig config;
+};
+
+// Takes --set and --model (and the scenario) at argv[i]; false when argv[i] is none of them.
+bool analysis_arg(AnalysisSetup& a, int argc, char** argv, int& i) {
+  const std::string arg = argv[i];
+  if (arg == "--set") {
+    const std::string kv = flag_value(argc, argv, i, "--set");
+    const auto eq = kv.find('=');
+    if (eq == std::string::npos || eq == 0) throw UsageError("--set expects key=value, got '" + kv + "'");
+    a.sets.emplace_back(kv.substr(0, eq), kv.substr(eq + 1));
+    return true;
+  }
+  if (arg == "--model") {
+    a.model_file = flag_value(argc, argv, i, "--model");
+    return true;
+  }
+  if (!arg.empty() && arg[0] != '-' && a.scenario.empty()) {
+    a.scenario = arg;
+    return true;
+  }
+  return false;
+}
+
+void resolve_analysis(AnalysisSetup& a, const char* command) {
+  if (a.scenario.empty()) throw UsageError(std::string(command) + " needs a SCENARIO (see 'biped-sim scenarios')");
+  const biped::Scenario& sc = biped::find_scenario(a.scenario);
+  a.model = std::make_shared<const biped::Model>(a.model_file.empty() ? biped::Model()
+                                                                      : biped::io::load_model_file(a.model_file));
+  a.config = sc.config;
+  for (const auto& [k, v] : a.sets) biped::set_param(a.config, *a.model, k, v);
+  biped::validate(a.config, *a.model);
+}
+
+std::string orbit_line(const biped::Orbit& o) {
+  char buf[512];
+  if (!o.converged) {
+    std::snprintf(buf, sizeof buf, "period %d: not converged after %d iterations (residual %.3g): %s", o.period,
+                  o.iterations, o.residual, o.why.c_str());
+    return buf;
+  }
+  std::string eri;
+  for (double e : o.eri) {
+    char b[32];
+    std::snprintf(b, sizeof b, "%s%.4f", eri.empty() ? "" : " ", e);
+    eri += b;
+  }
+  std::snprintf(buf, sizeof buf,
+                "period %d: %s, speed %.4f m/s, stride %.4f s, ERI %s, max |multiplier| %.4f, residual %.2g "
+                "after %d iterations, %.2f s",
+                o.period, o.stable ? "stable" : "unstable", o.speed, o.stride_time, eri.c_str(), o.max_abs_multiplier,
+                o.residual, o.iterations, o.wall_seconds);
+  return buf;
+}
+
+int cmd_orbit(int argc, char** argv) {
+  AnalysisSetup a;
+  biped::OrbitOptions opt;
+  std::string json_file;
+  bool quiet = false;
+  for (int i = 2; i < argc; ++i) {
+    const std::string arg = argv[i];
+    auto value = [&](const char* flag) { return flag_value(argc, argv, i, flag); };
+    if (analysis_arg(a, argc, argv, i)) continue;
+    if (arg == "--period") {
+      opt.period = integer_flag("period", value("--period"), 1, 16);
+    } else if (arg == "--json") {
+      json_file = value("--json");
+    } else if (arg == "--tolerance") {
+      opt.tolerance = number_flag("tolerance", value("--tolerance"), 1e-14, 1.0);
+    } else if (arg == "--warmup") {
+      opt.warmup_steps = integer_flag("warmup", value("--warmup"), 0, 10000);
+    } else if (arg == "--jacobian-step") {
+      opt.jacobian_step = number_flag("jacobian-step", value("--jacobian-step"), 1e-10, 1e-2);
+    } else if (arg == "--quiet") {
+      quiet = true;
+    } else if (arg == "--help" || arg == "-h") {
+      std::cout << kUsage;
+      return kExitOk;
+    } else if (!arg.empty() && arg[0] == '-') {
+      throw UsageError("unknown option '" + arg + "'");
+    } else {
+      throw UsageError("unexpected argument '" + arg + "'");
+    }
+  }
+  resolve_analysis(a, "orbit");
+  const biped::Orbit o = biped::find_orbit(a.model, a.config, opt);
+  if (!quiet) std::cout << a.scenario << ": " << orbit_line(o) << '\n';
+  if (!json_file.empty()) {
+    nlohmann::ordered_json j = {{"scenario", a.scenario}};
+    nlohmann::ordered_json sets = nlohmann::ordered_json::object();
+    for (const auto& [k, v] : a.sets) sets[k] = v;
+    j["set"] = std::move(sets);
+    j.update(biped::io::orbit_json(o));
+    write_file(json_file, j.dump(2) + "\n");
+  }
+  return kExitOk;
+}
+
 int cmd_scenarios() {
   for (const biped::Scenario& s : biped::scenarios()) {
     std::printf("%-14s %s\n", s.name.c_str(), s.description.c_str());
@@ -362,6 +499,7 @@ int main(int argc, char** argv) {
     if (cmd == "params") return cmd_params();
     if (cmd == "run") return cmd_run(argc, argv);
     if (cmd == "sweep") return cmd_sweep(argc, argv);
+    if (cmd == "orbit") return cmd_orbit(argc, argv);
     throw UsageError("unknown command '" + cmd + "'");
   } catch (const biped::InvalidParameter& e) {
     std::cerr << "biped-sim: invalid " << e.what() << '\n';

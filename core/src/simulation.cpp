@@ -222,7 +222,7 @@ void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlo
 void Simulation::take_step(double t_goal) {
   const bool fixed = config_.integrator == IntegratorKind::kRk4;
   double remaining = t_goal - state_.t;
-  while (remaining > 1e-13 && !done()) {
+  while (remaining > 1e-13 && !done() && !stopped_) {
     Y y0;
     y0.v << state_.q, state_.qd, state_.actuator_work;
     // stance forces at the start of the step (the state the last step ended in)
@@ -316,7 +316,7 @@ void Simulation::take_step(double t_goal) {
     if (!fixed) return;
     remaining = t_goal - state_.t;
   }
-  if (fixed && !done()) state_.t = t_goal;
+  if (fixed && !done() && !stopped_) state_.t = t_goal;
 }
 
 void Simulation::track_stance_forces() {
@@ -477,6 +477,7 @@ void Simulation::apply_event(int which) {
 }
 
 void Simulation::emit(const Event& e) {
+  if (stop_after_ && e.type == *stop_after_) stopped_ = true;
   if (event_count_ < kMaxEventsPerAdvance) {
     events_[static_cast<size_t>(event_count_++)] = e;
   } else {
@@ -532,7 +533,7 @@ void Simulation::advance_to(double t_target) {
   event_count_ = 0;
   events_dropped_ = 0;
   if (config_.duration > 0.0) t_target = std::min(t_target, config_.duration);
-  while (!done() && state_.t < t_target - 1e-12) {
+  while (!done() && !stopped_ && state_.t < t_target - 1e-12) {
     apply_schedule();
     double t_end = t_target;
     if (next_scheduled_ < schedule_.size()) {
@@ -544,7 +545,7 @@ void Simulation::advance_to(double t_target) {
       const double grid_next = static_cast<double>(grid_index_ + 1) * config_.dt;
       const bool on_grid = grid_next <= t_end + 1e-9 * config_.dt;
       take_step(on_grid ? grid_next : t_end);
-      if (on_grid && !done()) ++grid_index_;
+      if (on_grid && !done() && !stopped_) ++grid_index_;
       continue;
     }
     double h = std::min(h_adaptive_, t_end - state_.t);
@@ -553,6 +554,7 @@ void Simulation::advance_to(double t_target) {
     if (t_end - (state_.t + h) < 1e-9) h = t_end - state_.t;
     take_step(state_.t + h);
   }
+  if (stopped_) return;
   apply_schedule();
   if (!done() && config_.duration > 0.0 && state_.t >= config_.duration - 1e-12) {
     state_.finished = true;
@@ -561,6 +563,26 @@ void Simulation::advance_to(double t_target) {
     e.t = state_.t;
     emit(e);
   }
+}
+
+bool Simulation::advance_to_event(EventType type, double t_target) {
+  stop_after_ = type;
+  stopped_ = false;
+  advance_to(t_target);
+  const bool met = stopped_;
+  stop_after_.reset();
+  stopped_ = false;
+  return met;
+}
+
+void Simulation::place(const State& state) {
+  assert(state.q.allFinite() && state.qd.allFinite());
+  state_ = state;
+  grid_index_ = static_cast<long>(std::floor(state.t / config_.dt + 1e-9));
+  h_adaptive_ = std::min(config_.dt, 1e-3);
+  shape_memo_.reset();
+  invalidate_evaluations();
+  events_without_progress_ = 0;
 }
 
 void Simulation::require_live(std::string_view key) const {

@@ -170,4 +170,45 @@ TEST(BipedSimCli, UnwritableOutputIsAnIoError) {
   EXPECT_NE(r.output.find("/nonexistent-dir/x.csv"), std::string::npos);
 }
 
+
+TEST(BipedSimCli, OrbitWritesTheFixedPointAndItsMultipliers) {
+  const std::string path = testing::TempDir() + "orbit.json";
+  const Result r = run("orbit steady --set controller=regulated --json " + path);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("stable"), std::string::npos) << r.output;
+  const nlohmann::json j = nlohmann::json::parse(slurp(path));
+  EXPECT_TRUE(j.at("converged").get<bool>());
+  EXPECT_EQ(j.at("period"), 1);
+  EXPECT_LE(j.at("residual").get<double>(), 1e-9);
+  EXPECT_NEAR(j.at("speed").get<double>(), 3.0, 0.01);
+  ASSERT_EQ(j.at("eri").size(), 1u);
+  ASSERT_EQ(j.at("state").size(), 25u);
+  EXPECT_EQ(j.at("state")[6].at("name"), "hip_vx");
+  EXPECT_EQ(j.at("state")[6].at("unit"), "m/s");
+  ASSERT_EQ(j.at("multipliers").size(), 25u);
+  const auto& m0 = j.at("multipliers")[0];
+  EXPECT_NEAR(std::hypot(m0.at("re").get<double>(), m0.at("im").get<double>()), m0.at("abs").get<double>(), 1e-12);
+  EXPECT_DOUBLE_EQ(j.at("max_abs_multiplier").get<double>(), m0.at("abs").get<double>());
+  EXPECT_TRUE(j.at("stable").get<bool>());
+  EXPECT_EQ(j.at("set").at("controller"), "regulated");
+}
+
+TEST(BipedSimCli, AnOrbitThatDoesNotConvergeIsAnAnswerAndBadFlagsAreRefused) {
+  const std::string path = testing::TempDir() + "no-orbit.json";
+  const Result r = run("orbit no-extension --json " + path);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("not converged"), std::string::npos) << r.output;
+  const nlohmann::json j = nlohmann::json::parse(slurp(path));
+  EXPECT_FALSE(j.at("converged").get<bool>());
+  EXPECT_FALSE(j.at("why").get<std::string>().empty());
+  EXPECT_FALSE(j.contains("multipliers"));
+  expect_refused("orbit steady --period 0", "period");
+  expect_refused("orbit steady --period 1.5", "period");
+  expect_refused("orbit steady --set nosuch=1", "nosuch");
+  expect_refused("orbit steady --tolerance -1", "tolerance");
+  expect_refused("orbit nosuch", "scenario");
+  expect_refused("orbit", "SCENARIO");
+  expect_refused("orbit steady --wat", "--wat");
+}
+
 }  // namespace

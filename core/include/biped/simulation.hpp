@@ -132,6 +132,15 @@ class Simulation {
   /// Integrates up to simulated time `t_target` (or until the run ends). Clears and refills the
   /// event buffer. Allocates nothing.
   void advance_to(double t_target);
+  /// Like advance_to, but stops right after the first event of type `type`, the state then
+  /// being the state at that event. Returns true when it stopped there, false when it reached
+  /// t_target or the run ended first. A later advance goes on from there as if uninterrupted.
+  bool advance_to_event(EventType type, double t_target);
+  /// Places the biped in `state` (a state of this model under this configuration, e.g. one a
+  /// stride map computed, biped/orbit.hpp): the next advance starts from it, the fixed-step
+  /// grid taken up at state.t and the adaptive step started afresh. The step count, speed
+  /// window and energy bookkeeping go on.
+  void place(const State& state);
   /// Events of the last `advance_to` call, oldest first. If more than kMaxEventsPerAdvance
   /// happened, the oldest are kept and `events_dropped()` counts the rest.
   const Event* events_begin() const { return events_.data(); }
@@ -214,6 +223,9 @@ class Simulation {
   int event_count_ = 0;
   int events_without_progress_ = 0;
   int events_dropped_ = 0;
+  // advance_to_event: the event type it stops after, and whether it has met it
+  std::optional<EventType> stop_after_;
+  bool stopped_ = false;
   // CM x sampled every kSpeedSampleDt for mean_speed, as a ring
   static constexpr int kSpeedSamples = 1100;
   static constexpr double kSpeedSampleDt = 0.01;

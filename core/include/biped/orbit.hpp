@@ -1,0 +1,132 @@
+#pragma once
+// Gait analysis: the stride map, its fixed points (periodic gaits) and their Floquet
+// multipliers.
+//
+// The section is the flight apex (the CM's vertical speed is zero). It is met once per step,
+// in the only phase whose dynamics are ballistic and whose controller memory is settled (the
+// swing plan made at liftoff, the regulator's update made at liftoff); at the apex the landing
+// leg's extension begins (rule 3's other half), so the apex is also where the controller itself
+// draws a line. A touchdown or liftoff section would cut through an impact or a release.
+//
+// The map's state (ApexState, kApexStateSize numbers, apex_state_variables() names them) is
+// the mechanical state without the forward position (the gait does not depend on where it is)
+// and without the hip's vertical speed (fixed by the section: the CM's vertical speed is zero),
+// in lead/trail labels (the leg that lands next first), and the controller memory the future
+// depends on, its times made relative to the apex. One step of the map therefore relabels the
+// legs: period 1 is one step. Memory a touchdown overwrites before reading (the touchdown
+// length, the release length) is not state. In the paper's mode the regulator's memory (the last
+// liftoff's place and time, its clock, reference and integral) is inert and held at zero.
+//
+// Neutral directions: translation in x is removed by dropping x; translation in time by the
+// section. No other symmetry exists, so every multiplier counts. Memory entries the next step
+// overwrites give multipliers 0 (they are listed, not hidden).
+
+#include <complex>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "biped/model.hpp"
+#include "biped/params.hpp"
+#include "biped/simulation.hpp"
+
+namespace biped {
+
+inline constexpr int kApexStateSize = 25;
+using ApexState = Eigen::Matrix<double, kApexStateSize, 1>;
+
+struct StateVariable {
+  const char* name;
+  const char* unit;
+  const char* description;
+};
+/// Names, units and meanings of the ApexState's entries, in order.
+const std::vector<StateVariable>& apex_state_variables();
+
+/// The reduced state of a simulation that is at a flight apex.
+ApexState reduce_at_apex(const Simulation& sim);
+
+/// One application of the stride map (or of its `period`-th power).
+struct StrideResult {
+  bool ok = false;
+  std::string why;           // when not ok: the fall, or no apex in time
+  ApexState next = ApexState::Zero();
+  std::vector<StepMetrics> steps;  // the stances it went through, in order
+  double duration = 0.0;     // simulated time from apex to apex, s
+  double distance = 0.0;     // CM forward travel, m
+};
+
+/// The stride map of one configuration (its schedule and duration are not used: the map is of
+/// the gait under fixed parameters).
+class StrideMap {
+ public:
+  StrideMap(std::shared_ptr<const Model> model, RunConfig config, int period = 1);
+
+  /// From the apex `s` through `period` steps to the next such apex.
+  StrideResult apply(const ApexState& s) const;
+  /// The map's Jacobian at `s` by central differences, each entry's step `relative_step` times
+  /// max(1, |s_j|). Throws std::runtime_error when a perturbed stride fails.
+  Eigen::Matrix<double, kApexStateSize, kApexStateSize> jacobian(const ApexState& s,
+                                                                 double relative_step) const;
+  /// The simulation placed at apex `s`, ready to run (a plain run from a map state).
+  Simulation simulation_at(const ApexState& s) const;
+
+  int period() const { return period_; }
+  const RunConfig& config() const { return config_; }
+
+ private:
+  std::shared_ptr<const Model> model_;
+  RunConfig config_;
+  int period_;
+};
+
+/// The apex after `steps` touchdowns of a plain run of `config` (its schedule left out): a
+/// starting guess for a fixed point. Empty, with `why`, when the run falls first.
+std::optional<ApexState> apex_after_steps(const std::shared_ptr<const Model>& model,
+                                          const RunConfig& config, int steps, std::string* why);
+
+struct OrbitOptions {
+  int period = 1;
+  /// Converged when max |P(s) - s| over the state is at most this.
+  double tolerance = 1e-9;
+  int max_iterations = 40;
+  /// Relative step of the finite-difference Jacobian.
+  double jacobian_step = 1e-6;
+  /// Steps of a plain run that make the starting guess (when none is given).
+  int warmup_steps = 20;
+};
+
+struct Orbit {
+  bool converged = false;
+  std::string why;  // when not converged
+  int period = 1;
+  int iterations = 0;
+  double residual = 0.0;  // max |P(s) - s|
+  ApexState state = ApexState::Zero();
+  double speed = 0.0;        // mean forward CM speed over the orbit, m/s
+  double stride_time = 0.0;  // apex to apex over the whole orbit, s
+  std::vector<double> eri;   // per step of the orbit
+  std::vector<StepMetrics> steps;
+  /// Eigenvalues of the map's Jacobian at the fixed point, largest modulus first.
+  std::vector<std::complex<double>> multipliers;
+  double max_abs_multiplier = 0.0;
+  bool stable = false;  // every multiplier inside the unit circle
+  double wall_seconds = 0.0;
+};
+
+/// Newton shooting for a fixed point of the stride map from `guess`, then the Floquet
+/// multipliers there. A failure to converge is an Orbit with converged false and `why`.
+Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const ApexState& guess,
+                 const OrbitOptions& options = {});
+/// The same from the apex after options.warmup_steps steps of a plain run.
+Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config,
+                 const OrbitOptions& options = {});
+
+/// The eigenvalues of `jacobian`, largest modulus first.
+std::vector<std::complex<double>> floquet_multipliers(
+    const Eigen::Matrix<double, kApexStateSize, kApexStateSize>& jacobian);
+
+}  // namespace biped

@@ -1,0 +1,402 @@
+#include "biped/orbit.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <stdexcept>
+#include <utility>
+
+#include <Eigen/Dense>
+#include <Eigen/Eigenvalues>
+
+#include "biped/controller.hpp"
+#include "biped/dynamics.hpp"
+
+namespace biped {
+
+namespace {
+
+// A stride map starts its simulations at this simulated time, so that the times the controller
+// remembers (a liftoff, the regulator's last update) are positive, as in a run.
+constexpr double kMapStartTime = 10.0;
+// A step that takes longer than this from apex to apex has stalled (e.g. a stance that never
+// ends).
+constexpr double kMaxStepTime = 5.0;
+
+// the entries of ApexState
+enum Entry : int {
+  kHipZ = 0,
+  kPitchE,
+  kLeadAngle,
+  kTrailAngle,
+  kLeadLength,
+  kTrailLength,
+  kHipVx,
+  kPitchRate,
+  kLeadAngleRate,
+  kTrailAngleRate,
+  kLeadLengthRate,
+  kTrailLengthRate,
+  kSwingElapsed,
+  kSwingDuration,
+  kSwingAngle0,
+  kSwingRate0,
+  kSwingAngle1,
+  kSwingRate1,
+  kTouchdownAngle,
+  kLastLiftoffAngle,
+  kSinceLiftoffX,
+  kSinceLiftoffT,
+  kSinceRegulatorT,
+  kReferenceSpeed,
+  kSpeedErrorIntegral,
+  kEntries
+};
+static_assert(kEntries == kApexStateSize);
+
+// The hip's vertical speed that puts the CM at its apex (zero vertical CM speed), the other
+// rates given: the CM velocity is linear in qd.
+double apex_hip_vz(const Model& model, const VecQ& q, VecQ qd) {
+  qd[kZ] = 0.0;
+  const double vz0 = cm_velocity(model, q, qd).y();
+  qd[kZ] = 1.0;
+  const double per_unit = cm_velocity(model, q, qd).y() - vz0;
+  return -vz0 / per_unit;
+}
+
+std::string fall_text(const State& s) {
+  char buf[128];
+  std::snprintf(buf, sizeof buf, "the run fell (%s) %.3f s into the stride", to_string(s.fall_reason),
+                s.fall_time - kMapStartTime);
+  return buf;
+}
+
+}  // namespace
+
+const std::vector<StateVariable>& apex_state_variables() {
+  static const std::vector<StateVariable> v = {
+      {"hip_z", "m", "hip height"},
+      {"pitch", "rad", "torso pitch from the upward vertical"},
+      {"lead_angle", "rad", "landing leg's angle from vertical"},
+      {"trail_angle", "rad", "trailing leg's angle from vertical"},
+      {"lead_length", "m", "landing leg's length"},
+      {"trail_length", "m", "trailing leg's length"},
+      {"hip_vx", "m/s", "hip forward speed"},
+      {"pitch_rate", "rad/s", "torso pitch rate"},
+      {"lead_angle_rate", "rad/s", "landing leg's angle rate"},
+      {"trail_angle_rate", "rad/s", "trailing leg's angle rate"},
+      {"lead_length_rate", "m/s", "landing leg's length rate"},
+      {"trail_length_rate", "m/s", "trailing leg's length rate"},
+      {"swing_elapsed", "s", "time since the landing leg's swing plan began (at liftoff)"},
+      {"swing_duration", "s", "the swing plan's duration"},
+      {"swing_angle0", "rad", "the swing plan's start angle"},
+      {"swing_rate0", "rad/s", "the swing plan's start rate"},
+      {"swing_angle1", "rad", "the swing plan's end angle"},
+      {"swing_rate1", "rad/s", "the swing plan's end rate (the swing-back)"},
+      {"touchdown_angle", "rad", "touchdown angle commanded for the coming touchdown"},
+      {"last_liftoff_angle", "rad", "leg angle at the last liftoff"},
+      {"since_liftoff_x", "m", "CM forward travel since the last liftoff"},
+      {"since_liftoff_t", "s", "time since the last liftoff"},
+      {"since_regulator_t", "s", "time since the regulator's last update"},
+      {"reference_speed", "m/s", "the regulator's reference speed"},
+      {"speed_error_integral", "m", "the regulator's integrated speed error"},
+  };
+  return v;
+}
+
+ApexState reduce_at_apex(const Simulation& sim) {
+  const State& st = sim.state();
+  const ControllerMemory& m = st.memory;
+  const int lead = m.lead_leg;
+  const int trail = 1 - lead;
+  const double t = st.t;
+  ApexState s;
+  s[kHipZ] = st.q[kZ];
+  s[kPitchE] = st.q[kPitch];
+  s[kLeadAngle] = st.q[angle_index(lead)];
+  s[kTrailAngle] = st.q[angle_index(trail)];
+  s[kLeadLength] = st.q[length_index(lead)];
+  s[kTrailLength] = st.q[length_index(trail)];
+  s[kHipVx] = st.qd[kX];
+  s[kPitchRate] = st.qd[kPitch];
+  s[kLeadAngleRate] = st.qd[angle_index(lead)];
+  s[kTrailAngleRate] = st.qd[angle_index(trail)];
+  s[kLeadLengthRate] = st.qd[length_index(lead)];
+  s[kTrailLengthRate] = st.qd[length_index(trail)];
+  s[kSwingElapsed] = t - m.swing_start;
+  s[kSwingDuration] = m.swing_duration;
+  s[kSwingAngle0] = m.swing_angle0;
+  s[kSwingRate0] = m.swing_rate0;
+  s[kSwingAngle1] = m.swing_angle1;
+  s[kSwingRate1] = m.swing_rate1;
+  s[kTouchdownAngle] = m.touchdown_angle;
+  s[kLastLiftoffAngle] = m.last_liftoff_angle;
+  s[kSinceLiftoffX] = cm_position(sim.model(), st.q).x() - m.last_liftoff_cm_x;
+  s[kSinceLiftoffT] = t - m.last_liftoff_time;
+  s[kSinceRegulatorT] = t - m.last_regulator_time;
+  s[kReferenceSpeed] = m.reference_speed;
+  s[kSpeedErrorIntegral] = m.speed_error_integral;
+  return s;
+}
+
+StrideMap::StrideMap(std::shared_ptr<const Model> model, RunConfig config, int period)
+    : model_(std::move(model)), config_(std::move(config)), period_(period) {
+  if (period_ < 1 || period_ > 16) throw InvalidParameter("period", "must be an integer in [1, 16]");
+  config_.duration = 0.0;  // open-ended: the map runs as long as its steps take
+  validate(config_, *model_);
+}
+
+Simulation StrideMap::simulation_at(const ApexState& s) const {
+  Simulation sim(model_, config_);
+  State st = sim.state();  // a flight state of this configuration, leg 0 landing next
+  const double t = kMapStartTime;
+  st.t = t;
+  st.phase = Phase::kFlight;
+  st.q.setZero();
+  st.qd.setZero();
+  st.q[kZ] = s[kHipZ];
+  st.q[kPitch] = s[kPitchE];
+  st.q[kAngle0] = s[kLeadAngle];
+  st.q[kAngle1] = s[kTrailAngle];
+  st.q[kLength0] = s[kLeadLength];
+  st.q[kLength1] = s[kTrailLength];
+  st.qd[kX] = s[kHipVx];
+  st.qd[kPitch] = s[kPitchRate];
+  st.qd[kAngle0] = s[kLeadAngleRate];
+  st.qd[kAngle1] = s[kTrailAngleRate];
+  st.qd[kLength0] = s[kLeadLengthRate];
+  st.qd[kLength1] = s[kTrailLengthRate];
+  st.qd[kZ] = apex_hip_vz(*model_, st.q, st.qd);
+  st.grf.setZero();
+  ControllerMemory& m = st.memory;
+  m.stance_leg = -1;
+  m.lead_leg = 0;
+  m.lead_extending = true;  // past the apex
+  m.swing_start = t - s[kSwingElapsed];
+  m.swing_duration = s[kSwingDuration];
+  m.swing_done = s[kSwingElapsed] >= s[kSwingDuration];
+  m.swing_angle0 = s[kSwingAngle0];
+  m.swing_rate0 = s[kSwingRate0];
+  m.swing_angle1 = s[kSwingAngle1];
+  m.swing_rate1 = s[kSwingRate1];
+  m.touchdown_angle = s[kTouchdownAngle];
+  m.last_liftoff_angle = s[kLastLiftoffAngle];
+  m.last_liftoff_cm_x = cm_position(*model_, st.q).x() - s[kSinceLiftoffX];
+  m.last_liftoff_time = t - s[kSinceLiftoffT];
+  m.last_regulator_time = t - s[kSinceRegulatorT];
+  m.reference_speed = s[kReferenceSpeed];
+  m.speed_error_integral = s[kSpeedErrorIntegral];
+  sim.place(st);
+  return sim;
+}
+
+StrideResult StrideMap::apply(const ApexState& s) const {
+  StrideResult r;
+  if (!s.allFinite()) {
+    r.why = "the state is not finite";
+    return r;
+  }
+  Simulation sim = simulation_at(s);
+  const double t0 = sim.state().t;
+  const double x0 = cm_position(*model_, sim.state().q).x();
+  auto collect = [&](const Simulation& sm) {
+    for (const Event* e = sm.events_begin(); e != sm.events_end(); ++e) {
+      if (e->type == EventType::kStepComplete) r.steps.push_back(e->step);
+    }
+  };
+  for (int k = 0; k < period_; ++k) {
+    const double limit = sim.state().t + kMaxStepTime;
+    const bool landed = sim.advance_to_event(EventType::kTouchdown, limit);
+    collect(sim);
+    if (sim.state().fallen) {
+      r.why = fall_text(sim.state());
+      return r;
+    }
+    if (!landed) {
+      r.why = "no touchdown within 5 s of the apex";
+      return r;
+    }
+    // the stance, its liftoff and the flight up to the apex; the stance's metrics are final
+    // once the flight after it is known (a step-complete event, at the next touchdown or here)
+    const bool apex = sim.advance_to_event(EventType::kApex, sim.state().t + kMaxStepTime);
+    collect(sim);
+    if (sim.state().fallen) {
+      r.why = fall_text(sim.state());
+      return r;
+    }
+    if (!apex) {
+      r.why = "no flight apex within 5 s of the touchdown";
+      return r;
+    }
+  }
+  // the last stance's metrics as far as they are known at the apex
+  if (static_cast<int>(r.steps.size()) < period_) r.steps.push_back(sim.last_step());
+  r.ok = true;
+  r.next = reduce_at_apex(sim);
+  if (config_.control.mode == ControllerMode::kPaper) {
+    // the regulator's memory is inert in the paper's mode (nothing reads or writes it): it is
+    // held at zero, so that its clocks do not make every state drift
+    for (int k = kSinceLiftoffX; k <= kSpeedErrorIntegral; ++k) r.next[k] = 0.0;
+  }
+  r.duration = sim.state().t - t0;
+  r.distance = cm_position(*model_, sim.state().q).x() - x0;
+  return r;
+}
+
+Eigen::Matrix<double, kApexStateSize, kApexStateSize> StrideMap::jacobian(const ApexState& s,
+                                                                          double relative_step) const {
+  Eigen::Matrix<double, kApexStateSize, kApexStateSize> j;
+  for (int c = 0; c < kApexStateSize; ++c) {
+    const double h = relative_step * std::max(1.0, std::abs(s[c]));
+    ApexState plus = s, minus = s;
+    plus[c] += h;
+    minus[c] -= h;
+    const StrideResult a = apply(plus);
+    const StrideResult b = apply(minus);
+    if (!a.ok || !b.ok) {
+      throw std::runtime_error(std::string("a perturbed stride failed (") + apex_state_variables()[c].name +
+                               " +- " + std::to_string(h) + "): " + (a.ok ? b.why : a.why));
+    }
+    j.col(c) = (a.next - b.next) / (2.0 * h);
+  }
+  return j;
+}
+
+std::optional<ApexState> apex_after_steps(const std::shared_ptr<const Model>& model, const RunConfig& config,
+                                          int steps, std::string* why) {
+  RunConfig c = config;
+  c.duration = 0.0;
+  Simulation sim(model, c);
+  for (int k = 0; k < steps; ++k) {
+    if (!sim.advance_to_event(EventType::kTouchdown, sim.state().t + kMaxStepTime)) {
+      if (why != nullptr) {
+        *why = sim.state().fallen ? "the run fell (" + std::string(to_string(sim.state().fall_reason)) +
+                                        ") before step " + std::to_string(k + 1)
+                                  : "no touchdown within 5 s";
+      }
+      return std::nullopt;
+    }
+  }
+  if (!sim.advance_to_event(EventType::kApex, sim.state().t + kMaxStepTime)) {
+    if (why != nullptr) {
+      *why = sim.state().fallen ? "the run fell (" + std::string(to_string(sim.state().fall_reason)) +
+                                      ") before the apex after step " + std::to_string(steps)
+                                : "no flight apex within 5 s";
+    }
+    return std::nullopt;
+  }
+  return reduce_at_apex(sim);
+}
+
+std::vector<std::complex<double>> floquet_multipliers(
+    const Eigen::Matrix<double, kApexStateSize, kApexStateSize>& jacobian) {
+  Eigen::EigenSolver<Eigen::Matrix<double, kApexStateSize, kApexStateSize>> es(jacobian, false);
+  std::vector<std::complex<double>> out;
+  for (int k = 0; k < kApexStateSize; ++k) out.push_back(es.eigenvalues()[k]);
+  std::stable_sort(out.begin(), out.end(), [](const std::complex<double>& a, const std::complex<double>& b) {
+    return std::abs(a) > std::abs(b);
+  });
+  return out;
+}
+
+Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const ApexState& guess,
+                 const OrbitOptions& options) {
+  const auto started = std::chrono::steady_clock::now();
+  Orbit o;
+  o.period = options.period;
+  const StrideMap map(model, config, options.period);
+  auto finish = [&]() -> Orbit& {
+    o.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    return o;
+  };
+  ApexState s = guess;
+  StrideResult image = map.apply(s);
+  if (!image.ok) {
+    o.state = s;
+    o.why = "the stride from the starting guess failed: " + image.why;
+    return finish();
+  }
+  ApexState f = image.next - s;
+  double residual = f.cwiseAbs().maxCoeff();
+  using Mat = Eigen::Matrix<double, kApexStateSize, kApexStateSize>;
+  for (o.iterations = 0; residual > options.tolerance; ++o.iterations) {
+    if (o.iterations >= options.max_iterations) {
+      o.state = s;
+      o.residual = residual;
+      o.why = "no convergence in " + std::to_string(options.max_iterations) + " Newton iterations (residual " +
+              std::to_string(residual) + ")";
+      return finish();
+    }
+    Mat j;
+    try {
+      j = map.jacobian(s, options.jacobian_step);
+    } catch (const std::runtime_error& e) {
+      o.state = s;
+      o.residual = residual;
+      o.why = e.what();
+      return finish();
+    }
+    const ApexState delta = (j - Mat::Identity()).fullPivLu().solve(-f);
+    if (!delta.allFinite()) {
+      o.state = s;
+      o.residual = residual;
+      o.why = "the Newton step is singular (a multiplier at 1: a fold?)";
+      return finish();
+    }
+    // damped: halve the step until the residual falls
+    double lambda = 1.0;
+    bool improved = false;
+    for (int k = 0; k < 12 && !improved; ++k, lambda *= 0.5) {
+      const ApexState trial = s + lambda * delta;
+      StrideResult ti = map.apply(trial);
+      if (!ti.ok) continue;
+      const ApexState ft = ti.next - trial;
+      const double rt = ft.cwiseAbs().maxCoeff();
+      if (rt < residual) {
+        s = trial;
+        f = ft;
+        residual = rt;
+        image = std::move(ti);
+        improved = true;
+      }
+    }
+    if (!improved) {
+      o.state = s;
+      o.residual = residual;
+      o.why = "the Newton step does not reduce the residual (" + std::to_string(residual) + ")";
+      return finish();
+    }
+  }
+  o.converged = true;
+  o.state = s;
+  o.residual = residual;
+  o.stride_time = image.duration;
+  o.speed = image.distance / image.duration;
+  o.steps = image.steps;
+  for (const StepMetrics& m : image.steps) o.eri.push_back(m.eri);
+  try {
+    o.multipliers = floquet_multipliers(map.jacobian(s, options.jacobian_step));
+  } catch (const std::runtime_error& e) {
+    o.converged = false;
+    o.why = std::string("the Jacobian at the fixed point: ") + e.what();
+    return finish();
+  }
+  o.max_abs_multiplier = std::abs(o.multipliers.front());
+  o.stable = o.max_abs_multiplier < 1.0;
+  return finish();
+}
+
+Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const OrbitOptions& options) {
+  std::string why;
+  const std::optional<ApexState> guess = apex_after_steps(model, config, options.warmup_steps, &why);
+  if (!guess) {
+    Orbit o;
+    o.period = options.period;
+    o.why = "no starting guess: " + why;
+    return o;
+  }
+  return find_orbit(model, config, *guess, options);
+}
+
+}  // namespace biped

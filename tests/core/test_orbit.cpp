@@ -1,0 +1,155 @@
+// The stride map and its fixed points, checked against what a fixed point and its multipliers
+// are: the map's image of the fixed point is itself, Newton finds the same one from different
+// starts, the multipliers do not depend on the difference step, and a small perturbation in a
+// plain run decays at the rate of the largest multiplier. The limping gait (period 2) is found
+// as such, and the period-1 orbit beside it is reported unstable through a multiplier below -1.
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <memory>
+
+#include <Eigen/Eigenvalues>
+
+#include "biped/orbit.hpp"
+#include "biped/scenario.hpp"
+
+namespace {
+
+using biped::ApexState;
+
+std::shared_ptr<const biped::Model> table_one() { return std::make_shared<const biped::Model>(); }
+
+biped::RunConfig regulated(double stance_force = 1400.0) {
+  biped::RunConfig c = biped::find_scenario("steady").config;
+  biped::set_param(c, biped::Model(), "controller", std::string_view("regulated"));
+  biped::set_param(c, biped::Model(), "stance_force", stance_force);
+  return c;
+}
+
+TEST(Orbit, TheRegulatedGaitHasOneStableFixedPointFoundFromEveryStart) {
+  const auto model = table_one();
+  std::vector<biped::Orbit> found;
+  for (double v0 : {2.8, 3.0, 3.3}) {
+    biped::RunConfig c = regulated();
+    biped::set_param(c, *model, "initial_speed", v0);
+    biped::OrbitOptions opt;
+    opt.warmup_steps = v0 == 3.0 ? 5 : 20;
+    found.push_back(biped::find_orbit(model, c, opt));
+    ASSERT_TRUE(found.back().converged) << found.back().why;
+    EXPECT_LE(found.back().residual, 1e-9);
+  }
+  for (std::size_t k = 1; k < found.size(); ++k) {
+    EXPECT_LE((found[k].state - found[0].state).cwiseAbs().maxCoeff(), 1e-8) << "start " << k;
+  }
+  const biped::Orbit& o = found[0];
+  EXPECT_TRUE(o.stable);
+  EXPECT_LT(o.max_abs_multiplier, 1.0);
+  EXPECT_NEAR(o.speed, 3.0, 0.01) << "the regulator's target";
+  ASSERT_EQ(o.eri.size(), 1u);
+  EXPECT_NEAR(o.eri[0], 1.0, 0.05) << "a steady gait is near equilibrium (eq. 11)";
+}
+
+TEST(Orbit, AFixedPointIsItsOwnImageAndItsMultipliersDoNotDependOnTheStep) {
+  const auto model = table_one();
+  const biped::RunConfig c = regulated();
+  const biped::Orbit o = biped::find_orbit(model, c);
+  ASSERT_TRUE(o.converged) << o.why;
+  const biped::StrideMap map(model, c);
+  const biped::StrideResult image = map.apply(o.state);
+  ASSERT_TRUE(image.ok) << image.why;
+  EXPECT_LE((image.next - o.state).cwiseAbs().maxCoeff(), std::max(o.residual, 1e-12) * 1.0001);
+  EXPECT_NEAR(image.distance / image.duration, o.speed, 1e-9);
+
+  const auto coarse = biped::floquet_multipliers(map.jacobian(o.state, 1e-5));
+  const auto fine = biped::floquet_multipliers(map.jacobian(o.state, 1e-6));
+  ASSERT_EQ(coarse.size(), fine.size());
+  for (std::size_t k = 0; k < coarse.size(); ++k) {
+    EXPECT_NEAR(std::abs(coarse[k]), std::abs(fine[k]), 1e-4) << "multiplier " << k;
+  }
+  // the leading ones one by one (a complex pair in either order)
+  for (std::size_t k = 0; k < 4; ++k) {
+    double nearest = 1e9;
+    for (const auto& m : fine) nearest = std::min(nearest, std::abs(m - coarse[k]));
+    EXPECT_LT(nearest, 1e-4) << "multiplier " << k << " = " << coarse[k];
+  }
+}
+
+TEST(Orbit, APerturbationInAPlainRunDecaysAtTheLargestMultiplier) {
+  const auto model = table_one();
+  const biped::RunConfig c = regulated();
+  const biped::Orbit o = biped::find_orbit(model, c);
+  ASSERT_TRUE(o.converged) << o.why;
+  const biped::StrideMap map(model, c);
+  // the dominant multiplier's direction
+  Eigen::EigenSolver<Eigen::Matrix<double, biped::kApexStateSize, biped::kApexStateSize>> es(
+      map.jacobian(o.state, 1e-6));
+  int dominant = 0;
+  for (int k = 1; k < biped::kApexStateSize; ++k) {
+    if (std::abs(es.eigenvalues()[k]) > std::abs(es.eigenvalues()[dominant])) dominant = k;
+  }
+  const std::complex<double> lambda = es.eigenvalues()[dominant];
+  ASSERT_NEAR(lambda.imag(), 0.0, 1e-9) << "a real dominant multiplier";
+  EXPECT_NEAR(std::abs(lambda), o.max_abs_multiplier, 1e-9);
+  const ApexState v = es.eigenvectors().col(dominant).real().normalized();
+  // one simulation from the perturbed apex, never placed again: a plain run
+  biped::Simulation sim = map.simulation_at(o.state + 1e-4 * v);
+  double previous = 1e-4;
+  for (int step = 0; step < 20; ++step) {
+    ASSERT_TRUE(sim.advance_to_event(biped::EventType::kTouchdown, sim.state().t + 5.0));
+    ASSERT_TRUE(sim.advance_to_event(biped::EventType::kApex, sim.state().t + 5.0));
+    const ApexState e = biped::reduce_at_apex(sim) - o.state;
+    const double along = e.dot(v);
+    EXPECT_NEAR(along / previous, lambda.real(), 0.01) << "step " << step;
+    EXPECT_LT((e - along * v).norm(), 0.05 * std::abs(along)) << "the perturbation stays on its direction";
+    previous = along;
+  }
+}
+
+TEST(Orbit, TheLimpAtHighForceIsAStablePeriodTwoBesideAnUnstablePeriodOne) {
+  const auto model = table_one();
+  const biped::RunConfig c = regulated(1750.0);
+  const biped::Orbit one = biped::find_orbit(model, c);
+  ASSERT_TRUE(one.converged) << one.why;
+  EXPECT_FALSE(one.stable);
+  EXPECT_LT(one.multipliers[0].real(), -1.0) << "a period doubling: " << one.multipliers[0];
+  EXPECT_NEAR(one.multipliers[0].imag(), 0.0, 1e-9);
+
+  biped::OrbitOptions opt;
+  opt.period = 2;
+  opt.warmup_steps = 200;  // on the limp, which attracts
+  const biped::Orbit two = biped::find_orbit(model, c, opt);
+  ASSERT_TRUE(two.converged) << two.why;
+  EXPECT_TRUE(two.stable) << two.max_abs_multiplier;
+  ASSERT_EQ(two.eri.size(), 2u);
+  EXPECT_GT(std::abs(two.eri[0] - two.eri[1]), 0.2) << "alternate steps differ: a limp";
+  EXPECT_GT((two.state - one.state).cwiseAbs().maxCoeff(), 1e-3) << "not the period-1 orbit twice";
+}
+
+TEST(Orbit, WhatDoesNotConvergeSaysWhyAndBadInputIsRefused) {
+  const auto model = table_one();
+  // the literal rules without the extension slow down and fall: no gait to find
+  const biped::Orbit o = biped::find_orbit(model, biped::find_scenario("no-extension").config);
+  EXPECT_FALSE(o.converged);
+  EXPECT_FALSE(o.why.empty());
+  EXPECT_THROW(biped::StrideMap(model, regulated(), 0), biped::InvalidParameter);
+  EXPECT_THROW(biped::StrideMap(model, regulated(), 17), biped::InvalidParameter);
+  ApexState bad = ApexState::Zero();
+  bad[0] = std::nan("");
+  const biped::StrideResult r = biped::StrideMap(model, regulated()).apply(bad);
+  EXPECT_FALSE(r.ok);
+  EXPECT_NE(r.why.find("not finite"), std::string::npos);
+}
+
+TEST(Orbit, TheStateIsNamedWithUnits) {
+  const auto& vars = biped::apex_state_variables();
+  ASSERT_EQ(vars.size(), static_cast<std::size_t>(biped::kApexStateSize));
+  for (const auto& v : vars) {
+    EXPECT_NE(std::string(v.name), "");
+    EXPECT_NE(std::string(v.description), "");
+  }
+  EXPECT_STREQ(vars[6].name, "hip_vx");
+  EXPECT_STREQ(vars[6].unit, "m/s");
+}
+
+}  // namespace
