@@ -24,6 +24,7 @@ add_library(biped_server
   src/runs/owners.cpp
   src/runs/pacer.cpp
   src/runs/resolve.cpp
+  src/runs/run_table.cpp
   src/runs/wire.cpp
   src/server.cpp
   src/static_files.cpp

@@ -62,3 +62,6 @@ endfunction()
 
 biped_net_test(test_server_outbound_queue test_outbound_queue.cpp)
 biped_net_test(test_server_sessions test_ws_session.cpp test_http_session.cpp fake_session_host.cpp)
+
+# The manager's run table on its own, on runs that never step: the same harness, no sockets.
+biped_net_test(test_server_run_table test_run_table.cpp)
