@@ -4,7 +4,6 @@
 
 #include <boost/asio/post.hpp>
 #include <boost/asio/thread_pool.hpp>
-#include <google/protobuf/util/message_differencer.h>
 #include <spdlog/spdlog.h>
 
 #include <fcntl.h>
@@ -42,6 +41,7 @@
 #include "runs/live_run.hpp"
 #include "runs/owners.hpp"
 #include "runs/resolve.hpp"
+#include "runs/run_table.hpp"
 #include "runs/wire.hpp"
 #include "biped/simulation.hpp"
 #include "thread_name.hpp"
@@ -78,17 +78,13 @@ struct Manager::Impl {
   Downloads downloads{config, metrics};
   Pacer pacer{config};
 
-  mutable std::mutex table_mu;  // guards the maps below; taken before any LiveRun::mu
-  std::map<std::string, std::shared_ptr<LiveRun>> runs;
-  // (owner token, client key) -> run id
-  std::map<std::pair<std::string, std::string>, std::string> client_keys;
+  mutable std::mutex table_mu;  // guards the table and the archive; taken before any LiveRun::mu
+  RunTable table{config.limits};
   Owners owners;
   std::string demo_owner{config.operator_token.empty() ? Owners::issue() : config.operator_token};
   // recorded runs no longer in memory: from earlier servers, or past their retention
   Archive archive_files{model, config, downloads};
   std::map<std::string, ArchivedRun>& archive = archive_files.runs();
-  std::uint64_t next_run = 1;
-  std::string demo_id;
   std::atomic<std::uint64_t> next_subscription{1};
   std::filesystem::path data_dir;  // empty: nothing is recorded
 
@@ -107,22 +103,10 @@ struct Manager::Impl {
     }
   }
 
-  // Marks the unfinished runs of `token` as waiting for their owner (table_mu held).
-  void owner_away(const std::string& token, Clock::time_point now) {
-    for (auto& [id, run] : runs) {
-      if (run->owner != token || run->demo) continue;
-      std::lock_guard lock(run->mu);
-      if (ended(run->status) || run->away_since) continue;
-      run->away_since = now;
-      spdlog::info("run {} goes on without its owner for {:.0f} s (orphan-grace-s)", run->id,
-                   config.limits.orphan_grace_s);
-    }
-  }
-
   std::shared_ptr<LiveRun> find(const std::string& id) const {
     std::lock_guard lock(table_mu);
-    auto it = runs.find(id);
-    if (it == runs.end()) {
+    std::shared_ptr<LiveRun> run = table.find(id);
+    if (!run) {
       if (auto a = archive.find(id); a != archive.end()) {
         throw RequestError("invalid_state",
                            "run " + id + " is " + v1::RunStatus_Name(a->second.info.status()) +
@@ -132,7 +116,7 @@ struct Manager::Impl {
       }
       throw RequestError("unknown_run", "no run '" + id + "' (list them with listRuns)", "runId");
     }
-    return it->second;
+    return run;
   }
 
   // ---- recording (LiveRun::mu held) ----
@@ -465,7 +449,7 @@ struct Manager::Impl {
   // The paced runs behind their wall-clock target, marked scheduled.
   void collect_due(std::vector<std::shared_ptr<LiveRun>>& due) {
     std::lock_guard lock(table_mu);
-    for (auto& [id, run] : runs) {
+    for (auto& [id, run] : table.runs()) {
       if (run->paced_running.load(std::memory_order_relaxed) && !run->scheduled.exchange(true)) {
         due.push_back(run);
       }
@@ -489,15 +473,13 @@ struct Manager::Impl {
   std::atomic<bool> stopped{false};
 
   // A run whose owner stayed away: paused after the grace period, stopped after a further
-  // retention (LiveRun::mu held).
-  void mind_orphan(LiveRun& r, Clock::time_point now) {
-    if (!r.away_since || ended(r.status)) return;
-    const double away_s = seconds(now - *r.away_since);
-    const double grace = config.limits.orphan_grace_s;
-    if (away_s >= grace + config.limits.run_retention_s) {
+  // retention, as the table's verdict says (LiveRun::mu held).
+  void mind_orphan(LiveRun& r, const OrphanVerdict& verdict) {
+    const double away_s = verdict.away_s;
+    if (verdict.action == OrphanVerdict::Action::kStop) {
       stop_run(r, "its owner has been away for " + std::to_string(static_cast<long>(away_s)) +
                     " s (orphan-grace-s and run-retention)");
-    } else if (away_s >= grace && r.status == v1::RUN_STATUS_RUNNING) {
+    } else if (verdict.action == OrphanVerdict::Action::kPause) {
       set_status(r, v1::RUN_STATUS_PAUSED);
       release_held(r);
       broadcast_state(r, v1::EVENT_TYPE_PAUSED,
@@ -522,14 +504,7 @@ struct Manager::Impl {
     std::vector<std::shared_ptr<LiveRun>> expired;
     {
       std::lock_guard lock(table_mu);
-      for (auto& [id, run] : runs) {
-        std::lock_guard run_lock(run->mu);
-        mind_orphan(*run, now);
-        if (!run->demo && ended(run->status) &&
-            seconds(now - run->ended_at) > config.limits.run_retention_s) {
-          expired.push_back(run);
-        }
-      }
+      expired = table.sweep(now, [this](LiveRun& r, const OrphanVerdict& verdict) { mind_orphan(r, verdict); });
     }
     for (auto& run : expired) {
       const bool recorded = !run->file.empty();
@@ -544,8 +519,7 @@ struct Manager::Impl {
   void remove(LiveRun& r, bool keep_recording) {
     {
       std::lock_guard lock(table_mu);
-      if (runs.erase(r.id) == 0) return;
-      if (!r.client_key.empty()) client_keys.erase({r.owner, r.client_key});
+      if (!table.erase(r)) return;
       metrics.runs.fetch_sub(1, std::memory_order_relaxed);
       if (keep_recording && !r.file.empty()) {
         std::lock_guard run_lock(r.mu);
@@ -665,33 +639,21 @@ struct Manager::Impl {
     run.forked_at = source->sim().state().t;
   }
 
-  // Makes room at the server limit by forgetting the oldest ended run (table_mu held).
-  bool evict_one() {
-    std::shared_ptr<LiveRun> oldest;
-    Clock::time_point oldest_end = Clock::time_point::max();
-    for (auto& [id, run] : runs) {
-      std::lock_guard lock(run->mu);
-      if (!run->demo && ended(run->status) && run->ended_at < oldest_end) {
-        oldest = run;
-        oldest_end = run->ended_at;
-      }
-    }
-    if (!oldest) return false;
-    runs.erase(oldest->id);
-    if (!oldest->client_key.empty()) client_keys.erase({oldest->owner, oldest->client_key});
+  // The end of the ended run the table gave up to make room at the server limit (table_mu
+  // held): its readers are told, a recorded one stays listed from its file.
+  void forget(LiveRun& oldest) {
     metrics.runs.fetch_sub(1, std::memory_order_relaxed);
-    std::lock_guard lock(oldest->mu);
-    broadcast_state(*oldest, v1::EVENT_TYPE_DELETED);
-    oldest->fanout.clear();
-    oldest->deleted = true;
-    const bool recorded = !oldest->file.empty();
+    std::lock_guard lock(oldest.mu);
+    broadcast_state(oldest, v1::EVENT_TYPE_DELETED);
+    oldest.fanout.clear();
+    oldest.deleted = true;
+    const bool recorded = !oldest.file.empty();
     if (recorded) {
-      archive[oldest->id] = archived(*oldest);
-      oldest->rec.reset();
+      archive[oldest.id] = archived(oldest);
+      oldest.rec.reset();
     }
-    spdlog::info("run {} forgotten to make room (max-runs {}){}", oldest->id, config.limits.max_runs,
+    spdlog::info("run {} forgotten to make room (max-runs {}){}", oldest.id, config.limits.max_runs,
                  recorded ? "; it stays listed from its recording" : "");
-    return true;
   }
 };
 
@@ -704,7 +666,7 @@ void Manager::start() {
   Impl& m = *impl_;
   if (!m.config.data_dir.empty()) {
     m.data_dir = m.config.data_dir;
-    m.next_run = m.archive_files.open(m.data_dir);
+    m.table.set_next_number(m.archive_files.open(m.data_dir));
   }
   m.downloads.start();
   m.last_rate_ticks = static_cast<std::int64_t>(m.metrics.sim_ticks_total.load());
@@ -722,9 +684,8 @@ void Manager::start() {
     req.set_duration_s(0.0);
     req.set_pacing(v1::PACING_REALTIME);
     const v1::CreateRunReply reply = create_run(req, 0);
-    m.demo_id = reply.run().run_id();
     std::lock_guard lock(m.table_mu);
-    m.runs[m.demo_id]->demo = true;
+    m.table.set_demo(reply.run().run_id());
   }
   spdlog::info("manager started: {} workers, pacer {} ms", resolved_workers(m.config.workers), m.config.tick_ms);
 }
@@ -736,7 +697,7 @@ void Manager::stop() {
   m.downloads.stop();
   // nothing steps any more: close every recording, a run still going marked as interrupted
   std::lock_guard lock(m.table_mu);
-  for (auto& [id, run] : m.runs) {
+  for (auto& [id, run] : m.table.runs()) {
     std::lock_guard run_lock(run->mu);
     if (!run->rec) continue;
     if (!ended(run->status)) m.record_end(*run, v1::RUN_STATUS_INTERRUPTED, kShutdownOutcome);
@@ -753,14 +714,8 @@ std::string Manager::attach_owner(std::uint64_t connection, const std::string& t
   std::lock_guard lock(m.table_mu);
   const std::string away = m.owners.attach(connection, token);
   const Clock::time_point now = Clock::now();
-  if (!away.empty()) m.owner_away(away, now);
-  int back = 0;
-  for (auto& [id, run] : m.runs) {
-    if (run->owner != token) continue;
-    std::lock_guard run_lock(run->mu);
-    if (run->away_since) ++back;
-    run->away_since.reset();
-  }
+  if (!away.empty()) m.table.owner_away(away, now);
+  const int back = m.table.owner_back(token);
   if (back > 0) spdlog::info("connection {} takes back {} runs of its owner", connection, back);
   return token;
 }
@@ -773,23 +728,15 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
   // same key is refused (LiveRun::mu of `existing` is taken here)
   const auto answer_existing = [&](LiveRun& existing) {
     std::lock_guard lock(existing.mu);
-    if (!google::protobuf::util::MessageDifferencer::Equals(existing.request, req)) {
-      throw RequestError("conflict",
-                         "createRun.clientKey: '" + req.client_key() + "' already names run " + existing.id +
-                             ", created with a different request; send that request again to get it, "
-                             "or use another key",
-                         "createRun.clientKey");
-    }
+    RunTable::check_retry(existing, req);
     m.info(existing, *reply.mutable_run(), true);
     reply.set_existing(true);
   };
-  const std::pair<std::string, std::string> key{owner, req.client_key()};
   if (!req.client_key().empty()) {
     std::shared_ptr<LiveRun> existing;
     {
       std::lock_guard lock(m.table_mu);
-      auto it = m.client_keys.find(key);
-      if (it != m.client_keys.end()) existing = m.runs.at(it->second);
+      existing = m.table.find_by_client_key(owner, req.client_key());
     }
     if (existing) {
       answer_existing(*existing);
@@ -800,35 +747,19 @@ v1::CreateRunReply Manager::create_run(const v1::CreateRunRequest& req, std::uin
   std::unique_lock<std::mutex> lock;
   {
     std::lock_guard table_lock(m.table_mu);
-    if (!req.client_key().empty() && m.client_keys.count(key) != 0) {
+    if (!req.client_key().empty()) {
       // the same key won a race a moment ago
-      answer_existing(*m.runs.at(m.client_keys[key]));
-      return reply;
-    }
-    if (connection != 0) {
-      std::uint32_t owned = 0;
-      for (auto& [id, r] : m.runs) {
-        if (r->owner != owner) continue;
-        std::lock_guard run_lock(r->mu);
-        if (!ended(r->status)) ++owned;
-      }
-      if (owned >= m.config.limits.max_runs_per_connection) {
-        throw RequestError("too_many_runs",
-                           "this connection's owner already has " + std::to_string(owned) +
-                               " unfinished runs (max-runs-per-connection " +
-                               std::to_string(m.config.limits.max_runs_per_connection) + ")");
+      if (auto existing = m.table.find_by_client_key(owner, req.client_key())) {
+        answer_existing(*existing);
+        return reply;
       }
     }
-    if (m.runs.size() >= m.config.limits.max_runs && !m.evict_one()) {
-      throw RequestError("server_full", "the server holds " + std::to_string(m.runs.size()) +
-                                            " runs (max-runs " +
-                                            std::to_string(m.config.limits.max_runs) + ")");
-    }
-    run->id = "r" + std::to_string(m.next_run++);
+    if (connection != 0) m.table.check_owner_limit(owner);
+    if (std::shared_ptr<LiveRun> oldest = m.table.make_room()) m.forget(*oldest);
+    run->id = m.table.issue_id();
     // held until the recording has its first row: the pacer may find the run at once
     lock = std::unique_lock(run->mu);
-    m.runs[run->id] = run;
-    if (!run->client_key.empty()) m.client_keys[key] = run->id;
+    m.table.insert(run);
     m.metrics.runs.fetch_add(1, std::memory_order_relaxed);
     m.metrics.runs_created_total.fetch_add(1, std::memory_order_relaxed);
   }
@@ -853,7 +784,7 @@ v1::ListRunsReply Manager::list_runs() const {
   const Impl& m = *impl_;
   v1::ListRunsReply reply;
   std::lock_guard lock(m.table_mu);
-  for (auto& [id, run] : m.runs) {
+  for (auto& [id, run] : m.table.runs()) {
     std::lock_guard run_lock(run->mu);
     m.info(*run, *reply.add_runs(), false);
   }
@@ -1103,9 +1034,8 @@ void Manager::unsubscribe(const std::string& run_id, std::uint64_t subscription)
   std::shared_ptr<LiveRun> run;
   {
     std::lock_guard lock(m.table_mu);
-    auto it = m.runs.find(run_id);
-    if (it == m.runs.end()) return;
-    run = it->second;
+    run = m.table.find(run_id);
+    if (!run) return;
   }
   std::lock_guard lock(run->mu);
   run->fanout.remove(subscription);
@@ -1116,7 +1046,7 @@ void Manager::connection_closed(std::uint64_t connection) {
   Impl& m = *impl_;
   std::lock_guard lock(m.table_mu);
   const std::string away = m.owners.detach(connection);
-  if (!away.empty()) m.owner_away(away, Clock::now());
+  if (!away.empty()) m.table.owner_away(away, Clock::now());
 }
 
 void Manager::download(const std::string& run_id, DownloadKind kind,
@@ -1167,7 +1097,7 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
   });
 }
 
-std::string Manager::demo_run_id() const { return impl_->demo_id; }
+std::string Manager::demo_run_id() const { return impl_->table.demo_id(); }
 
 std::uint64_t Manager::next_subscription_id() { return impl_->next_subscription.fetch_add(1); }
 
@@ -1208,7 +1138,7 @@ void Manager::describe(v1::HelloReply& out) const {
     for (const auto& ch : s.choices) p->add_choices(ch);
     p->set_default_value(s.default_text);
   }
-  out.set_demo_run_id(impl_->demo_id);
+  out.set_demo_run_id(impl_->table.demo_id());
   describe_step_metrics(out);
 }
 
