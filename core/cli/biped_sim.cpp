@@ -8,6 +8,8 @@
 //   biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--describe]
 //   biped-sim orbit SCENARIO [--set key=value]... [--period N] [--json FILE] [--tolerance X]
 //                            [--warmup N] [--jacobian-step H] [--model FILE] [--quiet]
+//   biped-sim continue SCENARIO --param KEY --from A --to B [--steps N] [--set key=value]...
+//                               [--period N] [--json FILE] [--model FILE] [--quiet]
 //
 // Exit codes: 0 success, 2 bad usage or bad input (the message names the key), 1 I/O failure.
 
@@ -16,6 +18,7 @@
 #include <fstream>
 #include <iostream>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -55,6 +58,9 @@ const char* kUsage =
     "       biped-sim orbit SCENARIO [--set key=value]... [--period N] [--json FILE]\n"
     "                                [--tolerance X] [--warmup N] [--jacobian-step H]\n"
     "                                [--model FILE] [--quiet]\n"
+    "       biped-sim continue SCENARIO --param KEY --from A --to B [--steps N]\n"
+    "                                [--set key=value]... [--period N] [--json FILE]\n"
+    "                                [--model FILE] [--quiet]\n"
     "\n"
     "  version     print the version of biped-sim\n"
     "  scenarios   list the scenarios (the paper's experiments)\n"
@@ -82,7 +88,11 @@ const char* kUsage =
     "    --json FILE       the orbit as JSON\n"
     "    --tolerance X     max |P(s) - s| accepted (default 1e-9)\n"
     "    --warmup N        steps of a plain run that make the starting guess (default 20)\n"
-    "    --jacobian-step H relative finite-difference step (default 1e-6)\n";
+    "    --jacobian-step H relative finite-difference step (default 1e-6)\n"
+    "  continue    follow the periodic gait as KEY goes from A to B, with speed, ERI and\n"
+    "              multipliers along the branch and the period doublings and folds located\n"
+    "    --steps N         parameter intervals (default 20)\n"
+    "    --json FILE       the branch as JSON\n";
 
 struct RunOptions {
   std::string scenario;
@@ -457,6 +467,68 @@ int cmd_orbit(int argc, char** argv) {
   return kExitOk;
 }
 
+int cmd_continue(int argc, char** argv) {
+  AnalysisSetup a;
+  biped::ContinuationOptions opt;
+  std::string json_file, key;
+  std::optional<double> from, to;
+  bool quiet = false;
+  for (int i = 2; i < argc; ++i) {
+    const std::string arg = argv[i];
+    auto value = [&](const char* flag) { return flag_value(argc, argv, i, flag); };
+    if (analysis_arg(a, argc, argv, i)) continue;
+    if (arg == "--param") {
+      key = value("--param");
+    } else if (arg == "--from") {
+      from = number_flag("from", value("--from"), -1e300, 1e300);
+    } else if (arg == "--to") {
+      to = number_flag("to", value("--to"), -1e300, 1e300);
+    } else if (arg == "--steps") {
+      opt.steps = integer_flag("steps", value("--steps"), 1, 1000);
+    } else if (arg == "--period") {
+      opt.orbit.period = integer_flag("period", value("--period"), 1, 16);
+    } else if (arg == "--warmup") {
+      opt.orbit.warmup_steps = integer_flag("warmup", value("--warmup"), 0, 10000);
+    } else if (arg == "--json") {
+      json_file = value("--json");
+    } else if (arg == "--quiet") {
+      quiet = true;
+    } else if (arg == "--help" || arg == "-h") {
+      std::cout << kUsage;
+      return kExitOk;
+    } else if (!arg.empty() && arg[0] == '-') {
+      throw UsageError("unknown option '" + arg + "'");
+    } else {
+      throw UsageError("unexpected argument '" + arg + "'");
+    }
+  }
+  resolve_analysis(a, "continue");
+  if (key.empty()) throw UsageError("continue needs --param KEY");
+  if (!from || !to) throw UsageError("continue needs --from A and --to B");
+  const biped::Branch b = biped::continue_orbit(a.model, a.config, key, *from, *to, opt);
+  if (!quiet) {
+    for (const biped::BranchPoint& p : b.points) std::cout << key << "=" << p.value << "  " << orbit_line(p.orbit) << '\n';
+    for (const biped::Bifurcation& f : b.bifurcations) {
+      std::printf("%s at %s = %.6g (in [%.6g, %.6g]), multiplier %.4f%+.4fi -> %.4f%+.4fi\n", biped::to_string(f.kind),
+                  key.c_str(), f.value, f.lo, f.hi, f.inside.real(), f.inside.imag(), f.outside.real(),
+                  f.outside.imag());
+    }
+    if (!b.complete) std::cout << "incomplete: " << b.why << '\n';
+  }
+  if (!json_file.empty()) {
+    nlohmann::ordered_json j = {{"scenario", a.scenario}};
+    nlohmann::ordered_json sets = nlohmann::ordered_json::object();
+    for (const auto& [k, v] : a.sets) sets[k] = v;
+    j["set"] = std::move(sets);
+    j["from"] = *from;
+    j["to"] = *to;
+    j["steps"] = opt.steps;
+    j.update(biped::io::branch_json(b));
+    write_file(json_file, j.dump(2) + "\n");
+  }
+  return kExitOk;
+}
+
 int cmd_scenarios() {
   for (const biped::Scenario& s : biped::scenarios()) {
     std::printf("%-14s %s\n", s.name.c_str(), s.description.c_str());
@@ -500,6 +572,7 @@ int main(int argc, char** argv) {
     if (cmd == "run") return cmd_run(argc, argv);
     if (cmd == "sweep") return cmd_sweep(argc, argv);
     if (cmd == "orbit") return cmd_orbit(argc, argv);
+    if (cmd == "continue") return cmd_continue(argc, argv);
     throw UsageError("unknown command '" + cmd + "'");
   } catch (const biped::InvalidParameter& e) {
     std::cerr << "biped-sim: invalid " << e.what() << '\n';

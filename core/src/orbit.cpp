@@ -399,4 +399,174 @@ Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& con
   return find_orbit(model, config, *guess, options);
 }
 
+const char* to_string(Bifurcation::Kind kind) {
+  switch (kind) {
+    case Bifurcation::Kind::kPeriodDoubling: return "period_doubling";
+    case Bifurcation::Kind::kFold: return "fold";
+    case Bifurcation::Kind::kNeimarkSacker: return "neimark_sacker";
+  }
+  return "unknown";
+}
+
+namespace {
+
+// How many multipliers are outside the unit circle, by the way they left it.
+struct Outside {
+  int below_minus_one = 0;  // real, < -1
+  int above_one = 0;        // real, > +1
+  int complex = 0;          // complex, |m| > 1
+  bool operator==(const Outside&) const = default;
+};
+
+Outside count_outside(const std::vector<std::complex<double>>& multipliers) {
+  Outside o;
+  for (const auto& m : multipliers) {
+    if (std::abs(m) <= 1.0) continue;
+    if (std::abs(m.imag()) > 1e-9 * std::abs(m)) {
+      ++o.complex;
+    } else if (m.real() < 0.0) {
+      ++o.below_minus_one;
+    } else {
+      ++o.above_one;
+    }
+  }
+  return o;
+}
+
+// The multiplier of `multipliers` nearest the unit circle of the kind given.
+std::complex<double> crossing(const std::vector<std::complex<double>>& multipliers, Bifurcation::Kind kind) {
+  std::complex<double> best = 0.0;
+  double distance = 1e300;
+  for (const auto& m : multipliers) {
+    const bool is_complex = std::abs(m.imag()) > 1e-9 * std::abs(m);
+    const bool fits = kind == Bifurcation::Kind::kNeimarkSacker ? is_complex
+                      : kind == Bifurcation::Kind::kPeriodDoubling ? !is_complex && m.real() < 0.0
+                                                                    : !is_complex && m.real() > 0.0;
+    if (fits && std::abs(std::abs(m) - 1.0) < distance) {
+      distance = std::abs(std::abs(m) - 1.0);
+      best = m;
+    }
+  }
+  return best;
+}
+
+Orbit orbit_at(const std::shared_ptr<const Model>& model, const RunConfig& config, const std::string& key,
+               double value, const ApexState& guess, const OrbitOptions& options) {
+  RunConfig c = config;
+  set_param(c, *model, key, value);
+  return find_orbit(model, c, guess, options);
+}
+
+}  // namespace
+
+Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const std::string& key,
+                      double from, double to, const ContinuationOptions& options) {
+  const auto started = std::chrono::steady_clock::now();
+  const ParamSpec* spec = find_param(key);
+  if (spec == nullptr) {
+    RunConfig probe = config;
+    set_param(probe, *model, key, 0.0);  // throws the unknown key's message, listing the keys
+    throw InvalidParameter(key, "unknown parameter");
+  }
+  if (spec->kind != ParamKind::kNumber) {
+    throw InvalidParameter(key, "continuation needs a number parameter, not a choice");
+  }
+  if (key == "duration" || key == "initial_speed" || key == "initial_height") {
+    throw InvalidParameter(key, "the gait does not depend on it (it sets only the run's start or length)");
+  }
+  if (!std::isfinite(from) || !std::isfinite(to) || from == to) {
+    throw InvalidParameter("from", "the range must be two different finite numbers");
+  }
+  if (options.steps < 1 || options.steps > 1000) throw InvalidParameter("steps", "must be an integer in [1, 1000]");
+  {
+    RunConfig probe = config;
+    set_param(probe, *model, key, from);  // range checks, naming the key
+    set_param(probe, *model, key, to);
+  }
+  Branch b;
+  b.key = key;
+  auto finish = [&]() -> Branch& {
+    b.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    return b;
+  };
+  RunConfig start = config;
+  set_param(start, *model, key, from);
+  Orbit first = find_orbit(model, start, options.orbit);
+  if (!first.converged) {
+    b.why = "no orbit at the start (" + key + " = " + std::to_string(from) + "): " + first.why;
+    return finish();
+  }
+  b.points.push_back({from, std::move(first)});
+  const double full_step = (to - from) / options.steps;
+  double step = full_step;
+  int halvings = 0;
+  while (true) {
+    const double last = b.points.back().value;
+    if ((to - last) / full_step <= 1e-9) break;
+    double next = last + step;
+    if ((to - next) / full_step < 1e-9) next = to;
+    // secant prediction from the last two nodes
+    ApexState guess = b.points.back().orbit.state;
+    if (b.points.size() >= 2) {
+      const BranchPoint& p0 = b.points[b.points.size() - 2];
+      const BranchPoint& p1 = b.points.back();
+      guess = p1.orbit.state + (p1.orbit.state - p0.orbit.state) * ((next - p1.value) / (p1.value - p0.value));
+    }
+    Orbit o = orbit_at(model, config, key, next, guess, options.orbit);
+    if (!o.converged) {
+      if (halvings >= options.max_halvings) {
+        b.why = "the branch stops between " + key + " = " + std::to_string(last) + " and " + std::to_string(next) +
+                ": " + o.why;
+        return finish();
+      }
+      ++halvings;
+      step *= 0.5;
+      continue;
+    }
+    // a crossing between the last node and this one, located by bisection
+    const Orbit& prev = b.points.back().orbit;
+    const Outside before = count_outside(prev.multipliers);
+    const Outside after = count_outside(o.multipliers);
+    const std::pair<int, Bifurcation::Kind> kinds[] = {
+        {after.below_minus_one - before.below_minus_one, Bifurcation::Kind::kPeriodDoubling},
+        {after.above_one - before.above_one, Bifurcation::Kind::kFold},
+        {after.complex - before.complex, Bifurcation::Kind::kNeimarkSacker}};
+    for (const auto& [change, kind] : kinds) {
+      if (change == 0) continue;
+      double lo = last, hi = next;
+      Outside lo_count = before;
+      ApexState lo_state = prev.state, hi_state = o.state;
+      std::vector<std::complex<double>> lo_mult = prev.multipliers, hi_mult = o.multipliers;
+      for (int k = 0; k < options.locate_bisections; ++k) {
+        const double mid = 0.5 * (lo + hi);
+        const Orbit om = orbit_at(model, config, key, mid, 0.5 * (lo_state + hi_state), options.orbit);
+        if (!om.converged) break;
+        if (count_outside(om.multipliers) == lo_count) {
+          lo = mid;
+          lo_state = om.state;
+          lo_mult = om.multipliers;
+        } else {
+          hi = mid;
+          hi_state = om.state;
+          hi_mult = om.multipliers;
+        }
+      }
+      Bifurcation f;
+      f.kind = kind;
+      f.lo = std::min(lo, hi);
+      f.hi = std::max(lo, hi);
+      f.value = 0.5 * (lo + hi);
+      const bool lost = change > 0;  // a multiplier left the circle going from lo to hi
+      f.inside = crossing(lost ? lo_mult : hi_mult, kind);
+      f.outside = crossing(lost ? hi_mult : lo_mult, kind);
+      b.bifurcations.push_back(f);
+    }
+    b.points.push_back({next, std::move(o)});
+    halvings = 0;
+    step = full_step;
+  }
+  b.complete = true;
+  return finish();
+}
+
 }  // namespace biped

@@ -211,4 +211,29 @@ TEST(BipedSimCli, AnOrbitThatDoesNotConvergeIsAnAnswerAndBadFlagsAreRefused) {
   expect_refused("orbit steady --wat", "--wat");
 }
 
+TEST(BipedSimCli, ContinueWritesTheBranchAndItsBifurcations) {
+  const std::string path = testing::TempDir() + "branch.json";
+  const Result r = run("continue steady --set controller=regulated --param stance_force --from 1400 --to 1550 "
+                       "--steps 3 --json " + path);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("period_doubling"), std::string::npos) << r.output;
+  const nlohmann::json j = nlohmann::json::parse(slurp(path));
+  EXPECT_EQ(j.at("param"), "stance_force");
+  EXPECT_TRUE(j.at("complete").get<bool>());
+  ASSERT_EQ(j.at("points").size(), 4u);
+  EXPECT_DOUBLE_EQ(j.at("points")[0].at("value").get<double>(), 1400.0);
+  EXPECT_DOUBLE_EQ(j.at("points")[3].at("value").get<double>(), 1550.0);
+  for (const auto& p : j.at("points")) {
+    EXPECT_TRUE(p.at("converged").get<bool>());
+    EXPECT_TRUE(p.contains("speed") && p.contains("eri") && p.contains("multipliers") && p.contains("period"));
+  }
+  ASSERT_EQ(j.at("bifurcations").size(), 1u);
+  EXPECT_EQ(j.at("bifurcations")[0].at("kind"), "period_doubling");
+  expect_refused("continue steady --param stance_force --from 1400 --to 1400", "range");
+  expect_refused("continue steady --param nosuch --from 1 --to 2", "nosuch");
+  expect_refused("continue steady --param stance_force --from 1400", "--to");
+  expect_refused("continue steady --from 1 --to 2", "--param");
+  expect_refused("continue steady --param stance_force --from 1400 --to 1500 --steps 0", "steps");
+}
+
 }  // namespace

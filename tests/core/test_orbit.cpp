@@ -141,6 +141,60 @@ TEST(Orbit, WhatDoesNotConvergeSaysWhyAndBadInputIsRefused) {
   EXPECT_NE(r.why.find("not finite"), std::string::npos);
 }
 
+TEST(Continuation, ReproducesTheFixedPointsFoundDirectlyAndLocatesThePeriodDoubling) {
+  const auto model = table_one();
+  biped::ContinuationOptions opt;
+  opt.steps = 4;
+  const biped::Branch b = biped::continue_orbit(model, regulated(), "stance_force", 1400.0, 1600.0, opt);
+  ASSERT_TRUE(b.complete) << b.why;
+  ASSERT_EQ(b.points.size(), 5u);
+  for (const biped::BranchPoint& p : b.points) {
+    const biped::Orbit direct = biped::find_orbit(model, regulated(p.value));
+    ASSERT_TRUE(direct.converged) << p.value << ": " << direct.why;
+    EXPECT_LE((direct.state - p.orbit.state).cwiseAbs().maxCoeff(), 1e-8) << "R = " << p.value;
+    EXPECT_NEAR(direct.max_abs_multiplier, p.orbit.max_abs_multiplier, 1e-5) << "R = " << p.value;
+  }
+  EXPECT_TRUE(b.points.front().orbit.stable);
+  EXPECT_FALSE(b.points.back().orbit.stable);
+  ASSERT_EQ(b.bifurcations.size(), 1u);
+  const biped::Bifurcation& f = b.bifurcations[0];
+  EXPECT_EQ(f.kind, biped::Bifurcation::Kind::kPeriodDoubling);
+  EXPECT_GT(f.value, 1400.0);
+  EXPECT_LT(f.value, 1600.0);
+  EXPECT_LT(f.hi - f.lo, 200.0 / 4 / 500) << "bisected";
+  // at the located force the flip multiplier is -1
+  const biped::Orbit at = biped::find_orbit(model, regulated(f.value));
+  ASSERT_TRUE(at.converged) << at.why;
+  EXPECT_NEAR(at.multipliers[0].real(), -1.0, 0.005);
+  EXPECT_LE(f.inside.real(), -0.99);
+  EXPECT_GE(f.inside.real(), -1.0);
+  EXPECT_LT(f.outside.real(), -1.0);
+}
+
+TEST(Continuation, RefusesWhatItCannotFollow) {
+  const auto model = table_one();
+  const biped::RunConfig c = regulated();
+  EXPECT_THROW(biped::continue_orbit(model, c, "nosuch", 1.0, 2.0), biped::InvalidParameter);
+  EXPECT_THROW(biped::continue_orbit(model, c, "controller", 0.0, 1.0), biped::InvalidParameter);
+  EXPECT_THROW(biped::continue_orbit(model, c, "initial_speed", 2.0, 3.0), biped::InvalidParameter);
+  EXPECT_THROW(biped::continue_orbit(model, c, "stance_force", 1400.0, 1400.0), biped::InvalidParameter);
+  EXPECT_THROW(biped::continue_orbit(model, c, "stance_force", 1400.0, -5.0), biped::InvalidParameter);
+  biped::ContinuationOptions opt;
+  opt.steps = 0;
+  EXPECT_THROW(biped::continue_orbit(model, c, "stance_force", 1400.0, 1500.0, opt), biped::InvalidParameter);
+  try {
+    biped::continue_orbit(model, c, "nosuch", 1.0, 2.0);
+  } catch (const biped::InvalidParameter& e) {
+    EXPECT_NE(std::string(e.what()).find("nosuch"), std::string::npos) << e.what();
+  }
+  // no gait at the start is an answer, not an error
+  const biped::Branch b =
+      biped::continue_orbit(model, biped::find_scenario("no-extension").config, "stance_force", 1400.0, 1500.0);
+  EXPECT_FALSE(b.complete);
+  EXPECT_TRUE(b.points.empty());
+  EXPECT_NE(b.why.find("no orbit at the start"), std::string::npos) << b.why;
+}
+
 TEST(Orbit, TheStateIsNamedWithUnits) {
   const auto& vars = biped::apex_state_variables();
   ASSERT_EQ(vars.size(), static_cast<std::size_t>(biped::kApexStateSize));

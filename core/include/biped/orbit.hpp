@@ -125,6 +125,55 @@ Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& con
 Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config,
                  const OrbitOptions& options = {});
 
+/// Where a branch changes stability: a multiplier leaves the unit circle through -1 (a period
+/// doubling: the gait starts to limp), through +1 (a fold: the branch turns back or
+/// meets another), or as a complex pair (a Neimark-Sacker bifurcation: a quasi-periodic gait).
+struct Bifurcation {
+  enum class Kind { kPeriodDoubling, kFold, kNeimarkSacker };
+  Kind kind = Kind::kPeriodDoubling;
+  /// Located by bisection: the parameter lies in [lo, hi]; `value` is their middle.
+  double value = 0.0;
+  double lo = 0.0;
+  double hi = 0.0;
+  /// The crossing multiplier at the bracket's ends, inside (lo side or hi side, whichever is
+  /// stable) and outside the unit circle.
+  std::complex<double> inside, outside;
+};
+const char* to_string(Bifurcation::Kind kind);
+
+struct BranchPoint {
+  double value = 0.0;  // the parameter
+  Orbit orbit;
+};
+
+struct Branch {
+  std::string key;
+  std::vector<BranchPoint> points;  // converged orbits, in the order of the parameter's walk
+  std::vector<Bifurcation> bifurcations;
+  /// False when the walk stopped before `to` (a fold, a fall, no convergence): `why` says where.
+  bool complete = false;
+  std::string why;
+  double wall_seconds = 0.0;
+};
+
+struct ContinuationOptions {
+  OrbitOptions orbit;
+  int steps = 20;  // parameter intervals from `from` to `to`
+  /// Halvings of a parameter interval where Newton does not converge, before the branch stops.
+  int max_halvings = 4;
+  /// Bisections that locate a bifurcation between two nodes.
+  int locate_bisections = 10;
+};
+
+/// Natural-parameter continuation of the periodic gait of `config` in `key` from `from` to `to`:
+/// the orbit at `from` from a plain run's apex, each next one by Newton from the secant
+/// prediction of the last two; the multipliers' crossings of the unit circle between nodes are
+/// located by bisection. Throws InvalidParameter for a key that is unknown, not a number,
+/// outside its range at either end, or one the gait does not depend on (the run's start and
+/// duration), and for an empty range or a step count outside [1, 1000].
+Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const std::string& key,
+                      double from, double to, const ContinuationOptions& options = {});
+
 /// The eigenvalues of `jacobian`, largest modulus first.
 std::vector<std::complex<double>> floquet_multipliers(
     const Eigen::Matrix<double, kApexStateSize, kApexStateSize>& jacobian);

@@ -12,6 +12,10 @@ nlohmann::ordered_json number(double v) {
   return v;
 }
 
+nlohmann::ordered_json multiplier_json(const std::complex<double>& m) {
+  return {{"re", m.real()}, {"im", m.imag()}, {"abs", std::abs(m)}};
+}
+
 }  // namespace
 
 nlohmann::ordered_json orbit_json(const Orbit& orbit) {
@@ -38,13 +42,39 @@ nlohmann::ordered_json orbit_json(const Orbit& orbit) {
     j["eri"] = std::move(eri);
     nlohmann::ordered_json mult = nlohmann::ordered_json::array();
     for (const auto& m : orbit.multipliers) {
-      mult.push_back({{"re", m.real()}, {"im", m.imag()}, {"abs", std::abs(m)}});
+      mult.push_back(multiplier_json(m));
     }
     j["multipliers"] = std::move(mult);
     j["max_abs_multiplier"] = orbit.max_abs_multiplier;
     j["stable"] = orbit.stable;
   }
   j["wall_seconds"] = orbit.wall_seconds;
+  return j;
+}
+
+nlohmann::ordered_json branch_json(const Branch& branch) {
+  nlohmann::ordered_json j;
+  j["param"] = branch.key;
+  j["complete"] = branch.complete;
+  if (!branch.complete) j["why"] = branch.why;
+  nlohmann::ordered_json points = nlohmann::ordered_json::array();
+  for (const BranchPoint& p : branch.points) {
+    nlohmann::ordered_json o = {{"value", p.value}};
+    o.update(orbit_json(p.orbit));
+    points.push_back(std::move(o));
+  }
+  j["points"] = std::move(points);
+  nlohmann::ordered_json bif = nlohmann::ordered_json::array();
+  for (const Bifurcation& b : branch.bifurcations) {
+    bif.push_back({{"kind", to_string(b.kind)},
+                   {"value", b.value},
+                   {"lo", b.lo},
+                   {"hi", b.hi},
+                   {"inside", multiplier_json(b.inside)},
+                   {"outside", multiplier_json(b.outside)}});
+  }
+  j["bifurcations"] = std::move(bif);
+  j["wall_seconds"] = branch.wall_seconds;
   return j;
 }
 

@@ -12,4 +12,8 @@ namespace biped::io {
 /// first), max_abs_multiplier, stable, wall_seconds.
 nlohmann::ordered_json orbit_json(const Orbit& orbit);
 
+/// A branch: key, complete (and why not), points ([{value, ...orbit}]), bifurcations
+/// ([{kind, value, lo, hi, inside, outside}], each multiplier as {re, im, abs}), wall_seconds.
+nlohmann::ordered_json branch_json(const Branch& branch);
+
 }  // namespace biped::io
