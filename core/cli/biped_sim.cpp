@@ -10,6 +10,8 @@
 //                            [--warmup N] [--jacobian-step H] [--model FILE] [--quiet]
 //   biped-sim continue SCENARIO --param KEY --from A --to B [--steps N] [--set key=value]...
 //                               [--period N] [--json FILE] [--model FILE] [--quiet]
+//   biped-sim basin SCENARIO --grid VAR=FROM:TO:N [--grid ...] [--set key=value]... [--period N]
+//                            [--max-steps N] [--shard i/N] [--jobs K] [--out FILE.csv] [--quiet]
 //
 // Exit codes: 0 success, 2 bad usage or bad input (the message names the key), 1 I/O failure.
 
@@ -61,6 +63,9 @@ const char* kUsage =
     "       biped-sim continue SCENARIO --param KEY --from A --to B [--steps N]\n"
     "                                [--set key=value]... [--period N] [--json FILE]\n"
     "                                [--model FILE] [--quiet]\n"
+    "       biped-sim basin SCENARIO --grid VAR=FROM:TO:N [--grid ...] [--set key=value]...\n"
+    "                             [--period N] [--max-steps N] [--shard i/N] [--jobs K]\n"
+    "                             [--out FILE.csv] [--model FILE] [--quiet]\n"
     "\n"
     "  version     print the version of biped-sim\n"
     "  scenarios   list the scenarios (the paper's experiments)\n"
@@ -92,7 +97,16 @@ const char* kUsage =
     "  continue    follow the periodic gait as KEY goes from A to B, with speed, ERI and\n"
     "              multipliers along the branch and the period doublings and folds located\n"
     "    --steps N         parameter intervals (default 20)\n"
-    "    --json FILE       the branch as JSON\n";
+    "    --json FILE       the branch as JSON\n"
+    "  basin       where starts around the periodic gait go: each grid point is the orbit's apex\n"
+    "              with the grid's variables replaced (hip_vx, hip_z, pitch, ...: the names of\n"
+    "              'orbit --json'), run until it reaches the orbit, another periodic gait, or\n"
+    "              falls; a table with one row per point\n"
+    "    --grid VAR=FROM:TO:N  N values from FROM to TO (repeatable: a product grid)\n"
+    "    --max-steps N     steps before a point is 'undecided' (default 300)\n"
+    "    --shard i/N       only the points whose index is i modulo N\n"
+    "    --jobs K          points computed in parallel (default 1)\n"
+    "    --out FILE        the table (default: standard output)\n";
 
 struct RunOptions {
   std::string scenario;
@@ -529,6 +543,148 @@ int cmd_continue(int argc, char** argv) {
   return kExitOk;
 }
 
+struct GridAxis {
+  std::string name;
+  int index = -1;  // in the apex state
+  double from = 0.0, to = 0.0;
+  int count = 1;
+  double value(int k) const { return count == 1 ? from : from + (to - from) * k / (count - 1); }
+};
+
+GridAxis parse_grid(const std::string& text) {
+  GridAxis g;
+  const auto eq = text.find('=');
+  if (eq == std::string::npos || eq == 0) throw UsageError("--grid expects VAR=FROM:TO:N, got '" + text + "'");
+  g.name = text.substr(0, eq);
+  g.index = biped::apex_state_index(g.name);
+  if (g.index < 0) {
+    std::string known;
+    for (const auto& v : biped::apex_state_variables()) known += (known.empty() ? "" : ", ") + std::string(v.name);
+    throw biped::InvalidParameter("grid", "unknown apex variable '" + g.name + "'; known: " + known);
+  }
+  const std::string rest = text.substr(eq + 1);
+  const auto c1 = rest.find(':');
+  const auto c2 = c1 == std::string::npos ? std::string::npos : rest.find(':', c1 + 1);
+  if (c2 == std::string::npos) throw UsageError("--grid expects VAR=FROM:TO:N, got '" + text + "'");
+  g.from = number_flag("grid", rest.substr(0, c1), -1e6, 1e6);
+  g.to = number_flag("grid", rest.substr(c1 + 1, c2 - c1 - 1), -1e6, 1e6);
+  g.count = integer_flag("grid", rest.substr(c2 + 1), 1, 10000);
+  if (g.count > 1 && g.from == g.to) {
+    throw biped::InvalidParameter("grid", g.name + ": an empty range (FROM = TO) with N > 1");
+  }
+  return g;
+}
+
+int cmd_basin(int argc, char** argv) {
+  AnalysisSetup a;
+  biped::OrbitOptions orbit_opt;
+  biped::BasinOptions opt;
+  std::vector<GridAxis> grid;
+  std::string out_file, shard_text = "0/1";
+  int jobs = 1;
+  bool quiet = false;
+  for (int i = 2; i < argc; ++i) {
+    const std::string arg = argv[i];
+    auto value = [&](const char* flag) { return flag_value(argc, argv, i, flag); };
+    if (analysis_arg(a, argc, argv, i)) continue;
+    if (arg == "--grid") {
+      grid.push_back(parse_grid(value("--grid")));
+    } else if (arg == "--period") {
+      orbit_opt.period = integer_flag("period", value("--period"), 1, 16);
+    } else if (arg == "--warmup") {
+      orbit_opt.warmup_steps = integer_flag("warmup", value("--warmup"), 0, 10000);
+    } else if (arg == "--max-steps") {
+      opt.max_steps = integer_flag("max-steps", value("--max-steps"), 1, 100000);
+    } else if (arg == "--shard") {
+      shard_text = value("--shard");
+    } else if (arg == "--jobs") {
+      jobs = integer_flag("jobs", value("--jobs"), 1, 256);
+    } else if (arg == "--out") {
+      out_file = value("--out");
+    } else if (arg == "--quiet") {
+      quiet = true;
+    } else if (arg == "--help" || arg == "-h") {
+      std::cout << kUsage;
+      return kExitOk;
+    } else if (!arg.empty() && arg[0] == '-') {
+      throw UsageError("unknown option '" + arg + "'");
+    } else {
+      throw UsageError("unexpected argument '" + arg + "'");
+    }
+  }
+  resolve_analysis(a, "basin");
+  if (grid.empty()) throw UsageError("basin needs at least one --grid VAR=FROM:TO:N");
+  for (std::size_t k = 0; k < grid.size(); ++k) {
+    for (std::size_t m = 0; m < k; ++m) {
+      if (grid[k].index == grid[m].index) throw biped::InvalidParameter("grid", grid[k].name + " is given twice");
+    }
+  }
+  const auto [shard, shards] = biped::io::parse_shard(shard_text);
+  long total = 1;
+  for (const GridAxis& g : grid) {
+    total *= g.count;
+    if (total > 10'000'000) throw biped::InvalidParameter("grid", "more than 10 000 000 points");
+  }
+  const biped::Orbit orbit = biped::find_orbit(a.model, a.config, orbit_opt);
+  std::vector<biped::ApexState> apexes;
+  if (orbit.converged) {
+    apexes = biped::orbit_apexes(a.model, a.config, orbit);
+    if (!quiet) std::fprintf(stderr, "basin: the orbit: %s\n", orbit_line(orbit).c_str());
+  } else if (!quiet) {
+    std::fprintf(stderr, "basin: no orbit (%s): points are classed as other_attractor, fell or undecided\n",
+                 orbit.why.c_str());
+  }
+  std::vector<long> mine;
+  for (long k = shard; k < total; k += shards) mine.push_back(k);
+  std::vector<std::string> rows(mine.size());
+  std::atomic<std::size_t> next{0}, done{0};
+  auto point_values = [&](long index) {
+    std::vector<double> v(grid.size());
+    for (std::size_t g = grid.size(); g-- > 0;) {
+      v[g] = grid[g].value(static_cast<int>(index % grid[g].count));
+      index /= grid[g].count;
+    }
+    return v;
+  };
+  auto worker = [&] {
+    for (std::size_t k; (k = next.fetch_add(1)) < mine.size();) {
+      const std::vector<double> v = point_values(mine[k]);
+      biped::ApexState start = orbit.state;
+      for (std::size_t g = 0; g < grid.size(); ++g) start[grid[g].index] = v[g];
+      const biped::BasinOutcome o = biped::basin_outcome(a.model, a.config, apexes, start, opt);
+      std::string row = std::to_string(mine[k]);
+      char buf[64];
+      for (double x : v) {
+        std::snprintf(buf, sizeof buf, ",%.17g", x);
+        row += buf;
+      }
+      std::snprintf(buf, sizeof buf, ",%s,%d,%d,", biped::to_string(o.kind), o.steps, o.period);
+      row += buf;
+      std::snprintf(buf, sizeof buf, "%.17g,%.17g,", o.speed, o.distance);
+      row += buf;
+      row += o.detail;
+      rows[k] = std::move(row);
+      const std::size_t d = done.fetch_add(1) + 1;
+      if (!quiet) std::fprintf(stderr, "\rbasin: %zu/%zu points", d, mine.size());
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < std::min<int>(jobs, static_cast<int>(mine.size())); ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+  if (!quiet) std::fprintf(stderr, "\n");
+  std::string table = "index";
+  for (const GridAxis& g : grid) table += "," + g.name;
+  table += ",outcome,steps,period,speed,distance,detail\n";
+  for (const std::string& r : rows) table += r + "\n";
+  if (out_file.empty()) {
+    std::cout << table;
+  } else {
+    write_file(out_file, table);
+  }
+  return kExitOk;
+}
+
 int cmd_scenarios() {
   for (const biped::Scenario& s : biped::scenarios()) {
     std::printf("%-14s %s\n", s.name.c_str(), s.description.c_str());
@@ -573,6 +729,7 @@ int main(int argc, char** argv) {
     if (cmd == "sweep") return cmd_sweep(argc, argv);
     if (cmd == "orbit") return cmd_orbit(argc, argv);
     if (cmd == "continue") return cmd_continue(argc, argv);
+    if (cmd == "basin") return cmd_basin(argc, argv);
     throw UsageError("unknown command '" + cmd + "'");
   } catch (const biped::InvalidParameter& e) {
     std::cerr << "biped-sim: invalid " << e.what() << '\n';

@@ -569,4 +569,97 @@ Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig
   return finish();
 }
 
+int apex_state_index(const std::string& name) {
+  const auto& vars = apex_state_variables();
+  for (std::size_t k = 0; k < vars.size(); ++k) {
+    if (name == vars[k].name) return static_cast<int>(k);
+  }
+  return -1;
+}
+
+const char* to_string(BasinOutcome::Kind kind) {
+  switch (kind) {
+    case BasinOutcome::Kind::kFixedPoint: return "orbit";
+    case BasinOutcome::Kind::kOtherAttractor: return "other_attractor";
+    case BasinOutcome::Kind::kFell: return "fell";
+    case BasinOutcome::Kind::kUndecided: return "undecided";
+  }
+  return "unknown";
+}
+
+std::vector<ApexState> orbit_apexes(const std::shared_ptr<const Model>& model, const RunConfig& config,
+                                    const Orbit& orbit) {
+  const StrideMap one(model, config, 1);
+  std::vector<ApexState> out{orbit.state};
+  for (int k = 1; k < orbit.period; ++k) {
+    const StrideResult r = one.apply(out.back());
+    if (!r.ok) throw std::runtime_error("the orbit's step " + std::to_string(k) + " failed: " + r.why);
+    out.push_back(r.next);
+  }
+  return out;
+}
+
+BasinOutcome basin_outcome(const std::shared_ptr<const Model>& model, const RunConfig& config,
+                           const std::vector<ApexState>& apexes, const ApexState& start,
+                           const BasinOptions& options) {
+  constexpr int kMaxOtherPeriod = 8;
+  BasinOutcome out;
+  out.period = static_cast<int>(apexes.size());
+  const StrideMap map(model, config, 1);
+  Simulation sim = map.simulation_at(start);
+  auto nearest = [&](const ApexState& s) {
+    double best = 1e300;
+    for (const ApexState& a : apexes) best = std::min(best, (s - a).cwiseAbs().maxCoeff());
+    return best;
+  };
+  std::vector<ApexState> seen{start};
+  std::vector<double> times{sim.state().t}, xs{cm_position(*model, sim.state().q).x()};
+  out.distance = nearest(start);
+  if (out.distance < options.tolerance) {
+    out.kind = BasinOutcome::Kind::kFixedPoint;
+    out.speed = 0.0;
+  }
+  for (int step = 1; step <= options.max_steps && out.kind == BasinOutcome::Kind::kUndecided; ++step) {
+    const bool td = sim.advance_to_event(EventType::kTouchdown, sim.state().t + kMaxStepTime);
+    const bool apex = td && sim.advance_to_event(EventType::kApex, sim.state().t + kMaxStepTime);
+    out.steps = step;
+    if (sim.state().fallen || !apex) {
+      out.kind = BasinOutcome::Kind::kFell;
+      out.detail = sim.state().fallen ? to_string(sim.state().fall_reason) : "no apex within 5 s";
+      out.speed = 0.0;
+      return out;
+    }
+    ApexState s = reduce_at_apex(sim);
+    if (config.control.mode == ControllerMode::kPaper) {
+      for (int k = kSinceLiftoffX; k <= kSpeedErrorIntegral; ++k) s[k] = 0.0;
+    }
+    seen.push_back(s);
+    times.push_back(sim.state().t);
+    xs.push_back(cm_position(*model, sim.state().q).x());
+    out.distance = nearest(s);
+    const int n = static_cast<int>(seen.size()) - 1;
+    if (out.distance < options.tolerance) {
+      out.kind = BasinOutcome::Kind::kFixedPoint;
+      const int back = std::min(n, out.period);
+      out.speed = (xs[n] - xs[n - back]) / (times[n] - times[n - back]);
+      return out;
+    }
+    // another periodic gait: a recurrence far tighter than the distance to the orbit (a start
+    // that converges to the orbit recurs only as well as it approaches it)
+    for (int p = 1; p <= kMaxOtherPeriod && p <= n && out.distance > 1e3 * options.tolerance; ++p) {
+      if ((s - seen[static_cast<std::size_t>(n - p)]).cwiseAbs().maxCoeff() < 1e-2 * options.tolerance) {
+        out.kind = BasinOutcome::Kind::kOtherAttractor;
+        out.period = p;
+        out.speed = (xs[n] - xs[n - p]) / (times[n] - times[n - p]);
+        return out;
+      }
+    }
+  }
+  if (out.kind == BasinOutcome::Kind::kUndecided && seen.size() > 1) {
+    const std::size_t n = seen.size() - 1;
+    out.speed = (xs[n] - xs[n - 1]) / (times[n] - times[n - 1]);
+  }
+  return out;
+}
+
 }  // namespace biped

@@ -203,8 +203,11 @@ test("the plots receive points and the ERI plot gains one point per step, with t
   const stream = await api.subscribe(demoRunId, FRAME_RATE_HZ);
   const countsBefore = { velocity: Number(await plotData("a", "velocity", "points")), grf: Number(await plotData("a", "grf", "points")) };
   const before = JSON.parse(await plotData("a", "eri", "latest"));
-  const lastBefore = before.at(-1)[0];
-  // wait until our own stream has seen three touchdowns after the plot's latest point
+  // our stream sees the touchdowns from its first frame on; the plot may hold one from before
+  // it (drawn late on a busy machine): count from whichever is later
+  const firstFrame = await waitFor(() => stream.frames()[0], { what: "our stream's first frame" });
+  const lastBefore = Math.max(before.at(-1)[0], firstFrame.simTime ?? 0);
+  // wait until our own stream has seen three touchdowns after that
   const touchdowns = () => stream.events().filter((e) => e.type === "EVENT_TYPE_TOUCHDOWN" && e.step.tTouchdown > lastBefore + 1e-12);
   await waitFor(() => touchdowns().length >= 3, { what: "three touchdowns", timeoutMs: 20000 });
   const seen = touchdowns().slice(0, 3);

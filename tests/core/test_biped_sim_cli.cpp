@@ -4,11 +4,13 @@
 
 #include <sys/wait.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <fstream>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -234,6 +236,45 @@ TEST(BipedSimCli, ContinueWritesTheBranchAndItsBifurcations) {
   expect_refused("continue steady --param stance_force --from 1400", "--to");
   expect_refused("continue steady --from 1 --to 2", "--param");
   expect_refused("continue steady --param stance_force --from 1400 --to 1500 --steps 0", "steps");
+}
+
+TEST(BipedSimCli, BasinWritesOnePointPerRowAndShardsAddUp) {
+  const std::string args = "basin steady --set controller=regulated --grid hip_vx=2:4:3 --grid hip_z=0.8:0.9:2 --quiet";
+  const Result whole = run(args);
+  ASSERT_EQ(whole.code, 0) << whole.output;
+  std::istringstream in(whole.output);
+  std::string header, line;
+  std::getline(in, header);
+  EXPECT_EQ(header, "index,hip_vx,hip_z,outcome,steps,period,speed,distance,detail");
+  int rows = 0;
+  while (std::getline(in, line)) {
+    ++rows;
+    EXPECT_NE(line.find(",orbit,"), std::string::npos) << line;
+  }
+  EXPECT_EQ(rows, 6);
+  const std::string a = testing::TempDir() + "basin0.csv", b = testing::TempDir() + "basin1.csv";
+  ASSERT_EQ(run(args + " --shard 0/2 --out " + a).code, 0);
+  ASSERT_EQ(run(args + " --shard 1/2 --out " + b).code, 0);
+  const std::string sa = slurp(a), sb = slurp(b);
+  EXPECT_EQ(sa.substr(0, sa.find('\n')), header);
+  // the shards' rows, each once, are the whole table's
+  std::vector<std::string> merged;
+  for (const std::string* t : {&sa, &sb}) {
+    std::istringstream s(*t);
+    std::getline(s, line);
+    while (std::getline(s, line)) merged.push_back(line);
+  }
+  std::sort(merged.begin(), merged.end(), [](const std::string& x, const std::string& y) {
+    return std::stoi(x) < std::stoi(y);
+  });
+  std::string joined = header + "\n";
+  for (const std::string& r : merged) joined += r + "\n";
+  EXPECT_EQ(joined, whole.output);
+  expect_refused("basin steady --grid nosuch=1:2:3", "nosuch");
+  expect_refused("basin steady --grid hip_vx=3:3:4", "empty range");
+  expect_refused("basin steady --grid hip_vx=1:2", "VAR=FROM:TO:N");
+  expect_refused("basin steady --grid hip_vx=1:2:3 --grid hip_vx=1:2:3", "twice");
+  expect_refused("basin steady", "--grid");
 }
 
 }  // namespace

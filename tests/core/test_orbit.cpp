@@ -195,6 +195,56 @@ TEST(Continuation, RefusesWhatItCannotFollow) {
   EXPECT_NE(b.why.find("no orbit at the start"), std::string::npos) << b.why;
 }
 
+TEST(Basin, AStartOnTheOrbitIsThereAtOnceOthersGoToItOrFall) {
+  const auto model = table_one();
+  const biped::RunConfig c = regulated();
+  const biped::Orbit o = biped::find_orbit(model, c);
+  ASSERT_TRUE(o.converged) << o.why;
+  const std::vector<ApexState> apexes = biped::orbit_apexes(model, c, o);
+  ASSERT_EQ(apexes.size(), 1u);
+  const biped::BasinOutcome at = biped::basin_outcome(model, c, apexes, o.state);
+  EXPECT_EQ(at.kind, biped::BasinOutcome::Kind::kFixedPoint);
+  EXPECT_EQ(at.steps, 0);
+
+  const int vx = biped::apex_state_index("hip_vx");
+  const int z = biped::apex_state_index("hip_z");
+  ASSERT_GE(vx, 0);
+  ASSERT_GE(z, 0);
+  EXPECT_EQ(biped::apex_state_index("nosuch"), -1);
+  ApexState slow = o.state;
+  slow[vx] = 2.0;
+  const biped::BasinOutcome back = biped::basin_outcome(model, c, apexes, slow);
+  EXPECT_EQ(back.kind, biped::BasinOutcome::Kind::kFixedPoint);
+  EXPECT_GT(back.steps, 10);
+  EXPECT_LT(back.distance, 1e-6);
+  EXPECT_NEAR(back.speed, o.speed, 1e-4);
+  ApexState low = o.state;
+  low[z] = 0.45;  // the feet are below the ground: the first touchdown is a fall
+  low[vx] = 0.5;
+  const biped::BasinOutcome fell = biped::basin_outcome(model, c, apexes, low);
+  EXPECT_EQ(fell.kind, biped::BasinOutcome::Kind::kFell);
+  EXPECT_FALSE(fell.detail.empty());
+}
+
+TEST(Basin, TheLimpIsAnotherAttractorBesideTheUnstablePeriodOne) {
+  const auto model = table_one();
+  const biped::RunConfig c = regulated(1750.0);
+  const biped::Orbit one = biped::find_orbit(model, c);
+  ASSERT_TRUE(one.converged) << one.why;
+  biped::OrbitOptions opt;
+  opt.period = 2;
+  opt.warmup_steps = 200;
+  const biped::Orbit two = biped::find_orbit(model, c, opt);
+  ASSERT_TRUE(two.converged) << two.why;
+  // from the limp's own apex, judged against the period-1 orbit: another attractor of period 2
+  biped::BasinOptions bo;
+  bo.max_steps = 50;
+  const biped::BasinOutcome o = biped::basin_outcome(model, c, biped::orbit_apexes(model, c, one), two.state, bo);
+  EXPECT_EQ(o.kind, biped::BasinOutcome::Kind::kOtherAttractor) << biped::to_string(o.kind);
+  EXPECT_EQ(o.period, 2);
+  EXPECT_NEAR(o.speed, two.speed, 1e-6);
+}
+
 TEST(Orbit, TheStateIsNamedWithUnits) {
   const auto& vars = biped::apex_state_variables();
   ASSERT_EQ(vars.size(), static_cast<std::size_t>(biped::kApexStateSize));

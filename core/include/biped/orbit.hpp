@@ -174,6 +174,39 @@ struct ContinuationOptions {
 Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const std::string& key,
                       double from, double to, const ContinuationOptions& options = {});
 
+/// The index of the ApexState entry called `name` (apex_state_variables), or -1.
+int apex_state_index(const std::string& name);
+
+/// Where one start of a basin of attraction goes.
+struct BasinOutcome {
+  enum class Kind { kFixedPoint, kOtherAttractor, kFell, kUndecided };
+  Kind kind = Kind::kUndecided;
+  int steps = 0;       // steps until it was decided
+  int period = 0;      // kFixedPoint: the orbit's; kOtherAttractor: the one it settled on
+  double speed = 0.0;  // mean forward CM speed over the last period of steps, m/s (0 if fell)
+  double distance = 0.0;  // max |s - s*| to the nearest apex of the orbit at the last apex
+  std::string detail;     // kFell: the fall reason
+};
+const char* to_string(BasinOutcome::Kind kind);
+
+struct BasinOptions {
+  int max_steps = 300;
+  /// Reached the orbit when max |s - s*| over the state is below this at an apex.
+  double tolerance = 1e-6;
+};
+
+/// The orbit's apexes, one per step (orbit.period of them), the first being orbit.state.
+std::vector<ApexState> orbit_apexes(const std::shared_ptr<const Model>& model, const RunConfig& config,
+                                    const Orbit& orbit);
+
+/// Runs one plain simulation from `start` (an apex) until it reaches one of `apexes` (a
+/// periodic orbit's), settles on another periodic sequence (of period up to 8: its apexes
+/// recur to within tolerance / 100 while the orbit is more than 1000 tolerances away), falls,
+/// or options.max_steps pass.
+BasinOutcome basin_outcome(const std::shared_ptr<const Model>& model, const RunConfig& config,
+                           const std::vector<ApexState>& apexes, const ApexState& start,
+                           const BasinOptions& options = {});
+
 /// The eigenvalues of `jacobian`, largest modulus first.
 std::vector<std::complex<double>> floquet_multipliers(
     const Eigen::Matrix<double, kApexStateSize, kApexStateSize>& jacobian);
