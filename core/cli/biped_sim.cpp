@@ -338,7 +338,7 @@ int cmd_sweep(int argc, char** argv) {
   std::atomic<size_t> next{0}, done{0};
   auto worker = [&] {
     for (size_t k; (k = next.fetch_add(1)) < mine.size();) {
-      rows[k] = biped::io::sweep_csv_row(biped::io::run_point(spec, mine[k], model));
+      rows[k] = biped::io::point_csv_row(spec, mine[k], model);
       const size_t d = done.fetch_add(1) + 1;
       if (!quiet) std::fprintf(stderr, "\rsweep: %zu/%zu points", d, mine.size());
     }

@@ -93,7 +93,7 @@ struct Sweeps::Impl {
       }
       std::string row, error;
       try {
-        row = io::sweep_csv_row(io::run_point(job->spec, job->spec.points[k], model));
+        row = io::point_csv_row(job->spec, job->spec.points[k], model);
       } catch (const std::exception& e) {
         error = "point " + std::to_string(job->spec.points[k].index) + ": " + e.what();
       }

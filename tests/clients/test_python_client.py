@@ -571,3 +571,33 @@ def test_sweep_limits_are_configurable(bins):
         run(body())
     finally:
         s.stop()
+
+
+ORBIT_SWEEP = {"scenario": "steady", "set": {"controller": "regulated"}, "analysis": "orbit",
+               "grid": [{"key": "stance_force", "values": [1400, 1750]}]}
+
+
+def test_orbit_sweep_gives_each_points_gait_and_its_stability(server, bins, binary, tmp_path):
+    spec = tmp_path / "orbit.json"
+    spec.write_text(json.dumps(ORBIT_SWEEP))
+    expected = sim_sweep(bins, spec)
+
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            table = await c.sweep(ORBIT_SWEEP)
+            assert table.csv == expected
+            assert table.columns[:4] == ["index", "stance_force", "converged", "period"]
+            assert table.column("converged") == [True, True]
+            # the regulated gait is stable at 1400 N and has flipped (a multiplier below -1) at 1750 N
+            assert table.column("stable") == [True, False]
+            low, high = table.rows
+            assert abs(low["speed"] - 3.0) < 0.01 and low["residual"] <= 1e-9
+            assert low["max_abs_multiplier"] < 1 < high["max_abs_multiplier"]
+            assert high["m1_re"] < -1 and high["m1_im"] == 0
+            with pytest.raises(BipedError) as e:
+                await c.start_sweep(dict(ORBIT_SWEEP, analysis="poincare"))
+            assert e.value.code == "invalid_parameter" and "analysis" in str(e.value)
+            with pytest.raises(BipedError) as e:
+                await c.start_sweep(dict(ORBIT_SWEEP, analysis="run", period=2))
+            assert e.value.code == "invalid_parameter" and "period" in str(e.value)
+    run(body())

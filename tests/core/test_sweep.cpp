@@ -4,11 +4,13 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cstdio>
 #include <memory>
 #include <string>
 
 #include "biped/io/model_json.hpp"
 #include "biped/io/sweep.hpp"
+#include "biped/orbit.hpp"
 
 namespace biped::io {
 namespace {
@@ -61,6 +63,46 @@ TEST(Sweep, BadSweepsNameTheField) {
             "duration");
   EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"eta": [1]}, "extra": 1})"), "extra");
   EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"duration": [1]}})"), "grid.duration");
+}
+
+TEST(Sweep, AnOrbitSweepFindsEachPointsGaitAsBipedSimOrbitDoes) {
+  const SweepSpec spec = parse_sweep(
+      R"({"scenario": "steady", "set": {"controller": "regulated"}, "analysis": "orbit",
+          "grid": {"stance_force": [1400, 1750]}})",
+      kModel);
+  EXPECT_EQ(spec.analysis, SweepAnalysis::kOrbit);
+  const std::string header = sweep_csv_header(spec);
+  EXPECT_EQ(header.rfind("index,stance_force,converged,period,iterations,residual,speed,", 0), 0u) << header;
+  const auto model = std::make_shared<const Model>();
+  for (const SweepPoint& p : spec.points) {
+    const std::string row = point_csv_row(spec, p, model);
+    const Orbit direct = find_orbit(model, point_config(spec, p, kModel));
+    ASSERT_TRUE(direct.converged) << direct.why;
+    char speed[40], mult[40];
+    std::snprintf(speed, sizeof speed, ",%.9g,", direct.speed);
+    std::snprintf(mult, sizeof mult, ",%.9g,", direct.max_abs_multiplier);
+    EXPECT_NE(row.find(speed), std::string::npos) << row;
+    EXPECT_NE(row.find(mult), std::string::npos) << row;
+    EXPECT_NE(row.find(direct.stable ? ",true," : ",false,"), std::string::npos) << row;
+    EXPECT_EQ(std::count(row.begin(), row.end(), ','), std::count(header.begin(), header.end(), ','));
+  }
+  // a point without a gait is a row saying why, quoted when the reason has a comma
+  const SweepSpec none = parse_sweep(R"({"scenario": "no-extension", "analysis": "orbit", "grid": {"stance_force": [1400]}})", kModel);
+  const std::string row = point_csv_row(none, none.points[0], model);
+  EXPECT_NE(row.find(",false,"), std::string::npos) << row;
+  EXPECT_EQ(parse_sweep(R"({"scenario": "steady", "analysis": "orbit", "period": 2, "grid": {"eta": [1]}})", kModel).period, 2);
+}
+
+TEST(Sweep, AnOrbitSweepsOwnFieldsAreChecked) {
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"eta": [1]}, "analysis": "poincare"})"), "analysis");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"eta": [1]}, "analysis": 1})"), "analysis");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"eta": [1]}, "period": 2})"), "period");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"eta": [1]}, "analysis": "orbit", "period": 0})"), "period");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"eta": [1]}, "analysis": "orbit", "period": 1.5})"), "period");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"eta": [1]}, "analysis": "orbit", "warmup": -1})"), "warmup");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "grid": {"eta": [1]}, "analysis": "orbit",
+                         "changes": [{"t": 1, "key": "eta", "value": 1}]})"),
+            "changes");
 }
 
 // A few hundred bytes can describe a grid of millions of points: the point count is checked

@@ -133,7 +133,7 @@ class Subscription:
 
 class SweepTable:
     """A sweep's results: the CSV exactly as the server (and biped-sim) wrote it, and its rows
-    as dicts with numbers converted (empty cells are None)."""
+    as dicts with numbers converted, true/false as booleans (empty cells are None)."""
 
     def __init__(self, result):
         self.result = result
@@ -155,6 +155,8 @@ class SweepTable:
 def _cell(text):
     if text == "":
         return None
+    if text in ("true", "false"):  # an orbit sweep's converged and stable
+        return text == "true"
     try:
         v = float(text)
     except ValueError:

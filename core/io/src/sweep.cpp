@@ -3,12 +3,14 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
+#include <complex>
 #include <cstdio>
 #include <fstream>
 #include <sstream>
 
 #include "biped/io/model_json.hpp"
 #include "biped/io/run_record.hpp"
+#include "biped/orbit.hpp"
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 
@@ -93,13 +95,14 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
   }
   if (!j.is_object()) throw InvalidParameter("sweep", "must be a JSON object");
   for (const auto& [key, value] : j.items()) {
-    static const char* known[] = {"scenario",     "set",          "grid",    "points", "duration",
-                                  "speed_window", "settle_steps", "changes", "version"};
+    static const char* known[] = {"scenario", "set",     "grid",     "points", "duration", "speed_window",
+                                  "settle_steps", "changes", "version", "analysis", "period", "warmup"};
     bool ok = false;
     for (const char* k : known) ok = ok || key == k;
     if (!ok) {
       throw InvalidParameter(key, "unknown sweep field; known: scenario, set, grid, points, "
-                                  "duration, speed_window, settle_steps, changes, version");
+                                  "duration, speed_window, settle_steps, changes, version, analysis, "
+                                  "period, warmup");
     }
     (void)value;
   }
@@ -114,6 +117,26 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
   // the simulation keeps the last 10 s of CM positions for its mean speed
   spec.speed_window = number(j, "speed_window", 10.0, 0.01, 10.0);
   spec.settle_steps = static_cast<int>(number(j, "settle_steps", 10, 0, 1e6));
+  if (j.contains("analysis")) {
+    const ordered& a = j["analysis"];
+    if (!a.is_string() || (a.get<std::string>() != "run" && a.get<std::string>() != "orbit")) {
+      throw InvalidParameter("analysis", "must be \"run\" or \"orbit\"");
+    }
+    spec.analysis = a.get<std::string>() == "orbit" ? SweepAnalysis::kOrbit : SweepAnalysis::kRun;
+  }
+  for (const char* k : {"period", "warmup"}) {
+    if (j.contains(k) && spec.analysis != SweepAnalysis::kOrbit) {
+      throw InvalidParameter(k, "only for an orbit sweep (\"analysis\": \"orbit\")");
+    }
+    if (j.contains(k) && (!j[k].is_number() || j[k].get<double>() != std::floor(j[k].get<double>()))) {
+      throw InvalidParameter(k, "must be an integer");
+    }
+  }
+  spec.period = static_cast<int>(number(j, "period", 1, 1, 16));
+  spec.warmup_steps = static_cast<int>(number(j, "warmup", 20, 0, 10000));
+  if (spec.analysis == SweepAnalysis::kOrbit && j.contains("changes")) {
+    throw InvalidParameter("changes", "an orbit sweep has no live changes: the orbit is of fixed parameters");
+  }
   if (j.contains("set")) {
     if (!j["set"].is_object()) throw InvalidParameter("set", "must be an object {key: value}");
     for (const auto& [key, value] : j["set"].items()) {
@@ -289,6 +312,10 @@ SweepRow run_point(const SweepSpec& spec, const SweepPoint& point,
 std::string sweep_csv_header(const SweepSpec& spec) {
   std::string h = "index";
   for (const std::string& k : spec.keys) h += "," + k;
+  if (spec.analysis == SweepAnalysis::kOrbit) {
+    return h + ",converged,period,iterations,residual,speed,stride_time,eri_min,eri_max,max_abs_multiplier,"
+               "stable,m1_re,m1_im,m2_re,m2_im,why";
+  }
   h += ",outcome,fall_reason,fall_time,sim_time,mean_vx,steps,eri_mean,eri_sd,step_period,"
        "t_contact,t_flight,theta_o,vz_i,max_grf_leg_angle,max_friction_ratio";
   return h;
@@ -314,6 +341,44 @@ std::string sweep_csv_row(const SweepRow& r) {
        num(st.touchdown_angle) + "," + num(st.touchdown_vz) + "," + num(st.max_grf_leg_angle) +
        "," + num(st.max_friction_ratio);
   return s;
+}
+
+namespace {
+
+// A CSV field: text with a comma, a quote or a line break is quoted, its quotes doubled.
+std::string csv_field(const std::string& text) {
+  if (text.find_first_of(",\"\n\r") == std::string::npos) return text;
+  std::string q = "\"";
+  for (char c : text) q += c == '"' ? std::string("\"\"") : std::string(1, c);
+  return q + "\"";
+}
+
+std::string orbit_csv_row(const SweepPoint& point, const Orbit& o) {
+  std::string s = std::to_string(point.index);
+  for (const auto& kv : point.values) s += "," + kv.second;
+  double eri_min = std::nan(""), eri_max = std::nan("");
+  for (double e : o.eri) {
+    eri_min = std::isnan(eri_min) ? e : std::min(eri_min, e);
+    eri_max = std::isnan(eri_max) ? e : std::max(eri_max, e);
+  }
+  const auto m = [&](std::size_t k) { return k < o.multipliers.size() ? o.multipliers[k] : std::complex<double>(std::nan(""), std::nan("")); };
+  s += std::string(",") + (o.converged ? "true" : "false") + "," + std::to_string(o.period) + "," +
+       std::to_string(o.iterations) + "," + num(o.residual) + "," + (o.converged ? num(o.speed) : "") + "," +
+       (o.converged ? num(o.stride_time) : "") + "," + num(eri_min) + "," + num(eri_max) + "," +
+       (o.converged ? num(o.max_abs_multiplier) : "") + "," + (o.converged ? (o.stable ? "true" : "false") : "") +
+       "," + num(m(0).real()) + "," + num(m(0).imag()) + "," + num(m(1).real()) + "," + num(m(1).imag()) + "," +
+       csv_field(o.why);
+  return s;
+}
+
+}  // namespace
+
+std::string point_csv_row(const SweepSpec& spec, const SweepPoint& point, const std::shared_ptr<const Model>& model) {
+  if (spec.analysis == SweepAnalysis::kRun) return sweep_csv_row(run_point(spec, point, model));
+  OrbitOptions opt;
+  opt.period = spec.period;
+  opt.warmup_steps = spec.warmup_steps;
+  return orbit_csv_row(point, find_orbit(model, point_config(spec, point, *model), opt));
 }
 
 nlohmann::json sweep_row_json(const SweepRow& r) {
@@ -357,6 +422,11 @@ nlohmann::ordered_json sweep_description(const SweepSpec& spec, const Model& mod
   for (const auto& [k, v] : spec.fixed) fixed[k] = v;
   ordered d;
   d["scenario"] = spec.scenario;
+  d["analysis"] = spec.analysis == SweepAnalysis::kOrbit ? "orbit" : "run";
+  if (spec.analysis == SweepAnalysis::kOrbit) {
+    d["period"] = spec.period;
+    d["warmup"] = spec.warmup_steps;
+  }
   d["duration"] = spec.duration;
   d["speed_window"] = spec.speed_window;
   d["settle_steps"] = spec.settle_steps;

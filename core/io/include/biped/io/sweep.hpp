@@ -18,6 +18,11 @@
 //     "changes": [{"t": 5, "key": "stance_force", "value": 1500}]
 //                                                 // optional: live changes at simulated times
 //                                                 // (on the 1 ms grid), as a client makes them
+//     "analysis": "orbit",                        // optional: "run" (default) runs each point;
+//                                                 // "orbit" finds each point's periodic gait and
+//                                                 // its multipliers (docs/stability.md)
+//     "period": 1, "warmup": 20                   // optional, orbit only: steps per period, and
+//                                                 // steps of the plain run that start Newton
 //   }
 
 #include <cstddef>
@@ -37,8 +42,13 @@ struct SweepPoint {
   std::vector<std::pair<std::string, std::string>> values;
 };
 
+enum class SweepAnalysis { kRun, kOrbit };
+
 struct SweepSpec {
   std::string scenario;
+  SweepAnalysis analysis = SweepAnalysis::kRun;
+  int period = 1;         // orbit sweeps
+  int warmup_steps = 20;  // orbit sweeps
   std::vector<std::pair<std::string, std::string>> fixed;
   /// Keys that vary, in column order.
   std::vector<std::string> keys;
@@ -106,6 +116,11 @@ struct SweepRow {
 /// Runs one point to its end (deterministic: the same point gives the same row).
 SweepRow run_point(const SweepSpec& spec, const SweepPoint& point,
                    const std::shared_ptr<const Model>& model);
+
+/// Computes one point (a run, or an orbit for an orbit sweep) and gives its row of the table:
+/// what `biped-sim sweep` and the server's sweeps write.
+std::string point_csv_row(const SweepSpec& spec, const SweepPoint& point,
+                          const std::shared_ptr<const Model>& model);
 
 /// The results table's header and rows, CSV without a trailing newline.
 std::string sweep_csv_header(const SweepSpec& spec);
