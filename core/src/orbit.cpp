@@ -321,6 +321,12 @@ Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& con
   double residual = f.cwiseAbs().maxCoeff();
   using Mat = Eigen::Matrix<double, kApexStateSize, kApexStateSize>;
   for (o.iterations = 0; residual > options.tolerance; ++o.iterations) {
+    if (options.cancel != nullptr && options.cancel->load(std::memory_order_relaxed)) {
+      o.state = s;
+      o.residual = residual;
+      o.why = "cancelled";
+      return finish();
+    }
     if (o.iterations >= options.max_iterations) {
       o.state = s;
       o.residual = residual;
@@ -459,13 +465,12 @@ Orbit orbit_at(const std::shared_ptr<const Model>& model, const RunConfig& confi
 
 }  // namespace
 
-Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const std::string& key,
-                      double from, double to, const ContinuationOptions& options) {
-  const auto started = std::chrono::steady_clock::now();
+void check_continuation(const Model& model, const RunConfig& config, const std::string& key, double from,
+                        double to, int steps) {
   const ParamSpec* spec = find_param(key);
   if (spec == nullptr) {
     RunConfig probe = config;
-    set_param(probe, *model, key, 0.0);  // throws the unknown key's message, listing the keys
+    set_param(probe, model, key, 0.0);  // throws the unknown key's message, listing the keys
     throw InvalidParameter(key, "unknown parameter");
   }
   if (spec->kind != ParamKind::kNumber) {
@@ -477,12 +482,20 @@ Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig
   if (!std::isfinite(from) || !std::isfinite(to) || from == to) {
     throw InvalidParameter("from", "the range must be two different finite numbers");
   }
-  if (options.steps < 1 || options.steps > 1000) throw InvalidParameter("steps", "must be an integer in [1, 1000]");
+  if (steps < 1 || steps > 1000) throw InvalidParameter("steps", "must be an integer in [1, 1000]");
   {
     RunConfig probe = config;
-    set_param(probe, *model, key, from);  // range checks, naming the key
-    set_param(probe, *model, key, to);
+    set_param(probe, model, key, from);  // range checks, naming the key
+    validate(probe, model);
+    set_param(probe, model, key, to);
+    validate(probe, model);
   }
+}
+
+Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const std::string& key,
+                      double from, double to, const ContinuationOptions& options) {
+  const auto started = std::chrono::steady_clock::now();
+  check_continuation(*model, config, key, from, to, options.steps);
   Branch b;
   b.key = key;
   auto finish = [&]() -> Branch& {
@@ -493,10 +506,18 @@ Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig
   set_param(start, *model, key, from);
   Orbit first = find_orbit(model, start, options.orbit);
   if (!first.converged) {
-    b.why = "no orbit at the start (" + key + " = " + std::to_string(from) + "): " + first.why;
+    b.why = first.why == "cancelled" ? first.why : "no orbit at the start (" + key + " = " + std::to_string(from) + "): " + first.why;
     return finish();
   }
   b.points.push_back({from, std::move(first)});
+  auto cancelled = [&] {
+    if (options.on_point && !options.on_point(b.points.back())) {
+      b.why = "cancelled";
+      return true;
+    }
+    return false;
+  };
+  if (cancelled()) return finish();
   const double full_step = (to - from) / options.steps;
   double step = full_step;
   int halvings = 0;
@@ -513,6 +534,10 @@ Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig
       guess = p1.orbit.state + (p1.orbit.state - p0.orbit.state) * ((next - p1.value) / (p1.value - p0.value));
     }
     Orbit o = orbit_at(model, config, key, next, guess, options.orbit);
+    if (!o.converged && o.why == "cancelled") {
+      b.why = "cancelled";
+      return finish();
+    }
     if (!o.converged) {
       if (halvings >= options.max_halvings) {
         b.why = "the branch stops between " + key + " = " + std::to_string(last) + " and " + std::to_string(next) +
@@ -562,6 +587,7 @@ Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig
       b.bifurcations.push_back(f);
     }
     b.points.push_back({next, std::move(o)});
+    if (cancelled()) return finish();
     halvings = 0;
     step = full_step;
   }

@@ -124,6 +124,12 @@ struct Server::Impl final : net::SessionHost {
       case v1::ClientMessage::kCancelSweep:
         *reply.mutable_sweep_cancelled() = sweeps.cancel(msg.cancel_sweep());
         break;
+      case v1::ClientMessage::kAnalyze:
+        *reply.mutable_analysis_started() = sweeps.analyze(msg.analyze(), encoding, source.connection, source.sweep_sink);
+        break;
+      case v1::ClientMessage::kCancelAnalysis:
+        *reply.mutable_analysis_cancelled() = sweeps.cancel_analysis(msg.cancel_analysis());
+        break;
       case v1::ClientMessage::kSubscribe:
       case v1::ClientMessage::kUnsubscribe:
         throw std::logic_error("subscriptions are the session's");

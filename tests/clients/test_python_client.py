@@ -601,3 +601,86 @@ def test_orbit_sweep_gives_each_points_gait_and_its_stability(server, bins, bina
                 await c.start_sweep(dict(ORBIT_SWEEP, analysis="run", period=2))
             assert e.value.code == "invalid_parameter" and "period" in str(e.value)
     run(body())
+
+
+def test_analysis_orbit_continuation_cancel_and_refusals(server, binary):
+    regulated = {"controller": "regulated"}
+
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            seen = []
+            a = await c.start_analysis("orbit", "steady", regulated, on_orbit=lambda o, d, t: seen.append((d, t)))
+            assert a.total == 1 and a.state_variables[6] == ("hip_vx", "m/s")
+            r = await a.result(30)
+            assert r.complete and not r.cancelled and r.error == "" and seen == [(1, 1)]
+            (o,) = r.orbits
+            assert o.converged and o.period == 1 and o.residual <= 1e-9 and o.stable
+            assert abs(o.speed - 3.0) < 0.01 and len(o.eri) == 1 and len(o.state) == 25
+            assert len(o.multipliers) == 25 and o.max_abs_multiplier == o.multipliers[0].abs < 1
+            assert abs(a.state_of(o)["hip_vx"] - o.state[6]) == 0
+
+            nodes = []
+            r = await c.analyze("continuation", "steady", regulated, param="stance_force", start=1400, stop=1600,
+                                steps=4, on_orbit=lambda o, d, t: nodes.append((o.value, d, t)), timeout=60)
+            assert r.complete and [n[0] for n in nodes] == [1400, 1450, 1500, 1550, 1600]
+            assert [n[1:] for n in nodes] == [(k, 5) for k in range(1, 6)]
+            assert [o.value for o in r.orbits] == [1400, 1450, 1500, 1550, 1600]
+            assert r.orbits[0].stable and not r.orbits[-1].stable
+            (b,) = r.bifurcations
+            assert b.kind == "period_doubling" and 1450 < b.lo <= b.value <= b.hi < 1500
+            assert b.inside.re >= -1 > b.outside.re
+
+            # a no-gait answer is a result, not an error
+            r = await c.analyze("orbit", "no-extension")
+            assert not r.complete and not r.orbits[0].converged and r.orbits[0].why
+
+            long = await c.start_analysis("continuation", "steady", regulated, param="stance_force", start=1050,
+                                          stop=1750, steps=400)
+            await asyncio.sleep(0.3)
+            reply = await long.cancel()
+            assert reply.analysis_id == long.id and reply.total == 401 and reply.done < 401
+            r = await long.result(30)
+            assert r.cancelled and not r.complete and r.why == "cancelled" and len(r.orbits) < 401
+            with pytest.raises(BipedError) as e:
+                await long.cancel()
+            assert e.value.code == "unknown_analysis" and e.value.field == "cancelAnalysis.analysisId"
+
+            bad = [
+                (dict(kind="orbit", scenario="nope"), "unknown_scenario", "analyze.run.scenario"),
+                (dict(kind="orbit", params={"nosuch": 1}), "invalid_parameter", "nosuch"),  # as createRun names it
+                (dict(kind="orbit", period=17), "out_of_range", "analyze.period"),
+                (dict(kind="orbit", warmup_steps=10001), "out_of_range", "analyze.warmupSteps"),
+                (dict(kind="orbit", tolerance=5.0), "out_of_range", "analyze.tolerance"),
+                (dict(kind="orbit", param="stance_force"), "invalid_value", "analyze.param"),
+                (dict(kind="orbit", steps=3), "invalid_value", "analyze.steps"),
+                (dict(kind="continuation"), "invalid_value", "analyze.param"),
+                (dict(kind="continuation", param="controller", start=0, stop=1), "invalid_parameter", "analyze.param"),
+                (dict(kind="continuation", param="stance_force", start=1400, stop=1400), "invalid_parameter",
+                 "analyze.from"),
+                (dict(kind="continuation", param="stance_force", start=1400, stop=-3), "invalid_parameter",
+                 "analyze.param"),
+                (dict(kind="continuation", param="stance_force", start=1400, stop=1500, steps=1001), "out_of_range",
+                 "analyze.steps"),
+            ]
+            for options, code, field in bad:
+                kind = options.pop("kind")
+                with pytest.raises(BipedError) as e:
+                    await c.start_analysis(kind, **options)
+                assert (e.value.code, e.value.field) == (code, field), (options, e.value)
+                assert e.value.message
+            # the run request's fields an analysis has no use for are refused, not ignored
+            for field, value, path in [("pacing", pb.PACING_AS_FAST_AS_POSSIBLE, "analyze.run.pacing"),
+                                       ("client_key", "k", "analyze.run.clientKey"),
+                                       ("duration_s", 5.0, "analyze.run.durationS"),
+                                       ("fork_of", "r1", "analyze.run.forkOf")]:
+                run = pb.CreateRunRequest(scenario="steady")
+                setattr(run, field, value)
+                with pytest.raises(BipedError) as e:
+                    await c._request("analyze", pb.AnalyzeRequest(run=run, kind=pb.ANALYSIS_KIND_ORBIT))
+                assert (e.value.code, e.value.field) == ("invalid_value", path)
+            with pytest.raises(BipedError) as e:
+                await c._request("analyze", pb.AnalyzeRequest(run=pb.CreateRunRequest()))
+            assert (e.value.code, e.value.field) == ("invalid_value", "analyze.kind")
+            # and the connection still works
+            assert (await c.analyze("orbit", "steady", regulated)).complete
+    run(body())

@@ -201,6 +201,51 @@ class Sweep:
         return reply.sweep_cancelled
 
 
+class Analysis:
+    """A gait analysis running on the server (docs/stability.md). `orbits` holds the orbits
+    found so far (AnalysisProgress.orbit, OrbitInfo), `progress` (done, total); `state_variables`
+    names the entries of each orbit's `state`."""
+
+    def __init__(self, client, started):
+        self._client = client
+        self.id = started.analysis_id
+        self.total = started.total
+        self.state_variables = [(v.name, v.unit) for v in started.state_variables]
+        self.progress = (0, started.total)
+        self.orbits = []
+        self._done = asyncio.get_running_loop().create_future()
+        self._on_orbit = None
+
+    def _push(self, msg):
+        if msg.HasField("analysis_progress"):
+            p = msg.analysis_progress
+            self.progress = (p.done, p.total)
+            self.orbits.append(p.orbit)
+            if self._on_orbit:
+                self._on_orbit(p.orbit, p.done, p.total)
+        elif msg.HasField("analysis_result") and not self._done.done():
+            self._done.set_result(msg.analysis_result)
+            self._client._sweeps.pop(self.id, None)
+
+    def _fail(self, exc):
+        if not self._done.done():
+            self._done.set_exception(exc)
+
+    def state_of(self, orbit):
+        """An orbit's fixed point as {name: value} (units in `state_variables`)."""
+        return {name: v for (name, _), v in zip(self.state_variables, orbit.state)}
+
+    async def result(self, timeout=None):
+        """The AnalysisResult: orbits, bifurcations, complete and why, cancelled, wall_s."""
+        return await asyncio.wait_for(asyncio.shield(self._done), timeout)
+
+    async def cancel(self):
+        """Asks the server to stop at its next Newton iteration; result() then gives the orbits
+        found so far. Returns the CancelAnalysisReply."""
+        reply = await self._client._request("cancel_analysis", pb.CancelAnalysisRequest(analysis_id=self.id))
+        return reply.analysis_cancelled
+
+
 class Client:
     """One connection. `owner_token` is the token this connection's runs belong to, known after
     hello() (connect() with `owner_token` says hello at once): present it in a later connection
@@ -270,6 +315,9 @@ class Client:
             target = self._subs.get(key)
         elif kind in ("sweep_progress", "sweep_result"):
             key = getattr(msg, kind).sweep_id
+            target = self._sweeps.get(key)
+        elif kind in ("analysis_progress", "analysis_result"):
+            key = getattr(msg, kind).analysis_id
             target = self._sweeps.get(key)
         else:
             return
@@ -402,6 +450,38 @@ class Client:
         self._sweeps[sweep.id] = sweep
         self._adopt(sweep.id, sweep)
         return sweep
+
+    async def start_analysis(self, kind="orbit", scenario=None, params=None, *, integrator="", period=1,
+                             warmup_steps=None, tolerance=0.0, param="", start=0.0, stop=0.0, steps=0,
+                             on_orbit=None):
+        """Starts a gait analysis on the server's sweep threads: `kind` "orbit" (the periodic
+        gait and its Floquet multipliers) or "continuation" (`param` from `start` to `stop` in
+        `steps` intervals, with the bifurcations between them). `scenario`, `params` and
+        `integrator` are those of create_run. `on_orbit(orbit, done, total)` is called as each
+        orbit is found. Returns an Analysis to wait on or cancel."""
+        kinds = {"orbit": pb.ANALYSIS_KIND_ORBIT, "continuation": pb.ANALYSIS_KIND_CONTINUATION}
+        if kind not in kinds:
+            raise ValueError(f"kind must be one of {sorted(kinds)}, got {kind!r}")
+        run = pb.CreateRunRequest(scenario=scenario or "", integrator=integrator)
+        for k, v in (params or {}).items():
+            run.params.append(_param(k, v))
+        req = pb.AnalyzeRequest(run=run, kind=kinds[kind], period=period, tolerance=tolerance, param=param,
+                                to=float(stop), steps=steps)
+        setattr(req, "from", float(start))
+        if warmup_steps is not None:
+            req.warmup_steps = warmup_steps
+        started = (await self._request("analyze", req)).analysis_started
+        analysis = Analysis(self, started)
+        analysis._on_orbit = on_orbit
+        self._sweeps[analysis.id] = analysis
+        self._adopt(analysis.id, analysis)
+        return analysis
+
+    async def analyze(self, kind="orbit", scenario=None, params=None, timeout=None, **options):
+        """Runs a gait analysis to its end and returns its AnalysisResult (start_analysis's
+        options)."""
+        analysis = await self.start_analysis(kind, scenario, params, **options)
+        return await analysis.result(timeout)
 
     async def sweep(self, spec, shard="", on_progress=None, timeout=None):
         """Runs a sweep to its end and returns its SweepTable."""

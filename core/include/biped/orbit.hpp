@@ -21,7 +21,9 @@
 // section. No other symmetry exists, so every multiplier counts. Memory entries the next step
 // overwrites give multipliers 0 (they are listed, not hidden).
 
+#include <atomic>
 #include <complex>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -97,6 +99,8 @@ struct OrbitOptions {
   double jacobian_step = 1e-6;
   /// Steps of a plain run that make the starting guess (when none is given).
   int warmup_steps = 20;
+  /// When set and true, Newton stops at its next iteration (converged false, why "cancelled").
+  const std::atomic<bool>* cancel = nullptr;
 };
 
 struct Orbit {
@@ -163,6 +167,9 @@ struct ContinuationOptions {
   int max_halvings = 4;
   /// Bisections that locate a bifurcation between two nodes.
   int locate_bisections = 10;
+  /// Called with each node as it is found (the first included); returning false stops the
+  /// walk (complete false, why "cancelled").
+  std::function<bool(const BranchPoint&)> on_point;
 };
 
 /// Natural-parameter continuation of the periodic gait of `config` in `key` from `from` to `to`:
@@ -173,6 +180,9 @@ struct ContinuationOptions {
 /// duration), and for an empty range or a step count outside [1, 1000].
 Branch continue_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const std::string& key,
                       double from, double to, const ContinuationOptions& options = {});
+/// The checks continue_orbit makes before it computes anything (the same InvalidParameter).
+void check_continuation(const Model& model, const RunConfig& config, const std::string& key, double from,
+                        double to, int steps);
 
 /// The index of the ApexState entry called `name` (apex_state_variables), or -1.
 int apex_state_index(const std::string& name);

@@ -7,17 +7,17 @@
 
 namespace biped::server {
 
-Resolved resolve(const v1::CreateRunRequest& req, const Model& model) {
+Resolved resolve(const v1::CreateRunRequest& req, const Model& model, const std::string& field) {
   Resolved out;
   const std::string scenario_name = req.scenario().empty() ? "steady" : req.scenario();
   try {
     out.scenario = &find_scenario(scenario_name);
   } catch (const InvalidParameter& e) {
-    throw RequestError("unknown_scenario", e.what(), "createRun.scenario");
+    throw RequestError("unknown_scenario", e.what(), field + ".scenario");
   }
   out.config = out.scenario->config;
   for (int i = 0; i < req.params_size(); ++i) {
-    set_from(out.config, model, req.params(i), "createRun.params[" + std::to_string(i) + "]");
+    set_from(out.config, model, req.params(i), field + ".params[" + std::to_string(i) + "]");
   }
   try {
     if (!req.integrator().empty()) biped::set_param(out.config, model, "integrator", req.integrator());

@@ -3,6 +3,8 @@
 // (scenario, every parameter, the integrator, duration and pacing) before a run
 // exists. Errors are RequestError naming the request's field.
 
+#include <string>
+
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/server/config.hpp"
@@ -19,7 +21,8 @@ struct Resolved {
   RunSpec spec() const { return {scenario->name, config, schedule}; }
 };
 
-Resolved resolve(const v1::CreateRunRequest& req, const Model& model);
+/// `field` names the request in error fields ("createRun"; "analyze.run" for an analysis).
+Resolved resolve(const v1::CreateRunRequest& req, const Model& model, const std::string& field = "createRun");
 
 /// How a run is paced: real time, a multiple of it, or as fast as possible.
 struct Pacing {

@@ -1,5 +1,7 @@
 #include "wire.hpp"
 
+#include <complex>
+
 #include "biped/server/request_error.hpp"
 #include "biped/server/wire_step.hpp"
 
@@ -81,6 +83,42 @@ void add_params(const RunConfig& config, v1::RunInfo& out) {
       p->set_number(get_param(config, spec.key));
     }
   }
+}
+
+namespace {
+
+void to_proto(const std::complex<double>& m, v1::Multiplier& out) {
+  out.set_re(m.real());
+  out.set_im(m.imag());
+  out.set_abs(std::abs(m));
+}
+
+}  // namespace
+
+void to_proto(const Orbit& o, double value, v1::OrbitInfo& out) {
+  out.set_value(value);
+  out.set_converged(o.converged);
+  out.set_why(o.why);
+  out.set_period(static_cast<std::uint32_t>(o.period));
+  out.set_iterations(static_cast<std::uint32_t>(o.iterations));
+  out.set_residual(o.residual);
+  for (int k = 0; k < kApexStateSize; ++k) out.add_state(o.state[k]);
+  out.set_speed(o.speed);
+  out.set_stride_time(o.stride_time);
+  for (double e : o.eri) out.add_eri(e);
+  for (const auto& m : o.multipliers) to_proto(m, *out.add_multipliers());
+  out.set_max_abs_multiplier(o.max_abs_multiplier);
+  out.set_stable(o.stable);
+  out.set_wall_s(o.wall_seconds);
+}
+
+void to_proto(const Bifurcation& b, v1::Bifurcation& out) {
+  out.set_kind(to_string(b.kind));
+  out.set_value(b.value);
+  out.set_lo(b.lo);
+  out.set_hi(b.hi);
+  to_proto(b.inside, *out.mutable_inside());
+  to_proto(b.outside, *out.mutable_outside());
 }
 
 }  // namespace biped::server

@@ -5,6 +5,7 @@
 
 #include <string>
 
+#include "biped/orbit.hpp"
 #include "biped/params.hpp"
 #include "biped/run.hpp"
 #include "biped/simulation.hpp"
@@ -25,5 +26,8 @@ ParamSetting setting_of(const v1::ParamValue& p, const std::string& path);
 void set_from(RunConfig& config, const Model& model, const v1::ParamValue& p, const std::string& path);
 /// Every parameter's value in `config`, as RunInfo lists them.
 void add_params(const RunConfig& config, v1::RunInfo& out);
+/// A periodic orbit (at a continuation's parameter `value`).
+void to_proto(const Orbit& orbit, double value, v1::OrbitInfo& out);
+void to_proto(const Bifurcation& b, v1::Bifurcation& out);
 
 }  // namespace biped::server

@@ -9,6 +9,11 @@
 // Several sweeps take turns point by point.
 // A sweep belongs to its connection: it is cancelled when the connection closes. Cancelling
 // stops handing out points; the points already running finish and their rows are kept.
+//
+// The same threads compute gait analyses (AnalyzeRequest, docs/stability.md): an analysis is one
+// task, taking its turn beside the sweeps' points; it reports each orbit as it is found and
+// stops at its next Newton iteration when cancelled. Analyses count against the same limits
+// (max-sweeps-per-connection, max-sweeps).
 
 #include <cstdint>
 #include <memory>
@@ -50,7 +55,14 @@ class Sweeps {
                          const std::weak_ptr<SweepSink>& sink);
   /// Cancels a running sweep (any connection may). Throws RequestError(unknown_sweep).
   v1::CancelSweepReply cancel(const v1::CancelSweepRequest& request);
-  /// Cancels every sweep the closed connection owned.
+  /// Validates the analysis (its run request as createRun checks it, its kind and range) and
+  /// queues it. Throws RequestError (invalid_parameter or invalid_value naming the field,
+  /// unknown_scenario, too_many_sweeps).
+  v1::AnalysisStarted analyze(const v1::AnalyzeRequest& request, Encoding encoding, std::uint64_t owner,
+                              const std::weak_ptr<SweepSink>& sink);
+  /// Cancels a running analysis (any connection may). Throws RequestError(unknown_analysis).
+  v1::CancelAnalysisReply cancel_analysis(const v1::CancelAnalysisRequest& request);
+  /// Cancels every sweep and analysis the closed connection owned.
   void connection_closed(std::uint64_t owner);
   /// Stops handing out points (shutdown); the threads end after their current point and are
   /// joined by the destructor. Returns at once.
