@@ -25,6 +25,7 @@
 #include <vector>
 
 #include <atomic>
+#include <mutex>
 #include <thread>
 
 #include "biped/io/model_json.hpp"
@@ -285,6 +286,46 @@ int cmd_run(int argc, char** argv) {
   return kExitOk;
 }
 
+// Computes a sweep's (or shard's) points on `jobs` threads; its table, header first.
+std::string sweep_table(const biped::io::SweepSpec& spec, const std::shared_ptr<const biped::Model>& model, int jobs,
+                        bool quiet, const char* what, const char* unit) {
+  const std::vector<biped::io::SweepPoint>& mine = spec.points;  // only the shard's were made
+  std::vector<std::string> rows(mine.size());
+  std::atomic<size_t> next{0}, done{0};
+  std::atomic<bool> failed{false};  // a point failed: the others stop, its error is thrown
+  auto worker = [&] {
+    for (size_t k; !failed && (k = next.fetch_add(1)) < mine.size();) {
+      try {
+        rows[k] = biped::io::point_csv_row(spec, mine[k], model);
+      } catch (...) {
+        failed = true;
+        throw;
+      }
+      const size_t d = done.fetch_add(1) + 1;
+      if (!quiet) std::fprintf(stderr, "\r%s: %zu/%zu %s", what, d, mine.size(), unit);
+    }
+  };
+  std::exception_ptr error;
+  std::mutex error_mu;
+  auto guarded = [&] {
+    try {
+      worker();
+    } catch (...) {
+      std::lock_guard lock(error_mu);
+      if (!error) error = std::current_exception();
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < std::min<int>(jobs, static_cast<int>(mine.size())); ++t) pool.emplace_back(guarded);
+  guarded();
+  for (auto& t : pool) t.join();
+  if (!quiet) std::fprintf(stderr, "\n");
+  if (error) std::rethrow_exception(error);
+  std::string table = biped::io::sweep_csv_header(spec) + "\n";
+  for (const std::string& r : rows) table += r + "\n";
+  return table;
+}
+
 int cmd_sweep(int argc, char** argv) {
   std::string file, out_file, model_file, shard_text = "0/1";
   int jobs = 1;
@@ -333,23 +374,7 @@ int cmd_sweep(int argc, char** argv) {
     std::cout << d.dump(2) << '\n';
     return kExitOk;
   }
-  const std::vector<biped::io::SweepPoint>& mine = spec.points;  // only the shard's were made
-  std::vector<std::string> rows(mine.size());
-  std::atomic<size_t> next{0}, done{0};
-  auto worker = [&] {
-    for (size_t k; (k = next.fetch_add(1)) < mine.size();) {
-      rows[k] = biped::io::point_csv_row(spec, mine[k], model);
-      const size_t d = done.fetch_add(1) + 1;
-      if (!quiet) std::fprintf(stderr, "\rsweep: %zu/%zu points", d, mine.size());
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < std::min<int>(jobs, static_cast<int>(mine.size())); ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
-  if (!quiet) std::fprintf(stderr, "\n");
-  std::string table = biped::io::sweep_csv_header(spec) + "\n";
-  for (const std::string& r : rows) table += r + "\n";
+  const std::string table = sweep_table(spec, model, jobs, quiet, "sweep", "points");
   if (out_file.empty()) {
     std::cout << table;
   } else {
@@ -614,69 +639,23 @@ int cmd_basin(int argc, char** argv) {
   }
   resolve_analysis(a, "basin");
   if (grid.empty()) throw UsageError("basin needs at least one --grid VAR=FROM:TO:N");
-  for (std::size_t k = 0; k < grid.size(); ++k) {
-    for (std::size_t m = 0; m < k; ++m) {
-      if (grid[k].index == grid[m].index) throw biped::InvalidParameter("grid", grid[k].name + " is given twice");
-    }
-  }
-  const auto [shard, shards] = biped::io::parse_shard(shard_text);
-  long total = 1;
+  // a basin is a sweep (docs/sweeps.md): the same table as `biped-sim sweep` of this file
+  nlohmann::ordered_json file = {{"scenario", a.scenario}, {"analysis", "basin"}, {"period", orbit_opt.period},
+                                 {"warmup", orbit_opt.warmup_steps}, {"max_steps", opt.max_steps}};
+  nlohmann::ordered_json sets = nlohmann::ordered_json::object();
+  for (const auto& [k, v] : a.sets) sets[k] = v;
+  if (!sets.empty()) file["set"] = std::move(sets);
+  nlohmann::ordered_json axes = nlohmann::ordered_json::array();
   for (const GridAxis& g : grid) {
-    total *= g.count;
-    if (total > 10'000'000) throw biped::InvalidParameter("grid", "more than 10 000 000 points");
+    nlohmann::ordered_json values = nlohmann::ordered_json::array();
+    for (int k = 0; k < g.count; ++k) values.push_back(g.value(k));
+    axes.push_back({{"key", g.name}, {"values", std::move(values)}});
   }
-  const biped::Orbit orbit = biped::find_orbit(a.model, a.config, orbit_opt);
-  std::vector<biped::ApexState> apexes;
-  if (orbit.converged) {
-    apexes = biped::orbit_apexes(a.model, a.config, orbit);
-    if (!quiet) std::fprintf(stderr, "basin: the orbit: %s\n", orbit_line(orbit).c_str());
-  } else if (!quiet) {
-    std::fprintf(stderr, "basin: no orbit (%s): points are classed as other_attractor, fell or undecided\n",
-                 orbit.why.c_str());
-  }
-  std::vector<long> mine;
-  for (long k = shard; k < total; k += shards) mine.push_back(k);
-  std::vector<std::string> rows(mine.size());
-  std::atomic<std::size_t> next{0}, done{0};
-  auto point_values = [&](long index) {
-    std::vector<double> v(grid.size());
-    for (std::size_t g = grid.size(); g-- > 0;) {
-      v[g] = grid[g].value(static_cast<int>(index % grid[g].count));
-      index /= grid[g].count;
-    }
-    return v;
-  };
-  auto worker = [&] {
-    for (std::size_t k; (k = next.fetch_add(1)) < mine.size();) {
-      const std::vector<double> v = point_values(mine[k]);
-      biped::ApexState start = orbit.state;
-      for (std::size_t g = 0; g < grid.size(); ++g) start[grid[g].index] = v[g];
-      const biped::BasinOutcome o = biped::basin_outcome(a.model, a.config, apexes, start, opt);
-      std::string row = std::to_string(mine[k]);
-      char buf[64];
-      for (double x : v) {
-        std::snprintf(buf, sizeof buf, ",%.17g", x);
-        row += buf;
-      }
-      std::snprintf(buf, sizeof buf, ",%s,%d,%d,", biped::to_string(o.kind), o.steps, o.period);
-      row += buf;
-      std::snprintf(buf, sizeof buf, "%.17g,%.17g,", o.speed, o.distance);
-      row += buf;
-      row += o.detail;
-      rows[k] = std::move(row);
-      const std::size_t d = done.fetch_add(1) + 1;
-      if (!quiet) std::fprintf(stderr, "\rbasin: %zu/%zu points", d, mine.size());
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < std::min<int>(jobs, static_cast<int>(mine.size())); ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
-  if (!quiet) std::fprintf(stderr, "\n");
-  std::string table = "index";
-  for (const GridAxis& g : grid) table += "," + g.name;
-  table += ",outcome,steps,period,speed,distance,detail\n";
-  for (const std::string& r : rows) table += r + "\n";
+  file["grid"] = std::move(axes);
+  const auto [shard, shards] = biped::io::parse_shard(shard_text);
+  const biped::io::SweepSpec spec = biped::io::parse_sweep(file.dump(), *a.model, biped::io::kMaxSweepPoints,
+                                                           biped::io::Shard{shard, shards});
+  const std::string table = sweep_table(spec, a.model, jobs, quiet, "basin", "points");
   if (out_file.empty()) {
     std::cout << table;
   } else {

@@ -105,6 +105,36 @@ TEST(Sweep, AnOrbitSweepsOwnFieldsAreChecked) {
             "changes");
 }
 
+TEST(Sweep, ABasinSweepRunsFromTheOrbitWithItsApexVariablesReplaced) {
+  const SweepSpec spec = parse_sweep(
+      R"({"scenario": "steady", "set": {"controller": "regulated"}, "analysis": "basin", "max_steps": 200,
+          "grid": [{"key": "hip_vx", "values": [2.0, 3.0]}, {"key": "hip_z", "values": [0.85]}]})",
+      kModel);
+  EXPECT_EQ(spec.analysis, SweepAnalysis::kBasin);
+  EXPECT_EQ(sweep_csv_header(spec), "index,hip_vx,hip_z,outcome,steps,period,speed,distance,detail");
+  const auto model = std::make_shared<const Model>();
+  const Orbit o = find_orbit(model, point_config(spec, spec.points[0], kModel));
+  ASSERT_TRUE(o.converged) << o.why;
+  for (const SweepPoint& p : spec.points) {
+    ApexState start = o.state;
+    start[apex_state_index("hip_vx")] = std::stod(p.values[0].second);
+    start[apex_state_index("hip_z")] = std::stod(p.values[1].second);
+    BasinOptions bo;
+    bo.max_steps = 200;
+    const BasinOutcome direct = basin_outcome(model, point_config(spec, p, kModel), orbit_apexes(model, point_config(spec, p, kModel), o), start, bo);
+    const std::string row = point_csv_row(spec, p, model);
+    EXPECT_NE(row.find(std::string(",") + to_string(direct.kind) + "," + std::to_string(direct.steps) + ","), std::string::npos)
+        << row;
+  }
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "analysis": "basin", "grid": {"stance_force": [1400]}})"), "grid.stance_force");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "analysis": "basin", "grid": {"hip_vx": ["x"]}})"), "grid.hip_vx[0]");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "analysis": "basin", "points": [{"hip_vx": "x"}]})"), "points[0].hip_vx");
+  EXPECT_EQ(field_of(R"({"scenario": "steady", "analysis": "orbit", "max_steps": 5, "grid": {"eta": [1]}})"), "max_steps");
+  // no gait: the point says so, naming the analysis
+  const SweepSpec none = parse_sweep(R"({"scenario": "no-extension", "analysis": "basin", "grid": {"hip_vx": [3]}})", kModel);
+  EXPECT_THROW(point_csv_row(none, none.points[0], model), InvalidParameter);
+}
+
 // A few hundred bytes can describe a grid of millions of points: the point count is checked
 // before any point is made, so refusing one costs no more than reading it.
 TEST(Sweep, TooManyPointsAreRefusedBeforeAnyIsMade) {

@@ -6,6 +6,7 @@
 #include <complex>
 #include <cstdio>
 #include <fstream>
+#include <mutex>
 #include <sstream>
 
 #include "biped/io/model_json.hpp"
@@ -58,6 +59,12 @@ void check_key(const std::string& key, const std::string& field) {
 
 }  // namespace
 
+struct BasinTarget {
+  std::once_flag once;
+  Orbit orbit;
+  std::vector<ApexState> apexes;
+};
+
 SweepTooLarge::SweepTooLarge(const std::string& field, double points, std::size_t max_points, int shards)
     : InvalidParameter(field, [&] {
         char buf[128];
@@ -96,13 +103,13 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
   if (!j.is_object()) throw InvalidParameter("sweep", "must be a JSON object");
   for (const auto& [key, value] : j.items()) {
     static const char* known[] = {"scenario", "set",     "grid",     "points", "duration", "speed_window",
-                                  "settle_steps", "changes", "version", "analysis", "period", "warmup"};
+                                  "settle_steps", "changes", "version", "analysis", "period", "warmup", "max_steps"};
     bool ok = false;
     for (const char* k : known) ok = ok || key == k;
     if (!ok) {
       throw InvalidParameter(key, "unknown sweep field; known: scenario, set, grid, points, "
                                   "duration, speed_window, settle_steps, changes, version, analysis, "
-                                  "period, warmup");
+                                  "period, warmup, max_steps");
     }
     (void)value;
   }
@@ -119,14 +126,17 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
   spec.settle_steps = static_cast<int>(number(j, "settle_steps", 10, 0, 1e6));
   if (j.contains("analysis")) {
     const ordered& a = j["analysis"];
-    if (!a.is_string() || (a.get<std::string>() != "run" && a.get<std::string>() != "orbit")) {
-      throw InvalidParameter("analysis", "must be \"run\" or \"orbit\"");
+    const std::string name = a.is_string() ? a.get<std::string>() : "";
+    if (name != "run" && name != "orbit" && name != "basin") {
+      throw InvalidParameter("analysis", "must be \"run\", \"orbit\" or \"basin\"");
     }
-    spec.analysis = a.get<std::string>() == "orbit" ? SweepAnalysis::kOrbit : SweepAnalysis::kRun;
+    spec.analysis = name == "orbit" ? SweepAnalysis::kOrbit : name == "basin" ? SweepAnalysis::kBasin : SweepAnalysis::kRun;
   }
-  for (const char* k : {"period", "warmup"}) {
-    if (j.contains(k) && spec.analysis != SweepAnalysis::kOrbit) {
-      throw InvalidParameter(k, "only for an orbit sweep (\"analysis\": \"orbit\")");
+  for (const char* k : {"period", "warmup", "max_steps"}) {
+    const bool basin_only = std::string(k) == "max_steps";
+    if (j.contains(k) && (basin_only ? spec.analysis != SweepAnalysis::kBasin : spec.analysis == SweepAnalysis::kRun)) {
+      throw InvalidParameter(k, basin_only ? "only for a basin sweep (\"analysis\": \"basin\")"
+                                           : "only for an orbit or basin sweep (\"analysis\": \"orbit\" or \"basin\")");
     }
     if (j.contains(k) && (!j[k].is_number() || j[k].get<double>() != std::floor(j[k].get<double>()))) {
       throw InvalidParameter(k, "must be an integer");
@@ -134,9 +144,28 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
   }
   spec.period = static_cast<int>(number(j, "period", 1, 1, 16));
   spec.warmup_steps = static_cast<int>(number(j, "warmup", 20, 0, 10000));
-  if (spec.analysis == SweepAnalysis::kOrbit && j.contains("changes")) {
-    throw InvalidParameter("changes", "an orbit sweep has no live changes: the orbit is of fixed parameters");
+  spec.max_steps = static_cast<int>(number(j, "max_steps", 300, 1, 100000));
+  if (spec.analysis != SweepAnalysis::kRun && j.contains("changes")) {
+    throw InvalidParameter("changes", "an orbit or basin sweep has no live changes: the orbit is of fixed parameters");
   }
+  if (spec.analysis == SweepAnalysis::kBasin) spec.basin = std::make_shared<BasinTarget>();
+  // a basin's axes are the orbit's apex variables (apex_state_variables), any other sweep's
+  // parameters
+  const bool basin = spec.analysis == SweepAnalysis::kBasin;
+  auto axis_key = [&](const std::string& key, const std::string& field) {
+    if (!basin) return check_key(key, field);
+    if (apex_state_index(key) < 0) {
+      std::string known;
+      for (const auto& v : apex_state_variables()) known += (known.empty() ? "" : ", ") + std::string(v.name);
+      throw InvalidParameter(field, "a basin sweeps the orbit's apex variables; unknown '" + key + "'; known: " + known);
+    }
+  };
+  auto axis_value = [&](const std::string& key, const std::string& value) {
+    if (!basin) return check_param_text(key, value);
+    char* end = nullptr;
+    const double x = std::strtod(value.c_str(), &end);
+    if (value.empty() || *end != '\0' || !std::isfinite(x)) throw InvalidParameter(key, "must be a finite number");
+  };
   if (j.contains("set")) {
     if (!j["set"].is_object()) throw InvalidParameter("set", "must be an object {key: value}");
     for (const auto& [key, value] : j["set"].items()) {
@@ -174,7 +203,7 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
     if (g.is_object()) {
       for (const auto& [key, values] : g.items()) {
         const std::string field = "grid." + key;
-        check_key(key, field);
+        axis_key(key, field);
         if (!values.is_array() || values.empty()) {
           throw InvalidParameter(field, "must be a non-empty array of values");
         }
@@ -192,7 +221,7 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
           throw InvalidParameter(field, "must be {\"key\": name, \"values\": [v, ...]}");
         }
         const std::string key = g[a]["key"].get<std::string>();
-        check_key(key, field + ".key");
+        axis_key(key, field + ".key");
         std::vector<std::string> texts;
         const ordered& values = g[a]["values"];
         for (size_t i = 0; i < values.size(); ++i) {
@@ -219,7 +248,7 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
     for (size_t a = 0; a < axes.size(); ++a) {
       for (size_t i = 0; i < axes[a].second.size(); ++i) {
         try {
-          check_param_text(axes[a].first, axes[a].second[i]);
+          axis_value(axes[a].first, axes[a].second[i]);
         } catch (const InvalidParameter& e) {
           throw InvalidParameter("grid." + axes[a].first + "[" + std::to_string(i) + "]", e.what());
         }
@@ -254,8 +283,15 @@ SweepSpec parse_sweep(const std::string& text, const Model& model, std::size_t m
       SweepPoint p;
       p.index = static_cast<int>(i);
       for (const auto& [key, value] : pts[i].items()) {
-        check_key(key, field + "." + key);
+        axis_key(key, field + "." + key);
         p.values.emplace_back(key, value_text(value, field + "." + key));
+        if (basin) {  // (a run's values are checked as the point's whole run, below)
+          try {
+            axis_value(key, p.values.back().second);
+          } catch (const InvalidParameter& e) {
+            throw InvalidParameter(field + "." + key, e.what());
+          }
+        }
         bool known = false;
         for (const std::string& k : spec.keys) known = known || k == key;
         if (!known) spec.keys.push_back(key);
@@ -285,7 +321,9 @@ SweepSpec load_sweep_file(const std::string& path, const Model& model, Shard sha
 RunConfig point_config(const SweepSpec& spec, const SweepPoint& point, const Model& model) {
   RunConfig c = find_scenario(spec.scenario).config;
   for (const auto& [k, v] : spec.fixed) set_param(c, model, k, std::string_view(v));
-  for (const auto& [k, v] : point.values) set_param(c, model, k, std::string_view(v));
+  if (spec.analysis != SweepAnalysis::kBasin) {  // a basin's values are apex variables
+    for (const auto& [k, v] : point.values) set_param(c, model, k, std::string_view(v));
+  }
   c.duration = spec.duration;
   validate(c, model);
   return c;
@@ -312,6 +350,7 @@ SweepRow run_point(const SweepSpec& spec, const SweepPoint& point,
 std::string sweep_csv_header(const SweepSpec& spec) {
   std::string h = "index";
   for (const std::string& k : spec.keys) h += "," + k;
+  if (spec.analysis == SweepAnalysis::kBasin) return h + ",outcome,steps,period,speed,distance,detail";
   if (spec.analysis == SweepAnalysis::kOrbit) {
     return h + ",converged,period,iterations,residual,speed,stride_time,eri_min,eri_max,max_abs_multiplier,"
                "stable,m1_re,m1_im,m2_re,m2_im,why";
@@ -378,7 +417,26 @@ std::string point_csv_row(const SweepSpec& spec, const SweepPoint& point, const 
   OrbitOptions opt;
   opt.period = spec.period;
   opt.warmup_steps = spec.warmup_steps;
-  return orbit_csv_row(point, find_orbit(model, point_config(spec, point, *model), opt));
+  const RunConfig config = point_config(spec, point, *model);
+  if (spec.analysis == SweepAnalysis::kOrbit) return orbit_csv_row(point, find_orbit(model, config, opt));
+  BasinTarget& target = *spec.basin;
+  std::call_once(target.once, [&] {
+    target.orbit = find_orbit(model, config, opt);
+    if (target.orbit.converged) target.apexes = orbit_apexes(model, config, target.orbit);
+  });
+  if (!target.orbit.converged) {
+    throw InvalidParameter("analysis", "no periodic gait to find the basin of: " + target.orbit.why);
+  }
+  ApexState start = target.orbit.state;
+  for (const auto& [k, v] : point.values) start[apex_state_index(k)] = std::strtod(v.c_str(), nullptr);
+  BasinOptions bo;
+  bo.max_steps = spec.max_steps;
+  const BasinOutcome o = basin_outcome(model, config, target.apexes, start, bo);
+  std::string s = std::to_string(point.index);
+  for (const auto& kv : point.values) s += "," + kv.second;
+  s += std::string(",") + to_string(o.kind) + "," + std::to_string(o.steps) + "," + std::to_string(o.period) + "," +
+       num(o.speed) + "," + num(o.distance) + "," + csv_field(o.detail);
+  return s;
 }
 
 nlohmann::json sweep_row_json(const SweepRow& r) {
@@ -422,11 +480,12 @@ nlohmann::ordered_json sweep_description(const SweepSpec& spec, const Model& mod
   for (const auto& [k, v] : spec.fixed) fixed[k] = v;
   ordered d;
   d["scenario"] = spec.scenario;
-  d["analysis"] = spec.analysis == SweepAnalysis::kOrbit ? "orbit" : "run";
-  if (spec.analysis == SweepAnalysis::kOrbit) {
+  d["analysis"] = spec.analysis == SweepAnalysis::kOrbit ? "orbit" : spec.analysis == SweepAnalysis::kBasin ? "basin" : "run";
+  if (spec.analysis != SweepAnalysis::kRun) {
     d["period"] = spec.period;
     d["warmup"] = spec.warmup_steps;
   }
+  if (spec.analysis == SweepAnalysis::kBasin) d["max_steps"] = spec.max_steps;
   d["duration"] = spec.duration;
   d["speed_window"] = spec.speed_window;
   d["settle_steps"] = spec.settle_steps;

@@ -20,12 +20,16 @@
 //                                                 // (on the 1 ms grid), as a client makes them
 //     "analysis": "orbit",                        // optional: "run" (default) runs each point;
 //                                                 // "orbit" finds each point's periodic gait and
-//                                                 // its multipliers (docs/stability.md)
-//     "period": 1, "warmup": 20                   // optional, orbit only: steps per period, and
-//                                                 // steps of the plain run that start Newton
+//                                                 // its multipliers; "basin" runs each point from
+//                                                 // the base run's orbit with the grid's apex
+//                                                 // variables replaced (docs/stability.md)
+//     "period": 1, "warmup": 20,                  // optional, orbit and basin: steps per period,
+//                                                 // and steps of the plain run that start Newton
+//     "max_steps": 300                            // optional, basin: steps before "undecided"
 //   }
 
 #include <cstddef>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -42,13 +46,19 @@ struct SweepPoint {
   std::vector<std::pair<std::string, std::string>> values;
 };
 
-enum class SweepAnalysis { kRun, kOrbit };
+enum class SweepAnalysis { kRun, kOrbit, kBasin };
+
+/// A basin sweep's target: the base run's orbit, found once per sweep (sweep.cpp).
+struct BasinTarget;
 
 struct SweepSpec {
   std::string scenario;
   SweepAnalysis analysis = SweepAnalysis::kRun;
   int period = 1;         // orbit sweeps
   int warmup_steps = 20;  // orbit sweeps
+  int max_steps = 300;    // basin sweeps
+  /// Basin sweeps: the orbit every point starts from, shared by the points (and threads).
+  std::shared_ptr<BasinTarget> basin;
   std::vector<std::pair<std::string, std::string>> fixed;
   /// Keys that vary, in column order.
   std::vector<std::string> keys;
