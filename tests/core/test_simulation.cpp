@@ -55,7 +55,7 @@ TEST_P(EnergyBalance, EnergyChangeIsActuatorWorkMinusImpactLosses) {
   RunConfig c = regulated(8.0);
   c.integrator = GetParam();
   // RK4's own truncation error in the work integral is ~1e-5 of the energy at 1 ms; at 0.25 ms
-  // it is below 1e-6 (see docs/validation.md)
+  // it is below 1e-6
   c.dt = 0.00025;
   if (c.integrator == IntegratorKind::kDopri5) {
     c.dt = 0.01;
