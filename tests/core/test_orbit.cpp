@@ -171,6 +171,35 @@ TEST(Continuation, ReproducesTheFixedPointsFoundDirectlyAndLocatesThePeriodDoubl
   EXPECT_LT(f.outside.real(), -1.0);
 }
 
+// The paper's claim (VIII.B): its rules settle at 3 m/s with ERI near 1. Under the literal rules
+// that gait exists at a touchdown angle of 0.50 rad (inside the paper's 20-30 degrees) but it is
+// a saddle (a real multiplier above +1) beside a slower stable gait at the same angle.
+TEST(Continuation, TheLiteralThreeMetrePerSecondGaitIsASaddleBesideASlowStableGait) {
+  const auto model = table_one();
+  biped::RunConfig c = biped::find_scenario("steady").config;
+  biped::set_param(c, *model, "controller", std::string_view("paper"));
+  biped::ContinuationOptions opt;
+  opt.orbit.warmup_steps = 60;
+  opt.steps = 2;
+  biped::set_param(c, *model, "touchdown_angle", 0.48);
+  const biped::Branch b = biped::continue_orbit(model, c, "touchdown_angle", 0.48, 0.50, opt);
+  ASSERT_TRUE(b.complete) << b.why;
+  const biped::Orbit& saddle = b.points.back().orbit;
+  EXPECT_NEAR(saddle.speed, 3.0, 0.05);
+  ASSERT_EQ(saddle.eri.size(), 1u);
+  EXPECT_NEAR(saddle.eri[0], 1.0, 0.02) << "the equilibrium of eq. (11)";
+  EXPECT_FALSE(saddle.stable);
+  EXPECT_GT(saddle.multipliers[0].real(), 1.0) << "a saddle, not a flip";
+  EXPECT_NEAR(saddle.multipliers[0].imag(), 0.0, 1e-9);
+
+  biped::set_param(c, *model, "touchdown_angle", 0.50);
+  const biped::Orbit slow = biped::find_orbit(model, c, opt.orbit);
+  ASSERT_TRUE(slow.converged) << slow.why;
+  EXPECT_TRUE(slow.stable);
+  EXPECT_LT(slow.speed, saddle.speed - 0.5);
+  EXPECT_GT(slow.speed, 2.0);
+}
+
 TEST(Continuation, RefusesWhatItCannotFollow) {
   const auto model = table_one();
   const biped::RunConfig c = regulated();
