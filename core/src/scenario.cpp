@@ -14,6 +14,22 @@ const std::vector<Scenario>& scenarios() {
     steady.config.duration = 30.0;
     out.push_back(steady);
 
+    // Two other readings of the literal rules, both inside the paper's "20-30 degrees" of leg
+    // angle (docs/reproduction.md): where they settle, and why `steady` keeps 0.30 rad.
+    Scenario slow = steady;
+    slow.name = "steady-slow";
+    slow.description =
+        "the steady run under the literal rules at a touchdown angle of 0.52 rad (30 deg): it "
+        "settles within a few steps on a stable gait at 2.40 m/s, ERI 1.07";
+    slow.config.control.touchdown_angle = 0.52;
+
+    Scenario saddle = steady;
+    saddle.name = "steady-saddle";
+    saddle.description =
+        "the steady run under the literal rules at a touchdown angle of 0.50 rad, where their "
+        "3 m/s gait (ERI 0.99) is unstable: released at 3 m/s it leaves it for a gait at 2.32 m/s";
+    saddle.config.control.touchdown_angle = 0.50;
+
     Scenario no_ext = steady;
     no_ext.name = "no-extension";
     no_ext.description = "Section VIII.B: the steady run with delta l = 0, which slows down";
@@ -35,6 +51,8 @@ const std::vector<Scenario>& scenarios() {
     robust.study_key = "stance_force";
     robust.study_values = {1050.0, 1225.0, 1400.0, 1575.0, 1750.0};
     out.push_back(robust);
+    out.push_back(slow);
+    out.push_back(saddle);
     return out;
   }();
   return list;

@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "biped/orbit.hpp"
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
@@ -124,6 +125,29 @@ TEST(PaperClaimsLiteral, AccelerateScheduleEndsFasterThanItStarted) {
   const Outcome o = run("accelerate", ControllerMode::kPaper);
   // the schedule's extra extension and force keep adding speed with nothing to stop it
   EXPECT_GT(o.mean_speed_last_10s, 4.0);
+}
+
+// The other readings (docs/reproduction.md): at 0.52 rad the literal rules settle within a few
+// steps, on the stable periodic gait the stride map finds, at 2.4 m/s; at 0.50 rad their 3 m/s
+// gait is a saddle, and a run released at 3 m/s leaves it for the slow gait.
+TEST(PaperClaimsLiteral, AtThirtyDegreesTheRunSettlesOnTheStrideMapsSlowGait) {
+  auto model = std::make_shared<const Model>();
+  for (const char* name : {"steady-slow", "steady-saddle"}) {
+    const Outcome o = run(name, ControllerMode::kPaper);
+    EXPECT_FALSE(o.fell) << name << " fell at " << o.fall_time;
+    RunConfig c = find_scenario(name).config;
+    c.control.mode = ControllerMode::kPaper;
+    OrbitOptions opt;
+    opt.warmup_steps = 60;
+    const Orbit orbit = find_orbit(model, c, opt);
+    ASSERT_TRUE(orbit.converged) << name << ": " << orbit.why;
+    EXPECT_TRUE(orbit.stable) << name;
+    EXPECT_NEAR(o.mean_speed_last_10s, orbit.speed, 0.02) << name << ": the run ends on the orbit";
+    EXPECT_LT(orbit.speed, 2.6) << name;
+    EXPECT_GT(orbit.speed, 2.2) << name;
+    ASSERT_EQ(orbit.eri.size(), 1u);
+    EXPECT_NEAR(orbit.eri[0], 1.07, 0.02) << name;
+  }
 }
 
 class RobustnessLiteral : public ::testing::TestWithParam<double> {};
