@@ -264,10 +264,11 @@ Eigen::Matrix<double, kApexStateSize, kApexStateSize> StrideMap::jacobian(const 
 }
 
 std::optional<ApexState> apex_after_steps(const std::shared_ptr<const Model>& model, const RunConfig& config,
-                                          int steps, std::string* why) {
+                                          int steps, std::string* why, std::vector<double>* apex_speeds) {
   RunConfig c = config;
   c.duration = 0.0;
   Simulation sim(model, c);
+  if (apex_speeds != nullptr) apex_speeds->clear();
   for (int k = 0; k < steps; ++k) {
     if (!sim.advance_to_event(EventType::kTouchdown, sim.state().t + kMaxStepTime)) {
       if (why != nullptr) {
@@ -276,6 +277,12 @@ std::optional<ApexState> apex_after_steps(const std::shared_ptr<const Model>& mo
                                   : "no touchdown within 5 s";
       }
       return std::nullopt;
+    }
+    // the apex of this step's flight (the last one is met below); a run that falls first is
+    // caught at the next touchdown
+    if (apex_speeds != nullptr && k + 1 < steps &&
+        sim.advance_to_event(EventType::kApex, sim.state().t + kMaxStepTime)) {
+      apex_speeds->push_back(sim.state().qd[kX]);
     }
   }
   if (!sim.advance_to_event(EventType::kApex, sim.state().t + kMaxStepTime)) {
@@ -286,6 +293,7 @@ std::optional<ApexState> apex_after_steps(const std::shared_ptr<const Model>& mo
     }
     return std::nullopt;
   }
+  if (apex_speeds != nullptr) apex_speeds->push_back(sim.state().qd[kX]);
   return reduce_at_apex(sim);
 }
 
@@ -395,14 +403,18 @@ Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& con
 
 Orbit find_orbit(const std::shared_ptr<const Model>& model, const RunConfig& config, const OrbitOptions& options) {
   std::string why;
-  const std::optional<ApexState> guess = apex_after_steps(model, config, options.warmup_steps, &why);
+  std::vector<double> speeds;
+  const std::optional<ApexState> guess = apex_after_steps(model, config, options.warmup_steps, &why, &speeds);
   if (!guess) {
     Orbit o;
     o.period = options.period;
     o.why = "no starting guess: " + why;
+    o.warmup_apex_speeds = std::move(speeds);
     return o;
   }
-  return find_orbit(model, config, *guess, options);
+  Orbit o = find_orbit(model, config, *guess, options);
+  o.warmup_apex_speeds = std::move(speeds);
+  return o;
 }
 
 const char* to_string(Bifurcation::Kind kind) {

@@ -141,6 +141,37 @@ TEST(Orbit, WhatDoesNotConvergeSaysWhyAndBadInputIsRefused) {
   EXPECT_NE(r.why.find("not finite"), std::string::npos);
 }
 
+TEST(Orbit, TheWarmUpsApexSpeedsAreThePlainRunsAndApproachTheOrbit) {
+  const auto model = table_one();
+  biped::RunConfig c = regulated();
+  biped::set_param(c, *model, "initial_speed", 2.6);  // a start off the orbit: a visible transient
+  biped::OrbitOptions opt;
+  opt.warmup_steps = 12;
+  const biped::Orbit o = biped::find_orbit(model, c, opt);
+  ASSERT_TRUE(o.converged) << o.why;
+  ASSERT_EQ(o.warmup_apex_speeds.size(), 12u) << "one apex per warm-up step";
+  // recording stops the run at every apex; it is the same run, so the same starting guess
+  std::vector<double> speeds;
+  const auto recorded = biped::apex_after_steps(model, c, 12, nullptr, &speeds);
+  const auto plain = biped::apex_after_steps(model, c, 12, nullptr);
+  ASSERT_TRUE(recorded && plain);
+  EXPECT_EQ(*recorded, *plain);
+  EXPECT_EQ(speeds, o.warmup_apex_speeds);
+  const int vx = biped::apex_state_index("hip_vx");
+  EXPECT_EQ(speeds.back(), (*plain)[vx]) << "the last is where Newton started";
+  // each apex speed is the one a plain run has at that apex, after that many steps
+  for (int steps : {1, 5}) {
+    const auto apex = biped::apex_after_steps(model, c, steps, nullptr);
+    ASSERT_TRUE(apex);
+    EXPECT_EQ(speeds[static_cast<std::size_t>(steps - 1)], (*apex)[vx]) << "after step " << steps;
+  }
+  // the transient approaches the fixed point's hip speed
+  const double v_star = o.state[vx];
+  EXPECT_LT(std::abs(speeds.back() - v_star), 0.5 * std::abs(speeds.front() - v_star));
+  // an orbit from a given guess has no warm-up
+  EXPECT_TRUE(biped::find_orbit(model, c, o.state, opt).warmup_apex_speeds.empty());
+}
+
 TEST(Continuation, ReproducesTheFixedPointsFoundDirectlyAndLocatesThePeriodDoubling) {
   const auto model = table_one();
   biped::ContinuationOptions opt;

@@ -4,7 +4,11 @@
 #include <google/protobuf/util/message_differencer.h>
 #include <nlohmann/json.hpp>
 
+#include <optional>
+
 #include "biped/io/run_record.hpp"
+#include "biped/orbit.hpp"
+#include "biped/scenario.hpp"
 #include "server_fixture.hpp"
 #include "stream_helpers.hpp"
 
@@ -47,6 +51,44 @@ TEST(Api, HelloDescribesTheServerInBothEncodings) {
   auto first = c.next_stream(5s);
   ASSERT_TRUE(first && first->has_frame());
   EXPECT_EQ(first->frame().subscription_id(), sub.subscribed().subscription_id());
+}
+
+TEST(Api, AnOrbitAnalysisCarriesItsWarmUpsApexSpeeds) {
+  RunningServer server;
+  WsClient c(server.port());
+  v1::ClientMessage m;
+  m.set_request_id("a");
+  auto* a = m.mutable_analyze();
+  a->mutable_run()->set_scenario("steady");
+  auto* p = a->mutable_run()->add_params();
+  p->set_key("controller");
+  p->set_text("regulated");
+  a->set_kind(v1::ANALYSIS_KIND_ORBIT);
+  a->set_warmup_steps(8);
+  const v1::ServerMessage started = c.request(m, Encoding::kJson);
+  ASSERT_TRUE(started.has_analysis_started()) << started.DebugString();
+  std::optional<v1::AnalysisResult> result;
+  const auto deadline = std::chrono::steady_clock::now() + 60s;
+  while (!result && std::chrono::steady_clock::now() < deadline) {
+    auto s = c.next_stream(100ms);
+    if (s && s->has_analysis_result()) result = s->analysis_result();
+  }
+  ASSERT_TRUE(result) << "no analysisResult";
+  ASSERT_EQ(result->orbits_size(), 1);
+  const v1::OrbitInfo& o = result->orbits(0);
+  ASSERT_TRUE(o.converged()) << o.why();
+  // the core's orbit of the same configuration, warm-up included
+  const auto model = std::make_shared<const Model>();
+  RunConfig config = find_scenario("steady").config;
+  set_param(config, *model, "controller", std::string_view("regulated"));
+  OrbitOptions options;
+  options.warmup_steps = 8;
+  const Orbit core = find_orbit(model, config, options);
+  ASSERT_EQ(o.warmup_apex_speeds_size(), 8);
+  ASSERT_EQ(core.warmup_apex_speeds.size(), 8u);
+  for (int k = 0; k < 8; ++k) {
+    EXPECT_DOUBLE_EQ(o.warmup_apex_speeds(k), core.warmup_apex_speeds[static_cast<std::size_t>(k)]) << k;
+  }
 }
 
 // One encoding's view of a run: created paused, subscribed, resumed, read to the end.

@@ -73,7 +73,8 @@ v1::ServerMessage WsClient::request(const v1::ClientMessage& message, Encoding e
     if (!server::decode(r->data, r->binary ? Encoding::kBinary : Encoding::kJson, m, &error)) {
       throw std::runtime_error("undecodable server message: " + error + ": " + r->data.substr(0, 200));
     }
-    if (m.has_frame() || m.has_event()) {
+    // stream messages are kept for next_stream
+    if (m.has_frame() || m.has_event() || m.has_analysis_progress() || m.has_analysis_result()) {
       stream.push_back(std::move(m));
       continue;
     }
@@ -97,7 +98,7 @@ std::optional<v1::ServerMessage> WsClient::next_stream(std::chrono::milliseconds
     if (!server::decode(r->data, r->binary ? Encoding::kBinary : Encoding::kJson, m)) {
       throw std::runtime_error("undecodable server message: " + r->data.substr(0, 200));
     }
-    if (m.has_frame() || m.has_event()) return m;
+    if (m.has_frame() || m.has_event() || m.has_analysis_progress() || m.has_analysis_result()) return m;
   }
 }
 

@@ -50,7 +50,8 @@ class WsClient {
   /// request_id; stream messages read meanwhile are kept in `stream`. Throws on timeout.
   v1::ServerMessage request(const v1::ClientMessage& message, Encoding encoding,
                             std::chrono::milliseconds timeout = 10s);
-  /// The next frame or event (from `stream` first), or nothing after `timeout`.
+  /// The next frame, event, analysis progress or result (from `stream` first), or nothing after
+  /// `timeout`.
   std::optional<v1::ServerMessage> next_stream(std::chrono::milliseconds timeout);
 
   std::deque<v1::ServerMessage> stream;

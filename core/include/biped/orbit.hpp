@@ -86,9 +86,12 @@ class StrideMap {
 };
 
 /// The apex after `steps` touchdowns of a plain run of `config` (its schedule left out): a
-/// starting guess for a fixed point. Empty, with `why`, when the run falls first.
+/// starting guess for a fixed point. Empty, with `why`, when the run falls first. When
+/// `apex_speeds` is given it receives the hip's forward speed (m/s) at the flight apex after
+/// each step, the last being the returned apex's (the run is the same: it only stops there).
 std::optional<ApexState> apex_after_steps(const std::shared_ptr<const Model>& model,
-                                          const RunConfig& config, int steps, std::string* why);
+                                          const RunConfig& config, int steps, std::string* why,
+                                          std::vector<double>* apex_speeds = nullptr);
 
 struct OrbitOptions {
   int period = 1;
@@ -119,6 +122,10 @@ struct Orbit {
   double max_abs_multiplier = 0.0;
   bool stable = false;  // every multiplier inside the unit circle
   double wall_seconds = 0.0;
+  /// The warm-up that made the starting guess: the hip's forward speed (m/s) at the apex after
+  /// each step of the plain run, the last being where Newton started (empty when the guess was
+  /// given). With state's hip_vx, the transient that approaches the orbit on the return map.
+  std::vector<double> warmup_apex_speeds;
 };
 
 /// Newton shooting for a fixed point of the stride map from `guess`, then the Floquet

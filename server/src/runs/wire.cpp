@@ -110,6 +110,7 @@ void to_proto(const Orbit& o, double value, v1::OrbitInfo& out) {
   out.set_max_abs_multiplier(o.max_abs_multiplier);
   out.set_stable(o.stable);
   out.set_wall_s(o.wall_seconds);
+  for (double v : o.warmup_apex_speeds) out.add_warmup_apex_speeds(v);
 }
 
 void to_proto(const Bifurcation& b, v1::Bifurcation& out) {
