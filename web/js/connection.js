@@ -115,6 +115,8 @@ export class Connection {
           break;
         case "frame":
         case "event":
+        case "analysisProgress":
+        case "analysisResult":
           this.handlers.onStream(message);
           break;
         case "error":

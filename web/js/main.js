@@ -9,6 +9,7 @@ import { loadToken, setToken, hasToken, socketAddress, tokenRefused, TokenForm }
 import { loadOwnerToken, keepOwnerToken, forgetOwnerToken } from "./owner.js";
 import { RunView } from "./runview.js";
 import { StartForm } from "./startform.js";
+import { AnalysisPane } from "./analysis.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
 
 const connectionBadge = document.getElementById("connection");
@@ -17,11 +18,14 @@ const serverMessages = document.getElementById("server-messages");
 const panesHost = document.getElementById("panes");
 const runsBody = document.querySelector("#runs tbody");
 const formHost = document.getElementById("form-host");
+const analysisSection = document.getElementById("analysis");
+const analysisToggle = document.getElementById("analysis-toggle");
 
 const app = {
   connection: null,
   hello: null,
   panes: { a: null, b: null },
+  analysis: null,  // the gait-analysis pane, made with the first hello
   wanted: { a: null, b: null },  // the run each pane shows, kept across reconnects
 };
 
@@ -40,6 +44,7 @@ app.connection = new Connection(() => socketAddress(wsUrl), {
     document.body.dataset.connection = state;
     connectionDetail.textContent = detail;
     if (state === "token needed") tokenForm.show(hasToken()); else tokenForm.hide();
+    app.analysis?.connectionChanged(state);
   },
   onOpen: () => start().catch((error) => showServerMessage(`could not start: ${error.message}`)),
   onStream: dispatch,
@@ -59,6 +64,8 @@ function dispatch(message) {
     const pane = paneOf(message.event.subscriptionId);
     pane?.onEvent(message.event);
     if (["EVENT_TYPE_FALL", "EVENT_TYPE_FINISHED", "EVENT_TYPE_STOPPED", "EVENT_TYPE_RESET"].includes(message.event.type)) refreshRuns();
+  } else if (message.analysisProgress || message.analysisResult) {
+    app.analysis?.onStream(message);
   } else if (message.error) {
     showServerMessage(`server error ${message.error.code}: ${message.error.message}`);
   }
@@ -96,6 +103,9 @@ async function start() {
     app.maxRateHz = hello.limits?.maxRateHz;
     const form = new StartForm(hello, createRun);
     formHost.replaceChildren(form.element);
+    app.analysis = new AnalysisPane(hello, app.connection);
+    document.getElementById("analysis-host").replaceChildren(app.analysis.element);
+    analysisToggle.disabled = false;
     app.panes.a = new RunView("a", paneContext("a"));
     panesHost.append(app.panes.a.element);
     app.wanted.a = query.get("run") || hello.demoRunId;
@@ -179,6 +189,20 @@ async function createRun(body, target) {
 function forkInto(name, runId) {
   return createRun({ forkOf: runId }, name);
 }
+
+// The gait-analysis pane opens above the runs (?analysis in the address keeps it open).
+function showAnalysis(open) {
+  analysisSection.hidden = !open;
+  analysisToggle.setAttribute("aria-expanded", String(open));
+  const url = new URL(location.href);
+  if (open) url.searchParams.set("analysis", ""); else url.searchParams.delete("analysis");
+  history.replaceState(null, "", url);
+  if (open) { app.analysis?.resize(); document.getElementById("analysis-title").focus(); }
+  else analysisToggle.focus();
+}
+analysisToggle.addEventListener("click", () => showAnalysis(analysisSection.hidden));
+document.getElementById("analysis-close").addEventListener("click", () => showAnalysis(false));
+if (query.has("analysis")) { analysisSection.hidden = false; analysisToggle.setAttribute("aria-expanded", "true"); }
 
 let runsTimer = null;
 async function refreshRuns() {
