@@ -94,10 +94,13 @@ export class ApiClient {
     this.pending = new Map();
     this.frames = new Map();   // subscriptionId -> frames
     this.events = new Map();   // subscriptionId -> events
+    this.analyses = new Map(); // analysisId -> {progress: [AnalysisProgress], result}
     ws.on("message", (data) => {
       const message = JSON.parse(data.toString());
       if (message.frame) push(this.frames, message.frame.subscriptionId, message.frame);
       else if (message.event) push(this.events, message.event.subscriptionId, message.event);
+      else if (message.analysisProgress) this.analysis(message.analysisProgress.analysisId).progress.push(message.analysisProgress);
+      else if (message.analysisResult) this.analysis(message.analysisResult.analysisId).result = message.analysisResult;
       const waiting = this.pending.get(message.requestId);
       if (waiting) { this.pending.delete(message.requestId); waiting(message); }
     });
@@ -125,6 +128,22 @@ export class ApiClient {
     if (!this.frames.has(id)) this.frames.set(id, []);
     if (!this.events.has(id)) this.events.set(id, []);
     return { id, frames: () => this.frames.get(id), events: () => this.events.get(id) };
+  }
+
+  analysis(id) {
+    if (!this.analyses.has(id)) this.analyses.set(id, { progress: [], result: null });
+    return this.analyses.get(id);
+  }
+
+  /**
+   * Runs an AnalyzeRequest to its end: {started, progress, result}, or {error} when refused.
+   */
+  async analyze(body, { timeoutMs = 120000 } = {}) {
+    const reply = await this.request("analyze", body);
+    if (!reply.analysisStarted) return { error: reply.error };
+    const id = reply.analysisStarted.analysisId;
+    const result = await waitFor(() => this.analysis(id).result, { timeoutMs, what: `the result of analysis ${id}` });
+    return { started: reply.analysisStarted, progress: this.analysis(id).progress, result };
   }
 
   close() { this.ws.close(); }

@@ -947,3 +947,175 @@ describe("a past the server does not replay: a run too long for it, a run kept o
     }
   });
 });
+
+describe("the gait-analysis pane", () => {
+  let aServer, aApi, viewer, tab;
+  const ORBIT = { run: { scenario: "steady", params: [{ key: "controller", text: "regulated" }] }, kind: "ANALYSIS_KIND_ORBIT" };
+  const continuation = (from, to, steps) => ({ ...ORBIT, kind: "ANALYSIS_KIND_CONTINUATION", param: "stance_force", from, to, steps });
+  const status = () => tab.page.locator("#an-status").textContent();
+  const figure = (name) => tab.page.locator(`#analysis figure[data-plot="${name}"]`);
+  const data = async (name, key) => figure(name).getAttribute(`data-${key}`);
+  // what the page holds settles with the result: its status says done (or cancelled, refused)
+  const settled = (pattern, what) => waitFor(async () => { const s = await status(); return pattern.test(s) && s; }, { what, timeoutMs: 60000 });
+  const shownId = () => tab.page.locator("#analysis").getAttribute("data-analysis-id");
+  /** Starts the analysis the form holds and waits until a new one's status matches `pattern`. */
+  async function run(pattern, what, start = () => tab.page.click("#an-start")) {
+    const before = await shownId();
+    await start();
+    await waitFor(async () => (await shownId()) !== before, { what: `${what}: started` });
+    const id = await shownId();
+    return waitFor(async () => { const s = await status(); return s.startsWith(`${id} `) && pattern.test(s) && s; }, { what, timeoutMs: 60000 });
+  }
+  /** Fills the form: a continuation of the regulated steady gait, or its orbit. */
+  async function fill({ kind = "orbit", from = "", to = "", steps = "", period = "" } = {}) {
+    const p = tab.page;
+    await p.selectOption("#an-scenario", "steady");
+    await p.selectOption("#an-controller", "regulated");
+    await p.selectOption("#an-kind", kind);
+    if (kind === "continuation") {
+      await p.selectOption("#an-param", "stance_force");
+      await p.fill("#an-from", String(from));
+      await p.fill("#an-to", String(to));
+      await p.fill("#an-steps", String(steps));
+    }
+    await p.fill("#an-period", String(period));
+  }
+
+  before(async () => {
+    aServer = await startServer();
+    aApi = await ApiClient.connect(aServer.port);
+    viewer = await openBrowser();
+    tab = { page: viewer.page, consoleErrors: viewer.consoleErrors };
+    await tab.page.goto(aServer.url);
+    await waitFor(async () => (await tab.page.locator("#connection").textContent()) === "connected", { what: "connected badge" });
+  });
+  after(async () => {
+    await viewer?.close();
+    aApi?.close();
+    await aServer?.stop();
+  });
+
+  test("an orbit of the regulated steady gait: the unit-circle plot holds the server's multipliers, stated stable; the return map approaches the fixed point", async () => {
+    const toggle = tab.page.locator("#analysis-toggle");
+    await waitFor(async () => !(await toggle.isDisabled()), { what: "the analysis button enabled by the hello" });
+    await toggle.click();
+    assert.equal(await toggle.getAttribute("aria-expanded"), "true");
+    assert.ok(await tab.page.locator("#analysis").isVisible(), "the pane opens");
+    await fill();
+    // by keyboard: the Start button takes Enter
+    await run(/done/, "the orbit analysis done", async () => {
+      await tab.page.locator("#an-start").focus();
+      await tab.page.keyboard.press("Enter");
+    });
+    assert.equal(await tab.page.locator("#an-progress").textContent(), "1 / 1 orbits");
+
+    const direct = await aApi.analyze(ORBIT);
+    assert.ok(direct.result, "the API's own analysis");
+    const orbit = direct.result.orbits[0];
+    assert.equal(orbit.converged, true);
+    const sent = orbit.multipliers.map((m) => [m.re ?? 0, m.im ?? 0]).sort((a, b) => a[0] - b[0] || a[1] - b[1]);
+    const shown = JSON.parse(await data("multipliers", "multipliers"));
+    assert.equal(shown.length, sent.length, "one point per multiplier");
+    assert.equal(shown.length, 25, "the apex state's 25 multipliers");
+    shown.forEach(([re, im], k) => {
+      assert.ok(Math.abs(re - sent[k][0]) < 1e-9 && Math.abs(im - sent[k][1]) < 1e-9, `multiplier ${k}: ${re} ${im} against ${sent[k]}`);
+    });
+    const summary = tab.page.locator("#an-summary");
+    assert.match(await summary.locator('[data-field="stability"]').textContent(), /^stable: all 25 multipliers inside the unit circle/);
+    assert.equal(await summary.locator('[data-field="maxAbs"]').textContent(), orbit.maxAbsMultiplier.toFixed(4));
+    assert.equal(await summary.locator('[data-field="speed"]').textContent(), `${orbit.speed.toFixed(4)} m/s`);
+    assert.match(await summary.locator('[data-field="converged"]').textContent(), /^yes: period 1, \d+ Newton iterations/);
+    assert.ok(orbit.maxAbsMultiplier < 1 && orbit.stable, "the server says stable");
+
+    // the return map: the warm-up's apexes step to step, and the fixed point's hip speed
+    const speeds = orbit.warmupApexSpeeds;
+    assert.equal(speeds.length, 20, "the default warm-up of 20 steps");
+    assert.equal(Number(await data("return-map", "points")), speeds.length - 1, "one point per pair of successive apexes");
+    const hipVx = direct.started.stateVariables.findIndex((v) => v.name === "hip_vx");
+    assert.ok(Math.abs(Number(await data("return-map", "fixed-point")) - orbit.state[hipVx]) < 1e-12, "the fixed point on the diagonal");
+    await snap(tab.page.locator("#analysis"), "15-analysis-orbit");
+    assert.deepEqual(tab.consoleErrors, [], "no console errors");
+  });
+
+  test("a short continuation over R: one branch point per node, |m| = 1 crossed, the period doubling listed as the server locates it", async () => {
+    await fill({ kind: "continuation", from: 1400, to: 1750, steps: 4 });
+    await run(/done/, "the continuation done");
+    assert.equal(await tab.page.locator("#an-progress").textContent(), "5 / 5 orbits");
+    const direct = await aApi.analyze(continuation(1400, 1750, 4));
+    assert.equal(direct.result.complete, true);
+    const nodes = direct.result.orbits.map((o) => [o.value, o.speed, o.maxAbsMultiplier]);
+    assert.equal(nodes.length, 5);
+    for (const name of ["branch-speed", "branch-multiplier"]) {
+      assert.ok(await figure(name).isVisible(), `${name} shown`);
+      assert.equal(Number(await data(name, "points")), 5, `${name}: one point per node`);
+    }
+    const shown = JSON.parse(await data("branch-multiplier", "nodes"));
+    shown.forEach((node, k) => node.forEach((v, i) => assert.ok(Math.abs(v - nodes[k][i]) < 1e-9, `node ${k} field ${i}: ${v} against ${nodes[k][i]}`)));
+    assert.ok(shown[0][2] < 1 && shown[4][2] > 1, "stable at 1400 N, unstable at 1750 N");
+    const flips = direct.result.bifurcations.filter((b) => b.kind === "period_doubling");
+    assert.equal(flips.length, 1, "the server finds one period doubling");
+    const listed = tab.page.locator('#an-bifurcations li[data-kind="period_doubling"]');
+    assert.equal(await listed.count(), 1, "listed once");
+    assert.ok(Math.abs(Number(await listed.getAttribute("data-value")) - flips[0].value) < 1e-9, "at the server's value");
+    assert.match(await listed.textContent(), new RegExp(`period doubling at stance_force = ${flips[0].value.toFixed(2)} N`));
+    assert.equal(Number(await data("branch-multiplier", "bifurcations")), direct.result.bifurcations.length, "marked on the plot");
+    // the nodes are offered for the multiplier plot; the first has the warm-up on the return map
+    assert.equal(await tab.page.locator("#an-node option").count(), 5);
+    assert.equal(Number(await data("return-map", "points")), 19);
+    await tab.page.selectOption("#an-node", "4");
+    assert.match(await tab.page.locator('#an-summary [data-field="stability"]').textContent(), /^unstable/);
+    assert.equal(Number(await data("return-map", "points")), 0, "a later node has no warm-up");
+    await snap(tab.page.locator("#analysis"), "16-analysis-continuation");
+    assert.deepEqual(tab.consoleErrors, [], "no console errors");
+  });
+
+  test("a refused analysis shows the server's error by the field it names: an empty range, a period out of range", async () => {
+    const p = tab.page;
+    await fill({ kind: "continuation", from: 1400, to: 1400, steps: 4 });
+    await p.click("#an-start");
+    const direct = await aApi.request("analyze", continuation(1400, 1400, 4));
+    assert.equal(direct.error?.field, "analyze.from");
+    await settled(/refused/, "the refusal shown");
+    assert.equal(await status(), `refused (analyze.from): ${direct.error.message}`);
+    assert.equal(await p.locator("#an-status").getAttribute("data-code"), direct.error.code);
+    const from = p.locator('.an-field[data-field="from"]');
+    assert.match(await from.getAttribute("class"), /refused/);
+    assert.equal(await from.locator(".field-note").textContent(), direct.error.message);
+    await snap(p.locator("#analysis-form"), "17-analysis-refused");
+
+    await fill({ kind: "orbit", period: 17 });
+    await p.click("#an-start");
+    const period = await aApi.request("analyze", { ...ORBIT, period: 17 });
+    assert.equal(period.error?.field, "analyze.period");
+    await waitFor(async () => (await status()).includes("analyze.period"), { what: "the period's refusal shown" });
+    assert.equal(await status(), `refused (analyze.period): ${period.error.message}`);
+    assert.match(await p.locator('.an-field[data-field="period"]').getAttribute("class"), /refused/);
+    assert.doesNotMatch(await from.getAttribute("class"), /refused/, "the earlier error is cleared");
+    assert.equal(await p.locator('.an-field[data-field="period"] .field-note').textContent(), period.error.message);
+    assert.deepEqual(tab.consoleErrors, [], "no console errors");
+  });
+
+  test("Cancel stops a long continuation on the server: the page says cancelled with the orbits found so far", async () => {
+    const p = tab.page;
+    await fill({ kind: "continuation", from: 1400, to: 1750, steps: 400 });
+    const before = await shownId();
+    await p.click("#an-start");
+    await waitFor(async () => (await shownId()) !== before, { what: "the long continuation started" });
+    await waitFor(async () => Number(await p.locator("#an-progress").getAttribute("data-done")) >= 2, { what: "two nodes found", timeoutMs: 60000 });
+    const id = await shownId();
+    assert.match(id, /^a\d+$/);
+    assert.equal(await p.locator("#an-start").isDisabled(), true, "no second start while one runs");
+    await p.click("#an-cancel");
+    const said = await settled(/cancelled/, "the cancel shown");
+    const [, done, total] = /cancelled after (\d+) \/ (\d+) orbits/.exec(said);
+    assert.equal(Number(total), 401);
+    assert.ok(Number(done) >= 2 && Number(done) < 401, `stopped early (${done} of ${total})`);
+    assert.equal(Number(await data("branch-speed", "points")), Number(done), "the orbits found so far are drawn");
+    // the server has forgotten it: it ended
+    assert.equal((await aApi.request("cancelAnalysis", { analysisId: id })).error?.code, "unknown_analysis");
+    assert.equal(await p.locator("#an-start").isDisabled(), false);
+    assert.equal(await p.locator("#an-cancel").isDisabled(), true);
+    await snap(p.locator("#analysis"), "18-analysis-cancelled");
+    assert.deepEqual(tab.consoleErrors, [], "no console errors");
+  });
+});
