@@ -323,7 +323,7 @@ export class AnalysisPane {
 
   makeCharts() {
     const chart = (name, title, opts, square = false) => {
-      const box = h("figure", { class: `plot plot-${name}`, dataset: { plot: name, points: "0" } });
+      const box = h("figure", { class: `plot plot-${name}`, dataset: { plot: name, points: "0" }, "aria-label": title });
       this.plotHost.append(box);
       const { scales = {}, ...rest } = opts;
       const c = new uPlot({ title, width: 320, height: square ? 300 : 200, legend: { live: true },
