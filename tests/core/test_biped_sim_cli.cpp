@@ -193,6 +193,11 @@ TEST(BipedSimCli, OrbitWritesTheFixedPointAndItsMultipliers) {
   EXPECT_DOUBLE_EQ(j.at("max_abs_multiplier").get<double>(), m0.at("abs").get<double>());
   EXPECT_TRUE(j.at("stable").get<bool>());
   EXPECT_EQ(j.at("set").at("controller"), "regulated");
+  // the return map's transient: one apex speed per warm-up step (20 by default), the last one
+  // the apex Newton starts from, near the orbit's
+  const auto& speeds = j.at("warmup_apex_speeds");
+  ASSERT_EQ(speeds.size(), 20u);
+  EXPECT_NEAR(speeds.back().get<double>(), j.at("state")[6].at("value").get<double>(), 0.05);
 }
 
 TEST(BipedSimCli, AnOrbitThatDoesNotConvergeIsAnAnswerAndBadFlagsAreRefused) {

@@ -48,6 +48,11 @@ nlohmann::ordered_json orbit_json(const Orbit& orbit) {
     j["max_abs_multiplier"] = orbit.max_abs_multiplier;
     j["stable"] = orbit.stable;
   }
+  if (!orbit.warmup_apex_speeds.empty()) {
+    nlohmann::ordered_json speeds = nlohmann::ordered_json::array();
+    for (double v : orbit.warmup_apex_speeds) speeds.push_back(number(v));
+    j["warmup_apex_speeds"] = std::move(speeds);  // m/s, the return map's transient
+  }
   j["wall_seconds"] = orbit.wall_seconds;
   return j;
 }
