@@ -3,7 +3,8 @@
 //   biped-sim version
 //   biped-sim scenarios
 //   biped-sim params
-//   biped-sim run SCENARIO [--set key=value]... [--change T:key=value]... [--duration S]
+//   biped-sim run SCENARIO [--set key=value]... [--change T:key=value]... [--push T:FX,FZ,D]...
+//                          [--duration S]
 //                          [--model FILE] [--csv FILE] [--summary FILE] [--events] [--quiet]
 //   biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--describe]
 //   biped-sim orbit SCENARIO [--set key=value]... [--period N] [--json FILE] [--tolerance X]
@@ -54,6 +55,7 @@ const char* kUsage =
     "       biped-sim scenarios\n"
     "       biped-sim params\n"
     "       biped-sim run SCENARIO [--set key=value]... [--change T:key=value]...\n"
+    "                              [--push T:FX,FZ,DURATION]...\n"
     "                              [--duration S] [--model FILE] [--csv FILE] [--summary FILE]\n"
     "                              [--events] [--quiet]\n"
     "       biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--quiet]\n"
@@ -76,6 +78,9 @@ const char* kUsage =
     "    --change T:key=value\n"
     "                      a live change at simulated time T s (on the 1 ms grid), as a\n"
     "                      client's setParams would make it (repeatable)\n"
+    "    --push T:FX,FZ,DURATION\n"
+    "                      a push: force (FX, FZ) N on the torso's CM, x forward, z up, from\n"
+    "                      T s for DURATION s, as a client's push would make it (repeatable)\n"
     "    --duration S      simulated seconds (0: the scenario's own)\n"
     "    --model FILE      model parameters from a JSON file (default: Table I)\n"
     "    --csv FILE        trajectory at 1 kHz\n"
@@ -139,6 +144,8 @@ RunOptions parse_run(int argc, char** argv) {
       o.sets.emplace_back(kv.substr(0, eq), kv.substr(eq + 1));
     } else if (a == "--change") {
       o.changes.push_back(biped::parse_change(value("--change")));
+    } else if (a == "--push") {
+      for (biped::LiveChange& c : biped::parse_push(value("--push"))) o.changes.push_back(std::move(c));
     } else if (a == "--duration") {
       const std::string v = value("--duration");
       char* end = nullptr;

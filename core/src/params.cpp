@@ -136,6 +136,12 @@ const std::vector<Entry>& entries() {
                        1.5, false),
       BIPED_RUN_NUMBER(min_hip_height, "m", "hip height below which the run has fallen", 0.0,
                        1.0, false),
+      number("push_force_x", "N", "push: forward force on the torso at its CM (0: none)", -5000.0,
+             5000.0, false, true, [](const RunConfig& c) { return c.push_force_x; },
+             [](RunConfig& c, double v) { c.push_force_x = v; }),
+      number("push_force_z", "N", "push: upward force on the torso at its CM (0: none)", -5000.0,
+             5000.0, false, true, [](const RunConfig& c) { return c.push_force_z; },
+             [](RunConfig& c, double v) { c.push_force_z = v; }),
   };
   return table;
 }

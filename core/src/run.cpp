@@ -74,6 +74,7 @@ Run::Run(const Run& other)
       changes_(other.changes_),
       replay_(other.replay_),
       next_replay_(other.next_replay_),
+      pending_(other.pending_),
       steps_(other.steps_),
       events_(other.events_) {}
 
@@ -82,6 +83,7 @@ void Run::reset() {
   tick_ = 0;
   changes_.clear();
   next_replay_ = 0;
+  pending_.clear();
   steps_.clear();
   events_.clear();
 }
@@ -102,6 +104,13 @@ bool Run::tick() {
   if (sim_->done()) return false;
   while (next_replay_ < replay_.size() && replay_[next_replay_].tick <= tick_) {
     LiveChange c = replay_[next_replay_++];
+    c.tick = tick_;
+    c.t = sim_->state().t;
+    apply(c);
+  }
+  while (!pending_.empty() && pending_.front().tick <= tick_) {
+    LiveChange c = pending_.front();
+    pending_.erase(pending_.begin());
     c.tick = tick_;
     c.t = sim_->state().t;
     apply(c);
@@ -144,6 +153,29 @@ std::vector<LiveChange> Run::change(const std::vector<ParamSetting>& settings) {
     applied.push_back(std::move(c));
   }
   return applied;
+}
+
+Run::PushTimes Run::push(double force_x, double force_z, double duration) {
+  if (!std::isfinite(duration) || duration <= 0.0 || duration > kMaxPushSeconds) {
+    throw InvalidParameter("duration", "a push lasts more than 0 s and at most " +
+                                           std::to_string(static_cast<int>(kMaxPushSeconds)) + " s");
+  }
+  const long ticks = std::max(1L, std::lround(duration / kTickSeconds));
+  std::vector<ParamSetting> on(2);
+  on[0].key = "push_force_x";
+  on[0].number = force_x;
+  on[1].key = "push_force_z";
+  on[1].number = force_z;
+  change(on);  // refuses, changing nothing, a force out of range
+  std::erase_if(pending_, [](const LiveChange& c) {
+    return c.key == "push_force_x" || c.key == "push_force_z";
+  });
+  const long end_tick = tick_ + ticks;
+  const auto at = std::find_if(pending_.begin(), pending_.end(),
+                               [end_tick](const LiveChange& c) { return c.tick > end_tick; });
+  pending_.insert(at, {LiveChange{end_tick, 0.0, "push_force_x", false, "", 0.0},
+                       LiveChange{end_tick, 0.0, "push_force_z", false, "", 0.0}});
+  return {sim_->state().t, static_cast<double>(end_tick) * kTickSeconds};
 }
 
 RunStats Run::stats(const StatsOptions& options) const {
@@ -221,6 +253,54 @@ LiveChange parse_change(const std::string& text) {
     c.number = std::strtod(value.c_str(), nullptr);
   }
   return c;
+}
+
+std::vector<LiveChange> parse_push(const std::string& text) {
+  const auto fail = [&text](const std::string& why) {
+    throw InvalidParameter("push", why + " (expected T:FX,FZ,DURATION, e.g. 5:300,0,0.1), got '" + text + "'");
+  };
+  const auto colon = text.find(':');
+  if (colon == std::string::npos || colon == 0) fail("no time before ':'");
+  std::vector<double> v;
+  std::size_t from = colon + 1;
+  for (;;) {
+    const std::size_t comma = text.find(',', from);
+    const std::string part = text.substr(from, comma == std::string::npos ? std::string::npos : comma - from);
+    char* end = nullptr;
+    const double x = std::strtod(part.c_str(), &end);
+    if (part.empty() || *end != '\0' || !std::isfinite(x)) fail("'" + part + "' is not a finite number");
+    v.push_back(x);
+    if (comma == std::string::npos) break;
+    from = comma + 1;
+  }
+  if (v.size() != 3) fail("three numbers after the time");
+  const double duration = v[2];
+  const double ticks = std::round(duration / kTickSeconds);
+  if (!(duration > 0.0) || duration > Run::kMaxPushSeconds || ticks < 1.0 ||
+      std::abs(ticks * kTickSeconds - duration) > 1e-9) {
+    fail("the duration must be more than 0 s, at most 10 s, on the 1 ms grid");
+  }
+  char start[64];
+  std::snprintf(start, sizeof start, "%s:", text.substr(0, colon).c_str());
+  LiveChange on_x;
+  try {
+    on_x = parse_change(std::string(start) + "push_force_x=0");  // checks the time
+  } catch (const InvalidParameter&) {
+    fail("the time must be a finite number of seconds >= 0 on the 1 ms grid");
+  }
+  on_x.number = v[0];
+  LiveChange on_z = on_x, off_x = on_x, off_z = on_x;
+  on_z.key = "push_force_z";
+  on_z.number = v[1];
+  RunConfig trial;
+  biped::set_param(trial, Model(), "push_force_x", v[0]);
+  biped::set_param(trial, Model(), "push_force_z", v[1]);
+  off_x.tick = on_x.tick + static_cast<long>(ticks);
+  off_x.t = static_cast<double>(off_x.tick) * kTickSeconds;
+  off_x.number = 0.0;
+  off_z = off_x;
+  off_z.key = "push_force_z";
+  return {on_x, on_z, off_x, off_z};
 }
 
 }  // namespace biped

@@ -48,6 +48,12 @@ struct Simulation::Y {
 
 namespace {
 
+// the torso's CM, where a push acts, m
+Vec2 torso_cm(const Model& model, const VecQ& q) {
+  const double d = model.params().torso_cm_distance;
+  return Vec2(q[kX] - d * std::sin(q[kPitch]), q[kZ] + d * std::cos(q[kPitch]));
+}
+
 constexpr int kWork = 2 * kDof;
 // Event slots: one event function each, firing when its value goes from > 0 to <= 0. Slots 0-2
 // mean one thing in flight and another in stance; the others mean the same in both.
@@ -110,6 +116,7 @@ Simulation::Simulation(std::shared_ptr<const Model> model, RunConfig config,
   current_step_.index = -1;
   h_adaptive_ = std::min(config_.dt, 1e-3);
   start_cm_x_ = cm_position(*model_, s.q).x();
+  s.push_origin = torso_cm(*model_, s.q);
   sample_speed();
 }
 
@@ -131,7 +138,15 @@ void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
   const VecQ tau =
       control(*model_, config_.control, state_.memory, t, q, qd).generalized();
   const int leg = state_.phase == Phase::kStance ? state_.memory.stance_leg : -1;
-  const Accel a = solve_dynamics(m, q, qd, tau - bias_forces(*model_, q, qd, trig), trig, leg);
+  VecQ rhs = tau - bias_forces(*model_, q, qd, trig);
+  if (config_.push_force_x != 0.0 || config_.push_force_z != 0.0) {
+    // a force F on the torso CM, p = hip + d (-sin pitch, cos pitch): Q = (dp/dq)^T F
+    const double d = model_->params().torso_cm_distance;
+    rhs[kX] += config_.push_force_x;
+    rhs[kZ] += config_.push_force_z;
+    rhs[kPitch] += -d * (trig.c_pitch * config_.push_force_x + trig.s_pitch * config_.push_force_z);
+  }
+  const Accel a = solve_dynamics(m, q, qd, rhs, trig, leg);
   dy.v.head<kDof>() = qd;
   dy.v.segment<kDof>(kDof) = a.qdd;
   dy.v[kWork] = tau.dot(qd);
@@ -523,6 +538,7 @@ double Simulation::mean_speed(double window) const {
 void Simulation::apply_schedule() {
   while (next_scheduled_ < schedule_.size() && schedule_[next_scheduled_].t <= state_.t + 1e-12) {
     const ScheduledChange& c = schedule_[next_scheduled_++];
+    settle_push_work();
     biped::set_param(config_, *model_, c.key, c.value);
     invalidate_evaluations();
     emit(param_change_event(state_.t, *find_param(c.key), c.value));
@@ -594,14 +610,20 @@ void Simulation::require_live(std::string_view key) const {
 
 double Simulation::set_param(std::string_view key, double value) {
   require_live(key);
-  biped::set_param(config_, *model_, key, value);
+  RunConfig trial = config_;
+  biped::set_param(trial, *model_, key, value);
+  settle_push_work();
+  config_ = std::move(trial);
   invalidate_evaluations();
   return state_.t;
 }
 
 double Simulation::set_param(std::string_view key, std::string_view text) {
   require_live(key);
-  biped::set_param(config_, *model_, key, text);
+  RunConfig trial = config_;
+  biped::set_param(trial, *model_, key, text);
+  settle_push_work();
+  config_ = std::move(trial);
   invalidate_evaluations();
   return state_.t;
 }
@@ -609,6 +631,17 @@ double Simulation::set_param(std::string_view key, std::string_view text) {
 void Simulation::invalidate_evaluations() {
   cache_valid_ = false;
   g_start_valid_ = false;
+}
+
+void Simulation::settle_push_work() {
+  state_.push_work = external_work();
+  state_.push_origin = torso_cm(*model_, state_.q);
+}
+
+double Simulation::external_work() const {
+  const Vec2 force(config_.push_force_x, config_.push_force_z);
+  if (force.isZero()) return state_.push_work;
+  return state_.push_work + force.dot(torso_cm(*model_, state_.q) - state_.push_origin);
 }
 
 double Simulation::energy() const {

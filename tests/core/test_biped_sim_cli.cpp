@@ -90,6 +90,24 @@ TEST(BipedSimCli, RunWritesCsvAndSummary) {
   }
 }
 
+TEST(BipedSimCli, APushIsTwoChangesAndItsWorkIsInTheEnergy) {
+  const std::string summary = testing::TempDir() + "/pushed.json";
+  const Result r = run("run steady --set controller=regulated --duration 8 --push 4:300,0,0.1 --summary " + summary);
+  ASSERT_EQ(r.code, 0) << r.output;
+  const auto j = nlohmann::json::parse(slurp(summary));
+  EXPECT_EQ(j["outcome"], "running");
+  ASSERT_EQ(j["changes"].size(), 4u) << j["changes"].dump();
+  EXPECT_EQ(j["changes"][0]["tick"], 4000);
+  EXPECT_EQ(j["changes"][2]["tick"], 4100);
+  // 300 N for 0.1 s on a torso moving at about 3 m/s: about 90-100 J
+  const double w = j["energy"]["external_work"].get<double>();
+  EXPECT_GT(w, 60.0);
+  EXPECT_LT(w, 130.0);
+  expect_refused("run steady --push 4:300,0", "push");
+  expect_refused("run steady --push 4:300,0,0", "push");
+  expect_refused("run steady --push 4:9000,0,0.1", "push_force_x");
+}
+
 TEST(BipedSimCli, SameRunTwiceIsByteIdentical) {
   const std::string a = testing::TempDir() + "/a.csv";
   const std::string b = testing::TempDir() + "/b.csv";

@@ -87,6 +87,10 @@ struct RunConfig {
   double max_pitch = 0.8;
   /// The run ends as a fall when the hip sinks below this height, m.
   double min_hip_height = 0.35;
+  /// A push: a force on the torso at its CM, in the world frame (x forward, z up), N. Live; a
+  /// push of a given duration is two changes, on and off (Run::push).
+  double push_force_x = 0.0;
+  double push_force_z = 0.0;
 };
 
 enum class ParamKind { kNumber, kChoice };

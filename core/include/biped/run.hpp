@@ -123,6 +123,18 @@ class Run {
   /// none, with InvalidParameter naming the key. Logs them and puts their events in
   /// `events()`. Returns the logged changes.
   std::vector<LiveChange> change(const std::vector<ParamSetting>& settings);
+  /// A push: a force (N, world frame: x forward, z up) on the torso at its CM for `duration` s
+  /// (whole ticks, at least one, at most kMaxPushSeconds), starting now. It is two live changes
+  /// of push_force_x and push_force_z, the second made by the run itself when the push ends;
+  /// both are logged, so a replay repeats it. A push while another is on replaces it (the
+  /// earlier one's end is dropped). Refused as change() refuses (the force's keys and range),
+  /// or with InvalidParameter("duration", ...). Returns the simulated times it starts and ends.
+  struct PushTimes {
+    double start = 0.0;
+    double end = 0.0;
+  };
+  PushTimes push(double force_x, double force_z, double duration);
+  static constexpr double kMaxPushSeconds = 10.0;
   /// Starts the run again from its spec: tick 0, empty change log and step log.
   void reset();
 
@@ -159,6 +171,8 @@ class Run {
   std::vector<LiveChange> changes_;
   std::vector<LiveChange> replay_;
   std::size_t next_replay_ = 0;
+  // changes the run makes itself at a later tick (a push's end), in tick order
+  std::vector<LiveChange> pending_;
   std::vector<StepMetrics> steps_;
   std::vector<Event> events_;
 };
@@ -166,5 +180,11 @@ class Run {
 /// Parses "T:KEY=VALUE" (a live change at simulated time T s, on the 1 ms grid). Throws
 /// InvalidParameter("change", ...) naming what is wrong.
 LiveChange parse_change(const std::string& text);
+
+/// Parses "T:FX,FZ,DURATION" (a push of force (FX, FZ) N on the torso from simulated time T s
+/// for DURATION s, both on the 1 ms grid) into the four changes Run::push makes: push_force_x
+/// and push_force_z at T, and both back to 0 at T + DURATION. Throws InvalidParameter("push",
+/// ...) naming what is wrong.
+std::vector<LiveChange> parse_push(const std::string& text);
 
 }  // namespace biped

@@ -81,6 +81,12 @@ struct State {
   double actuator_work = 0.0;
   /// Kinetic energy lost in impacts since the start, J.
   double impact_loss = 0.0;
+  /// Work done by pushes (push_force_x, push_force_z) up to their last change, J; the push in
+  /// effect now adds its force times the torso CM's displacement since then
+  /// (Simulation::external_work).
+  double push_work = 0.0;
+  /// Torso CM position at the last change of the push force, m.
+  Vec2 push_origin = Vec2::Zero();
   /// Ground force on the stance foot at the current time, N.
   Vec2 grf = Vec2::Zero();
   bool fallen = false;
@@ -168,6 +174,9 @@ class Simulation {
   static constexpr double kMaxSpeedWindow = 10.0;
   /// Total mechanical energy (kinetic + potential), J.
   double energy() const;
+  /// Work done on the biped by pushes since the start, J. A push's force is constant between
+  /// two ticks, so its work is exactly the force times its point's displacement.
+  double external_work() const;
   /// Number of dynamics evaluations so far.
   std::uint64_t evaluations() const { return evaluations_; }
 
@@ -185,6 +194,8 @@ class Simulation {
   void sample_speed();
   void track_stance_forces();
   void apply_schedule();
+  // closes the work of the push in effect before its force changes
+  void settle_push_work();
   void require_live(std::string_view key) const;
   /// Forgets the cached evaluation and event values (memory or parameters changed).
   void invalidate_evaluations();

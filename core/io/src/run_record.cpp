@@ -108,7 +108,8 @@ nlohmann::json summary_json(const Run& run, const StatsOptions& options) {
   j["step_count"] = run.steps().size();
   j["energy"] = {{"mechanical", sim.energy()},
                  {"actuator_work", s.actuator_work},
-                 {"impact_loss", s.impact_loss}};
+                 {"impact_loss", s.impact_loss},
+                 {"external_work", sim.external_work()}};
   j["config"] = config_json(sim.config());
   nlohmann::json changes = nlohmann::json::array();
   for (const LiveChange& c : run.changes()) {
