@@ -7,6 +7,7 @@ add_library(biped_core
   src/simulation.cpp
   src/run.cpp
   src/orbit.cpp
+  src/push_limit.cpp
   src/scenario.cpp)
 add_library(biped::core ALIAS biped_core)
 target_include_directories(biped_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

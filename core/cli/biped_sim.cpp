@@ -34,6 +34,7 @@
 #include "biped/io/run_record.hpp"
 #include "biped/io/sweep.hpp"
 #include "biped/orbit.hpp"
+#include "biped/push_limit.hpp"
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 
@@ -69,6 +70,9 @@ const char* kUsage =
     "       biped-sim basin SCENARIO --grid VAR=FROM:TO:N [--grid ...] [--set key=value]...\n"
     "                             [--period N] [--max-steps N] [--shard i/N] [--jobs K]\n"
     "                             [--out FILE.csv] [--model FILE] [--quiet]\n"
+    "       biped-sim push-limit SCENARIO [--set key=value]... [--direction forward|backward|both]\n"
+    "                             [--duration S] [--phase apex|touchdown] [--at-step N]\n"
+    "                             [--settle S] [--max-impulse NS] [--json FILE] [--model FILE]\n"
     "\n"
     "  version     print the version of biped-sim\n"
     "  scenarios   list the scenarios (the paper's experiments)\n"
@@ -112,7 +116,13 @@ const char* kUsage =
     "    --max-steps N     steps before a point is 'undecided' (default 300)\n"
     "    --shard i/N       only the points whose index is i modulo N\n"
     "    --jobs K          points computed in parallel (default 1)\n"
-    "    --out FILE        the table (default: standard output)\n";
+    "    --out FILE        the table (default: standard output)\n"
+    "  push-limit  the largest horizontal push on the torso the gait survives, by bisection on\n"
+    "              the impulse (N s): a push of --duration S (default 0.1) from the --phase\n"
+    "              (default apex) of step --at-step N (default 20), survived when the run goes\n"
+    "              on --settle S (default 10) after it without a fall; also the apexes until\n"
+    "              the speed is back within 5 %\n"
+    "    --max-impulse NS  the largest impulse tried (default 300 N s)\n";
 
 struct RunOptions {
   std::string scenario;
@@ -513,6 +523,108 @@ int cmd_orbit(int argc, char** argv) {
   return kExitOk;
 }
 
+nlohmann::ordered_json push_trial_json(const biped::PushTrial& t) {
+  nlohmann::ordered_json j = {{"impulse", t.impulse}, {"fell", t.fell}};
+  if (t.fell) {
+    j["fall_reason"] = t.fall_reason;
+    j["fall_time"] = t.fall_time;
+  }
+  j["recovery_steps"] = t.recovery_steps < 0 ? nlohmann::ordered_json() : nlohmann::ordered_json(t.recovery_steps);
+  return j;
+}
+
+int cmd_push_limit(int argc, char** argv) {
+  AnalysisSetup a;
+  biped::PushLimitOptions opt;
+  std::string json_file, direction = "both";
+  bool quiet = false;
+  for (int i = 2; i < argc; ++i) {
+    const std::string arg = argv[i];
+    auto value = [&](const char* flag) { return flag_value(argc, argv, i, flag); };
+    if (analysis_arg(a, argc, argv, i)) continue;
+    if (arg == "--direction") {
+      direction = value("--direction");
+      if (direction != "forward" && direction != "backward" && direction != "both") {
+        throw biped::InvalidParameter("direction", "must be forward, backward or both, got '" + direction + "'");
+      }
+    } else if (arg == "--duration") {
+      opt.duration = number_flag("duration", value("--duration"), 1e-3, biped::Run::kMaxPushSeconds);
+    } else if (arg == "--phase") {
+      const std::string phase = value("--phase");
+      if (phase == "apex") {
+        opt.phase = biped::PushPhase::kApex;
+      } else if (phase == "touchdown") {
+        opt.phase = biped::PushPhase::kTouchdown;
+      } else {
+        throw biped::InvalidParameter("phase", "must be apex or touchdown, got '" + phase + "'");
+      }
+    } else if (arg == "--at-step") {
+      opt.at_step = integer_flag("at-step", value("--at-step"), 1, 100000);
+    } else if (arg == "--settle") {
+      opt.settle_s = number_flag("settle", value("--settle"), 1e-3, 600.0);
+    } else if (arg == "--max-impulse") {
+      opt.max_impulse = number_flag("max-impulse", value("--max-impulse"), 1e-3, 50000.0);
+    } else if (arg == "--json") {
+      json_file = value("--json");
+    } else if (arg == "--quiet") {
+      quiet = true;
+    } else if (arg == "--help" || arg == "-h") {
+      std::cout << kUsage;
+      return kExitOk;
+    } else if (!arg.empty() && arg[0] == '-') {
+      throw UsageError("unknown option '" + arg + "'");
+    } else {
+      throw UsageError("unexpected argument '" + arg + "'");
+    }
+  }
+  resolve_analysis(a, "push-limit");
+  biped::check_push_limit_options(opt);
+  const biped::RunSpec spec = biped::make_run_spec(biped::find_scenario(a.scenario), a.config);
+  nlohmann::ordered_json limits = nlohmann::ordered_json::array();
+  for (int dir : {1, -1}) {
+    if ((dir == 1 && direction == "backward") || (dir == -1 && direction == "forward")) continue;
+    const biped::PushLimit l = biped::find_push_limit(a.model, spec, dir, opt);
+    const char* name = dir == 1 ? "forward" : "backward";
+    if (!quiet) {
+      if (l.found) {
+        std::printf("%s: %s push of %.3g s at the %s of step %d (t = %.3f s, %.3f m/s): survives %.2f N s "
+                    "(back to speed after %s apexes), falls at %.2f N s (%s at %.3f s); %d trials, %.2f s\n",
+                    a.scenario.c_str(), name, opt.duration, biped::to_string(opt.phase), opt.at_step, l.push_time,
+                    l.speed_before, l.survives,
+                    l.at_survives.recovery_steps < 0 ? "no" : std::to_string(l.at_survives.recovery_steps).c_str(),
+                    l.falls, l.at_falls.fall_reason.c_str(), l.at_falls.fall_time, l.trials, l.wall_seconds);
+      } else {
+        std::printf("%s: %s push: no limit found: %s\n", a.scenario.c_str(), name, l.why.c_str());
+      }
+    }
+    nlohmann::ordered_json j = {{"direction", name}, {"found", l.found}};
+    if (!l.found) j["why"] = l.why;
+    j["push_time"] = l.push_time;
+    j["speed_before"] = l.speed_before;
+    j["survives"] = l.survives;
+    j["falls"] = l.found ? nlohmann::ordered_json(l.falls) : nlohmann::ordered_json();
+    j["at_survives"] = push_trial_json(l.at_survives);
+    if (l.found) j["at_falls"] = push_trial_json(l.at_falls);
+    j["trials"] = l.trials;
+    j["wall_seconds"] = l.wall_seconds;
+    limits.push_back(std::move(j));
+  }
+  if (!json_file.empty()) {
+    nlohmann::ordered_json j = {{"scenario", a.scenario}};
+    nlohmann::ordered_json sets = nlohmann::ordered_json::object();
+    for (const auto& [k, v] : a.sets) sets[k] = v;
+    j["set"] = std::move(sets);
+    j["duration"] = opt.duration;
+    j["phase"] = biped::to_string(opt.phase);
+    j["at_step"] = opt.at_step;
+    j["settle"] = opt.settle_s;
+    j["recover_tolerance"] = opt.recover_tolerance;
+    j["limits"] = std::move(limits);
+    write_file(json_file, j.dump(2) + "\n");
+  }
+  return kExitOk;
+}
+
 int cmd_continue(int argc, char** argv) {
   AnalysisSetup a;
   biped::ContinuationOptions opt;
@@ -716,6 +828,7 @@ int main(int argc, char** argv) {
     if (cmd == "orbit") return cmd_orbit(argc, argv);
     if (cmd == "continue") return cmd_continue(argc, argv);
     if (cmd == "basin") return cmd_basin(argc, argv);
+    if (cmd == "push-limit") return cmd_push_limit(argc, argv);
     throw UsageError("unknown command '" + cmd + "'");
   } catch (const biped::InvalidParameter& e) {
     std::cerr << "biped-sim: invalid " << e.what() << '\n';

@@ -108,6 +108,26 @@ TEST(BipedSimCli, APushIsTwoChangesAndItsWorkIsInTheEnergy) {
   expect_refused("run steady --push 4:9000,0,0.1", "push_force_x");
 }
 
+TEST(BipedSimCli, PushLimitWritesTheBracketForEachDirection) {
+  const std::string path = testing::TempDir() + "/push-limit.json";
+  const Result r = run("push-limit steady --set controller=regulated --settle 4 --json " + path);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("forward push"), std::string::npos) << r.output;
+  const auto j = nlohmann::json::parse(slurp(path));
+  ASSERT_EQ(j["limits"].size(), 2u);
+  for (const auto& l : j["limits"]) {
+    ASSERT_TRUE(l["found"].get<bool>()) << l.dump();
+    EXPECT_LT(l["survives"].get<double>(), l["falls"].get<double>());
+    EXPECT_FALSE(l["at_survives"]["fell"].get<bool>());
+    EXPECT_TRUE(l["at_falls"]["fell"].get<bool>());
+  }
+  EXPECT_EQ(j["limits"][1]["direction"], "backward");
+  expect_refused("push-limit steady --direction up", "direction");
+  expect_refused("push-limit steady --phase mid", "phase");
+  expect_refused("push-limit steady --duration 0", "duration");
+  expect_refused("push-limit", "SCENARIO");
+}
+
 TEST(BipedSimCli, SameRunTwiceIsByteIdentical) {
   const std::string a = testing::TempDir() + "/a.csv";
   const std::string b = testing::TempDir() + "/b.csv";

@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "biped/push_limit.hpp"
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
@@ -214,6 +215,82 @@ TEST(Push, BadPushesAreRefusedAndChangeNothing) {
   EXPECT_EQ(ok[1].number, -20.0);
   EXPECT_EQ(ok[2].tick, 2620);
   EXPECT_EQ(ok[3].number, 0.0);
+}
+
+TEST(PushLimit, TheLimitIsBracketedAndEachSideIsWhatItSays) {
+  const auto model = table_one();
+  const RunSpec base = spec(0.0);
+  PushLimitOptions opt;
+  opt.bisections = 6;
+  opt.settle_s = 5.0;
+  const PushLimit l = find_push_limit(model, base, 1, opt);
+  ASSERT_TRUE(l.found) << l.why;
+  EXPECT_LT(l.survives, l.falls);
+  EXPECT_LE(l.falls - l.survives, opt.max_impulse / 64.0 + 1e-9);
+  EXPECT_EQ(l.trials, 2 + opt.bisections);
+  EXPECT_FALSE(l.at_survives.fell);
+  EXPECT_TRUE(l.at_falls.fell);
+  EXPECT_NEAR(l.at_falls.impulse, l.falls, 1e-9);
+  // the same push made by hand in a run of its own: a live push at the push time
+  for (const double impulse : {l.survives, l.falls}) {
+    biped::Run run(model, base);
+    while (run.sim().state().t < l.push_time - 1e-9) ASSERT_TRUE(run.tick());
+    const biped::Run::PushTimes times = run.push(impulse / opt.duration, 0.0, opt.duration);
+    while (run.sim().state().t < times.end + opt.settle_s - 1e-9 && run.tick()) {
+    }
+    EXPECT_EQ(run.sim().state().fallen, impulse == l.falls) << impulse << " N s";
+  }
+}
+
+TEST(PushLimit, ASmallPushIsRecoveredFromAndNoPushAtOnce) {
+  const auto model = table_one();
+  PushLimitOptions opt;
+  opt.settle_s = 8.0;
+  const biped::Run at = run_to_push(model, spec(0.0), opt);
+  const PushTrial none = push_trial(at, 0.0, 0.0, opt);
+  EXPECT_FALSE(none.fell);
+  EXPECT_EQ(none.recovery_steps, 1) << "unpushed, the first apexes are at speed";
+  const PushTrial small = push_trial(at, 50.0, 0.0, opt);  // 5 N s forward
+  EXPECT_FALSE(small.fell);
+  EXPECT_GE(small.recovery_steps, 1);
+  EXPECT_LT(small.recovery_steps, 15);
+  EXPECT_NEAR(small.impulse, 5.0, 1e-12);
+  const PushTrial back = push_trial(at, -50.0, 0.0, opt);
+  EXPECT_NEAR(back.impulse, -5.0, 1e-12);
+  EXPECT_FALSE(back.fell);
+}
+
+TEST(PushLimit, BadOptionsAreRefusedNamingTheField) {
+  const auto model = table_one();
+  const auto refused = [&](PushLimitOptions o, int direction, const RunSpec& s, const std::string& field) {
+    try {
+      find_push_limit(model, s, direction, o);
+      ADD_FAILURE() << field << " was accepted";
+    } catch (const InvalidParameter& e) {
+      EXPECT_EQ(e.field(), field) << e.what();
+    }
+  };
+  PushLimitOptions o;
+  o.duration = 0.0;
+  refused(o, 1, spec(0.0), "duration");
+  o = {};
+  o.duration = 0.0105;
+  refused(o, 1, spec(0.0), "duration");
+  o = {};
+  o.at_step = 0;
+  refused(o, 1, spec(0.0), "at_step");
+  o = {};
+  o.settle_s = -1.0;
+  refused(o, 1, spec(0.0), "settle");
+  o = {};
+  o.max_impulse = 1e4;  // more than 5000 N for 0.1 s
+  refused(o, 1, spec(0.0), "max_impulse");
+  refused({}, 2, spec(0.0), "direction");
+  // the literal run without extension falls at 23.9 s, long before step 500
+  const Scenario& sc = find_scenario("no-extension");
+  o = {};
+  o.at_step = 500;
+  refused(o, 1, make_run_spec(sc, sc.config), "at_step");
 }
 
 }  // namespace
