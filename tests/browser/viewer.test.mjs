@@ -265,9 +265,9 @@ test("the step table shows the last steps newest on top, headed with the server'
   assert.equal(await cell("t_contact"), step.tContact.toFixed(3));
   assert.equal(await cell("leg"), String(step.leg ?? 0));
   assert.ok(step.etaMeasured > 0.7 && step.etaMeasured < 1.05, `eta measured ${step.etaMeasured}`);
-  // newest on top, at most 12 rows
+  // newest on top, every step the pane has seen
   const indices = (await table.locator("tbody tr").evaluateAll((rows) => rows.map((r) => Number(r.dataset.index))));
-  assert.ok(indices.length >= 3 && indices.length <= 12, `${indices.length} rows`);
+  assert.ok(indices.length >= 3, `${indices.length} rows`);
   assert.deepEqual(indices, [...indices].sort((x, y) => y - x), "newest step first");
   await snap(table, "02-step-table");
 });
@@ -438,8 +438,8 @@ test("a finished run, opened from the list or loaded from its address, shows its
     assert.equal(Number(await pane.locator('figure[data-plot="speed"]').getAttribute("data-points")), touchdowns.length - 1, `${how}: a stride speed per stride`);
     const table = pane.locator("[data-step-table]");
     const indices = await table.locator("tbody tr").evaluateAll((rows) => rows.map((r) => Number(r.dataset.index)));
-    const expected = touchdowns.map((e) => e.step.index ?? 0).reverse().slice(0, 12);
-    assert.deepEqual(indices, expected, `${how}: the run's last steps, newest on top`);
+    const expected = touchdowns.map((e) => e.step.index ?? 0).reverse();
+    assert.deepEqual(indices, expected, `${how}: every step of the run, newest on top`);
     const step = completed.at(-1).step;
     const cell = (name) => table.locator(`tbody tr[data-index="${step.index}"] td[data-column="${name}"]`).textContent();
     assert.equal(await cell("t_flight"), step.tFlight.toFixed(3), `${how}: a completed step's flight time`);

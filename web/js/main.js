@@ -11,6 +11,7 @@ import { RunView } from "./runview.js";
 import { StartForm } from "./startform.js";
 import { AnalysisPane } from "./analysis.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
+import { applicableActions } from "./controls.js";
 
 const connectionBadge = document.getElementById("connection");
 const connectionDetail = document.getElementById("connection-detail");
@@ -27,7 +28,17 @@ const app = {
   panes: { a: null, b: null },
   analysis: null,  // the gait-analysis pane, made with the first hello
   wanted: { a: null, b: null },  // the run each pane shows, kept across reconnects
+  form: null,
+  controllers: new Map(),  // run id -> its controller, for the runs list (listRuns carries no params)
 };
+
+// the runs this tab started: the ones a new run from the form may stop when it replaces them
+const CREATED_KEY = "biped.createdRuns";
+const created = new Set((() => { try { return JSON.parse(sessionStorage.getItem(CREATED_KEY) || "[]"); } catch { return []; } })());
+function noteCreated(runId) {
+  created.add(runId);
+  try { sessionStorage.setItem(CREATED_KEY, JSON.stringify([...created].slice(-200))); } catch { /* kept in memory */ }
+}
 
 loadToken();  // first: it takes the token out of the address
 const query = new URLSearchParams(location.search);
@@ -63,7 +74,7 @@ function dispatch(message) {
   else if (message.event) {
     const pane = paneOf(message.event.subscriptionId);
     pane?.onEvent(message.event);
-    if (["EVENT_TYPE_FALL", "EVENT_TYPE_FINISHED", "EVENT_TYPE_STOPPED", "EVENT_TYPE_RESET"].includes(message.event.type)) refreshRuns();
+    if (["EVENT_TYPE_FALL", "EVENT_TYPE_FINISHED", "EVENT_TYPE_STOPPED", "EVENT_TYPE_RESET", "EVENT_TYPE_DELETED", "EVENT_TYPE_PAUSED", "EVENT_TYPE_RESUMED"].includes(message.event.type)) refreshRuns();
   } else if (message.analysisProgress || message.analysisResult) {
     app.analysis?.onStream(message);
   } else if (message.error) {
@@ -102,6 +113,7 @@ async function start() {
     app.stepMetrics = hello.stepMetrics;
     app.maxRateHz = hello.limits?.maxRateHz;
     const form = new StartForm(hello, createRun);
+    app.form = form;
     formHost.replaceChildren(form.element);
     app.analysis = new AnalysisPane(hello, app.connection);
     document.getElementById("analysis-host").replaceChildren(app.analysis.element);
@@ -110,6 +122,19 @@ async function start() {
     panesHost.append(app.panes.a.element);
     app.wanted.a = query.get("run") || hello.demoRunId;
     if (query.get("compare")) app.wanted.b = query.get("compare");
+  }
+  // a reconnect: what only said the connection was lost is stale now
+  for (const pane of Object.values(app.panes)) {
+    if (!pane) continue;
+    if (/not connected|connection to the server lost/.test(pane.message.textContent)) pane.say("");
+    pane.steer.clearDisconnected();
+  }
+  // the start form's controller: the demo run's, so a new run is driven as the demo is
+  if (hello.demoRunId) {
+    app.connection.request("getRun", { runId: hello.demoRunId }).then(({ run }) => {
+      const controller = (run.params || []).find((p) => p.key === "controller");
+      if (controller?.text) app.form?.setDefaultController(controller.text);
+    }).catch(() => {});
   }
   // (re)subscribe every pane; a run the restarted server no longer has falls back to the demo
   if (!app.wanted.a) app.panes.a.say("The server keeps no demo run: start a run, or open one from the list.", "info");
@@ -125,6 +150,11 @@ async function start() {
         app.panes[name].say(`Run ${runId} is not on the server any more (it restarted or forgot it); showing the demo run ${hello.demoRunId}.`, "info");
       } else showServerMessage(`cannot open ${runId}: ${error.message}`);
     });
+  }
+  // a restarted server's fallback may have put the compared run in the main pane too
+  if (app.panes.b && app.wanted.b && app.wanted.a === app.wanted.b) {
+    closeCompare();
+    app.panes.a.say(`${app.panes.a.message.textContent} The compare pane showed the same run and is closed.`.trim(), "info");
   }
   refreshRuns();
 }
@@ -172,10 +202,20 @@ async function openIn(name, runId) {
 
 // A run starts paused at t = 0, is subscribed, and only then resumed (unless the user asked for
 // it paused), so the plots get every frame and step even of a run faster than the page.
-async function createRun(body, target) {
+// The run it replaces in that pane is stopped, if this tab started it and it has not ended,
+// unless `keepPrevious`.
+async function createRun(body, target, { keepPrevious = true } = {}) {
+  const previous = target === "b" ? app.panes.b?.run : app.panes.a?.run;
   const reply = await app.connection.request("createRun", { ...body, startPaused: true });
   const runId = reply.run.runId;
+  noteCreated(runId);
   await openIn(target, runId);
+  if (!keepPrevious && previous?.runId && previous.runId !== runId && created.has(previous.runId) && !previous.demo &&
+      ["RUN_STATUS_RUNNING", "RUN_STATUS_PAUSED"].includes(previous.status)) {
+    await app.connection.request("controlRun", { runId: previous.runId, action: "CONTROL_ACTION_STOP" })
+      .then(() => showServerMessage(`Stopped ${previous.runId}, which ${runId} replaced (tick "keep the previous run going" to keep it).`))
+      .catch((error) => showServerMessage(`could not stop ${previous.runId}: ${error.message}`));
+  }
   if (!body.startPaused) {
     const resumed = await app.connection.request("controlRun", { runId, action: "CONTROL_ACTION_RESUME" });
     app.panes[target]?.setRun(resumed.run);
@@ -187,7 +227,7 @@ async function createRun(body, target) {
 // A copy of the going run `runId` (the demo, which only its operator may steer), owned by this
 // page and opened in the pane it was asked from, in place of the original.
 function forkInto(name, runId) {
-  return createRun({ forkOf: runId }, name);
+  return createRun({ forkOf: runId }, name, { keepPrevious: true });
 }
 
 // The gait-analysis pane opens above the runs (?analysis in the address keeps it open).
@@ -211,19 +251,67 @@ async function refreshRuns() {
   if (app.connection.state !== "connected") return;
   let runs;
   try { runs = (await app.connection.request("listRuns", {})).runs || []; } catch { return; }
-  runsBody.replaceChildren(...runs.map((run) => h("tr", { dataset: { runId: run.runId, status: statusName(run.status) } },
+  learnControllers(runs);
+  runsBody.replaceChildren(...runs.map((run) => {
+    const demo = run.demo || run.runId === app.hello?.demoRunId;
+    const allowed = applicableActions(run.status, { demo });
+    const controller = app.controllers.get(run.runId);
+    return h("tr", { dataset: { runId: run.runId, status: statusName(run.status) } },
     h("td", {}, h("strong", {}, run.runId),
-      run.demo || run.runId === app.hello?.demoRunId ? h("small", { class: "demo-mark" }, " demo") : null,
+      demo ? h("small", { class: "demo-mark" }, " demo") : null,
       run.forkedFrom ? h("small", { class: "fork-mark" }, ` fork of ${run.forkedFrom}`) : null,
       h("div", { class: "actions" },
         h("button", { type: "button", "data-open": "a", onclick: () => openIn("a", run.runId).catch((e) => showServerMessage(e.message)) }, "open"),
-        h("button", { type: "button", "data-open": "b", onclick: () => openIn("b", run.runId).catch((e) => showServerMessage(e.message)) }, "compare"))),
-    h("td", {}, run.scenario),
+        h("button", { type: "button", "data-open": "b", onclick: () => openIn("b", run.runId).catch((e) => showServerMessage(e.message)) }, "compare"),
+        demo ? null : h("button", { type: "button", "data-run-action": "stop", disabled: !allowed.has("stop"), "aria-label": `stop ${run.runId}`,
+                                    onclick: () => controlFromList(run.runId, "stop") }, "stop"),
+        demo ? null : h("button", { type: "button", "data-run-action": "delete", disabled: !allowed.has("delete"), "aria-label": `delete ${run.runId}`,
+                                    onclick: () => controlFromList(run.runId, "delete") }, "delete"))),
+    h("td", {}, run.scenario, h("br"), h("small", { "data-controller": controller ?? "" }, controller ?? "")),
     h("td", {}, statusName(run.status), run.outcome ? h("small", {}, ` ${run.outcome}`) : null,
       h("br"), h("small", {}, pacingName(run))),
-    h("td", { class: "num" }, `${fixed(run.simTime, 1)} s`, h("br"), h("small", {}, `${fixed(run.meanSpeed, 2)} m/s`)))));
+    h("td", { class: "num" }, `${fixed(run.simTime, 1)} s`, h("br"), h("small", {}, `${fixed(run.meanSpeed, 2)} m/s`)));
+  }));
   highlightRuns();
   for (const pane of Object.values(app.panes)) if (pane) pane.refresh();
+}
+
+// listRuns carries no parameters: each run's controller is read once with getRun (and again for a
+// run shown in a pane, whose changes the pane sees)
+const asking = new Set();
+function learnControllers(runs) {
+  for (const pane of Object.values(app.panes)) {
+    const c = pane?.values.get("controller");
+    if (pane?.runId && typeof c === "string") app.controllers.set(pane.runId, c);
+  }
+  for (const run of runs) {
+    if (app.controllers.has(run.runId) || asking.has(run.runId)) continue;
+    asking.add(run.runId);
+    app.connection.request("getRun", { runId: run.runId }).then(({ run: info }) => {
+      const c = (info.params || []).find((p) => p.key === "controller");
+      app.controllers.set(run.runId, c?.text ?? "");
+      const cell = runsBody.querySelector(`tr[data-run-id="${run.runId}"] [data-controller]`);
+      if (cell) { cell.textContent = c?.text ?? ""; cell.dataset.controller = c?.text ?? ""; }
+    }).catch(() => {}).finally(() => asking.delete(run.runId));
+  }
+}
+
+// stop or delete a run from the list; a pane showing a deleted run is told by its stream
+async function controlFromList(runId, action) {
+  if (action === "delete" && !confirmDelete(runId)) return;
+  try {
+    await app.connection.request("controlRun", { runId, action: `CONTROL_ACTION_${action.toUpperCase()}` });
+    if (action === "delete") app.controllers.delete(runId);
+  } catch (error) {
+    showServerMessage(`${action} ${runId} refused: ${error.message}${error.code ? ` (${error.code})` : ""}`);
+  }
+  refreshRuns();
+}
+
+// a deletion cannot be undone: asked once, unless the page was opened with ?noconfirm
+function confirmDelete(runId) {
+  if (query.has("noconfirm")) return true;
+  return window.confirm(`Delete ${runId} on the server? Its downloads (and recording) go with it.`);
 }
 
 function highlightRuns() {

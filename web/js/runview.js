@@ -12,6 +12,8 @@ import { SteerPanel } from "./steer.js";
 import { StepTable } from "./steptable.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
 import { withToken } from "./access.js";
+import { applicableActions, MAX_STEP_TICKS } from "./controls.js";
+import { guardDownload } from "./downloads.js";
 
 const SHORT_NAMES = { stance_force: "R", leg_extension: "Δl", target_speed: "v target" };
 const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the GRF plot
@@ -49,8 +51,9 @@ export class RunView {
       field("meanSpeed", "mean speed"), field("eri", "last ERI"), field("controller", "controller"),
       field("stance_force", "R"), field("leg_extension", "Δl"), field("outcome", "outcome"));
     this.values = new Map();  // the run's current parameter values, from its RunInfo and changes
-    const button = (label, action, extra = {}) => h("button", { type: "button", "data-action": action, onclick: () => this.control(action), ...extra }, label);
-    this.stepTicks = h("input", { type: "number", min: 1, max: 60000, value: 10, "aria-label": "ticks per step (1 ms each)", class: "ticks" });
+    const button = (label, action, extra = {}) => h("button", { type: "button", "data-action": action, ...extra,
+      onclick: (e) => this.control(e.currentTarget.dataset.action) }, label);
+    this.stepTicks = h("input", { type: "number", min: 1, max: MAX_STEP_TICKS, value: 10, "aria-label": "ticks per step (1 ms each)", class: "ticks" });
     this.csvLink = h("a", { class: "download", "data-download": "csv", download: true }, "CSV");
     this.summaryLink = h("a", { class: "download", "data-download": "summary", download: true }, "summary");
     this.message = h("p", { class: "pane-message", role: "alert" });
@@ -71,7 +74,7 @@ export class RunView {
       this.origin,
       h("div", { class: "controls" },
         h("span", { class: "run-controls" },
-          button("Pause", "pause"), button("Resume", "resume"),
+          this.pauseToggle = button("Pause", "pause", { class: "pause-toggle" }),
           h("span", { class: "step" }, button("Step", "step"), this.stepTicks, h("span", { class: "unit" }, "ms")),
           button("Reset", "reset"), button("Stop", "stop")),
         h("span", { class: "downloads" }, "download: ", this.csvLink, " ", this.summaryLink)),
@@ -80,6 +83,7 @@ export class RunView {
       this.canvas,
       h("div", { class: "pane-body" }, plotHost, this.steps.element, this.steer.element));
     this.plots = new RunPlots(plotHost);
+    for (const link of [this.csvLink, this.summaryLink]) guardDownload(link, (text) => this.say(text));
   }
 
   /**
@@ -123,7 +127,8 @@ export class RunView {
       takeUp = undefined;
     }
     const ended = ENDED.includes(run.status);
-    const from = takeUp !== undefined ? takeUp + TICK_S : Math.max(0, simTime - PAST_S);
+    // an ended run is reviewed whole (every step in the table); a going one from what the plots show
+    const from = takeUp !== undefined ? takeUp + TICK_S : ended ? 0 : Math.max(0, simTime - PAST_S);
     // an ended run streams nothing live: its past on a grid of 10 ms of simulated time whatever
     // its pace (the rate is per second of wall time at the run's pace)
     const pace = run.pacing === "PACING_MULTIPLE" ? (run.speed || 1) : 1;
@@ -251,7 +256,20 @@ export class RunView {
     set("leg_extension", value("leg_extension", " m"));
     set("outcome", run.status === "RUN_STATUS_FALLEN" ? `fell: ${run.outcome || "?"}` : run.outcome || "–");
     this.element.dataset.status = statusName(run.status);
+    this.showActions(run);
     this.showOrigin(run);
+  }
+
+  /** One Pause/Resume button; actions the run's status does not allow are greyed out. */
+  showActions(run) {
+    const allowed = applicableActions(run.status);
+    const paused = run.status === "RUN_STATUS_PAUSED";
+    this.pauseToggle.dataset.action = paused ? "resume" : "pause";
+    this.pauseToggle.textContent = paused ? "Resume" : "Pause";
+    for (const button of this.element.querySelectorAll(".run-controls button[data-action]")) {
+      button.disabled = !allowed.has(button.dataset.action);
+    }
+    this.stepTicks.disabled = !allowed.has("step");
   }
 
   /** The demo (read-only, with the fork offered) or the run a fork was copied from. */
@@ -299,7 +317,7 @@ export class RunView {
 
   async control(action) {
     const body = { runId: this.runId, action: `CONTROL_ACTION_${action.toUpperCase()}` };
-    if (action === "step") body.steps = Math.max(1, Math.min(60000, Math.round(Number(this.stepTicks.value) || 1)));
+    if (action === "step") body.steps = Math.max(1, Math.min(MAX_STEP_TICKS, Math.round(Number(this.stepTicks.value) || 1)));
     try {
       const reply = await this.app.connection.request("controlRun", body);
       this.setRun(reply.run);
@@ -418,8 +436,8 @@ export class RunView {
       if (error.code !== "disconnected") this.say(`${this.runId}: ${error.message}`);
       return;
     }
-    const before = this.message.textContent;
-    this.say(`${before} This run was faster than the connection (${missed} frames and events skipped live); its plots are redrawn from the server's replay of its past.`.trim(), "info");
+    // nothing said: the plots are simply whole again, and the pane's own message (a fall) stays
+    this.element.dataset.replayed = String(missed);
   }
 
   /**

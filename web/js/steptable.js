@@ -1,10 +1,11 @@
-// The last few steps of a run as a table, newest on top, from the step objects of its
-// TOUCHDOWN, LIFTOFF and STEP_COMPLETE events (a step's row fills in as its stance and flight
-// end). Column names, units and descriptions come from the server's hello (stepMetrics), so a
+// Every step of a run as a table, newest on top (in a box that scrolls), from the step objects
+// of its TOUCHDOWN, LIFTOFF and STEP_COMPLETE events (a step's row fills in as its stance and
+// flight end). Only the rows that changed are rebuilt on the animation frame, so a long run's
+// thousands of steps cost nothing per frame. Column names, units and descriptions come from the server's hello (stepMetrics), so a
 // metric the server adds needs no change here beyond choosing to show it.
 import { h } from "./dom.js";
 
-const MAX_ROWS = 12;
+const MAX_ROWS = 20000;  // a bound on the page's memory: a 2-hour run has about as many steps
 
 // the metrics shown, by StepMetrics field name: a short label and the digits to show
 const SHOWN = [
@@ -38,11 +39,14 @@ export class StepTable {
       return { ...c, jsonName: f.jsonName, unit: f.unit || "", description: f.description || "" };
     });
     this.rows = new Map();  // step index -> step object, newest last
+    this.changed = new Set();  // step indices whose row is to be (re)built
+    this.elements = new Map(); // step index -> its <tr>
+    this.cleared = true;
     this.dirty = true;
     this.body = h("tbody");
     this.element = h("figure", { class: "step-table", "data-step-table": "" },
-      h("figcaption", {}, `Last ${MAX_ROWS} steps`),
-      h("div", { class: "table-scroll" },
+      this.caption = h("figcaption", {}, "Steps"),
+      h("div", { class: "table-scroll step-scroll" },
         h("table", {},
           h("thead", {}, h("tr", {}, this.columns.map((c) =>
             h("th", { title: c.description, "data-column": c.name }, c.label,
@@ -54,14 +58,20 @@ export class StepTable {
   add(step) {
     if (!step) return;
     const index = step.index ?? 0;
-    this.rows.delete(index);
     this.rows.set(index, step);
-    while (this.rows.size > MAX_ROWS) this.rows.delete(this.rows.keys().next().value);
+    this.changed.add(index);
+    while (this.rows.size > MAX_ROWS) {
+      const oldest = this.rows.keys().next().value;
+      this.rows.delete(oldest);
+      this.changed.add(oldest);
+    }
     this.dirty = true;
   }
 
   reset() {
     this.rows.clear();
+    this.changed.clear();
+    this.cleared = true;
     this.dirty = true;
   }
 
@@ -69,10 +79,30 @@ export class StepTable {
   render() {
     if (!this.dirty) return;
     this.dirty = false;
-    const steps = [...this.rows.values()].sort((a, b) => (b.index ?? 0) - (a.index ?? 0));
-    this.body.replaceChildren(...steps.map((step) => h("tr", { "data-index": step.index ?? 0 },
-      this.columns.map((c) => h("td", { "data-column": c.name }, cell(step[c.jsonName] ?? 0, c.digits))))));
-    this.element.dataset.rows = String(steps.length);
+    if (this.cleared) {
+      this.cleared = false;
+      this.elements.clear();
+      this.body.replaceChildren();
+      for (const index of this.rows.keys()) this.changed.add(index);
+    }
+    // newest on top: rows come in index order, so a new one usually goes first
+    for (const index of [...this.changed].sort((a, b) => a - b)) {
+      const old = this.elements.get(index);
+      const step = this.rows.get(index);
+      if (!step) { old?.remove(); this.elements.delete(index); continue; }
+      const row = h("tr", { "data-index": index },
+        this.columns.map((c) => h("td", { "data-column": c.name }, cell(step[c.jsonName] ?? 0, c.digits))));
+      if (old) old.replaceWith(row);
+      else {
+        let next = this.body.firstElementChild;
+        while (next && Number(next.dataset.index) > index) next = next.nextElementSibling;
+        this.body.insertBefore(row, next);
+      }
+      this.elements.set(index, row);
+    }
+    this.changed.clear();
+    this.element.dataset.rows = String(this.rows.size);
+    this.caption.textContent = `Steps (${this.rows.size}), newest first`;
   }
 }
 
