@@ -340,8 +340,10 @@ test("pause, step, resume, stop from the buttons act on the server; downloads an
   await waitFor(async () => Math.abs((await api.getRun(createdRunId)).simTime - (t0 + 0.025)) < 1e-9, { what: "25 ticks stepped" });
   await page.click('#pane-a button[data-action="resume"]');
   await waitFor(async () => (await api.getRun(createdRunId)).status === "RUN_STATUS_RUNNING", { what: "resumed" });
-  await page.click('#pane-a button[data-action="resume"]');
-  await waitFor(async () => /resume refused/.test(await text("#pane-a .pane-message")), { what: "refused resume shown" });
+  // running: one Pause/Resume button that says Pause; single-step greyed out
+  await waitFor(async () => (await page.locator("#pane-a button.pause-toggle").textContent()) === "Pause", { what: "the toggle back to Pause" });
+  assert.equal(await page.locator('#pane-a button[data-action="resume"]').count(), 0, "no Resume while running");
+  assert.equal(await page.locator('#pane-a button[data-action="step"]').isDisabled(), true, "no single step while running");
   await page.click('#pane-a button[data-action="reset"]');
   await waitFor(async () => (await api.getRun(createdRunId)).simTime < 1, { what: "reset to t = 0" });
   await waitFor(async () => { const d = await drawn("a"); return d && d.simTime < 1; }, { what: "the pane to show the reset run" });
@@ -1118,4 +1120,229 @@ describe("the gait-analysis pane", () => {
     await snap(p.locator("#analysis"), "18-analysis-cancelled");
     assert.deepEqual(tab.consoleErrors, [], "no console errors");
   });
+});
+
+describe("reviewing and steering runs: re-attach, every step, sliders, controls, the runs list", () => {
+  let srv, srvApi, viewer, p, hello;
+  const form = (selector) => p.locator(`#start-form ${selector}`);
+  const statusOf = async (runId) => (await srvApi.getRun(runId)).status;
+  /** Starts a steady run from the form (open-ended unless `duration`); returns its id. */
+  async function startFromForm({ duration = "0", keep = false, pacing = "PACING_REALTIME", paused = false } = {}) {
+    await form("select[name=scenario]").selectOption("steady");
+    if (!(await form("details.params").evaluate((d) => d.open))) await form(".params summary").click();
+    await form('.param-row[data-key="duration"] input').fill(duration);
+    await form("select[name=pacing]").selectOption(pacing);
+    await form("input[name=startPaused]").setChecked(paused);
+    await form("input[name=keepPrevious]").setChecked(keep);
+    const before = await form(".form-status").textContent();
+    await form("button[type=submit]").click();
+    const started = await waitFor(async () => { const t = await form(".form-status").textContent(); return t !== before && /started (r\d+)/.exec(t); }, { what: "started" });
+    await joined("a", started[1], p);
+    return started[1];
+  }
+  const rowOf = (runId) => p.locator(`#runs tr[data-run-id="${runId}"]`);
+
+  before(async () => {
+    srv = await startServer();
+    srvApi = await ApiClient.connect(srv.port);
+    hello = (await srvApi.request("hello", { clientName: "browser-test" })).hello;
+    viewer = await openBrowser();
+    p = viewer.page;
+    p.on("dialog", (d) => d.accept());
+    await p.goto(srv.url);
+    await joined("a", hello.demoRunId, p);
+  });
+
+  after(async () => {
+    await viewer?.close();
+    srvApi?.close();
+    await srv?.stop();
+  });
+
+  test("the start form puts the controller up front, set to the demo's, and the runs list shows each run's controller", async () => {
+    const demo = await srvApi.getRun(hello.demoRunId);
+    const select = form('.controller-row .param-row[data-key="controller"] select');
+    assert.equal(await select.isVisible(), true, "the controller outside the collapsed parameters");
+    await waitFor(async () => (await select.inputValue()) === paramValue(demo, "controller"), { what: "the demo's controller chosen" });
+    const runId = await startFromForm();
+    assert.equal(paramValue(await srvApi.getRun(runId), "controller"), paramValue(demo, "controller"), "the new run is driven as the demo is");
+    await waitFor(async () => (await rowOf(runId).locator("[data-controller]").textContent()) === paramValue(demo, "controller"), { what: "the controller in the list" });
+    await waitFor(async () => (await rowOf(hello.demoRunId).locator("[data-controller]").textContent()) === paramValue(demo, "controller"), { what: "the demo's controller in the list" });
+    // the table fits its box: nothing to scroll sideways
+    const box = await p.locator(".runs-box .table-scroll").evaluate((e) => ({ scroll: e.scrollWidth, client: e.clientWidth }));
+    assert.ok(box.scroll <= box.client + 1, `the runs table fits (${box.scroll} ≤ ${box.client})`);
+    // the scenario note says the length once; the robustness scenario says what is run of it
+    await form("select[name=scenario]").selectOption("steady");
+    const steadyNote = await p.locator("#start-form .hint").first().textContent();
+    assert.equal((steadyNote.match(/30 s/g) || []).length, 1, steadyNote);
+    await form("select[name=scenario]").selectOption("robustness");
+    assert.match(await p.locator("#start-form .hint").first().textContent(), /study of five R values.*base configuration.*steady/);
+    await form("select[name=scenario]").selectOption("steady");
+  });
+
+  test("a reload re-attaches to the page's run: it carries on, with its whole history drawn", async () => {
+    const runId = await startFromForm();
+    await drawnAdvance("a", 1.5, p);
+    const before = await srvApi.getRun(runId);
+    await p.reload();
+    await joined("a", runId, p);
+    assert.equal(await statusOf(runId), "RUN_STATUS_RUNNING", "the run went on");
+    const velocity = await waitFor(async () => { const v = await plotState("a", "velocity", p); return v.last >= before.simTime && v; }, { what: "the past plotted" });
+    assert.equal(velocity.first, 0, "the velocity plot starts at the run's t = 0");
+    assert.ok(velocity.points >= Math.floor(before.simTime * FRAME_RATE_HZ), `every frame of its past (${velocity.points} for ${before.simTime} s)`);
+    const [, last] = await drawnAdvance("a", 0.5, p);
+    assert.ok(last.simTime > before.simTime + 0.5, "and it goes on live");
+    const steps = Number(await p.locator("#pane-a [data-step-table]").getAttribute("data-rows"));
+    assert.ok(steps >= before.stepCount, `its steps before the reload in the table (${steps} ≥ ${before.stepCount})`);
+  });
+
+  test("a finished run opened in a new tab shows every step: the step table holds the run's step count", async () => {
+    const created = await srvApi.request("createRun", { scenario: "steady", durationS: 20, pacing: "PACING_AS_FAST_AS_POSSIBLE" });
+    const runId = created.runCreated.run.runId;
+    const run = await waitFor(async () => { const r = await srvApi.getRun(runId); return r.status === "RUN_STATUS_FINISHED" && r; }, { what: "the 20 s run to finish" });
+    assert.ok(run.stepCount > 40, `${run.stepCount} steps`);
+    const tab = await viewer.newTab();
+    try {
+      await tab.page.goto(`${srv.url}?run=${runId}`);
+      await joined("a", runId, tab.page);
+      const table = tab.page.locator("#pane-a [data-step-table]");
+      await waitFor(async () => Number(await table.getAttribute("data-rows")) === run.stepCount, { what: `${run.stepCount} steps in the table` });
+      const indices = await table.locator("tbody tr").evaluateAll((rows) => rows.map((r) => Number(r.dataset.index)));
+      assert.deepEqual(indices, [...Array(run.stepCount).keys()].reverse(), "every step, newest first");
+      const velocity = await plotState("a", "velocity", tab.page);
+      assert.ok(Math.abs(velocity.last - 20) < 1e-9, "plotted to its end");
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+    } finally {
+      await tab.page.close();
+      await p.bringToFront();
+    }
+  });
+
+  test("Pause/Resume is one button; actions that do not apply to the run's status are greyed out", async () => {
+    const runId = await startFromForm();
+    const pane = p.locator("#pane-a");
+    const button = (action) => pane.locator(`.run-controls button[data-action="${action}"]`);
+    const toggle = pane.locator("button.pause-toggle");
+    await waitFor(async () => (await pane.getAttribute("data-status")) === "running", { what: "running shown" });
+    assert.equal(await toggle.textContent(), "Pause");
+    assert.equal(await button("step").isDisabled(), true, "no single step while running");
+    assert.equal(await button("stop").isDisabled(), false);
+    await toggle.click();
+    await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_PAUSED", { what: "paused on the server" });
+    await waitFor(async () => (await toggle.textContent()) === "Resume", { what: "the toggle says Resume" });
+    assert.equal(await button("step").isDisabled(), false, "single step while paused");
+    await toggle.click();
+    await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_RUNNING", { what: "resumed on the server" });
+    await waitFor(async () => (await toggle.textContent()) === "Pause", { what: "the toggle says Pause" });
+    await button("stop").click();
+    await waitFor(async () => (await pane.getAttribute("data-status")) === "stopped", { what: "stopped shown" });
+    assert.equal(await toggle.isDisabled(), true, "no pause or resume once stopped");
+    assert.equal(await button("step").isDisabled(), true);
+    assert.equal(await button("stop").isDisabled(), true, "no stop once stopped");
+    assert.equal(await button("reset").isDisabled(), false, "a reset starts it again");
+    assert.equal(await pane.locator(".pane-message").textContent(), "", "no message left by the controls");
+    await snap(pane.locator(".controls"), "15-controls-stopped");
+  });
+
+  test("sliders span their parameter's range and reach both ends: the server acknowledges the extreme values", async () => {
+    const runId = await startFromForm({ paused: true });
+    for (const key of ["leg_extension", "stance_force"]) {
+      const param = hello.params.find((x) => x.key === key);
+      const row = p.locator(`#pane-a .steer-row[data-key="${key}"]`);
+      const slider = row.locator('input[type="range"]');
+      assert.equal(Number(await slider.getAttribute("max")), param.max, `${key}: the slider ends at the range's ${param.max}`);
+      const low = Number(await slider.getAttribute("min"));
+      if (param.minExclusive) assert.ok(low > (param.min ?? 0) && low - (param.min ?? 0) <= Number(await slider.getAttribute("step")) + 1e-12, `${key}: a step above the excluded ${param.min ?? 0}`);
+      else assert.equal(low, param.min ?? 0, `${key}: the slider starts at the range's ${param.min}`);
+      await slider.focus();
+      await slider.press("End");
+      await waitFor(async () => paramValue(await srvApi.getRun(runId), key) === param.max, { what: `${key} = ${param.max} on the server` });
+      await waitFor(async () => /✓/.test(await row.locator(".field-note").textContent()), { what: "acknowledged" });
+      if (key === "leg_extension") {
+        await slider.press("Home");
+        await waitFor(async () => paramValue(await srvApi.getRun(runId), key) === param.min, { what: `${key} = ${param.min} on the server` });
+        await waitFor(async () => new RegExp(`✓ ${param.min} m`).test(await row.locator(".field-note").textContent()), { what: "the low end acknowledged" });
+      }
+    }
+    await srvApi.request("controlRun", { runId, action: "CONTROL_ACTION_STOP" });
+  });
+
+  test("one change per gesture: five arrow presses on the R slider make one setParams and one plot mark", async () => {
+    const runId = await startFromForm({ paused: true });
+    const stream = await srvApi.subscribe(runId, 10);
+    const row = p.locator('#pane-a .steer-row[data-key="stance_force"]');
+    const slider = row.locator('input[type="range"]');
+    const step = Number(await slider.getAttribute("step"));
+    assert.equal(step, 10, "R moves by 10 N a press");
+    const start = paramValue(await srvApi.getRun(runId), "stance_force");
+    await slider.focus();
+    for (let i = 0; i < 5; i++) await slider.press("ArrowRight");
+    await waitFor(async () => /✓/.test(await row.locator(".field-note").textContent()), { what: "the burst acknowledged" });
+    assert.equal(paramValue(await srvApi.getRun(runId), "stance_force"), start + 5 * step);
+    // a second, typed change: once its event is in, every event of the burst is too
+    const field = row.locator('input[type="number"]');
+    await field.fill("1500");
+    await field.press("Enter");
+    const changes = () => stream.events().filter((e) => e.type === "EVENT_TYPE_PARAM_CHANGE" && e.key === "stance_force");
+    await waitFor(() => changes().some((e) => e.value === 1500), { what: "the typed change's event" });
+    assert.deepEqual(changes().map((e) => e.value), [start + 5 * step, 1500], "one change for the five presses, one for the typed value");
+    const marks = await waitFor(async () => { const m = JSON.parse((await p.locator('#pane-a figure[data-plot="velocity"]').getAttribute("data-mark-times")) || "[]"); return m.length === 2 && m; }, { what: "two plot marks" });
+    assert.equal(marks.length, 2);
+    await srvApi.request("controlRun", { runId, action: "CONTROL_ACTION_STOP" });
+  });
+
+  test("a new run from the form stops the run it replaces, unless the previous run is kept", async () => {
+    const first = await startFromForm();
+    const second = await startFromForm();
+    await waitFor(async () => (await statusOf(first)) === "RUN_STATUS_STOPPED", { what: `${first} stopped when ${second} replaced it` });
+    assert.equal(await statusOf(second), "RUN_STATUS_RUNNING");
+    const third = await startFromForm({ keep: true });
+    assert.equal(await statusOf(third), "RUN_STATUS_RUNNING");
+    assert.equal(await statusOf(second), "RUN_STATUS_RUNNING", `${second} kept going, as asked`);
+    await srvApi.request("controlRun", { runId: second, action: "CONTROL_ACTION_STOP" });
+  });
+
+  test("stop and delete from the runs list act on the server; listRuns agrees", async () => {
+    const runId = await startFromForm({ keep: true });
+    await waitFor(async () => (await rowOf(runId).count()) === 1, { what: "the run in the list" });
+    assert.equal(await rowOf(hello.demoRunId).locator("button[data-run-action]").count(), 0, "no stop or delete on the demo");
+    await rowOf(runId).locator('button[data-run-action="stop"]').click();
+    await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_STOPPED", { what: "stopped" });
+    await waitFor(async () => (await rowOf(runId).getAttribute("data-status")) === "stopped", { what: "stopped in the list" });
+    assert.equal(await rowOf(runId).locator('button[data-run-action="stop"]').isDisabled(), true, "no stop once stopped");
+    await rowOf(runId).locator('button[data-run-action="delete"]').click();
+    await waitFor(async () => !((await srvApi.request("listRuns", {})).runs.runs || []).some((r) => r.runId === runId), { what: "gone from listRuns" });
+    await waitFor(async () => (await rowOf(runId).count()) === 0, { what: "gone from the list" });
+    await waitFor(async () => /deleted/.test(await p.locator("#pane-a .pane-message").textContent()), { what: "the pane says so" });
+    assert.deepEqual(viewer.consoleErrors, [], "no console errors");
+  });
+});
+
+test("a refused download says why: the server's answer to a CSV over its max-csv-rows", async () => {
+  const short = await startServer({ args: ["--max-csv-rows", "500"] });
+  const shortApi = await ApiClient.connect(short.port);
+  const viewer = await openBrowser();
+  try {
+    const demo = (await shortApi.request("hello", { clientName: "browser-test" })).hello.demoRunId;
+    await waitFor(async () => (await shortApi.getRun(demo)).simTime >= 0.6, { what: "the demo past 500 ticks" });
+    const refused = await fetch(`${short.url}runs/${demo}/trajectory.csv`);
+    assert.equal(refused.status, 413);
+    const why = (await refused.text()).trim();
+    await viewer.page.goto(short.url);
+    const pane = viewer.page.locator("#pane-a");
+    await waitFor(async () => (await pane.getAttribute("data-run-id")) === demo, { what: "the demo shown" });
+    await pane.locator('a[data-download="csv"]').click();
+    await waitFor(async () => /refused the download/.test(await pane.locator(".pane-message").textContent()), { what: "the refusal said" });
+    const message = await pane.locator(".pane-message").textContent();
+    assert.match(message, /HTTP 413/);
+    // the server's own words (the run has gone on meanwhile: its tick count has grown)
+    const words = new RegExp(why.replace(/[.*+?^${}()|[\]\\]/g, "\\$&").replace(/\d+ ticks/, "\\d+ ticks"));
+    assert.match(message, words, `the server's answer, ${why}, in ${message}`);
+    assert.match(message, /more than max-csv-rows 500/);
+    await snap(pane, "16-download-refused");
+  } finally {
+    await viewer.close();
+    shortApi.close();
+    await short.stop();
+  }
 });

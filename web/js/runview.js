@@ -106,6 +106,7 @@ export class RunView {
     let takeUp = this.runId === runId && !replay ? this.newest?.simTime : undefined;
     this.runId = runId;
     this.element.dataset.runId = runId;
+    delete this.element.dataset.deleted;
     // the links carry the access token, if any (a download cannot send a header)
     this.csvLink.href = withToken(`/runs/${encodeURIComponent(runId)}/trajectory.csv`);
     this.summaryLink.href = withToken(`/runs/${encodeURIComponent(runId)}/summary.json`);
@@ -416,6 +417,8 @@ export class RunView {
       case "EVENT_TYPE_DELETED":
         this.subscriptionId = null;
         this.endPast();
+        this.element.dataset.deleted = "";
+        this.setRun({ status: "RUN_STATUS_UNSPECIFIED" }, true);
         this.say(`Run ${this.runId} was deleted on the server.`, "info");
         break;
       default:
@@ -475,7 +478,7 @@ export class RunView {
 
   /** Re-reads the run's state (status, mean speed, params) from the server. */
   async refresh() {
-    if (!this.runId) return;
+    if (!this.runId || "deleted" in this.element.dataset) return;
     try {
       const reply = await this.app.connection.request("getRun", { runId: this.runId });
       this.setRun(reply.run);
