@@ -586,9 +586,11 @@ test("after the server restarts, the page reconnects and shows the new server's 
   const before = await drawn("a");
   await waitFor(async () => { const d = await drawn("a"); return d && d.simTime !== before?.simTime && d.simTime > 0.3; }, { what: "drawing the new stream", timeoutMs: 20000 });
   assert.match(await text("#pane-a .pane-message"), /not on the server any more/);
-  // the compared pane showed the old server's demo run; the new server's run of that id is another run, and the pane says so
-  assert.equal(await page.locator("#pane-b").getAttribute("data-run-id"), demo);
-  assert.match(await text("#pane-b .pane-message"), new RegExp(`server restarted: ${demo} is a new run`));
+  // the compared pane showed the old server's demo run: with the main pane fallen back to the new
+  // server's demo, both would show the same run, so the compare pane closes, saying so
+  await waitFor(async () => (await page.locator("#pane-b").count()) === 0, { what: "the compare pane closed" });
+  assert.match(await text("#pane-a .pane-message"), /compare pane showed the same run and is closed/);
+  assert.equal(new URL(page.url()).searchParams.get("compare"), null, "the address names no compared run");
   await snap(page, "08-reconnected");
   // (a download that was in flight as the server stopped is answered 503: it is shutting down)
   const unexpected = browser.consoleErrors.filter((m) => !/WebSocket connection to .* failed|ERR_CONNECTION_REFUSED|status of 503/.test(m));

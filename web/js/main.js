@@ -129,6 +129,10 @@ async function start() {
     if (/not connected|connection to the server lost/.test(pane.message.textContent)) pane.say("");
     pane.steer.clearDisconnected();
   }
+  if (app.form && /not connected|connection to the server lost/.test(app.form.status.textContent)) {
+    app.form.status.textContent = "";
+    app.form.status.className = "form-status";
+  }
   // the start form's controller: the demo run's, so a new run is driven as the demo is
   if (hello.demoRunId) {
     app.connection.request("getRun", { runId: hello.demoRunId }).then(({ run }) => {
