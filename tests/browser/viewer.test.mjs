@@ -1243,7 +1243,7 @@ describe("reviewing and steering runs: re-attach, every step, sliders, controls,
     assert.equal(await button("stop").isDisabled(), true, "no stop once stopped");
     assert.equal(await button("reset").isDisabled(), false, "a reset starts it again");
     assert.equal(await pane.locator(".pane-message").textContent(), "", "no message left by the controls");
-    await snap(pane.locator(".controls"), "15-controls-stopped");
+    await snap(pane.locator(".controls"), "19-controls-stopped");
   });
 
   test("sliders span their parameter's range and reach both ends: the server acknowledges the extreme values", async () => {
@@ -1341,7 +1341,7 @@ test("a refused download says why: the server's answer to a CSV over its max-csv
     const words = new RegExp(why.replace(/[.*+?^${}()|[\]\\]/g, "\\$&").replace(/\d+ ticks/, "\\d+ ticks"));
     assert.match(message, words, `the server's answer, ${why}, in ${message}`);
     assert.match(message, /more than max-csv-rows 500/);
-    await snap(pane, "16-download-refused");
+    await snap(pane, "20-download-refused");
   } finally {
     await viewer.close();
     shortApi.close();

@@ -32,7 +32,8 @@ export function pacingName(run) {
 export function rangeText(param) {
   if (param.isChoice) return (param.choices || []).join(" | ");
   const lo = param.min ?? 0, hi = param.max ?? 0;
-  return `${param.minExclusive ? "(" : "["}${lo}, ${hi}]${param.unit ? ` ${param.unit}` : ""}`;
+  // a unitless quantity ("1" in the server's list) shows no unit
+  return `${param.minExclusive ? "(" : "["}${lo}, ${hi}]${param.unit && param.unit !== "1" ? ` ${param.unit}` : ""}`;
 }
 
 export function fixed(v, digits) { return typeof v === "number" && Number.isFinite(v) ? v.toFixed(digits) : "–"; }

@@ -44,7 +44,8 @@ export class StartForm {
         h("h3", {}, "can change while running"), live.map((p) => this.field(p)),
         h("h3", {}, "fixed once the run starts"), fixedOnes.map((p) => this.field(p))),
       h("label", { class: "row" }, "open in ", this.target),
-      h("label", { class: "row check" }, this.keepPrevious, "keep the previous run going (otherwise the run this one replaces in its pane is stopped)"),
+      h("label", { class: "row check" }, this.keepPrevious, "keep the previous run going",
+        h("span", { class: "hint" }, "otherwise the run this one replaces in its pane is stopped")),
       h("button", { type: "submit", class: "primary" }, "Start run"),
       this.status);
   }
