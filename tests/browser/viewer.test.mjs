@@ -327,6 +327,11 @@ test("moving the R slider changes R on the server and the plots mark it; an out-
   const message = await row.locator(".field-note").textContent();
   assert.match(message, /stance_force.*99999.*outside/, `the server's message by the field: ${message}`);
   assert.equal(paramValue(await api.getRun(createdRunId), "stance_force"), 1600, "a refused value changes nothing");
+  // the field goes back to the run's value: the message says so, and the field is not left marked wrong
+  assert.equal(await field.inputValue(), "1600", "the field shows the run's value again");
+  assert.match(message, /still 1600 N/);
+  assert.match(await row.getAttribute("class"), /reverted/);
+  assert.notEqual(await field.evaluate((e) => getComputedStyle(e).borderColor), "rgb(198, 40, 40)", "no red border on the reverted field");
   await snap(row, "04-slider-refused");
 });
 

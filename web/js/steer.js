@@ -140,7 +140,7 @@ export class SteerPanel {
       entry.row.classList.add("refused");
       // the field goes back to the run's value, and the message says what it still is
       if (entry.shown !== undefined) {
-        if (document.activeElement !== entry.input) entry.input.value = String(entry.shown);
+        entry.input.value = String(entry.shown);  // the change was committed: nothing typed is lost
         if (entry.slider) entry.slider.value = String(entry.shown);
         entry.row.classList.add("reverted");
         entry.note.textContent = `${error.message} (still ${entry.shown}${unitText(param.unit) ? ` ${param.unit}` : ""})`;
@@ -158,7 +158,10 @@ export class SteerPanel {
       let shown = text ?? number ?? value ?? 0;
       if (entry.param.isChoice && typeof shown === "number") shown = entry.param.choices?.[shown] ?? shown;
       entry.shown = shown;
-      if (document.activeElement !== entry.input) entry.input.value = String(shown);
+      if (document.activeElement !== entry.input) {
+        entry.input.value = String(shown);
+        if (entry.row.classList.contains("refused")) entry.row.classList.add("reverted");
+      }
       if (entry.slider && document.activeElement !== entry.slider && entry.pending === null) {
         this.fit(entry, Number(shown));
         entry.slider.value = String(shown);
