@@ -414,7 +414,9 @@ test("a run that falls shows its status and the fall reason the server gives", a
   assert.equal(await text('#pane-a [data-field="outcome"]'), `fell: ${run.outcome}`);
   assert.match(await text('#pane-a [data-field="status"]'), /fallen/);
   // the fall said plainly, with nothing about frames skipped beside it
-  assert.match(await text("#pane-a .pane-message"), /^The runner fell at t = [\d.]+ s: \w+\.$/);
+  // (the status may be shown from the run list's refresh before the fall's event is in)
+  const fell = await waitFor(async () => { const m = await text("#pane-a .pane-message"); return /fell/.test(m) && m; }, { what: "the fall said" });
+  assert.match(fell, /^The runner fell at t = [\d.]+ s: \w+\.$/);
   // the page subscribed before the run began, so it has the whole (short) run
   const velocity = Number(await plotData("a", "velocity", "points"));
   assert.ok(velocity >= Math.floor(run.simTime * 100) - 1, `every frame of the fallen run plotted (${velocity} for ${run.simTime} s)`);
