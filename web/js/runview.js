@@ -222,7 +222,14 @@ export class RunView {
 
   /** A full RunInfo replaces what is shown; an event's `partial` update merges into it. */
   setRun(run, partial = false) {
+    const was = this.run?.status;
     this.run = partial ? { ...this.run, ...run } : { ...run };
+    // a fall learnt from the run's state rather than its event (the server sends no event for
+    // some falls) is said as the event would say it
+    if (this.run.status === "RUN_STATUS_FALLEN" && was && was !== "RUN_STATUS_FALLEN" && this.fallSaid !== this.runId && !partial) {
+      this.fallSaid = this.runId;
+      this.say(`The runner fell at t = ${fixed(this.run.simTime, 3)} s: ${this.run.outcome || "?"}.`, "info");
+    }
     if (run.params) {
       for (const p of run.params) this.values.set(p.key, p.text ?? p.number ?? 0);
       this.steer.setValues(run.params);
@@ -392,6 +399,7 @@ export class RunView {
         this.endPast();
         break;
       case "EVENT_TYPE_RESET":
+        this.fallSaid = null;
         this.plots.reset();
         this.steps.reset();
         this.frame = null;
@@ -411,6 +419,7 @@ export class RunView {
         break;
       case "EVENT_TYPE_FALL":
         this.setRun({ status: "RUN_STATUS_FALLEN", outcome: event.reason || "" }, true);
+        this.fallSaid = this.runId;
         this.say(`The runner fell at t = ${fixed(event.simTime, 3)} s: ${event.reason}.`, "info");
         this.replayMissed();
         break;
