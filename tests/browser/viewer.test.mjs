@@ -11,8 +11,12 @@ import { checkPrerequisites, startServer, ApiClient, openBrowser, snap, waitFor,
 let server, api, browser, page, demoRunId;
 const FRAME_RATE_HZ = 100;  // the viewer's subscription rate: frames on the same grid as ours
 
-const drawn = (pane = "a", on = page) => on.locator(`#pane-${pane} canvas.figure`).getAttribute("data-drawn").then((s) => (s ? JSON.parse(s) : null));
-const plotData = (pane, name, key) => page.locator(`#pane-${pane} figure[data-plot="${name}"]`).getAttribute(`data-${key}`);
+// what the figure drew last and a plot's latest points, marks, x range: the page computes them when asked
+const drawn = (pane = "a", on = page) => on.locator(`#pane-${pane} canvas.figure`).evaluate((c) => (c.dataset.drawn ? c.drawnState() : null));
+const plotHook = (pane, name, key, on = page) => on.locator(`#pane-${pane} figure[data-plot="${name}"]`).evaluate((box, k) => box.plotHook(k), key);
+const plotData = (pane, name, key) => (["latest", "mark-times"].includes(key)
+  ? plotHook(pane, name, key).then((v) => JSON.stringify(v))
+  : page.locator(`#pane-${pane} figure[data-plot="${name}"]`).getAttribute(`data-${key}`));
 const text = (selector) => page.locator(selector).first().textContent();
 /** A plot's points and the times of its oldest and newest, read in one go (they change together). */
 const plotState = (pane, name, on = page) => on.locator(`#pane-${pane} figure[data-plot="${name}"]`).evaluate((box) => ({
@@ -47,7 +51,7 @@ const recordPaneChanges = (on) => on.addInitScript(() => {
   };
   new MutationObserver((changes) => {
     for (const c of changes) {
-      if (c.attributeName === "data-drawn" && c.target.dataset.drawn) window.__drawnTimes.push(JSON.parse(c.target.dataset.drawn).simTime);
+      if (c.attributeName === "data-drawn" && c.target.dataset.drawn) window.__drawnTimes.push(Number(c.target.dataset.drawn));
       if (c.attributeName === "data-history" && c.target.id === "pane-a") window.__history.push(c.target.dataset.history);
     }
   }).observe(document, { attributes: true, subtree: true, attributeFilter: ["data-drawn", "data-history"] });
@@ -96,7 +100,7 @@ test("the page loads without console errors and shows the demo run moving, CM ma
     copy.width = canvas.width; copy.height = canvas.height;
     copy.getContext("2d").drawImage(canvas, 0, 0);
     window.__frozen = { copy, ratio: canvas.width / canvas.clientWidth };
-    return { ...JSON.parse(canvas.dataset.drawn), cssWidth: canvas.clientWidth, cssHeight: canvas.clientHeight };
+    return { ...canvas.drawnState(), cssWidth: canvas.clientWidth, cssHeight: canvas.clientHeight };
   });
   const findFrame = (seq) => waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === seq), { what: `stream frame seq ${seq}`, timeoutMs: 2000 }).catch(() => null);
   let d, frame;
@@ -433,7 +437,7 @@ test("a finished run, opened from the list or loaded from its address, shows its
     assert.equal(velocity.points, past.frames().length, `${how}: every frame of the 10 ms grid (${past.frames().length})`);
     assert.ok(velocity.points >= 300, `${how}: ${velocity.points} points, not one`);
     assert.ok((await plotState("a", "grf", on)).points > 50, `${how}: the GRF plot holds the stances`);
-    const eri = JSON.parse(await pane.locator('figure[data-plot="eri"]').getAttribute("data-latest"));
+    const eri = await plotHook("a", "eri", "latest", on);
     assert.deepEqual(eri, touchdowns.map((e) => [e.step.tTouchdown, e.step.eri]).slice(-40), `${how}: one ERI point per touchdown, the server's`);
     assert.equal(Number(await pane.locator('figure[data-plot="speed"]').getAttribute("data-points")), touchdowns.length - 1, `${how}: a stride speed per stride`);
     const table = pane.locator("[data-step-table]");

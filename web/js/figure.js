@@ -9,6 +9,7 @@
 const TORSO_LENGTH = 0.68;   // drawn torso, m (twice the hip-to-torso-CM distance of Table I)
 const VIEW_WIDTH = 3.2;      // metres of ground visible across the canvas
 const GRF_SCALE = 0.4 / 1000; // m of arrow per N
+const GRF_OFFSET_PX = 10;     // the GRF arrow is drawn this far beside the stance leg
 export const CM_COLOUR = [230, 57, 70];  // the CM marker's fill, checked by the browser tests
 
 const colours = {
@@ -94,21 +95,6 @@ export class Figure {
     ctx.fillStyle = colours.torso;
     dot(ctx, toPx(hip), 6);
 
-    // ground reaction force at the stance foot, scaled to its magnitude
-    let grfPx = null;
-    if (stanceLeg >= 0) {
-      const foot = { x: frame.stanceFoot?.x ?? 0, z: frame.stanceFoot?.z ?? 0 };
-      const grf = vec(frame.grf);
-      const tip = { x: foot.x + grf.x * GRF_SCALE, z: foot.z + grf.z * GRF_SCALE };
-      ctx.strokeStyle = ctx.fillStyle = colours.grf;
-      ctx.lineWidth = 3;
-      arrow(ctx, toPx(foot), toPx(tip));
-      const labelAt = toPx(tip);
-      ctx.textAlign = "left";
-      ctx.fillText(`GRF ${Math.hypot(grf.x, grf.z).toFixed(0)} N`, labelAt.x + 8, labelAt.y + 4);
-      grfPx = { from: toPx(foot), to: labelAt, newtonsPerPx: 1 / (GRF_SCALE * scale) };
-    }
-
     // whole-body CM: the usual quartered disc
     const c = toPx(cm);
     ctx.fillStyle = colours.cm;
@@ -123,6 +109,30 @@ export class Figure {
     ctx.textAlign = "left";
     ctx.fillText(`t = ${frame.simTime.toFixed(2)} s   x = ${cm.x.toFixed(2)} m   vx = ${vec(frame.cmVelocity).x.toFixed(2)} m/s`, 8, 16);
 
+    // ground reaction force at the stance foot, scaled to its magnitude; drawn last, on top,
+    // and set off the stance leg sideways (the force runs nearly along the leg), with a halo
+    let grfPx = null;
+    if (stanceLeg >= 0) {
+      const foot = { x: frame.stanceFoot?.x ?? 0, z: frame.stanceFoot?.z ?? 0 };
+      const grf = vec(frame.grf);
+      const tip = { x: foot.x + grf.x * GRF_SCALE, z: foot.z + grf.z * GRF_SCALE };
+      const from = toPx(foot), to = toPx(tip);
+      const len = Math.hypot(to.x - from.x, to.y - from.y) || 1;
+      const off = { x: ((to.y - from.y) / len) * GRF_OFFSET_PX, y: (-(to.x - from.x) / len) * GRF_OFFSET_PX };
+      const a = { x: from.x + off.x, y: from.y + off.y }, b = { x: to.x + off.x, y: to.y + off.y };
+      ctx.strokeStyle = ctx.fillStyle = "#fff";
+      ctx.lineWidth = 6;
+      arrow(ctx, a, b, 12);
+      ctx.strokeStyle = ctx.fillStyle = colours.grf;
+      ctx.lineWidth = 3;
+      arrow(ctx, a, b);
+      ctx.textAlign = "left";
+      ctx.font = "11px system-ui, sans-serif";
+      ctx.fillText(`GRF ${Math.hypot(grf.x, grf.z).toFixed(0)} N`, b.x + 8, b.y + 4);
+      // the force's point of application and tip; the arrow is drawn `offset` px beside them
+      grfPx = { from, to, newtonsPerPx: 1 / (GRF_SCALE * scale), offset: off };
+    }
+
     this.drawn = { simTime: frame.simTime, seq: frame.seq ?? 0, cm, cmPx: c, scale, groundY, grfPx,
                    cssWidth: width, cssHeight: height };
   }
@@ -131,9 +141,9 @@ export class Figure {
 function vec(v) { return { x: v?.x ?? 0, z: v?.z ?? 0 }; }
 function line(ctx, a, b) { ctx.beginPath(); ctx.moveTo(a.x, a.y); ctx.lineTo(b.x, b.y); ctx.stroke(); }
 function dot(ctx, p, r) { ctx.beginPath(); ctx.arc(p.x, p.y, r, 0, 2 * Math.PI); ctx.fill(); }
-function arrow(ctx, from, to) {
+function arrow(ctx, from, to, size = 9) {
   line(ctx, from, to);
-  const angle = Math.atan2(to.y - from.y, to.x - from.x), size = 9;
+  const angle = Math.atan2(to.y - from.y, to.x - from.x);
   ctx.beginPath();
   ctx.moveTo(to.x, to.y);
   ctx.lineTo(to.x - size * Math.cos(angle - 0.4), to.y - size * Math.sin(angle - 0.4));

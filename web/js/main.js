@@ -98,6 +98,7 @@ async function start() {
   app.hello = hello;
   document.getElementById("server-version").textContent = `${hello.schemaVersion} · server ${hello.serverVersion}`;
   if (firstTime) {
+    for (const p of hello.params || []) if (p.unit === "1") p.unit = "";  // unitless: no unit shown
     app.params = hello.params;
     app.stepMetrics = hello.stepMetrics;
     app.maxRateHz = hello.limits?.maxRateHz;

@@ -27,15 +27,29 @@ function paddedRange(minSpan) {
 
 const DEG = 180 / Math.PI;
 
-/** A growing set of columns with a cap; the oldest rows fall off. */
+/**
+ * Columns with a cap: a buffer of up to twice the cap, compacted in one copy when it fills (the
+ * oldest rows fall off then), so a full plot costs no splice per row.
+ */
 class Columns {
   constructor(count, cap) { this.cols = Array.from({ length: count }, () => []); this.cap = cap; }
   push(...values) {
     values.forEach((v, i) => this.cols[i].push(v));
-    if (this.cols[0].length > this.cap) for (const c of this.cols) c.splice(0, c.length - this.cap);
+    const n = this.cols[0].length;
+    if (n > 2 * this.cap) for (const c of this.cols) { c.copyWithin(0, n - this.cap); c.length = this.cap; }
   }
   clear() { for (const c of this.cols) c.length = 0; }
   get length() { return this.cols[0].length; }
+}
+
+/** The index of the last row of sorted `ts` at or before `t` (-1 if none). */
+function lastAtOrBefore(ts, t) {
+  let lo = 0, hi = ts.length - 1, found = -1;
+  while (lo <= hi) {
+    const mid = (lo + hi) >> 1;
+    if (ts[mid] <= t + 1e-9) { found = mid; lo = mid + 1; } else hi = mid - 1;
+  }
+  return found;
 }
 
 function markerPlugin(getMarks) {
@@ -67,23 +81,67 @@ function markerPlugin(getMarks) {
 
 const number = (digits, unit = "") => (u, v) => (v == null || Number.isNaN(v) ? "–" : `${v.toFixed(digits)}${unit}`);
 
+/** A vertical line at the time the drawing of the runner shows, when it is not the newest. */
+function timeCursorPlugin(getTime) {
+  return {
+    hooks: {
+      draw: [(u) => {
+        const t = getTime();
+        if (t == null || t < u.scales.x.min || t > u.scales.x.max) return;
+        const ctx = u.ctx, { top, height } = u.bbox, x = Math.round(u.valToPos(t, "x", true));
+        ctx.save();
+        ctx.strokeStyle = "#d62828"; ctx.lineWidth = 2 * devicePixelRatio;
+        ctx.beginPath(); ctx.moveTo(x, top); ctx.lineTo(x, top + height); ctx.stroke();
+        ctx.restore();
+      }],
+    },
+  };
+}
+
+/** Every RunPlots on the page, for the overlay of the compared run. */
+const allPlots = new Set();
+let plotsMade = 0;
+const TIME_PLOTS = ["velocity", "eri", "speed"];
+// the compared run's series drawn over a plot in overlay mode, by plot: its columns and styles
+const OVERLAY = {
+  velocity: { cols: [1, 2], series: [{ label: "vx (compared)", stroke: "#1f77b4", dash: [5, 4], width: 1.5, value: number(3, " m/s") },
+                                     { label: "vz (compared)", stroke: "#e76f51", dash: [5, 4], width: 1.5, value: number(3, " m/s") }] },
+  eri: { cols: [1], series: [{ label: "ERI (compared)", stroke: "#c77dff", width: 1, dash: [5, 4], points: { show: true, size: 6, fill: "#fff" }, value: number(4) }] },
+  speed: { cols: [1], series: [{ label: "stride speed (compared)", stroke: "#8d99ae", width: 1.5, dash: [5, 4], points: { show: true, size: 4 }, value: number(3, " m/s") }] },
+};
+
 export class RunPlots {
   /** @param {HTMLElement} host element that receives one chart per plot */
   constructor(host) {
     this.host = host;
     this.marks = [];
-    this.velocity = new Columns(3, 4000);     // t, vx, vz
+    this.velocity = new Columns(5, 8000);     // t, vx, vz; CM x and vx again for the strides
     this.eri = new Columns(2, 600);           // t touchdown, ERI
     this.grf = new Columns(2, 400);           // stance leg angle, GRF direction (deg)
     this.speed = new Columns(3, 600);         // t, stride-average speed, target speed
+    this.touchdowns = [];                     // {t, x, target} of the strides not yet measured
+    this.frameInterval = 0.01;                // simulated time between two frames, s
     this.dirty = false;
-    this.lastTouchdown = null;                // {t, x} of the last touchdown, for stride speed
     this.targetSpeed = null;
     this.regulated = true;
     this.pastFrom = 0;                        // where the replayed past began, s
     this.assumed = new Set();                 // of TARGET_KEYS, those only assumed since then
     this.start = null;                        // {t, [key]: value or undefined if unknown} then
-    const plugins = [markerPlugin(() => this.marks)];
+    // how the time plots are windowed: "scroll" (the last seconds) or "full" (all held); a
+    // frozen window stays where it was while the run goes on; a zoom (drag, wheel, shift-drag
+    // to pan) overrides both until a double-click
+    this.view = "scroll";
+    this.frozenAt = null;
+    this.zoom = { time: null, grf: null };
+    this.cursorTime = null;                   // the time the runner is drawn at, when scrubbed
+    this.onCursor = null;                     // (t or null) as the pointer moves over a time plot
+    this.overlay = false;
+    this.overlaid = null;                     // the RunPlots drawn over these, in overlay mode
+    this.runLabel = "";
+    this.syncKeyName = `run-plots-${++plotsMade}`;  // the time plots' cursors move together
+    this.toolbar = this.makeToolbar();
+    host.append(this.toolbar);
+    const plugins = [markerPlugin(() => this.marks), timeCursorPlugin(() => this.cursorTime)];
     const timeAxis = { label: "sim time (s)", values: (u, ticks) => ticks.map((t) => t.toFixed(1)) };
     this.charts = {
       velocity: this.chart("velocity", "CM velocity", {
@@ -101,13 +159,16 @@ export class RunPlots {
         scales: { y: { range: (u, lo, hi) => Number.isFinite(lo) && Number.isFinite(hi)
           ? [Math.min(0.8, lo), Math.max(1.2, hi)] : [0.8, 1.2] } },
         plugins,
-      }),
+      }, "The equilibrium running index, eq. (11): the touchdown's forward speed against what the stance's mean speed needs. " +
+         "1 is the equilibrium gait (the stance's forward force averages to zero); above 1 the stride gains speed, below 1 it loses it."),
       grf: this.chart("grf", "GRF direction vs leg angle, stance", {
         series: [{ label: "leg angle", value: number(2, "°") },
                  { label: "GRF direction", stroke: "#2a9d8f", paths: () => null, points: { show: true, size: 4, fill: "#2a9d8f" }, value: number(2, "°") },
                  { label: "along the leg", stroke: "#bbb", width: 1, dash: [4, 4], points: { show: false }, value: number(2, "°") }],
         axes: [{ label: "stance leg angle from vertical (deg)" }, { label: "GRF angle (deg)" }],
-        scales: { x: { time: false } },
+        // an empty plot keeps its axes: a default span of leg angles and GRF angles
+        scales: { x: { time: false, range: (u, lo, hi) => (Number.isFinite(lo) && Number.isFinite(hi) && hi > lo ? [lo, hi] : [-30, 30]) },
+                  y: { range: (u, lo, hi) => (Number.isFinite(lo) && Number.isFinite(hi) && hi > lo ? [lo - 1, hi + 1] : [-30, 30]) } },
       }),
       speed: this.chart("speed", "Forward speed per step", {
         series: [{ label: "t (s)", value: number(3, " s") },
@@ -119,23 +180,191 @@ export class RunPlots {
         plugins,
       }),
     };
+    this.testHooks();
+    allPlots.add(this);
     this.resizeObserver = new ResizeObserver(() => this.resize());
     this.resizeObserver.observe(host);
   }
 
-  chart(name, title, opts) {
+  makeToolbar() {
+    const button = (label, attrs, onclick) => {
+      const b = document.createElement("button");
+      b.type = "button"; b.textContent = label; b.onclick = onclick;
+      for (const [k, v] of Object.entries(attrs)) b.setAttribute(k, v);
+      return b;
+    };
+    const bar = document.createElement("div");
+    bar.className = "plot-toolbar";
+    bar.setAttribute("role", "toolbar");
+    bar.setAttribute("aria-label", "plot window");
+    this.scrollButton = button("Last seconds", { "data-plot-view": "scroll", "aria-pressed": "true" }, () => this.setView("scroll"));
+    this.fullButton = button("Full run", { "data-plot-view": "full", "aria-pressed": "false" }, () => this.setView("full"));
+    this.freezeButton = button("Pause scroll", { "data-plot-action": "freeze", "aria-pressed": "false" }, () => this.setFrozen(this.frozenAt == null));
+    this.overlayButton = button("Overlay the compared run", { "data-plot-action": "overlay", "aria-pressed": "false", hidden: "" }, () => this.setOverlay(!this.overlay));
+    const hint = document.createElement("span");
+    hint.className = "plot-hint";
+    hint.textContent = "drag or wheel: zoom · shift-drag: pan · double-click: reset";
+    bar.append(this.scrollButton, this.fullButton, this.freezeButton, this.overlayButton, hint);
+    return bar;
+  }
+
+  setView(view) {
+    this.view = view;
+    this.scrollButton.setAttribute("aria-pressed", String(view === "scroll"));
+    this.fullButton.setAttribute("aria-pressed", String(view === "full"));
+    this.zoom.time = null;
+    this.dirty = true;
+  }
+
+  /** Stops the time plots' window where it is (the run goes on), or lets it follow again. */
+  setFrozen(on) {
+    this.frozenAt = on ? (this.lastTime ?? 0) : null;
+    this.freezeButton.setAttribute("aria-pressed", String(on));
+    this.freezeButton.textContent = on ? "Follow the run" : "Pause scroll";
+    this.dirty = true;
+  }
+
+  /** Draws the compared pane's run over these plots (shared axes, both in simulated time from 0). */
+  setOverlay(on) {
+    this.overlay = on;
+    this.overlayButton.setAttribute("aria-pressed", String(on));
+    this.dirty = true;
+  }
+
+  /** The other pane's plots on the page, if any. */
+  partner() {
+    for (const p of allPlots) if (p !== this && p.host.isConnected) return p;
+    return null;
+  }
+
+  chart(name, title, opts, caption) {
     const box = document.createElement("figure");
     box.className = `plot plot-${name}`;
     box.dataset.plot = name;
     box.dataset.points = "0";
     this.host.append(box);
+    const timed = TIME_PLOTS.includes(name);
     const { scales = {}, ...rest } = opts;
     const chart = new uPlot({ title, width: 300, height: 170, legend: { live: true },
-                              cursor: { drag: { x: false, y: false } }, ...rest,
+                              cursor: { drag: { x: true, y: false, setScale: false },
+                                        bind: { dblclick: () => null },
+                                        ...(timed ? { sync: { key: this.syncKeyName, setSeries: false } } : {}) },
+                              ...rest,
+                              hooks: { setCursor: [(u) => { if (timed) this.cursorMoved(u); }] },
                               scales: { x: { time: false }, ...scales } },
                             [[], ...opts.series.slice(1).map(() => [])], box);
     chart.box = box;
+    chart.plotName = name;
+    chart.baseSeries = opts.series.length;
+    this.bindZoom(chart, timed ? "time" : "grf");
+    const tools = document.createElement("div");
+    tools.className = "plot-tools";
+    const png = document.createElement("button");
+    png.type = "button";
+    png.textContent = "PNG";
+    png.dataset.export = name;
+    png.setAttribute("aria-label", `download the ${title} plot as PNG`);
+    png.onclick = () => this.exportPng(name);
+    tools.append(png);
+    box.prepend(tools);
+    if (caption) {
+      const c = document.createElement("figcaption");
+      c.className = "plot-caption";
+      c.textContent = caption;
+      box.append(c);
+    }
     return chart;
+  }
+
+  cursorMoved(u) {
+    const left = u.cursor.left;
+    const t = left == null || left < 0 ? null : u.posToVal(left, "x");
+    this.onCursor?.(t);
+  }
+
+  /** Drag to zoom, wheel to zoom about the pointer, shift-drag to pan, double-click to reset. */
+  bindZoom(chart, key) {
+    const over = chart.over;
+    const range = () => [chart.scales.x.min, chart.scales.x.max];
+    const valAt = (clientX) => chart.posToVal(clientX - over.getBoundingClientRect().left, "x");
+    chart.root.addEventListener("mousedown", (e) => {
+      if (e.button !== 0 || !over.contains(e.target)) return;
+      const startX = e.clientX, [min0, max0] = range();
+      if (e.shiftKey) {
+        // pan: the window follows the pointer; uPlot's selection is not started
+        e.stopPropagation(); e.preventDefault();
+        const move = (m) => {
+          const perPx = (max0 - min0) / over.clientWidth, d = (m.clientX - startX) * perPx;
+          this.zoom[key] = { min: min0 - d, max: max0 - d };
+          this.dirty = true; this.renderedAt = 0;
+        };
+        const up = () => { window.removeEventListener("mousemove", move); window.removeEventListener("mouseup", up); };
+        window.addEventListener("mousemove", move);
+        window.addEventListener("mouseup", up);
+        return;
+      }
+      const up = (m) => {
+        window.removeEventListener("mouseup", up, true);
+        chart.setSelect({ left: 0, top: 0, width: 0, height: 0 }, false);
+        if (Math.abs(m.clientX - startX) < 5) return;
+        const a = valAt(Math.min(startX, m.clientX)), b = valAt(Math.max(startX, m.clientX));
+        this.zoom[key] = { min: a, max: b };
+        this.dirty = true; this.renderedAt = 0;
+      };
+      window.addEventListener("mouseup", up, true);
+    }, true);
+    over.addEventListener("wheel", (e) => {
+      e.preventDefault();
+      const [min, max] = range(), at = valAt(e.clientX), f = e.deltaY > 0 ? 1.25 : 0.8;
+      this.zoom[key] = { min: at - (at - min) * f, max: at + (max - at) * f };
+      this.dirty = true; this.renderedAt = 0;
+    }, { passive: false });
+    over.addEventListener("dblclick", () => { this.zoom[key] = null; this.dirty = true; this.renderedAt = 0; });
+  }
+
+  /** Downloads one plot as a PNG: its title, the chart and its legend as drawn. */
+  exportPng(name) {
+    const chart = this.charts[name];
+    const src = chart.ctx.canvas, ratio = devicePixelRatio || 1;
+    const titleH = Math.round(24 * ratio);
+    const out = document.createElement("canvas");
+    out.width = src.width; out.height = src.height + titleH;
+    const ctx = out.getContext("2d");
+    ctx.fillStyle = "#fff"; ctx.fillRect(0, 0, out.width, out.height);
+    ctx.fillStyle = "#222"; ctx.font = `600 ${Math.round(13 * ratio)}px system-ui, sans-serif`;
+    ctx.textBaseline = "middle";
+    ctx.fillText(`${chart.root.querySelector(".u-title")?.textContent ?? name}${this.runLabel ? ` — ${this.runLabel}` : ""}`, 8 * ratio, titleH / 2);
+    ctx.drawImage(src, 0, titleH);
+    out.toBlob((blob) => {
+      const a = document.createElement("a");
+      a.href = URL.createObjectURL(blob);
+      a.download = `${this.runLabel || "run"}-${name}.png`;
+      document.body.append(a);
+      a.click();
+      a.remove();
+      setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+    }, "image/png");
+  }
+
+  /**
+   * What the tests read, computed only when asked (no serialisation per render): the latest
+   * points of a plot, its marks' times, its x range and the compared run it overlays.
+   */
+  testHooks() {
+    const n = (c, max) => Math.max(0, c.length - max);
+    const hooks = {
+      eri: { latest: () => { const from = n(this.eri, 40); return this.eri.cols[0].slice(from).map((t, i) => [t, this.eri.cols[1][from + i]]); } },
+      speed: { latest: () => { const from = n(this.speed, 200); return this.speed.cols[0].slice(from).map((t, i) => [t, this.speed.cols[1][from + i], this.speed.cols[2][from + i]]); } },
+      velocity: { "mark-times": () => this.marks.map((m) => m.t) },
+    };
+    for (const [name, chart] of Object.entries(this.charts)) {
+      chart.box.plotHook = (key) => {
+        if (key === "x-range") return [chart.scales.x.min, chart.scales.x.max];
+        if (key === "overlay") return chart.series.length > chart.baseSeries ? { series: chart.series.length - chart.baseSeries, points: chart.data[0].length } : null;
+        if (key === "cursor") return this.cursorTime;
+        return hooks[name]?.[key]?.() ?? null;
+      };
+    }
   }
 
   resize() {
@@ -148,9 +377,10 @@ export class RunPlots {
   reset() {
     for (const c of [this.velocity, this.eri, this.grf, this.speed]) c.clear();
     this.marks = [];
-    this.lastTouchdown = null;
+    this.touchdowns = [];
     this.assumed.clear();
     this.start = null;
+    this.cursorTime = null;
     this.dirty = true;
   }
 
@@ -196,12 +426,13 @@ export class RunPlots {
     if (this.start) this.start[key] = undefined;
     const [t, , target] = this.speed.cols;
     for (let i = 0; i < t.length; i++) if (t[i] >= this.pastFrom && t[i] < at) target[i] = null;
+    for (const td of this.touchdowns) if (td.t >= this.pastFrom && td.t < at) td.target = null;
     this.dirty = true;
   }
 
   addFrame(frame) {
     const v = frame.cmVelocity || {};
-    this.velocity.push(frame.simTime, v.x ?? 0, v.z ?? 0);
+    this.velocity.push(frame.simTime, v.x ?? 0, v.z ?? 0, frame.cm?.x ?? 0, v.x ?? 0);
     if (frame.phase === "PHASE_STANCE") {
       const leg = frame.stanceLeg ?? 0;
       const legAngle = (frame.legAngle?.[leg] ?? 0) * DEG;
@@ -212,19 +443,48 @@ export class RunPlots {
     }
     this.lastCmX = frame.cm?.x ?? 0;
     this.lastTime = frame.simTime;
+    if (this.touchdowns.length) this.measureStrides();
     this.dirty = true;
   }
 
-  /** A touchdown: its ERI, and the stride-average speed since the previous touchdown. */
-  addTouchdown(step, cmX) {
+  /**
+   * The CM's x at touchdown time `t`, from the frames on the subscription's grid: the flight
+   * frame at most one interval before it carried forward at its velocity (the flight is
+   * ballistic: exact), or between the frames around it; null when frames around it were lost.
+   */
+  cmXAt(t) {
+    const [ts, , , xs, vxs] = this.velocity.cols;
+    const i = lastAtOrBefore(ts, t);
+    const gap = this.frameInterval * 1.5 + 1e-9;
+    if (i >= 0 && t - ts[i] <= gap) return xs[i] + vxs[i] * (t - ts[i]);
+    if (i < 0 || i + 1 >= ts.length) return undefined;  // its frames may still come
+    if (ts[i + 1] - ts[i] <= gap) return xs[i] + (xs[i + 1] - xs[i]) * (t - ts[i]) / (ts[i + 1] - ts[i]);
+    return null;
+  }
+
+  /** Strides whose touchdowns' CM positions the frames now give: their speed is plotted. */
+  measureStrides() {
+    const tds = this.touchdowns;
+    for (const td of tds) if (td.x === undefined) td.x = this.cmXAt(td.t);
+    // the first touchdown of the list only begins a stride; a measured pair is plotted
+    while (tds.length >= 2 && tds[1].x !== undefined) {
+      const [a, b] = tds;
+      const v = a.x != null && b.x != null ? (b.x - a.x) / (b.t - a.t) : null;
+      this.speed.push(b.t, v, b.target);
+      tds.shift();
+    }
+  }
+
+  /**
+   * A touchdown: its ERI, and the stride-average speed since the previous touchdown: the CM's
+   * travel between the two touchdown times the steps give, over their difference (simulated
+   * time, whatever the run's pace or the frames that reached the page).
+   */
+  addTouchdown(step) {
     if (this.eri.length && step.tTouchdown <= this.eri.cols[0][this.eri.length - 1]) return;  // seen already
     this.eri.push(step.tTouchdown, numberOrNaN(step.eri));
-    if (this.lastTouchdown && cmX != null) {
-      const dt = step.tTouchdown - this.lastTouchdown.t;
-      if (dt > 0) this.speed.push(step.tTouchdown, (cmX - this.lastTouchdown.x) / dt,
-                                   this.regulated ? (this.targetSpeed ?? NaN) : null);
-    }
-    this.lastTouchdown = cmX == null ? null : { t: step.tTouchdown, x: cmX };
+    this.touchdowns.push({ t: step.tTouchdown, x: undefined, target: this.regulated ? (this.targetSpeed ?? NaN) : null });
+    this.measureStrides();
     this.dirty = true;
   }
 
@@ -234,30 +494,79 @@ export class RunPlots {
     this.dirty = true;
   }
 
+  /** The time the runner is drawn at, drawn as a cursor line on the time plots (null: none). */
+  setCursorTime(t) {
+    if (t === this.cursorTime) return;
+    this.cursorTime = t;
+    this.dirty = true;
+    this.renderedAt = 0;
+  }
+
+  /** The x range a time plot of `windowS` seconds shows, unless zoomed. */
+  timeRange(windowS, first) {
+    if (this.zoom.time) return this.zoom.time;
+    const end = this.frozenAt ?? this.lastTime ?? 0;
+    if (this.view === "full") return { min: Math.min(first ?? 0, end), max: Math.max(end, (first ?? 0) + 1) };
+    return { min: Math.max(0, end - windowS), max: Math.max(windowS, end) };
+  }
+
+  /** A plot's data, with the compared run's columns joined on in overlay mode. */
+  overlayData(chart, own, other) {
+    const spec = OVERLAY[chart.plotName];
+    const want = other ? spec.series.length : 0;
+    const have = chart.series.length - chart.baseSeries;
+    if (want === have) {
+      if (!other) return own;
+    } else {
+      while (chart.series.length > chart.baseSeries) chart.delSeries(chart.series.length - 1);
+      if (other) {
+        // the empty data first, so the chart never draws series without columns
+        chart.setData([[], ...chart.series.slice(1).map(() => []), ...spec.series.map(() => [])], false);
+        spec.series.forEach((s) => chart.addSeries({ ...s }));
+      }
+      if (!other) return own;
+    }
+    const joined = uPlot.join([own, [other[0], ...spec.cols.map((i) => other[i])]]);
+    return joined;
+  }
+
   /** Called from requestAnimationFrame: hands the newest columns to uPlot. */
   render() {
     // plots need not follow every animation frame: about 20 redraws a second read as live
     const now = performance.now();
+    const partner = this.partner();
+    this.overlayButton.hidden = !partner;
+    const overlaid = this.overlay && partner ? partner : null;
+    if (overlaid && overlaid.renderedAt !== this.partnerRenderedAt) this.dirty = true;
+    if (Boolean(overlaid) !== Boolean(this.overlaid)) this.dirty = true;
     if (!this.dirty || now - (this.renderedAt ?? 0) < 50) return;
     this.renderedAt = now;
     this.dirty = false;
-    const simNow = this.lastTime ?? 0;
-    const velocity = this.velocity.cols;
-    this.charts.velocity.batch(() => {
-      this.charts.velocity.setData(velocity, false);
-      this.charts.velocity.setScale("x", { min: Math.max(0, simNow - VELOCITY_WINDOW_S), max: Math.max(VELOCITY_WINDOW_S, simNow) });
-    });
-    this.charts.eri.batch(() => {
-      this.charts.eri.setData(this.eri.cols, false);
-      this.charts.eri.setScale("x", { min: Math.max(0, simNow - ERI_WINDOW_S), max: Math.max(ERI_WINDOW_S, simNow) });
-    });
+    this.overlaid = overlaid;
+    this.partnerRenderedAt = overlaid?.renderedAt;
+    const v = this.velocity.cols, vData = [v[0], v[1], v[2]];
+    const first = v[0].length ? v[0][0] : this.eri.cols[0][0];
+    const o = overlaid;
+    const ov = o && [o.velocity.cols[0], o.velocity.cols[1], o.velocity.cols[2]];
+    const timed = [["velocity", vData, ov, VELOCITY_WINDOW_S], ["eri", this.eri.cols, o?.eri.cols, ERI_WINDOW_S],
+                   ["speed", this.speed.cols, o?.speed.cols, SPEED_WINDOW_S]];
+    for (const [name, own, other, windowS] of timed) {
+      const chart = this.charts[name];
+      chart.batch(() => {
+        chart.setData(this.overlayData(chart, own, other), false);
+        let range = this.timeRange(windowS, first);
+        if (name === "speed" && !this.zoom.time && this.view === "scroll" && this.frozenAt == null) {
+          const span = Math.max(this.lastTime ?? 0, 20);
+          range = { min: Math.max(0, span - windowS), max: span };
+        }
+        chart.setScale("x", range);
+      });
+    }
     const order = this.grf.cols[0].map((_, i) => i).sort((a, b) => this.grf.cols[0][a] - this.grf.cols[0][b]);
     const legs = order.map((i) => this.grf.cols[0][i]);
-    this.charts.grf.setData([legs, order.map((i) => this.grf.cols[1][i]), legs.slice()]);
-    const span = Math.max(simNow, 20);
-    this.charts.speed.batch(() => {
-      this.charts.speed.setData(this.speed.cols, false);
-      this.charts.speed.setScale("x", { min: Math.max(0, span - SPEED_WINDOW_S), max: span });
+    this.charts.grf.batch(() => {
+      this.charts.grf.setData([legs, order.map((i) => this.grf.cols[1][i]), legs.slice()]);
+      if (this.zoom.grf) this.charts.grf.setScale("x", this.zoom.grf);
     });
     for (const [name, columns] of [["velocity", this.velocity], ["eri", this.eri], ["grf", this.grf], ["speed", this.speed]]) {
       const box = this.charts[name].box;
@@ -266,13 +575,8 @@ export class RunPlots {
       // the simulated time (or, for the GRF, the leg angle) of the oldest and newest points held
       box.dataset.first = columns.length ? String(columns.cols[0][0]) : "";
       box.dataset.last = columns.length ? String(columns.cols[0][columns.length - 1]) : "";
+      box.dataset.zoomed = String(Boolean(this.zoom[name === "grf" ? "grf" : "time"]));
     }
-    // the latest points, as [touchdown time, ERI], for anyone checking the plot against the stream
-    const n = this.eri.length, from = Math.max(0, n - 40);
-    this.charts.eri.box.dataset.latest = JSON.stringify(this.eri.cols[0].slice(from).map((t, i) => [t, this.eri.cols[1][from + i]]));
-    const m = this.speed.length, since = Math.max(0, m - 200);
-    this.charts.speed.box.dataset.latest = JSON.stringify(this.speed.cols[0].slice(since).map((t, i) => [t, this.speed.cols[1][since + i], this.speed.cols[2][since + i]]));
-    this.charts.velocity.box.dataset.markTimes = JSON.stringify(this.marks.map((m) => m.t));
   }
 }
 

@@ -60,6 +60,18 @@ export class RunView {
     this.origin = h("p", { class: "run-origin", "data-origin": "", hidden: true }, this.originText, " ", this.forkButton);
     this.canvas = h("canvas", { class: "figure", "aria-label": "the runner" });
     this.figure = new Figure(this.canvas);
+    // what was drawn last, for the tests, serialised only when asked
+    this.canvas.drawnState = () => this.drawnState();
+    this.history = new FrameHistory(8000);  // the frames held, for the scrubber
+    this.scrubbed = null;                     // the frame shown by the scrubber, null: the newest
+    this.scrubber = h("input", { type: "range", class: "scrubber", "data-scrub": "", min: 0, max: 0, step: 0.01, value: 0, disabled: true,
+                                 "aria-label": "simulated time shown (a paused or ended run)", oninput: () => this.scrubTo(Number(this.scrubber.value)) });
+    this.scrubLabel = h("span", { class: "scrub-time" }, "");
+    const key = (cls, label) => h("span", { class: `key ${cls}` }, h("i", {}), label);
+    const legend = h("p", { class: "figure-legend", "data-figure-legend": "" },
+      key("leg0", "leg 0"), key("leg1", "leg 1"), key("torso", "torso"), key("cm", "whole-body CM"),
+      key("grf", "ground reaction force (at the stance foot)"));
+    const scrubRow = h("div", { class: "scrub-row" }, h("label", {}, "review: ", this.scrubber), this.scrubLabel);
     const plotHost = h("div", { class: "plots" });
     this.steer = new SteerPanel(app.params, (key, value) => this.setParam(key, value));
     this.steps = new StepTable(app.stepMetrics);
@@ -78,8 +90,12 @@ export class RunView {
       this.message,
       this.pastNote,
       this.canvas,
+      legend,
+      scrubRow,
       h("div", { class: "pane-body" }, plotHost, this.steps.element, this.steer.element));
     this.plots = new RunPlots(plotHost);
+    // the pointer over a time plot shows the runner at that time, once the run is not going on
+    this.plots.onCursor = (t) => { if (t != null && this.reviewable()) this.scrubTo(t); };
   }
 
   /**
@@ -102,6 +118,7 @@ export class RunView {
     let takeUp = this.runId === runId && !replay ? this.newest?.simTime : undefined;
     this.runId = runId;
     this.element.dataset.runId = runId;
+    this.plots.runLabel = runId;
     // the links carry the access token, if any (a download cannot send a header)
     this.csvLink.href = withToken(`/runs/${encodeURIComponent(runId)}/trajectory.csv`);
     this.summaryLink.href = withToken(`/runs/${encodeURIComponent(runId)}/summary.json`);
@@ -156,6 +173,7 @@ export class RunView {
       return null;
     }
     this.subscriptionId = reply.subscriptionId;
+    if (reply.frameIntervalS) this.plots.frameInterval = reply.frameIntervalS;
     this.setRun(reply.run);
     if (!this.catchingUp && !this.newest) {
       // no past streamed: the last step the run reports stands for it
@@ -179,6 +197,8 @@ export class RunView {
     this.steps.reset();
     this.frame = null;
     this.newest = null;
+    this.history.clear();
+    this.scrubbed = null;
     this.frameDirty = true;
     delete this.canvas.dataset.drawn;
   }
@@ -204,6 +224,7 @@ export class RunView {
       this.plots.replayPast(this.pastFrom);
       this.steps.reset();
       this.newest = null;
+      this.history.clear();
       for (const m of held) if (m.frame) this.onFrame(m.frame); else this.onEvent(m.event);
     }
     this.catchingUp = false;
@@ -332,6 +353,7 @@ export class RunView {
     this.newest = frame;
     this.missed = Math.max(this.missed, frame.missed ?? 0);
     this.plots.addFrame(frame);
+    this.history.push(frame);
     if (this.catchingUp) return;  // the past is plotted, not drawn at full speed
     this.frame = frame;
     this.frameDirty = true;
@@ -374,6 +396,8 @@ export class RunView {
         break;
       case "EVENT_TYPE_RESET":
         this.plots.reset();
+        this.history.clear();
+        this.scrubbed = null;
         this.steps.reset();
         this.frame = null;
         this.newest = null;
@@ -381,7 +405,7 @@ export class RunView {
         this.refresh();
         break;
       case "EVENT_TYPE_PAUSED": this.setRun({ status: "RUN_STATUS_PAUSED" }, true); break;
-      case "EVENT_TYPE_RESUMED": this.setRun({ status: "RUN_STATUS_RUNNING" }, true); break;
+      case "EVENT_TYPE_RESUMED": this.setRun({ status: "RUN_STATUS_RUNNING" }, true); this.endScrub(); break;
       case "EVENT_TYPE_FINISHED":
         this.setRun({ status: "RUN_STATUS_FINISHED" }, true);
         this.replayMissed();
@@ -466,18 +490,81 @@ export class RunView {
     }
   }
 
+  /** A run not going on (paused or ended) may be reviewed: scrubbed, or followed by the plots' cursor. */
+  reviewable() {
+    return !this.catchingUp && this.history.frames.length > 0 && (this.run?.status !== "RUN_STATUS_RUNNING" || this.plots.frozenAt != null);
+  }
+
+  /** Draws the runner as it was at simulated time `t` (the frame held nearest to it). */
+  scrubTo(t) {
+    const frame = this.history.at(t);
+    if (!frame) return;
+    this.scrubbed = frame;
+    this.scrubber.value = String(frame.simTime);
+    this.scrubLabel.textContent = `t = ${frame.simTime.toFixed(2)} s`;
+    this.plots.setCursorTime(frame.simTime);
+    this.frameDirty = true;
+  }
+
+  /** Back to the newest frame. */
+  endScrub() {
+    this.scrubbed = null;
+    this.plots.setCursorTime(null);
+    this.frameDirty = true;
+  }
+
+  showScrubRange() {
+    const first = this.history.first, last = this.history.last;
+    this.scrubber.min = String(first?.simTime ?? 0);
+    this.scrubber.max = String(last?.simTime ?? 0);
+    this.scrubber.value = String(last?.simTime ?? 0);
+    this.scrubLabel.textContent = last ? `t = ${last.simTime.toFixed(2)} s` : "";
+  }
+
+  /** What was drawn last (read by the tests). */
+  drawnState() {
+    const d = this.figure.drawn, frame = this.scrubbed ?? this.frame;
+    if (!d || !frame) return null;
+    return { simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, grfPx: d.grfPx, scale: d.scale, groundY: d.groundY,
+             steps: frame.steps ?? 0, eriPoints: this.plots.eri.length, scrubbed: Boolean(this.scrubbed) };
+  }
+
   /** Called from requestAnimationFrame. */
   render() {
+    if (this.reviewable() !== !this.scrubber.disabled) this.scrubber.disabled = !this.reviewable();
     if (this.frameDirty) {
       this.frameDirty = false;
-      this.figure.draw(this.frame);
-      const d = this.frame && this.figure.drawn;
-      if (d) this.canvas.dataset.drawn = JSON.stringify({ simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, grfPx: d.grfPx, scale: d.scale, groundY: d.groundY, steps: this.frame.steps ?? 0, eriPoints: this.plots.eri.length });
+      const frame = this.scrubbed ?? this.frame;
+      this.figure.draw(frame);
+      const d = frame && this.figure.drawn;
+      // the attribute changes with each frame drawn (its simulated time); the rest on request
+      if (d) this.canvas.dataset.drawn = String(d.simTime);
       this.element.dataset.missed = String(this.missed);
+      if (!this.scrubbed) this.showScrubRange();
       this.showStatus();
     }
     this.plots.render();
     this.steps.render();
+  }
+}
+
+/** The frames a pane holds, in simulated time: a buffer compacted when it fills. */
+class FrameHistory {
+  constructor(cap) { this.frames = []; this.cap = cap; }
+  push(frame) {
+    this.frames.push(frame);
+    if (this.frames.length > 2 * this.cap) { this.frames.copyWithin(0, this.frames.length - this.cap); this.frames.length = this.cap; }
+  }
+  clear() { this.frames.length = 0; }
+  get first() { return this.frames[0]; }
+  get last() { return this.frames[this.frames.length - 1]; }
+  /** The frame nearest simulated time `t`. */
+  at(t) {
+    const f = this.frames;
+    let lo = 0, hi = f.length - 1;
+    if (hi < 0) return null;
+    while (lo < hi) { const mid = (lo + hi) >> 1; if (f[mid].simTime < t) lo = mid + 1; else hi = mid; }
+    return lo > 0 && Math.abs(f[lo - 1].simTime - t) < Math.abs(f[lo].simTime - t) ? f[lo - 1] : f[lo];
   }
 }
 
