@@ -1123,3 +1123,153 @@ describe("the gait-analysis pane", () => {
     assert.deepEqual(tab.consoleErrors, [], "no console errors");
   });
 });
+
+describe("reviewing runs: zoom, scrub, overlay, export, the stride speed", () => {
+  let finishedId, otherId;
+  /** A finished as-fast-as-possible run of `durationS` with `params`, its id. */
+  async function finishedRun(durationS, params = []) {
+    const created = await api.request("createRun", { scenario: "steady", durationS, pacing: "PACING_AS_FAST_AS_POSSIBLE", params });
+    const runId = created.runCreated.run.runId;
+    await waitFor(async () => (await api.getRun(runId)).status === "RUN_STATUS_FINISHED", { what: `${runId} to finish`, timeoutMs: 30000 });
+    return runId;
+  }
+  /** A tab of its own showing `query` (?run=…), with `runs` joined in their panes. */
+  async function tabShowing(query, runs) {
+    const tab = await browser.newTab();
+    await tab.page.goto(`${server.url}${query}`);
+    for (const [pane, runId] of runs) await joined(pane, runId, tab.page);
+    return tab;
+  }
+  const xRange = (on, name = "velocity", pane = "a") => plotHook(pane, name, "x-range", on);
+
+  before(async () => {
+    finishedId = await finishedRun(3);
+    otherId = await finishedRun(3, [{ key: "stance_force", number: 1750 }]);
+  });
+  after(async () => { await page.bringToFront(); });
+
+  test("dragging over a plot zooms its time axis; a double-click restores it; the full-run window spans the run", async () => {
+    const tab = await tabShowing(`?run=${finishedId}`, [["a", finishedId]]);
+    try {
+      const p = tab.page;
+      const initial = await waitFor(async () => { const r = await xRange(p); return r[0] === 0 && r[1] >= 3 && r; }, { what: "the scrolling window" });
+      const over = p.locator('#pane-a figure[data-plot="velocity"] .u-over');
+      const box = await over.boundingBox();
+      await p.mouse.move(box.x + box.width * 0.2, box.y + box.height / 2);
+      await p.mouse.down();
+      await p.mouse.move(box.x + box.width * 0.35, box.y + box.height / 2, { steps: 4 });
+      await p.mouse.move(box.x + box.width * 0.5, box.y + box.height / 2, { steps: 4 });
+      await p.mouse.up();
+      const zoomed = await waitFor(async () => { const r = await xRange(p); return r[1] - r[0] < (initial[1] - initial[0]) * 0.5 && r; }, { what: "the zoomed range" });
+      const expected = [initial[0] + 0.2 * (initial[1] - initial[0]), initial[0] + 0.5 * (initial[1] - initial[0])];
+      assert.ok(Math.abs(zoomed[0] - expected[0]) < 0.1 && Math.abs(zoomed[1] - expected[1]) < 0.1, `zoomed to the dragged span (${zoomed} for ${expected})`);
+      // the time plots zoom together: the stride-speed plot shows the same span
+      assert.deepEqual(await waitFor(async () => { const r = await xRange(p, "speed"); return r[0] === zoomed[0] && r; }, { what: "the speed plot zoomed too" }), zoomed);
+      assert.equal(await p.locator('#pane-a figure[data-plot="velocity"]').getAttribute("data-zoomed"), "true");
+      await snap(p.locator("#pane-a .plots"), "10-zoomed");
+      await over.dblclick();
+      await waitFor(async () => { const r = await xRange(p); return r[0] === initial[0] && r[1] === initial[1]; }, { what: "the range restored" });
+      await p.click('#pane-a [data-plot-view="full"]');
+      await waitFor(async () => { const r = await xRange(p); return r[0] === 0 && Math.abs(r[1] - 3) < 1e-9; }, { what: "the full run, 0–3 s" });
+      // the wheel zooms in about the pointer
+      await over.hover();
+      await p.mouse.wheel(0, -200);
+      await waitFor(async () => { const r = await xRange(p); return r[1] - r[0] < 3 - 0.1; }, { what: "the wheel to zoom in" });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("the scrubber over a finished run redraws the runner at the chosen time, with the time cursor on the plots", async () => {
+    const tab = await tabShowing(`?run=${finishedId}`, [["a", finishedId]]);
+    try {
+      const p = tab.page;
+      const scrubber = p.locator("#pane-a input[data-scrub]");
+      await waitFor(async () => !(await scrubber.isDisabled()) && Number(await scrubber.getAttribute("max")) >= 3 - 1e-9, { what: "the scrubber over 0–3 s" });
+      const end = await waitFor(() => drawn("a", p), { what: "drawn" });
+      assert.ok(Math.abs(end.simTime - 3) < 1e-9, "drawn at the end first");
+      await scrubber.evaluate((el) => { el.value = "1.23"; el.dispatchEvent(new Event("input", { bubbles: true })); });
+      const at = await waitFor(async () => { const d = await drawn("a", p); return d?.scrubbed && Math.abs(d.simTime - 1.23) < 0.006 && d; }, { what: "the runner drawn at 1.23 s" });
+      assert.ok(Math.abs(await plotHook("a", "velocity", "cursor", p) - at.simTime) < 1e-9, "the plots' time cursor at the drawn time");
+      assert.notDeepEqual(at.cm, end.cm, "a different state of the runner");
+      await snap(p.locator("#pane-a"), "10-scrubbed");
+      // the pointer over a time plot moves the drawing too
+      const over = p.locator('#pane-a figure[data-plot="velocity"] .u-over');
+      const box = await over.boundingBox();
+      const range = await xRange(p);
+      await p.mouse.move(box.x + box.width * 0.25, box.y + box.height / 2);
+      const pointed = range[0] + 0.25 * (range[1] - range[0]);
+      await waitFor(async () => { const d = await drawn("a", p); return Math.abs(d.simTime - pointed) < 0.05; }, { what: `the runner drawn near ${pointed} s` });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("overlay draws the compared run on the first pane's plots, on the same axes", async () => {
+    const tab = await tabShowing(`?run=${finishedId}&compare=${otherId}`, [["a", finishedId], ["b", otherId]]);
+    try {
+      const p = tab.page;
+      const button = p.locator('#pane-a [data-plot-action="overlay"]');
+      await waitFor(() => button.isVisible(), { what: "the overlay button with two panes" });
+      assert.equal(await plotHook("a", "velocity", "overlay", p), null);
+      await button.click();
+      const own = (await plotState("a", "velocity", p)).points, theirs = (await plotState("b", "velocity", p)).points;
+      const overlay = await waitFor(() => plotHook("a", "velocity", "overlay", p), { what: "the overlay drawn" });
+      assert.equal(overlay.series, 2, "the compared run's vx and vz");
+      // both runs on the same 10 ms grid from t = 0: the joined time column is that grid
+      assert.equal(overlay.points, Math.max(own, theirs));
+      assert.equal((await waitFor(() => plotHook("a", "speed", "overlay", p), { what: "the speed overlay" })).series, 1);
+      assert.equal((await plotHook("a", "eri", "overlay", p)).series, 1);
+      await snap(p.locator("#pane-a .plots"), "10-overlay");
+      await button.click();
+      await waitFor(async () => (await plotHook("a", "velocity", "overlay", p)) === null, { what: "the overlay gone" });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("each plot's PNG button downloads a PNG of it", async () => {
+    const tab = await tabShowing(`?run=${finishedId}`, [["a", finishedId]]);
+    try {
+      const p = tab.page;
+      const [download] = await Promise.all([p.waitForEvent("download"), p.click('#pane-a figure[data-plot="speed"] button[data-export]')]);
+      assert.equal(download.suggestedFilename(), `${finishedId}-speed.png`);
+      const bytes = readFileSync(await download.path());
+      assert.deepEqual([...bytes.subarray(0, 8)], [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a], "the PNG signature");
+      assert.ok(bytes.length > 1000, `a picture (${bytes.length} bytes)`);
+    } finally { await tab.page.close(); }
+  });
+
+  test("an as-fast-as-possible run's stride speeds are the CSV's: the CM's travel between touchdowns over their times", async () => {
+    const created = await api.request("createRun", { scenario: "steady", durationS: 20, pacing: "PACING_AS_FAST_AS_POSSIBLE", startPaused: true,
+                                                      params: [{ key: "controller", text: "regulated" }] });
+    const runId = created.runCreated.run.runId;
+    const tab = await tabShowing(`?run=${runId}`, [["a", runId]]);
+    try {
+      const p = tab.page;
+      await api.request("controlRun", { runId, action: "CONTROL_ACTION_RESUME" });
+      await waitFor(async () => (await api.getRun(runId)).status === "RUN_STATUS_FINISHED", { what: "the run to finish", timeoutMs: 30000 });
+      // the touchdown times, from the server's replay, and the CM's x at each from the 1 ms CSV
+      const past = await api.subscribe(runId, FRAME_RATE_HZ, { fromSimTime: 0 });
+      await waitFor(() => past.events().some((e) => e.type === "EVENT_TYPE_HISTORY_END"), { what: "the replay" });
+      const tds = past.events().filter((e) => e.type === "EVENT_TYPE_TOUCHDOWN").map((e) => e.step.tTouchdown ?? 0);
+      const [header, ...rows] = (await (await fetch(`${server.url}runs/${runId}/trajectory.csv`)).text()).trim().split("\n");
+      const col = header.split(",");
+      const [it, ix] = [col.indexOf("t"), col.indexOf("x")];
+      const ts = rows.map((r) => Number(r.split(",")[it])), xs = rows.map((r) => Number(r.split(",")[ix]));
+      const xAt = (t) => { let i = ts.findIndex((u) => u >= t); if (ts[i] === t || i <= 0) return xs[Math.max(i, 0)]; return xs[i - 1] + (xs[i] - xs[i - 1]) * (t - ts[i - 1]) / (ts[i] - ts[i - 1]); };
+      const expected = tds.slice(1).map((t, k) => [t, (xAt(t) - xAt(tds[k])) / (t - tds[k])]);
+      assert.ok(expected.length > 30, `${expected.length} strides`);
+      let worst = null;
+      await waitFor(async () => {
+        const shown = await plotHook("a", "speed", "latest", p);
+        const want = expected.slice(-shown.length);
+        if (shown.length !== Math.min(expected.length, 200)) { worst = `${shown.length} points for ${expected.length} strides`; return false; }
+        const errors = shown.map(([t, v], k) => (Math.abs(t - want[k][0]) > 1e-9 || v == null ? Infinity : Math.abs(v - want[k][1])));
+        worst = Math.max(...errors);
+        return worst < 0.01;
+      }, { what: "the stride speeds of the CSV", timeoutMs: 30000 }).catch((error) => { throw new Error(`${error.message} (worst: ${worst})`); });
+      const speeds = expected.map(([, v]) => v);
+      // the regulated gait holds its speed: no stride far from it (the spikes of frames carried forward)
+      assert.ok(Math.min(...speeds) > 2.5 && Math.max(...speeds) < 4.5, `speeds ${Math.min(...speeds)}–${Math.max(...speeds)} m/s`);
+      await snap(p.locator("#pane-a .plots"), "10-afap-stride-speed");
+    } finally { await tab.page.close(); }
+  });
+});
