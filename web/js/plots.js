@@ -90,7 +90,7 @@ function timeCursorPlugin(getTime) {
         if (t == null || t < u.scales.x.min || t > u.scales.x.max) return;
         const ctx = u.ctx, { top, height } = u.bbox, x = Math.round(u.valToPos(t, "x", true));
         ctx.save();
-        ctx.strokeStyle = "#d62828"; ctx.lineWidth = 2 * devicePixelRatio;
+        ctx.strokeStyle = "#d62828"; ctx.lineWidth = 2 * devicePixelRatio; ctx.setLineDash([]);
         ctx.beginPath(); ctx.moveTo(x, top); ctx.lineTo(x, top + height); ctx.stroke();
         ctx.restore();
       }],
@@ -159,8 +159,9 @@ export class RunPlots {
         scales: { y: { range: (u, lo, hi) => Number.isFinite(lo) && Number.isFinite(hi)
           ? [Math.min(0.8, lo), Math.max(1.2, hi)] : [0.8, 1.2] } },
         plugins,
-      }, "The equilibrium running index, eq. (11): the touchdown's forward speed against what the stance's mean speed needs. " +
-         "1 is the equilibrium gait (the stance's forward force averages to zero); above 1 the stride gains speed, below 1 it loses it."),
+      }, "Equilibrium running index, eq. (11): e = η m vxᵢ vzᵢ / (l₀ θ₀ (R − m g)), dimensionless — the time the net stance force " +
+         "needs to stop the fall, m vzᵢ / (R − m g), over the time the leg takes to sweep to vertical, l₀ θ₀ / (η vxᵢ). At 1 they " +
+         "coincide: a stance symmetric about the vertical leg (equilibrium running)."),
       grf: this.chart("grf", "GRF direction vs leg angle, stance", {
         series: [{ label: "leg angle", value: number(2, "°") },
                  { label: "GRF direction", stroke: "#2a9d8f", paths: () => null, points: { show: true, size: 4, fill: "#2a9d8f" }, value: number(2, "°") },
