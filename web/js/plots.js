@@ -122,6 +122,7 @@ export class RunPlots {
     this.touchdowns = [];                     // {t, x, target} of the strides not yet measured
     this.frameInterval = 0.01;                // simulated time between two frames, s
     this.dirty = false;
+    this.version = 0;                         // counts changes in place of the plotted data
     this.targetSpeed = null;
     this.regulated = true;
     this.pastFrom = 0;                        // where the replayed past began, s
@@ -214,7 +215,7 @@ export class RunPlots {
     this.scrollButton.setAttribute("aria-pressed", String(view === "scroll"));
     this.fullButton.setAttribute("aria-pressed", String(view === "full"));
     this.zoom.time = null;
-    this.dirty = true;
+    this.invalidate();
   }
 
   /** Stops the time plots' window where it is (the run goes on), or lets it follow again. */
@@ -222,14 +223,14 @@ export class RunPlots {
     this.frozenAt = on ? (this.lastTime ?? 0) : null;
     this.freezeButton.setAttribute("aria-pressed", String(on));
     this.freezeButton.textContent = on ? "Follow the run" : "Pause scroll";
-    this.dirty = true;
+    this.invalidate();
   }
 
   /** Draws the compared pane's run over these plots (shared axes, both in simulated time from 0). */
   setOverlay(on) {
     this.overlay = on;
     this.overlayButton.setAttribute("aria-pressed", String(on));
-    this.dirty = true;
+    this.invalidate();
   }
 
   /** The other pane's plots on the page, if any. */
@@ -297,7 +298,7 @@ export class RunPlots {
         const move = (m) => {
           const perPx = (max0 - min0) / over.clientWidth, d = (m.clientX - startX) * perPx;
           this.zoom[key] = { min: min0 - d, max: max0 - d };
-          this.dirty = true; this.renderedAt = 0;
+          this.invalidate();
         };
         const up = () => { window.removeEventListener("mousemove", move); window.removeEventListener("mouseup", up); };
         window.addEventListener("mousemove", move);
@@ -310,7 +311,7 @@ export class RunPlots {
         if (Math.abs(m.clientX - startX) < 5) return;
         const a = valAt(Math.min(startX, m.clientX)), b = valAt(Math.max(startX, m.clientX));
         this.zoom[key] = { min: a, max: b };
-        this.dirty = true; this.renderedAt = 0;
+        this.invalidate();
       };
       window.addEventListener("mouseup", up, true);
     }, true);
@@ -318,9 +319,9 @@ export class RunPlots {
       e.preventDefault();
       const [min, max] = range(), at = valAt(e.clientX), f = e.deltaY > 0 ? 1.25 : 0.8;
       this.zoom[key] = { min: at - (at - min) * f, max: at + (max - at) * f };
-      this.dirty = true; this.renderedAt = 0;
+      this.invalidate();
     }, { passive: false });
-    over.addEventListener("dblclick", () => { this.zoom[key] = null; this.dirty = true; this.renderedAt = 0; });
+    over.addEventListener("dblclick", () => { this.zoom[key] = null; this.invalidate(); });
   }
 
   /** Downloads one plot as a PNG: its title, the chart and its legend as drawn. */
@@ -382,6 +383,7 @@ export class RunPlots {
     this.assumed.clear();
     this.start = null;
     this.cursorTime = null;
+    this.version++;
     this.dirty = true;
   }
 
@@ -428,6 +430,7 @@ export class RunPlots {
     const [t, , target] = this.speed.cols;
     for (let i = 0; i < t.length; i++) if (t[i] >= this.pastFrom && t[i] < at) target[i] = null;
     for (const td of this.touchdowns) if (td.t >= this.pastFrom && td.t < at) td.target = null;
+    this.version++;
     this.dirty = true;
   }
 
@@ -499,9 +502,11 @@ export class RunPlots {
   setCursorTime(t) {
     if (t === this.cursorTime) return;
     this.cursorTime = t;
-    this.dirty = true;
-    this.renderedAt = 0;
+    this.invalidate();
   }
+
+  /** Something the user did: every plot is drawn again at the next animation frame. */
+  invalidate() { this.dirty = true; this.renderedAt = 0; this.forced = true; }
 
   /** The x range a time plot of `windowS` seconds shows, unless zoomed. */
   timeRange(windowS, first) {
@@ -536,13 +541,24 @@ export class RunPlots {
     // plots need not follow every animation frame: about 20 redraws a second read as live
     const now = performance.now();
     const partner = this.partner();
-    this.overlayButton.hidden = !partner;
+    if (this.overlayButton.hidden !== !partner) this.overlayButton.hidden = !partner;
     const overlaid = this.overlay && partner ? partner : null;
     if (overlaid && overlaid.renderedAt !== this.partnerRenderedAt) this.dirty = true;
     if (Boolean(overlaid) !== Boolean(this.overlaid)) this.dirty = true;
     if (!this.dirty || now - (this.renderedAt ?? 0) < 50) return;
     this.renderedAt = now;
     this.dirty = false;
+    const forced = this.forced || Boolean(overlaid) !== Boolean(this.overlaid);
+    this.forced = false;
+    // the velocity plot is redrawn at each render; the others, whose points come once a step
+    // or whose window moves slowly, only when their data or window changed, 5 times a second at
+    // most (unless the user acted): two panes keep their frame rate
+    const due = (chart, key) => {
+      if (forced || chart.plotName === "velocity") { chart.drawnKey = key; chart.drawnAt = now; return true; }
+      if (key === chart.drawnKey) return false;
+      if (now - (chart.drawnAt ?? 0) < 200) { this.dirty = true; return false; }  // drawn at a later render
+      chart.drawnKey = key; chart.drawnAt = now; return true;
+    };
     this.overlaid = overlaid;
     this.partnerRenderedAt = overlaid?.renderedAt;
     const v = this.velocity.cols, vData = [v[0], v[1], v[2]];
@@ -553,30 +569,42 @@ export class RunPlots {
                    ["speed", this.speed.cols, o?.speed.cols, SPEED_WINDOW_S]];
     for (const [name, own, other, windowS] of timed) {
       const chart = this.charts[name];
+      let range = this.timeRange(windowS, first);
+      if (name === "speed" && !this.zoom.time && this.view === "scroll" && this.frozenAt == null) {
+        const span = Math.max(this.lastTime ?? 0, 20);
+        range = { min: Math.max(0, span - windowS), max: span };
+      }
+      // the window moved by less than a pixel's worth is the same window
+      const px = (range.max - range.min) / Math.max(chart.bbox.width / devicePixelRatio, 1);
+      if (!due(chart, `${own[0].length},${other?.[0].length},${Math.round(range.min / px)},${Math.round(range.max / px)},${this.cursorTime},${this.marks.length},${this.version}`)) continue;
       chart.batch(() => {
         chart.setData(this.overlayData(chart, own, other), false);
-        let range = this.timeRange(windowS, first);
-        if (name === "speed" && !this.zoom.time && this.view === "scroll" && this.frozenAt == null) {
-          const span = Math.max(this.lastTime ?? 0, 20);
-          range = { min: Math.max(0, span - windowS), max: span };
-        }
         chart.setScale("x", range);
       });
     }
+    if (due(this.charts.grf, `${this.grf.length},${this.grf.cols[0][0]},${this.zoom.grf?.min},${this.zoom.grf?.max},${this.version}`)) this.renderGrf();
+    this.showCounts();
+  }
+
+  renderGrf() {
     const order = this.grf.cols[0].map((_, i) => i).sort((a, b) => this.grf.cols[0][a] - this.grf.cols[0][b]);
     const legs = order.map((i) => this.grf.cols[0][i]);
     this.charts.grf.batch(() => {
       this.charts.grf.setData([legs, order.map((i) => this.grf.cols[1][i]), legs.slice()]);
       if (this.zoom.grf) this.charts.grf.setScale("x", this.zoom.grf);
     });
+  }
+
+  showCounts() {
     for (const [name, columns] of [["velocity", this.velocity], ["eri", this.eri], ["grf", this.grf], ["speed", this.speed]]) {
-      const box = this.charts[name].box;
-      box.dataset.points = String(columns.length);
-      box.dataset.marks = String(this.marks.length);
+      const d = this.charts[name].box.dataset;
+      const set = (key, value) => { if (d[key] !== value) d[key] = value; };  // no needless DOM writes
+      set("points", String(columns.length));
+      set("marks", String(this.marks.length));
       // the simulated time (or, for the GRF, the leg angle) of the oldest and newest points held
-      box.dataset.first = columns.length ? String(columns.cols[0][0]) : "";
-      box.dataset.last = columns.length ? String(columns.cols[0][columns.length - 1]) : "";
-      box.dataset.zoomed = String(Boolean(this.zoom[name === "grf" ? "grf" : "time"]));
+      set("first", columns.length ? String(columns.cols[0][0]) : "");
+      set("last", columns.length ? String(columns.cols[0][columns.length - 1]) : "");
+      set("zoomed", String(Boolean(this.zoom[name === "grf" ? "grf" : "time"])));
     }
   }
 }

@@ -531,7 +531,11 @@ export class RunView {
 
   /** Called from requestAnimationFrame. */
   render() {
-    if (this.reviewable() !== !this.scrubber.disabled) this.scrubber.disabled = !this.reviewable();
+    const reviewable = this.reviewable();
+    if (reviewable !== !this.scrubber.disabled) {
+      this.scrubber.disabled = !reviewable;  // the slider's range is kept only while it is usable
+      if (reviewable && !this.scrubbed) this.showScrubRange();
+    }
     if (this.frameDirty) {
       this.frameDirty = false;
       const frame = this.scrubbed ?? this.frame;
@@ -540,7 +544,7 @@ export class RunView {
       // the attribute changes with each frame drawn (its simulated time); the rest on request
       if (d) this.canvas.dataset.drawn = String(d.simTime);
       this.element.dataset.missed = String(this.missed);
-      if (!this.scrubbed) this.showScrubRange();
+      if (!this.scrubbed && !this.scrubber.disabled) this.showScrubRange();
       this.showStatus();
     }
     this.plots.render();
