@@ -1166,7 +1166,7 @@ describe("reviewing runs: zoom, scrub, overlay, export, the stride speed", () =>
       // the time plots zoom together: the stride-speed plot shows the same span
       assert.deepEqual(await waitFor(async () => { const r = await xRange(p, "speed"); return r[0] === zoomed[0] && r; }, { what: "the speed plot zoomed too" }), zoomed);
       assert.equal(await p.locator('#pane-a figure[data-plot="velocity"]').getAttribute("data-zoomed"), "true");
-      await snap(p.locator("#pane-a .plots"), "10-zoomed");
+      await snap(p.locator("#pane-a .plots"), "19-zoomed");
       await over.dblclick();
       await waitFor(async () => { const r = await xRange(p); return r[0] === initial[0] && r[1] === initial[1]; }, { what: "the range restored" });
       await p.click('#pane-a [data-plot-view="full"]');
@@ -1175,6 +1175,22 @@ describe("reviewing runs: zoom, scrub, overlay, export, the stride speed", () =>
       await over.hover();
       await p.mouse.wheel(0, -200);
       await waitFor(async () => { const r = await xRange(p); return r[1] - r[0] < 3 - 0.1; }, { what: "the wheel to zoom in" });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("Pause scroll keeps the time plots' window while the demo goes on; Follow the run scrolls again", async () => {
+    const tab = await tabShowing(`?run=${demoRunId}`, [["a", demoRunId]]);
+    try {
+      const p = tab.page;
+      await drawnAdvance("a", 0.2, p);
+      await p.click('#pane-a [data-plot-action="freeze"]');
+      const frozen = await xRange(p);
+      await drawnAdvance("a", 1, p);
+      assert.deepEqual(await xRange(p), frozen, "the window stayed while the run went on");
+      assert.ok(!(await p.locator("#pane-a input[data-scrub]").isDisabled()), "a paused scroll may be scrubbed");
+      await p.click('#pane-a [data-plot-action="freeze"]');
+      await waitFor(async () => (await xRange(p))[1] > frozen[1] + 0.5, { what: "the window to follow the run again" });
       assert.deepEqual(tab.consoleErrors, []);
     } finally { await tab.page.close(); }
   });
@@ -1191,7 +1207,7 @@ describe("reviewing runs: zoom, scrub, overlay, export, the stride speed", () =>
       const at = await waitFor(async () => { const d = await drawn("a", p); return d?.scrubbed && Math.abs(d.simTime - 1.23) < 0.006 && d; }, { what: "the runner drawn at 1.23 s" });
       assert.ok(Math.abs(await plotHook("a", "velocity", "cursor", p) - at.simTime) < 1e-9, "the plots' time cursor at the drawn time");
       assert.notDeepEqual(at.cm, end.cm, "a different state of the runner");
-      await snap(p.locator("#pane-a"), "10-scrubbed");
+      await snap(p.locator("#pane-a"), "19-scrubbed");
       // the pointer over a time plot moves the drawing too
       const over = p.locator('#pane-a figure[data-plot="velocity"] .u-over');
       const box = await over.boundingBox();
@@ -1218,7 +1234,7 @@ describe("reviewing runs: zoom, scrub, overlay, export, the stride speed", () =>
       assert.equal(overlay.points, Math.max(own, theirs));
       assert.equal((await waitFor(() => plotHook("a", "speed", "overlay", p), { what: "the speed overlay" })).series, 1);
       assert.equal((await plotHook("a", "eri", "overlay", p)).series, 1);
-      await snap(p.locator("#pane-a .plots"), "10-overlay");
+      await snap(p.locator("#pane-a .plots"), "19-overlay");
       await button.click();
       await waitFor(async () => (await plotHook("a", "velocity", "overlay", p)) === null, { what: "the overlay gone" });
       assert.deepEqual(tab.consoleErrors, []);
@@ -1269,7 +1285,7 @@ describe("reviewing runs: zoom, scrub, overlay, export, the stride speed", () =>
       const speeds = expected.map(([, v]) => v);
       // the regulated gait holds its speed: no stride far from it (the spikes of frames carried forward)
       assert.ok(Math.min(...speeds) > 2.5 && Math.max(...speeds) < 4.5, `speeds ${Math.min(...speeds)}–${Math.max(...speeds)} m/s`);
-      await snap(p.locator("#pane-a .plots"), "10-afap-stride-speed");
+      await snap(p.locator("#pane-a .plots"), "19-afap-stride-speed");
     } finally { await tab.page.close(); }
   });
 });
