@@ -11,8 +11,12 @@ import { checkPrerequisites, startServer, ApiClient, openBrowser, snap, waitFor,
 let server, api, browser, page, demoRunId;
 const FRAME_RATE_HZ = 100;  // the viewer's subscription rate: frames on the same grid as ours
 
-const drawn = (pane = "a", on = page) => on.locator(`#pane-${pane} canvas.figure`).getAttribute("data-drawn").then((s) => (s ? JSON.parse(s) : null));
-const plotData = (pane, name, key) => page.locator(`#pane-${pane} figure[data-plot="${name}"]`).getAttribute(`data-${key}`);
+// what the figure drew last and a plot's latest points, marks, x range: the page computes them when asked
+const drawn = (pane = "a", on = page) => on.locator(`#pane-${pane} canvas.figure`).evaluate((c) => (c.dataset.drawn ? c.drawnState() : null));
+const plotHook = (pane, name, key, on = page) => on.locator(`#pane-${pane} figure[data-plot="${name}"]`).evaluate((box, k) => box.plotHook(k), key);
+const plotData = (pane, name, key) => (["latest", "mark-times"].includes(key)
+  ? plotHook(pane, name, key).then((v) => JSON.stringify(v))
+  : page.locator(`#pane-${pane} figure[data-plot="${name}"]`).getAttribute(`data-${key}`));
 const text = (selector) => page.locator(selector).first().textContent();
 /** A plot's points and the times of its oldest and newest, read in one go (they change together). */
 const plotState = (pane, name, on = page) => on.locator(`#pane-${pane} figure[data-plot="${name}"]`).evaluate((box) => ({
@@ -47,7 +51,7 @@ const recordPaneChanges = (on) => on.addInitScript(() => {
   };
   new MutationObserver((changes) => {
     for (const c of changes) {
-      if (c.attributeName === "data-drawn" && c.target.dataset.drawn) window.__drawnTimes.push(JSON.parse(c.target.dataset.drawn).simTime);
+      if (c.attributeName === "data-drawn" && c.target.dataset.drawn) window.__drawnTimes.push(Number(c.target.dataset.drawn));
       if (c.attributeName === "data-history" && c.target.id === "pane-a") window.__history.push(c.target.dataset.history);
     }
   }).observe(document, { attributes: true, subtree: true, attributeFilter: ["data-drawn", "data-history"] });
@@ -96,7 +100,7 @@ test("the page loads without console errors and shows the demo run moving, CM ma
     copy.width = canvas.width; copy.height = canvas.height;
     copy.getContext("2d").drawImage(canvas, 0, 0);
     window.__frozen = { copy, ratio: canvas.width / canvas.clientWidth };
-    return { ...JSON.parse(canvas.dataset.drawn), cssWidth: canvas.clientWidth, cssHeight: canvas.clientHeight };
+    return { ...canvas.drawnState(), cssWidth: canvas.clientWidth, cssHeight: canvas.clientHeight };
   });
   const findFrame = (seq) => waitFor(() => stream.frames().find((f) => (f.seq ?? 0) === seq), { what: `stream frame seq ${seq}`, timeoutMs: 2000 }).catch(() => null);
   let d, frame;
@@ -444,7 +448,7 @@ test("a finished run, opened from the list or loaded from its address, shows its
     assert.equal(velocity.points, past.frames().length, `${how}: every frame of the 10 ms grid (${past.frames().length})`);
     assert.ok(velocity.points >= 300, `${how}: ${velocity.points} points, not one`);
     assert.ok((await plotState("a", "grf", on)).points > 50, `${how}: the GRF plot holds the stances`);
-    const eri = JSON.parse(await pane.locator('figure[data-plot="eri"]').getAttribute("data-latest"));
+    const eri = await plotHook("a", "eri", "latest", on);
     assert.deepEqual(eri, touchdowns.map((e) => [e.step.tTouchdown, e.step.eri]).slice(-40), `${how}: one ERI point per touchdown, the server's`);
     assert.equal(Number(await pane.locator('figure[data-plot="speed"]').getAttribute("data-points")), touchdowns.length - 1, `${how}: a stride speed per stride`);
     const table = pane.locator("[data-step-table]");
@@ -1356,4 +1360,170 @@ test("a refused download says why: the server's answer to a CSV over its max-csv
     shortApi.close();
     await short.stop();
   }
+});
+
+describe("reviewing runs: zoom, scrub, overlay, export, the stride speed", () => {
+  let finishedId, otherId;
+  /** A finished as-fast-as-possible run of `durationS` with `params`, its id. */
+  async function finishedRun(durationS, params = []) {
+    const created = await api.request("createRun", { scenario: "steady", durationS, pacing: "PACING_AS_FAST_AS_POSSIBLE", params });
+    const runId = created.runCreated.run.runId;
+    await waitFor(async () => (await api.getRun(runId)).status === "RUN_STATUS_FINISHED", { what: `${runId} to finish`, timeoutMs: 30000 });
+    return runId;
+  }
+  /** A tab of its own showing `query` (?run=…), with `runs` joined in their panes. */
+  async function tabShowing(query, runs) {
+    const tab = await browser.newTab();
+    await tab.page.goto(`${server.url}${query}`);
+    for (const [pane, runId] of runs) await joined(pane, runId, tab.page);
+    return tab;
+  }
+  const xRange = (on, name = "velocity", pane = "a") => plotHook(pane, name, "x-range", on);
+
+  before(async () => {
+    finishedId = await finishedRun(3);
+    otherId = await finishedRun(3, [{ key: "stance_force", number: 1750 }]);
+  });
+  after(async () => { await page.bringToFront(); });
+
+  test("dragging over a plot zooms its time axis; a double-click restores it; the full-run window spans the run", async () => {
+    const tab = await tabShowing(`?run=${finishedId}`, [["a", finishedId]]);
+    try {
+      const p = tab.page;
+      const initial = await waitFor(async () => { const r = await xRange(p); return r[0] === 0 && r[1] >= 3 && r; }, { what: "the scrolling window" });
+      const over = p.locator('#pane-a figure[data-plot="velocity"] .u-over');
+      const box = await over.boundingBox();
+      await p.mouse.move(box.x + box.width * 0.2, box.y + box.height / 2);
+      await p.mouse.down();
+      await p.mouse.move(box.x + box.width * 0.35, box.y + box.height / 2, { steps: 4 });
+      await p.mouse.move(box.x + box.width * 0.5, box.y + box.height / 2, { steps: 4 });
+      await p.mouse.up();
+      const zoomed = await waitFor(async () => { const r = await xRange(p); return r[1] - r[0] < (initial[1] - initial[0]) * 0.5 && r; }, { what: "the zoomed range" });
+      const expected = [initial[0] + 0.2 * (initial[1] - initial[0]), initial[0] + 0.5 * (initial[1] - initial[0])];
+      assert.ok(Math.abs(zoomed[0] - expected[0]) < 0.1 && Math.abs(zoomed[1] - expected[1]) < 0.1, `zoomed to the dragged span (${zoomed} for ${expected})`);
+      // the time plots zoom together: the stride-speed plot shows the same span
+      assert.deepEqual(await waitFor(async () => { const r = await xRange(p, "speed"); return r[0] === zoomed[0] && r; }, { what: "the speed plot zoomed too" }), zoomed);
+      assert.equal(await p.locator('#pane-a figure[data-plot="velocity"]').getAttribute("data-zoomed"), "true");
+      await snap(p.locator("#pane-a .plots"), "21-zoomed");
+      await over.dblclick();
+      await waitFor(async () => { const r = await xRange(p); return r[0] === initial[0] && r[1] === initial[1]; }, { what: "the range restored" });
+      await p.click('#pane-a [data-plot-view="full"]');
+      await waitFor(async () => { const r = await xRange(p); return r[0] === 0 && Math.abs(r[1] - 3) < 1e-9; }, { what: "the full run, 0–3 s" });
+      // the wheel zooms in about the pointer
+      await over.hover();
+      await p.mouse.wheel(0, -200);
+      await waitFor(async () => { const r = await xRange(p); return r[1] - r[0] < 3 - 0.1; }, { what: "the wheel to zoom in" });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("Pause scroll keeps the time plots' window while the demo goes on; Follow the run scrolls again", async () => {
+    const tab = await tabShowing(`?run=${demoRunId}`, [["a", demoRunId]]);
+    try {
+      const p = tab.page;
+      await drawnAdvance("a", 0.2, p);
+      await p.click('#pane-a [data-plot-action="freeze"]');
+      const frozen = await xRange(p);
+      await drawnAdvance("a", 1, p);
+      assert.deepEqual(await xRange(p), frozen, "the window stayed while the run went on");
+      assert.ok(!(await p.locator("#pane-a input[data-scrub]").isDisabled()), "a paused scroll may be scrubbed");
+      await p.click('#pane-a [data-plot-action="freeze"]');
+      await waitFor(async () => (await xRange(p))[1] > frozen[1] + 0.5, { what: "the window to follow the run again" });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("the scrubber over a finished run redraws the runner at the chosen time, with the time cursor on the plots", async () => {
+    const tab = await tabShowing(`?run=${finishedId}`, [["a", finishedId]]);
+    try {
+      const p = tab.page;
+      const scrubber = p.locator("#pane-a input[data-scrub]");
+      await waitFor(async () => !(await scrubber.isDisabled()) && Number(await scrubber.getAttribute("max")) >= 3 - 1e-9, { what: "the scrubber over 0–3 s" });
+      const end = await waitFor(() => drawn("a", p), { what: "drawn" });
+      assert.ok(Math.abs(end.simTime - 3) < 1e-9, "drawn at the end first");
+      await scrubber.evaluate((el) => { el.value = "1.23"; el.dispatchEvent(new Event("input", { bubbles: true })); });
+      const at = await waitFor(async () => { const d = await drawn("a", p); return d?.scrubbed && Math.abs(d.simTime - 1.23) < 0.006 && d; }, { what: "the runner drawn at 1.23 s" });
+      assert.ok(Math.abs(await plotHook("a", "velocity", "cursor", p) - at.simTime) < 1e-9, "the plots' time cursor at the drawn time");
+      assert.notDeepEqual(at.cm, end.cm, "a different state of the runner");
+      await snap(p.locator("#pane-a"), "22-scrubbed");
+      // the pointer over a time plot moves the drawing too
+      const over = p.locator('#pane-a figure[data-plot="velocity"] .u-over');
+      const box = await over.boundingBox();
+      const range = await xRange(p);
+      await p.mouse.move(box.x + box.width * 0.25, box.y + box.height / 2);
+      const pointed = range[0] + 0.25 * (range[1] - range[0]);
+      await waitFor(async () => { const d = await drawn("a", p); return Math.abs(d.simTime - pointed) < 0.05; }, { what: `the runner drawn near ${pointed} s` });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("overlay draws the compared run on the first pane's plots, on the same axes", async () => {
+    const tab = await tabShowing(`?run=${finishedId}&compare=${otherId}`, [["a", finishedId], ["b", otherId]]);
+    try {
+      const p = tab.page;
+      const button = p.locator('#pane-a [data-plot-action="overlay"]');
+      await waitFor(() => button.isVisible(), { what: "the overlay button with two panes" });
+      assert.equal(await plotHook("a", "velocity", "overlay", p), null);
+      await button.click();
+      const own = (await plotState("a", "velocity", p)).points, theirs = (await plotState("b", "velocity", p)).points;
+      const overlay = await waitFor(() => plotHook("a", "velocity", "overlay", p), { what: "the overlay drawn" });
+      assert.equal(overlay.series, 2, "the compared run's vx and vz");
+      // both runs on the same 10 ms grid from t = 0: the joined time column is that grid
+      assert.equal(overlay.points, Math.max(own, theirs));
+      assert.equal((await waitFor(() => plotHook("a", "speed", "overlay", p), { what: "the speed overlay" })).series, 1);
+      assert.equal((await plotHook("a", "eri", "overlay", p)).series, 1);
+      await snap(p.locator("#pane-a .plots"), "23-overlay");
+      await button.click();
+      await waitFor(async () => (await plotHook("a", "velocity", "overlay", p)) === null, { what: "the overlay gone" });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("each plot's PNG button downloads a PNG of it", async () => {
+    const tab = await tabShowing(`?run=${finishedId}`, [["a", finishedId]]);
+    try {
+      const p = tab.page;
+      const [download] = await Promise.all([p.waitForEvent("download"), p.click('#pane-a figure[data-plot="speed"] button[data-export]')]);
+      assert.equal(download.suggestedFilename(), `${finishedId}-speed.png`);
+      const bytes = readFileSync(await download.path());
+      assert.deepEqual([...bytes.subarray(0, 8)], [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a], "the PNG signature");
+      assert.ok(bytes.length > 1000, `a picture (${bytes.length} bytes)`);
+    } finally { await tab.page.close(); }
+  });
+
+  test("an as-fast-as-possible run's stride speeds are the CSV's: the CM's travel between touchdowns over their times", async () => {
+    const created = await api.request("createRun", { scenario: "steady", durationS: 20, pacing: "PACING_AS_FAST_AS_POSSIBLE", startPaused: true,
+                                                      params: [{ key: "controller", text: "regulated" }] });
+    const runId = created.runCreated.run.runId;
+    const tab = await tabShowing(`?run=${runId}`, [["a", runId]]);
+    try {
+      const p = tab.page;
+      await api.request("controlRun", { runId, action: "CONTROL_ACTION_RESUME" });
+      await waitFor(async () => (await api.getRun(runId)).status === "RUN_STATUS_FINISHED", { what: "the run to finish", timeoutMs: 30000 });
+      // the touchdown times, from the server's replay, and the CM's x at each from the 1 ms CSV
+      const past = await api.subscribe(runId, FRAME_RATE_HZ, { fromSimTime: 0 });
+      await waitFor(() => past.events().some((e) => e.type === "EVENT_TYPE_HISTORY_END"), { what: "the replay" });
+      const tds = past.events().filter((e) => e.type === "EVENT_TYPE_TOUCHDOWN").map((e) => e.step.tTouchdown ?? 0);
+      const [header, ...rows] = (await (await fetch(`${server.url}runs/${runId}/trajectory.csv`)).text()).trim().split("\n");
+      const col = header.split(",");
+      const [it, ix] = [col.indexOf("t"), col.indexOf("x")];
+      const ts = rows.map((r) => Number(r.split(",")[it])), xs = rows.map((r) => Number(r.split(",")[ix]));
+      const xAt = (t) => { let i = ts.findIndex((u) => u >= t); if (ts[i] === t || i <= 0) return xs[Math.max(i, 0)]; return xs[i - 1] + (xs[i] - xs[i - 1]) * (t - ts[i - 1]) / (ts[i] - ts[i - 1]); };
+      const expected = tds.slice(1).map((t, k) => [t, (xAt(t) - xAt(tds[k])) / (t - tds[k])]);
+      assert.ok(expected.length > 30, `${expected.length} strides`);
+      let worst = null;
+      await waitFor(async () => {
+        const shown = await plotHook("a", "speed", "latest", p);
+        const want = expected.slice(-shown.length);
+        if (shown.length !== Math.min(expected.length, 200)) { worst = `${shown.length} points for ${expected.length} strides`; return false; }
+        const errors = shown.map(([t, v], k) => (Math.abs(t - want[k][0]) > 1e-9 || v == null ? Infinity : Math.abs(v - want[k][1])));
+        worst = Math.max(...errors);
+        return worst < 0.01;
+      }, { what: "the stride speeds of the CSV", timeoutMs: 30000 }).catch((error) => { throw new Error(`${error.message} (worst: ${worst})`); });
+      const speeds = expected.map(([, v]) => v);
+      // the regulated gait holds its speed: no stride far from it (the spikes of frames carried forward)
+      assert.ok(Math.min(...speeds) > 2.5 && Math.max(...speeds) < 4.5, `speeds ${Math.min(...speeds)}–${Math.max(...speeds)} m/s`);
+      await snap(p.locator("#pane-a .plots"), "24-afap-stride-speed");
+    } finally { await tab.page.close(); }
+  });
 });
