@@ -215,11 +215,16 @@ struct Manager::Impl {
   // One tick of 1 ms: advance, forward events, publish due frames.
   void step_once(LiveRun& r) {
     if (config.fault_before_tick) config.fault_before_tick(r.id, r.tick() + 1);
+    const std::size_t logged = r.driver->changes().size();
     try {
       r.driver->tick();
     } catch (const std::exception& e) {
       end_run_on_error(r, e.what());
       return;
+    }
+    // changes the run made itself (a push's end) are recorded like a client's
+    if (r.rec) {
+      for (std::size_t i = logged; i < r.driver->changes().size(); ++i) r.rec->change(r.driver->changes()[i]);
     }
     if (r.tick() % kCheckpointTicks == 0) {
       r.checkpoints.push_back(std::make_shared<const biped::Run>(*r.driver));
@@ -949,6 +954,52 @@ v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req, std::uin
     m.broadcast(r, out);
   }
   reply.set_effective_sim_time(t);
+  return reply;
+}
+
+v1::PushReply Manager::push(const v1::PushRequest& req, std::uint64_t connection) {
+  Impl& m = *impl_;
+  auto run = m.find(req.run_id());
+  m.check_may_steer(*run, connection, "push.runId");
+  std::lock_guard lock(run->mu);
+  LiveRun& r = *run;
+  if (ended(r.status)) {
+    throw RequestError("invalid_state", "run " + r.id + " is " + v1::RunStatus_Name(r.status) +
+                                            ": it can no longer be pushed", "runId");
+  }
+  // on and off: four logged changes
+  if (r.driver->changes().size() + 4 > m.config.limits.max_param_changes_per_run) {
+    throw RequestError("too_many_changes", "run " + r.id + " has logged " + std::to_string(r.driver->changes().size()) +
+                                               " live changes (max-param-changes-per-run " +
+                                               std::to_string(m.config.limits.max_param_changes_per_run) +
+                                               "); a push is four; reset it or create a new run");
+  }
+  const std::size_t logged = r.driver->changes().size();
+  biped::Run::PushTimes times;
+  try {
+    times = r.driver->push(req.force_x(), req.force_z(), req.duration_s());
+  } catch (const InvalidParameter& e) {
+    const std::string field = e.field() == "push_force_x" ? "push.forceX"
+                              : e.field() == "push_force_z" ? "push.forceZ"
+                                                            : "push.durationS";
+    throw RequestError("invalid_parameter", std::string("push: ") + e.what(), field);
+  }
+  for (std::size_t i = logged; i < r.driver->changes().size(); ++i) {
+    if (r.rec) r.rec->change(r.driver->changes()[i]);
+  }
+  spdlog::info("run {} push ({}, {}) N for {} s at t={:.3f}", r.id, req.force_x(), req.force_z(),
+               times.end - times.start, times.start);
+  for (const Event& e : r.driver->events()) {
+    v1::Event out;
+    to_proto(e, out);
+    m.broadcast(r, out);
+  }
+  v1::PushReply reply;
+  reply.set_run_id(r.id);
+  reply.set_start_sim_time(times.start);
+  reply.set_end_sim_time(times.end);
+  reply.set_force_x(r.sim().config().push_force_x);
+  reply.set_force_z(r.sim().config().push_force_z);
   return reply;
 }
 

@@ -118,6 +118,7 @@ struct Server::Impl final : net::SessionHost {
         break;
       }
       case v1::ClientMessage::kSetParams: *reply.mutable_params_set() = manager.set_params(msg.set_params(), source.connection); break;
+      case v1::ClientMessage::kPush: *reply.mutable_pushed() = manager.push(msg.push(), source.connection); break;
       case v1::ClientMessage::kSweep:
         *reply.mutable_sweep_started() = sweeps.start(msg.sweep(), encoding, source.connection, source.sweep_sink);
         break;

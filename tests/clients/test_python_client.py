@@ -167,6 +167,28 @@ def test_set_params_and_control(server, binary):
     run(body())
 
 
+def test_push(server, binary):
+    async def body():
+        async with await biped_client.connect(server.url, binary=binary) as c:
+            r = await c.create_run("steady", duration=0, start_paused=True)
+            await c.step(r.run_id, 500)
+            reply = await c.push(r.run_id, 300.0, -20.0, duration=0.1)
+            assert reply.start_sim_time == pytest.approx(0.5)
+            assert reply.end_sim_time == pytest.approx(0.6)
+            assert (reply.force_x, reply.force_z) == (300.0, -20.0)
+            now = {p.key: p.number for p in (await c.get_run(r.run_id)).params}
+            assert (now["push_force_x"], now["push_force_z"]) == (300.0, -20.0)
+            await c.step(r.run_id, 101)  # the push ends between ticks 600 and 601
+            now = {p.key: p.number for p in (await c.get_run(r.run_id)).params}
+            assert (now["push_force_x"], now["push_force_z"]) == (0.0, 0.0)
+            for args, field in [((300.0, 0.0, 0.0), "push.durationS"), ((6000.0, 0.0, 0.1), "push.forceX"),
+                                ((0.0, 9000.0, 0.1), "push.forceZ")]:
+                with pytest.raises(BipedError) as e:
+                    await c.push(r.run_id, *args[:2], duration=args[2])
+                assert (e.value.code, e.value.field) == ("invalid_parameter", field), args
+    run(body())
+
+
 def test_subscription_errors_and_unsubscribe(server, binary):
     async def body():
         async with await biped_client.connect(server.url, binary=binary) as c:

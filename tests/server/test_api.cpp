@@ -219,6 +219,79 @@ TEST(Api, LiveStanceForceChangeTakesEffectAtTheReportedTime) {
   EXPECT_TRUE(csv.body == want);
 }
 
+v1::ClientMessage push_message(const std::string& id, const std::string& run, double fx, double fz, double duration) {
+  v1::ClientMessage m;
+  m.set_request_id(id);
+  auto* p = m.mutable_push();
+  p->set_run_id(run);
+  p->set_force_x(fx);
+  p->set_force_z(fz);
+  p->set_duration_s(duration);
+  return m;
+}
+
+TEST(Api, APushIsAcknowledgedWithItsTimesAndTheDownloadIsTheCoresPushedRun) {
+  RunningServer server;
+  WsClient c(server.port());
+  const auto created = c.request(create_run("c", 6.0, v1::PACING_REALTIME), Encoding::kJson);
+  const std::string run = created.run_created().run().run_id();
+  ASSERT_TRUE(c.request(subscribe("s", run, 30), Encoding::kJson).has_subscribed());
+  StreamLog log;
+  read_stream(c, log, 20s, [&](const StreamLog& l) { return !l.frames.empty() && l.frames.rbegin()->second.sim_time() > 0.5; });
+  const auto reply = c.request(push_message("p", run, 300.0, -40.0, 0.1), Encoding::kJson);
+  ASSERT_TRUE(reply.has_pushed()) << reply.DebugString();
+  const double t0 = reply.pushed().start_sim_time(), t1 = reply.pushed().end_sim_time();
+  EXPECT_NEAR(t1 - t0, 0.1, 1e-12);
+  EXPECT_EQ(reply.pushed().force_x(), 300.0);
+  EXPECT_EQ(reply.pushed().force_z(), -40.0);
+  // the push is four parameter-change events: on at its start, off at its end
+  read_stream(c, log, 20s, [&](const StreamLog& l) {
+    return !l.frames.empty() && l.frames.rbegin()->second.sim_time() > t1 + 0.1;
+  });
+  std::vector<std::pair<double, double>> push_x;  // (time, value)
+  for (const auto& e : log.events) {
+    if (e.type() == v1::EVENT_TYPE_PARAM_CHANGE && e.key() == "push_force_x") push_x.emplace_back(e.sim_time(), e.value());
+  }
+  ASSERT_EQ(push_x.size(), 2u);
+  EXPECT_EQ(push_x[0], std::make_pair(t0, 300.0));
+  EXPECT_NEAR(push_x[1].first, t1, 1e-12);
+  EXPECT_EQ(push_x[1].second, 0.0);
+  // bad pushes: refused, naming the field, changing nothing
+  const auto refused = [&](const v1::ClientMessage& m, const std::string& code, const std::string& field) {
+    const auto r = c.request(m, Encoding::kJson);
+    ASSERT_TRUE(r.has_error()) << r.DebugString();
+    EXPECT_EQ(r.error().code(), code) << r.DebugString();
+    EXPECT_EQ(r.error().field(), field) << r.DebugString();
+  };
+  refused(push_message("b1", run, 300.0, 0.0, 0.0), "invalid_parameter", "push.durationS");
+  refused(push_message("b2", run, 300.0, 0.0, 11.0), "invalid_parameter", "push.durationS");
+  refused(push_message("b3", run, 6000.0, 0.0, 0.1), "invalid_parameter", "push.forceX");
+  refused(push_message("b4", run, 0.0, -1e9, 0.1), "invalid_parameter", "push.forceZ");
+  refused(push_message("b5", "nope", 10.0, 0.0, 0.1), "unknown_run", "runId");
+  // the downloaded trajectory is the core's run with the same push at the same tick
+  ASSERT_TRUE(c.request(control("x", run, v1::CONTROL_ACTION_STOP), Encoding::kJson).has_controlled());
+  const auto info = c.request(get_run("g", run), Encoding::kJson);
+  const long end_tick = std::lround(info.run().run().sim_time() * 1000.0);
+  const HttpResult csv = http_get(server.port(), "/runs/" + run + "/trajectory.csv");
+  ASSERT_EQ(csv.status, 200);
+  const long tick0 = std::lround(t0 * 1000.0), tick1 = std::lround(t1 * 1000.0);
+  const std::vector<LiveChange> log_of_push = {{tick0, t0, "push_force_x", false, "", 300.0},
+                                               {tick0, t0, "push_force_z", false, "", -40.0},
+                                               {tick1, t1, "push_force_x", false, "", 0.0},
+                                               {tick1, t1, "push_force_z", false, "", 0.0}};
+  RunConfig config = find_scenario("steady").config;
+  config.duration = 6.0;
+  biped::Run core(std::make_shared<const Model>(), make_run_spec(find_scenario("steady"), config), log_of_push);
+  std::string want = io::csv_header() + "\n";
+  for (long k = 0;; ++k) {
+    want += io::csv_row(core.frame(), core.landing_leg()) + "\n";
+    if (k == end_tick) break;
+    core.tick();
+  }
+  EXPECT_EQ(csv.body.size(), want.size());
+  EXPECT_TRUE(csv.body == want);
+}
+
 TEST(Api, BadInputsGetStructuredErrorsAndDisturbNoOne) {
   RunningServer server;
   WsClient watcher(server.port());

@@ -401,6 +401,13 @@ class Client:
             req.params.append(_param(k, v))
         return (await self._request("set_params", req)).params_set
 
+    async def push(self, run_id, force_x, force_z=0.0, duration=0.1):
+        """Pushes the run's torso at its CM with the force (force_x forward, force_z up, N) for
+        `duration` s from its next tick; returns the PushReply (start_sim_time, end_sim_time).
+        A push while another is on replaces it."""
+        req = pb.PushRequest(run_id=run_id, force_x=force_x, force_z=force_z, duration_s=duration)
+        return (await self._request("push", req)).pushed
+
     async def control(self, run_id, action, steps=0):
         if action not in _ACTIONS:
             raise ValueError(f"action must be one of {sorted(_ACTIONS)}, got {action!r}")

@@ -142,6 +142,9 @@ class Manager {
   std::optional<v1::RunInfo> control(const v1::ControlRunRequest& request, std::uint64_t connection,
                                      std::function<void(v1::RunInfo)> stepped);
   v1::SetParamsReply set_params(const v1::SetParamsRequest& request, std::uint64_t connection);
+  /// A push on the run's torso from its next tick (two live changes, on now and off when it
+  /// ends: both logged, recorded and broadcast as parameter changes).
+  v1::PushReply push(const v1::PushRequest& request, std::uint64_t connection);
   /// Adds a subscriber and pushes it a frame of the run's current state; or, when it asks for
   /// the run's past (from_sim_time), replays that first on a download thread and joins the live
   /// stream after it. `credit` (the session's, registered with its queue) paces a lossless
