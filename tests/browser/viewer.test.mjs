@@ -1259,6 +1259,44 @@ describe("reviewing and steering runs: re-attach, every step, sliders, controls,
     await snap(pane.locator(".controls"), "19-controls-stopped");
   });
 
+  test("Push forward and a drag on the drawing push the run: the server takes the force asked for", async () => {
+    const runId = await startFromForm({ paused: true });
+    const pane = p.locator("#pane-a");
+    await waitFor(async () => (await statusOf(runId)) === "RUN_STATUS_PAUSED", { what: "paused" });
+    await waitFor(async () => (await pane.getAttribute("data-status")) === "paused", { what: "paused shown" });
+    const force = async () => {
+      const run = await srvApi.getRun(runId);
+      const of = (key) => run.params.find((q) => q.key === key)?.number ?? 0;
+      return [of("push_force_x"), of("push_force_z")];
+    };
+    assert.equal(await pane.locator('.steer input[name="push_force_x-slider"]').count(), 0, "the push is not a slider");
+    const note = pane.locator("[data-push-note]");
+    await pane.locator('input[name="push-impulse"]').fill("20");
+    await pane.locator('input[name="push-duration"]').fill("0.1");
+    await pane.locator('button[data-action="push-forward"]').click();
+    await waitFor(async () => /^pushed \(200, 0\) N from t = /.test(await note.textContent()), { what: "the push acknowledged" });
+    assert.deepEqual(await force(), [200, 0], "a paused run holds the push's force until it ticks");
+    await pane.locator('button[data-action="push-backward"]').click();
+    await waitFor(async () => /^pushed \(-200, 0\) N/.test(await note.textContent()), { what: "the backward push acknowledged" });
+    assert.deepEqual(await force(), [-200, 0]);
+    // a drag 30 px right and 20 px up: 300 N forward and 200 N up
+    const box = await pane.locator("canvas.figure").boundingBox();
+    const x = box.x + box.width / 2, y = box.y + box.height / 2;
+    await p.mouse.move(x, y);
+    await p.mouse.down();
+    await p.mouse.move(x + 15, y - 10);
+    await p.mouse.move(x + 30, y - 20);
+    await p.mouse.up();
+    await waitFor(async () => /^pushed \(300, 200\) N/.test(await note.textContent()), { what: "the drag's push acknowledged" });
+    assert.deepEqual(await force(), [300, 200]);
+    // a refused push says why, naming the field
+    await pane.locator('input[name="push-duration"]').fill("20");
+    await pane.locator('button[data-action="push-forward"]').click();
+    await waitFor(async () => /^push refused \(push\.durationS\)/.test(await note.textContent()), { what: "the refusal" });
+    await snap(pane.locator(".steer"), "25-push");
+    await srvApi.request("controlRun", { runId, action: "CONTROL_ACTION_STOP" });
+  });
+
   test("sliders span their parameter's range and reach both ends: the server acknowledges the extreme values", async () => {
     const runId = await startFromForm({ paused: true });
     for (const key of ["leg_extension", "stance_force"]) {
@@ -1301,7 +1339,7 @@ describe("reviewing and steering runs: re-attach, every step, sliders, controls,
     const changes = () => stream.events().filter((e) => e.type === "EVENT_TYPE_PARAM_CHANGE" && e.key === "stance_force");
     await waitFor(() => changes().some((e) => e.value === 1500), { what: "the typed change's event" });
     assert.deepEqual(changes().map((e) => e.value), [start + 5 * step, 1500], "one change for the five presses, one for the typed value");
-    const marks = await waitFor(async () => { const m = JSON.parse((await p.locator('#pane-a figure[data-plot="velocity"]').getAttribute("data-mark-times")) || "[]"); return m.length === 2 && m; }, { what: "two plot marks" });
+    const marks = await waitFor(async () => { const m = await plotHook("a", "velocity", "mark-times", p); return m.length === 2 && m; }, { what: "two plot marks" });
     assert.equal(marks.length, 2);
     await srvApi.request("controlRun", { runId, action: "CONTROL_ACTION_STOP" });
   });

@@ -268,8 +268,9 @@ TEST(SlowReader, AReaderThatKeepsUpOnALoadedServerLosesNothingToAShortStall) {
   const double queue = queue_seconds(config.limits, kHz);
   ASSERT_GT(queue, std::chrono::duration<double>(kStall).count() + 0.1) << "the queue outlasts the stall";
   RunningServer server(config);
-  // the load: 16 connections with 10 runs each, every run streamed at 100 Hz (16 000 frames/s)
-  constexpr int kLoadConnections = 16;
+  // the load: 16 connections with 10 runs each, every run streamed at 100 Hz (16 000 frames/s);
+  // a sanitized server is several times slower, and 6 connections load it as much
+  const int kLoadConnections = BIPED_SANITIZED ? 6 : 16;
   constexpr int kRunsPerConnection = 10;
   std::vector<std::unique_ptr<ByteStreamClient>> load;
   for (int c = 0; c < kLoadConnections; ++c) {
@@ -335,7 +336,11 @@ TEST(SlowReader, AReaderThatKeepsUpOnALoadedServerLosesNothingToAShortStall) {
   stop = true;
   drain.join();
 
-  ASSERT_GT(frames.size(), 600u);
+  // enough of the run to judge: more than 2 s of its simulated time (700 frames when the server
+  // keeps real time; fewer when the machine is so loaded that the run's clock slips, which is
+  // counted apart and loses no frame)
+  ASSERT_GE(frames.size(), 2u);
+  ASSERT_GT(frames.back().frame.sim_time() - frames.front().frame.sim_time(), 2.0) << frames.size() << " frames";
   std::uint64_t gaps = 0;
   double latest = 0.0;
   for (std::size_t i = 0; i < frames.size(); ++i) {

@@ -8,6 +8,7 @@
 // offers a fork, a copy this page may steer.
 import { Figure } from "./figure.js";
 import { RunPlots, PAST_S } from "./plots.js";
+import { PushControl } from "./push.js";
 import { SteerPanel } from "./steer.js";
 import { StepTable } from "./steptable.js";
 import { h, statusName, pacingName, fixed } from "./dom.js";
@@ -77,6 +78,10 @@ export class RunView {
     const scrubRow = h("div", { class: "scrub-row" }, h("label", {}, "review: ", this.scrubber), this.scrubLabel);
     const plotHost = h("div", { class: "plots" });
     this.steer = new SteerPanel(app.params, (key, value) => this.setParam(key, value));
+    this.pushControl = new PushControl((fx, fz, duration) => this.push(fx, fz, duration), this.canvas,
+      () => this.run != null && !this.element.hasAttribute("data-read-only") &&
+            ["RUN_STATUS_RUNNING", "RUN_STATUS_PAUSED"].includes(this.run.status));
+    this.steer.element.prepend(this.pushControl.element);
     this.steps = new StepTable(app.stepMetrics);
     this.element = h("section", { class: "pane", id: `pane-${name}`, "data-pane": name },
       h("header", { class: "pane-head" },
@@ -354,6 +359,15 @@ export class RunView {
     } catch (error) {
       if (error.code === "forbidden") this.refusedSteering(action, error);
       else this.say(`${action} refused: ${error.message}${error.code ? ` (${error.code})` : ""}`);
+    }
+  }
+
+  async push(fx, fz, duration) {
+    try {
+      return await this.app.connection.request("push", { runId: this.runId, forceX: fx, forceZ: fz, durationS: duration });
+    } catch (error) {
+      if (error.code === "forbidden") this.refusedSteering("the push", error);
+      throw error;
     }
   }
 

@@ -52,7 +52,8 @@ export class SteerPanel {
   constructor(params, send) {
     this.send = send;
     this.rows = new Map();
-    const live = params.filter((p) => p.live);
+    // a push has its own control (push.js): its force is two parameters the run sets and clears
+    const live = params.filter((p) => p.live && !p.key.startsWith("push_force_"));
     const group = (title, list, open) => h("details", { class: "steer-group", open },
       h("summary", {}, title), list.map((p) => this.row(p)));
     this.element = h("div", { class: "steer" },
