@@ -495,6 +495,11 @@ void Simulation::emit(const Event& e) {
   if (stop_after_ && e.type == *stop_after_) stopped_ = true;
   if (event_count_ < kMaxEventsPerAdvance) {
     events_[static_cast<size_t>(event_count_++)] = e;
+  } else if (e.type == EventType::kFall || e.type == EventType::kFinished) {
+    // the run's end is never the event dropped (a chattering foot fills the buffer with scuffs
+    // before the fall it leads to): it takes the last slot, whose event is counted as dropped
+    events_[static_cast<size_t>(kMaxEventsPerAdvance - 1)] = e;
+    ++events_dropped_;
   } else {
     ++events_dropped_;
   }

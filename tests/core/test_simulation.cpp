@@ -273,14 +273,17 @@ TEST(Simulation, ALandingThatCanOnlyScuffEndsInsteadOfHanging) {
     c.control.swing_back = 0.0;
     c.initial_speed = v;
     Simulation sim(table_one(), c);
-    int scuffs = 0;
+    int scuffs = 0, falls = 0;
     run_ms(sim, 2.0, [&](const Simulation& s) {
       for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
         if (e->type == EventType::kScuff) ++scuffs;
+        if (e->type == EventType::kFall) ++falls;
       }
     });
     EXPECT_GT(scuffs, 0) << v;
     EXPECT_TRUE(sim.state().fallen) << v;
+    // the fall is an event even when the chatter filled the advance's event buffer
+    EXPECT_EQ(falls, 1) << v << ": " << to_string(sim.state().fall_reason);
     EXPECT_TRUE(sim.state().fall_reason == FallReason::kEventChatter ||
                 sim.state().fall_reason == FallReason::kHipTooLow)
         << v << ": " << to_string(sim.state().fall_reason);
