@@ -1170,11 +1170,23 @@ void Manager::describe(v1::HelloReply& out) const {
   l->set_frames_per_subscription(c.limits.frames_per_subscription);
   l->set_orphan_grace_s(c.limits.orphan_grace_s);
   l->set_frame_queue_s(c.limits.frame_queue_s);
+  l->set_max_step_ticks(kMaxSingleSteps);
+  l->set_max_csv_rows(c.limits.max_csv_rows);
+  l->set_max_param_changes_per_run(c.limits.max_param_changes_per_run);
+  l->set_tick_s(kTickSeconds);
+  const Model& model = *impl_->model;
+  v1::ModelInfo* mi = out.mutable_model();
+  mi->set_total_mass_kg(model.total_mass());
+  mi->set_weight_n(model.weight());
+  mi->set_torso_cm_distance_m(model.params().torso_cm_distance);
+  mi->set_nominal_leg_length_m(model.params().nominal_leg_length);
   for (const Scenario& s : scenarios()) {
     v1::ScenarioInfo* si = out.add_scenarios();
     si->set_name(s.name);
     si->set_description(s.description);
     si->set_duration_s(s.config.duration);
+    si->set_study_key(s.study_key);
+    for (double v : s.study_values) si->add_study_values(v);
   }
   for (const ParamSpec& s : param_specs()) {
     v1::ParamInfo* p = out.add_params();

@@ -1305,12 +1305,18 @@ describe("reviewing and steering runs: re-attach, every step, sliders, controls,
       const slider = row.locator('input[type="range"]');
       assert.equal(Number(await slider.getAttribute("max")), param.max, `${key}: the slider ends at the range's ${param.max}`);
       const low = Number(await slider.getAttribute("min"));
-      if (param.minExclusive) assert.ok(low > (param.min ?? 0) && low - (param.min ?? 0) <= Number(await slider.getAttribute("step")) + 1e-12, `${key}: a step above the excluded ${param.min ?? 0}`);
+      // R's real lower bound is the body's weight (hello's model), which it must exceed
+      const floor = key === "stance_force" ? hello.model.weightN : (param.min ?? 0);
+      if (param.minExclusive) assert.ok(low > floor && low - floor <= Number(await slider.getAttribute("step")) + 1e-12, `${key}: a step above the excluded ${floor}`);
       else assert.equal(low, param.min ?? 0, `${key}: the slider starts at the range's ${param.min}`);
       await slider.focus();
       await slider.press("End");
       await waitFor(async () => paramValue(await srvApi.getRun(runId), key) === param.max, { what: `${key} = ${param.max} on the server` });
       await waitFor(async () => /✓/.test(await row.locator(".field-note").textContent()), { what: "acknowledged" });
+      if (key === "stance_force") {
+        await slider.press("Home");
+        await waitFor(async () => paramValue(await srvApi.getRun(runId), key) === low, { what: `${key} = ${low} (just above m g) on the server` });
+      }
       if (key === "leg_extension") {
         await slider.press("Home");
         await waitFor(async () => paramValue(await srvApi.getRun(runId), key) === param.min, { what: `${key} = ${param.min} on the server` });

@@ -44,6 +44,23 @@ TEST(Api, HelloDescribesTheServerInBothEncodings) {
   }
   EXPECT_TRUE(steady);
   EXPECT_TRUE(stance_force);
+  // the facts a client would otherwise bake in
+  EXPECT_EQ(h.limits().max_step_ticks(), 60000u);
+  EXPECT_EQ(h.limits().max_csv_rows(), test_config().limits.max_csv_rows);
+  EXPECT_EQ(h.limits().max_param_changes_per_run(), test_config().limits.max_param_changes_per_run);
+  EXPECT_EQ(h.limits().tick_s(), 1e-3);
+  const Model table_one;
+  EXPECT_EQ(h.model().weight_n(), table_one.weight());
+  EXPECT_NEAR(h.model().total_mass_kg(), 73.3, 1e-9);
+  EXPECT_EQ(h.model().torso_cm_distance_m(), 0.34);
+  EXPECT_EQ(h.model().nominal_leg_length_m(), 0.8);
+  for (const auto& s : h.scenarios()) {
+    if (s.name() != "robustness") continue;
+    EXPECT_EQ(s.study_key(), "stance_force");
+    ASSERT_EQ(s.study_values_size(), 5);
+    EXPECT_EQ(s.study_values(0), 1050.0);
+    EXPECT_EQ(s.study_values(4), 1750.0);
+  }
   // the demo run streams to a late joiner, which first gets the current state
   v1::ServerMessage sub = c.request(subscribe("s", h.demo_run_id(), 30), Encoding::kJson);
   ASSERT_TRUE(sub.has_subscribed()) << sub.DebugString();

@@ -3,7 +3,7 @@
 // the server still holds (an ended one starts again from t = 0), delete any run but the demo.
 // A run kept only as its recording (interrupted) can be deleted and nothing else.
 
-/** The most ticks one single-step may take (the server's limit; its hello does not state it). */
+/** The most ticks one single-step may take: the server's limit, when its hello does not state it. */
 export const MAX_STEP_TICKS = 60000;
 
 const ENDED = ["RUN_STATUS_FINISHED", "RUN_STATUS_FALLEN", "RUN_STATUS_STOPPED"];

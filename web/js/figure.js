@@ -6,7 +6,7 @@
 // positive (positive leans back); a leg angle is from the downward vertical, positive with the
 // foot ahead of the hip.
 
-const TORSO_LENGTH = 0.68;   // drawn torso, m (twice the hip-to-torso-CM distance of Table I)
+const TORSO_LENGTH = 0.68;   // drawn torso, m: twice the hip-to-torso-CM distance (hello's model; Table I's here)
 const VIEW_WIDTH = 3.2;      // metres of ground visible across the canvas
 const GRF_SCALE = 0.4 / 1000; // m of arrow per N
 const GRF_OFFSET_PX = 10;     // the GRF arrow is drawn this far beside the stance leg
@@ -19,8 +19,10 @@ const colours = {
 };
 
 export class Figure {
-  constructor(canvas) {
+  /** @param {{torsoLength?: number}} options the drawn torso's length, m (twice the server's hip-to-torso-CM distance) */
+  constructor(canvas, { torsoLength } = {}) {
     this.canvas = canvas;
+    this.torsoLength = torsoLength || TORSO_LENGTH;
     this.context = canvas.getContext("2d");
     this.cameraX = null;
     /** What was drawn last, in world and canvas pixels (read by the tests and by tooltips). */
@@ -88,7 +90,7 @@ export class Figure {
 
     // torso from the hip along its pitch
     const pitch = frame.pitch ?? 0;
-    const head = { x: hip.x - TORSO_LENGTH * Math.sin(pitch), z: hip.z + TORSO_LENGTH * Math.cos(pitch) };
+    const head = { x: hip.x - this.torsoLength * Math.sin(pitch), z: hip.z + this.torsoLength * Math.cos(pitch) };
     ctx.strokeStyle = colours.torso;
     ctx.lineWidth = 14;
     line(ctx, toPx(hip), toPx(head));

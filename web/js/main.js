@@ -110,9 +110,15 @@ async function start() {
   document.getElementById("server-version").textContent = `${hello.schemaVersion} · server ${hello.serverVersion}`;
   if (firstTime) {
     for (const p of hello.params || []) if (p.unit === "1") p.unit = "";  // unitless: no unit shown
+    // R must exceed the body's weight: its slider and field start above it
+    const weight = hello.model?.weightN;
+    const r = (hello.params || []).find((p) => p.key === "stance_force");
+    if (weight && r && (r.min ?? 0) < weight) { r.min = weight; r.minExclusive = true; }
     app.params = hello.params;
     app.stepMetrics = hello.stepMetrics;
     app.maxRateHz = hello.limits?.maxRateHz;
+    app.limits = hello.limits;
+    app.model = hello.model;
     const form = new StartForm(hello, createRun);
     app.form = form;
     formHost.replaceChildren(form.element);
@@ -167,6 +173,7 @@ async function start() {
 // What a pane needs of the app: the connection, the server's lists, and forking into itself.
 function paneContext(name) {
   return { connection: app.connection, params: app.params, stepMetrics: app.stepMetrics, maxRateHz: app.maxRateHz,
+           limits: app.limits, model: app.model,
            onFork: (runId) => forkInto(name, runId) };
 }
 

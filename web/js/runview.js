@@ -18,7 +18,7 @@ import { guardDownload } from "./downloads.js";
 
 const SHORT_NAMES = { stance_force: "R", leg_extension: "Δl", target_speed: "v target" };
 const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the GRF plot
-const TICK_S = 0.001;       // the server's tick: a stream taken up again starts at the next one
+const TICK_S = 0.001;       // the server's tick (hello's limits.tickS): a stream taken up again starts at the next one
 const RECORDING_MAX_S = 600;  // longest recording whose trajectory download the pane reads
 const ENDED = ["RUN_STATUS_FINISHED", "RUN_STATUS_FALLEN", "RUN_STATUS_STOPPED", "RUN_STATUS_INTERRUPTED"];
 
@@ -54,7 +54,9 @@ export class RunView {
     this.values = new Map();  // the run's current parameter values, from its RunInfo and changes
     const button = (label, action, extra = {}) => h("button", { type: "button", "data-action": action, ...extra,
       onclick: (e) => this.control(e.currentTarget.dataset.action) }, label);
-    this.stepTicks = h("input", { type: "number", min: 1, max: MAX_STEP_TICKS, value: 10, "aria-label": "ticks per step (1 ms each)", class: "ticks" });
+    this.tickS = app.limits?.tickS || TICK_S;
+    this.maxStepTicks = app.limits?.maxStepTicks || MAX_STEP_TICKS;
+    this.stepTicks = h("input", { type: "number", min: 1, max: this.maxStepTicks, value: 10, "aria-label": "ticks per step (1 ms each)", class: "ticks" });
     this.csvLink = h("a", { class: "download", "data-download": "csv", download: true }, "CSV");
     this.summaryLink = h("a", { class: "download", "data-download": "summary", download: true }, "summary");
     this.message = h("p", { class: "pane-message", role: "alert" });
@@ -63,7 +65,7 @@ export class RunView {
     this.originText = h("span", { class: "origin-text" });
     this.origin = h("p", { class: "run-origin", "data-origin": "", hidden: true }, this.originText, " ", this.forkButton);
     this.canvas = h("canvas", { class: "figure", "aria-label": "the runner" });
-    this.figure = new Figure(this.canvas);
+    this.figure = new Figure(this.canvas, { torsoLength: app.model?.torsoCmDistanceM ? 2 * app.model.torsoCmDistanceM : undefined });
     // what was drawn last, for the tests, serialised only when asked
     this.canvas.drawnState = () => this.drawnState();
     this.history = new FrameHistory(8000);  // the frames held, for the scrubber
@@ -151,7 +153,7 @@ export class RunView {
     }
     const ended = ENDED.includes(run.status);
     // an ended run is reviewed whole (every step in the table); a going one from what the plots show
-    const from = takeUp !== undefined ? takeUp + TICK_S : ended ? 0 : Math.max(0, simTime - PAST_S);
+    const from = takeUp !== undefined ? takeUp + this.tickS : ended ? 0 : Math.max(0, simTime - PAST_S);
     // an ended run streams nothing live: its past on a grid of 10 ms of simulated time whatever
     // its pace (the rate is per second of wall time at the run's pace)
     const pace = run.pacing === "PACING_MULTIPLE" ? (run.speed || 1) : 1;
@@ -351,7 +353,7 @@ export class RunView {
 
   async control(action) {
     const body = { runId: this.runId, action: `CONTROL_ACTION_${action.toUpperCase()}` };
-    if (action === "step") body.steps = Math.max(1, Math.min(MAX_STEP_TICKS, Math.round(Number(this.stepTicks.value) || 1)));
+    if (action === "step") body.steps = Math.max(1, Math.min(this.maxStepTicks, Math.round(Number(this.stepTicks.value) || 1)));
     try {
       const reply = await this.app.connection.request("controlRun", body);
       this.setRun(reply.run);
@@ -511,13 +513,13 @@ export class RunView {
     const [header, ...rows] = (await response.text()).trim().split("\n");
     if (ticket !== this.opening) return null;
     const col = Object.fromEntries(header.split(",").map((name, i) => [name, i]));
-    const every = Math.round(1 / (FRAME_RATE_HZ * TICK_S));
+    const every = Math.round(1 / (FRAME_RATE_HZ * this.tickS));
     rows.forEach((line, i) => {
       const v = line.split(",");
       const num = (name) => Number(v[col[name]]);
       const t = num("t");
-      if (t < from - 1e-9 || (Math.round(t / TICK_S) % every && i !== rows.length - 1)) return;
-      this.onFrame(frameOfRow(num, v[col.phase] === "stance", t / (every * TICK_S)));
+      if (t < from - 1e-9 || (Math.round(t / this.tickS) % every && i !== rows.length - 1)) return;
+      this.onFrame(frameOfRow(num, v[col.phase] === "stance", t / (every * this.tickS)));
     });
     if (this.frame) this.frame.steps = run.stepCount ?? 0;
     return null;

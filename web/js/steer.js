@@ -40,7 +40,9 @@ export function sliderRange(param, value = Number(param.defaultValue)) {
   }
   const step = stepFor(param, hi - lo);
   // an excluded minimum is not offered: the slider starts a step above it
-  if (param.minExclusive && lo === min) lo = min + step;
+  // (the next multiple of the step, so that the slider's values stay round: R above m g = 719.07 N
+  // starts at 720 N)
+  if (param.minExclusive && lo === min) lo = (Math.floor(min / step + 1e-9) + 1) * step;
   return { lo, hi, step, huge };
 }
 
