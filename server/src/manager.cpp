@@ -103,6 +103,20 @@ struct Manager::Impl {
     }
   }
 
+  // a live change (setParams, a push) of `count` logged changes: refused on an ended run or
+  // beyond the run's change limit; `what` says what can no longer happen
+  void check_may_change(const LiveRun& r, std::size_t count, const std::string& what) const {
+    if (ended(r.status)) {
+      throw RequestError("invalid_state", "run " + r.id + " is " + v1::RunStatus_Name(r.status) + ": " + what, "runId");
+    }
+    if (r.driver->changes().size() + count > config.limits.max_param_changes_per_run) {
+      throw RequestError("too_many_changes", "run " + r.id + " has logged " + std::to_string(r.driver->changes().size()) +
+                                                 " live changes (max-param-changes-per-run " +
+                                                 std::to_string(config.limits.max_param_changes_per_run) +
+                                                 "); reset it or create a new run");
+    }
+  }
+
   std::shared_ptr<LiveRun> find(const std::string& id) const {
     std::lock_guard lock(table_mu);
     std::shared_ptr<LiveRun> run = table.find(id);
@@ -909,16 +923,7 @@ v1::SetParamsReply Manager::set_params(const v1::SetParamsRequest& req, std::uin
   m.check_may_steer(*run, connection, "setParams.runId");
   std::lock_guard lock(run->mu);
   LiveRun& r = *run;
-  if (ended(r.status)) {
-    throw RequestError("invalid_state", "run " + r.id + " is " + v1::RunStatus_Name(r.status) +
-                                            ": its parameters can no longer change", "runId");
-  }
-  if (r.driver->changes().size() + static_cast<size_t>(req.params_size()) > m.config.limits.max_param_changes_per_run) {
-    throw RequestError("too_many_changes", "run " + r.id + " has logged " + std::to_string(r.driver->changes().size()) +
-                                               " live changes (max-param-changes-per-run " +
-                                               std::to_string(m.config.limits.max_param_changes_per_run) +
-                                               "); reset it or create a new run");
-  }
+  m.check_may_change(r, static_cast<std::size_t>(req.params_size()), "its parameters can no longer change");
   std::vector<ParamSetting> settings;
   for (int i = 0; i < req.params_size(); ++i) {
     settings.push_back(setting_of(req.params(i), "setParams.params[" + std::to_string(i) + "]"));
@@ -963,17 +968,7 @@ v1::PushReply Manager::push(const v1::PushRequest& req, std::uint64_t connection
   m.check_may_steer(*run, connection, "push.runId");
   std::lock_guard lock(run->mu);
   LiveRun& r = *run;
-  if (ended(r.status)) {
-    throw RequestError("invalid_state", "run " + r.id + " is " + v1::RunStatus_Name(r.status) +
-                                            ": it can no longer be pushed", "runId");
-  }
-  // on and off: four logged changes
-  if (r.driver->changes().size() + 4 > m.config.limits.max_param_changes_per_run) {
-    throw RequestError("too_many_changes", "run " + r.id + " has logged " + std::to_string(r.driver->changes().size()) +
-                                               " live changes (max-param-changes-per-run " +
-                                               std::to_string(m.config.limits.max_param_changes_per_run) +
-                                               "); a push is four; reset it or create a new run");
-  }
+  m.check_may_change(r, 4, "it can no longer be pushed");  // on and off: four logged changes
   const std::size_t logged = r.driver->changes().size();
   biped::Run::PushTimes times;
   try {
