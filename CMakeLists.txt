@@ -13,6 +13,22 @@ set(BIPED_SANITIZE "" CACHE STRING "Sanitizers to build with: address,undefined 
 option(BIPED_BUILD_TESTS "Build the tests" ${PROJECT_IS_TOP_LEVEL})
 option(BIPED_BUILD_BENCH "Build the benchmarks" ${PROJECT_IS_TOP_LEVEL})
 option(BIPED_FUZZ "Build the libFuzzer targets (clang; tests/fuzz/run.sh)" OFF)
+option(BIPED_BUILD_SERVICE "Build the service: proto/, server/ and clients/ (bipedctl)" ON)
+# the in-process Python module `biped` (clients/python): on when pybind11 and Python's headers
+# are found; not in sanitizer builds, whose instrumented module an uninstrumented interpreter
+# cannot load. The interpreter is the tests' (Debian's /usr/bin/python3, with NumPy) unless
+# Python_EXECUTABLE names another (pip's build passes its own).
+if(NOT DEFINED Python_EXECUTABLE AND EXISTS /usr/bin/python3)
+  set(Python_EXECUTABLE /usr/bin/python3)
+endif()
+find_package(Python 3.9 COMPONENTS Interpreter Development.Module QUIET)
+find_package(pybind11 2.10 CONFIG QUIET)
+if(Python_FOUND AND pybind11_FOUND AND NOT BIPED_SANITIZE)
+  set(_biped_python_default ON)
+else()
+  set(_biped_python_default OFF)
+endif()
+option(BIPED_BUILD_PYTHON "Build the Python module biped (pybind11)" ${_biped_python_default})
 
 add_library(biped_warnings INTERFACE)
 target_compile_options(biped_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow -Wconversion
@@ -30,12 +46,17 @@ find_package(Eigen3 3.4 CONFIG REQUIRED)
 find_package(nlohmann_json 3.10 REQUIRED)
 
 add_subdirectory(core)
+if(BIPED_BUILD_PYTHON)
+  add_subdirectory(clients/python)
+endif()
 # the service: schema, server and clients build when their dependencies are present
-foreach(dir proto server clients)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
-    add_subdirectory(${dir})
-  endif()
-endforeach()
+if(BIPED_BUILD_SERVICE)
+  foreach(dir proto server clients)
+    if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
+      add_subdirectory(${dir})
+    endif()
+  endforeach()
+endif()
 
 if(BIPED_BUILD_TESTS)
   enable_testing()

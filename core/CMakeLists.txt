@@ -8,7 +8,8 @@ add_library(biped_core
   src/run.cpp
   src/orbit.cpp
   src/push_limit.cpp
-  src/scenario.cpp)
+  src/scenario.cpp
+  src/terrain.cpp)
 add_library(biped::core ALIAS biped_core)
 target_include_directories(biped_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(biped_core PUBLIC Eigen3::Eigen PRIVATE biped_warnings)
@@ -22,11 +23,11 @@ add_library(biped_core_io
   io/src/orbit_json.cpp)
 add_library(biped::core_io ALIAS biped_core_io)
 target_include_directories(biped_core_io PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/io/include)
+find_package(Threads REQUIRED)
 target_link_libraries(biped_core_io PUBLIC biped::core nlohmann_json::nlohmann_json
-                      PRIVATE biped_warnings)
+                      PRIVATE Threads::Threads biped_warnings)
 
 add_executable(biped-sim cli/biped_sim.cpp)
-find_package(Threads REQUIRED)
 target_link_libraries(biped-sim PRIVATE biped::core biped::core_io Threads::Threads biped_warnings)
 target_compile_definitions(biped-sim PRIVATE BIPED_VERSION="${PROJECT_VERSION}")
 install(TARGETS biped-sim RUNTIME DESTINATION bin)

@@ -27,13 +27,20 @@ biped_test(test_step_metrics core/test_step_metrics.cpp)
 target_link_libraries(test_step_metrics PRIVATE biped::core_io)
 biped_test(test_orbit core/test_orbit.cpp)
 biped_test(test_push core/test_push.cpp)
+biped_test(test_ground core/test_ground.cpp)
 biped_test(test_biped_sim_cli core/test_biped_sim_cli.cpp)
 target_link_libraries(test_biped_sim_cli PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_biped_sim_cli PRIVATE BIPED_SIM_PATH="$<TARGET_FILE:biped-sim>")
 add_dependencies(test_biped_sim_cli biped-sim)
 
-foreach(dir server clients browser)
+foreach(dir server clients python browser)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
     add_subdirectory(${dir})
   endif()
 endforeach()
+
+# scripts/run on a machine without Node.js fails loudly at its vendor step (a copy of the
+# scripts, PATH without node, npm or cmake; nothing installed, built or served)
+add_test(NAME scripts_run_without_node
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/scripts/vendor_without_node.sh ${PROJECT_SOURCE_DIR})
+set_tests_properties(scripts_run_without_node PROPERTIES TIMEOUT 60 LABELS scripts)

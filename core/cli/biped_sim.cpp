@@ -25,10 +25,6 @@
 #include <string>
 #include <vector>
 
-#include <atomic>
-#include <mutex>
-#include <thread>
-
 #include "biped/io/model_json.hpp"
 #include "biped/io/orbit_json.hpp"
 #include "biped/io/run_record.hpp"
@@ -57,7 +53,8 @@ const char* kUsage =
     "       biped-sim params\n"
     "       biped-sim run SCENARIO [--set key=value]... [--change T:key=value]...\n"
     "                              [--push T:FX,FZ,DURATION]...\n"
-    "                              [--duration S] [--model FILE] [--csv FILE] [--summary FILE]\n"
+    "                              [--duration S] [--model FILE] [--terrain FILE] [--csv FILE]\n"
+    "                              [--summary FILE]\n"
     "                              [--events] [--quiet]\n"
     "       biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--quiet]\n"
     "                            [--describe]\n"
@@ -73,6 +70,8 @@ const char* kUsage =
     "       biped-sim push-limit SCENARIO [--set key=value]... [--direction forward|backward|both]\n"
     "                             [--duration S] [--phase apex|touchdown] [--at-step N]\n"
     "                             [--settle S] [--max-impulse NS] [--json FILE] [--model FILE]\n"
+    "       biped-sim limit SCENARIO --param KEY --survives A --falls B [--set key=value]...\n"
+    "                        [--duration S] [--bisections N] [--json FILE] [--model FILE]\n"
     "\n"
     "  version     print the version of biped-sim\n"
     "  scenarios   list the scenarios (the paper's experiments)\n"
@@ -87,6 +86,7 @@ const char* kUsage =
     "                      T s for DURATION s, as a client's push would make it (repeatable)\n"
     "    --duration S      simulated seconds (0: the scenario's own)\n"
     "    --model FILE      model parameters from a JSON file (default: Table I)\n"
+    "    --terrain FILE    the ground as a profile: a JSON array of [x, z] vertices, m\n"
     "    --csv FILE        trajectory at 1 kHz\n"
     "    --summary FILE    outcome and per-step metrics as JSON\n"
     "    --events          print every event (touchdown, liftoff, apex, ...) as it happens\n"
@@ -122,17 +122,31 @@ const char* kUsage =
     "              (default apex) of step --at-step N (default 20), survived when the run goes\n"
     "              on --settle S (default 10) after it without a fall; also the apexes until\n"
     "              the speed is back within 5 %\n"
-    "    --max-impulse NS  the largest impulse tried (default 300 N s)\n";
+    "    --max-impulse NS  the largest impulse tried (default 300 N s)\n"
+    "  limit       where the gait stops lasting the whole run as one parameter goes from a\n"
+    "              value it survives to one it falls at, by bisection: the smallest friction\n"
+    "              coefficient, the steepest grade, the highest step\n"
+    "    --param KEY       the parameter (any key of 'biped-sim params')\n"
+    "    --survives A      a value the run survives; --falls B a value it falls at\n"
+    "    --duration S      the run's length (default the scenario's)\n"
+    "    --bisections N    halvings of the bracket (default 12)\n";
 
 struct RunOptions {
   std::string scenario;
   std::vector<std::pair<std::string, std::string>> sets;
   std::vector<biped::LiveChange> changes;
   double duration = -1.0;
-  std::string model_file, csv_file, summary_file;
+  std::string model_file, csv_file, summary_file, terrain_file;
   bool quiet = false;
   bool events = false;
 };
+
+// A profile file's vertices become the run's ground (terrain=profile) before any --set.
+void apply_terrain_file(biped::RunConfig& config, const std::string& file) {
+  if (file.empty()) return;
+  config.terrain.points = biped::io::load_terrain_file(file);
+  config.terrain.kind = biped::TerrainKind::kProfile;
+}
 
 // The value after a flag: argv[++i], or a usage error naming the flag.
 std::string flag_value(int argc, char** argv, int& i, const char* flag) {
@@ -166,6 +180,8 @@ RunOptions parse_run(int argc, char** argv) {
       }
     } else if (a == "--model") {
       o.model_file = value("--model");
+    } else if (a == "--terrain") {
+      o.terrain_file = value("--terrain");
     } else if (a == "--csv") {
       o.csv_file = value("--csv");
     } else if (a == "--summary") {
@@ -248,6 +264,7 @@ int cmd_run(int argc, char** argv) {
   auto model = std::make_shared<const biped::Model>(
       o.model_file.empty() ? biped::Model() : biped::io::load_model_file(o.model_file));
   biped::RunConfig config = sc.config;
+  apply_terrain_file(config, o.terrain_file);
   for (const auto& [k, v] : o.sets) biped::set_param(config, *model, k, v);
   if (o.duration > 0.0) config.duration = o.duration;
   if (config.duration == 0.0 && o.csv_file.empty() && o.summary_file.empty()) {
@@ -257,14 +274,7 @@ int cmd_run(int argc, char** argv) {
     throw biped::InvalidParameter("duration", "biped-sim needs a duration > 0 s");
   }
   biped::validate(config, *model);
-  for (const biped::LiveChange& c : o.changes) {
-    if (c.t >= config.duration) {
-      char buf[160];
-      std::snprintf(buf, sizeof buf, "%s at %g s: after the run's end (duration %g s)", c.key.c_str(), c.t,
-                    config.duration);
-      throw biped::InvalidParameter("change", buf);
-    }
-  }
+  biped::check_change_times(config, o.changes);
 
   std::vector<double> values = sc.study_values;
   if (values.empty()) values.push_back(biped::get_param(config, sc.study_key.empty() ? "eta" : sc.study_key));
@@ -303,43 +313,17 @@ int cmd_run(int argc, char** argv) {
   return kExitOk;
 }
 
-// Computes a sweep's (or shard's) points on `jobs` threads; its table, header first.
+// A sweep's (or shard's) table, header first, with its progress on stderr unless quiet.
 std::string sweep_table(const biped::io::SweepSpec& spec, const std::shared_ptr<const biped::Model>& model, int jobs,
                         bool quiet, const char* what, const char* unit) {
-  const std::vector<biped::io::SweepPoint>& mine = spec.points;  // only the shard's were made
-  std::vector<std::string> rows(mine.size());
-  std::atomic<size_t> next{0}, done{0};
-  std::atomic<bool> failed{false};  // a point failed: the others stop, its error is thrown
-  auto worker = [&] {
-    for (size_t k; !failed && (k = next.fetch_add(1)) < mine.size();) {
-      try {
-        rows[k] = biped::io::point_csv_row(spec, mine[k], model);
-      } catch (...) {
-        failed = true;
-        throw;
-      }
-      const size_t d = done.fetch_add(1) + 1;
-      if (!quiet) std::fprintf(stderr, "\r%s: %zu/%zu %s", what, d, mine.size(), unit);
-    }
-  };
-  std::exception_ptr error;
-  std::mutex error_mu;
-  auto guarded = [&] {
-    try {
-      worker();
-    } catch (...) {
-      std::lock_guard lock(error_mu);
-      if (!error) error = std::current_exception();
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < std::min<int>(jobs, static_cast<int>(mine.size())); ++t) pool.emplace_back(guarded);
-  guarded();
-  for (auto& t : pool) t.join();
+  biped::io::SweepProgress progress;
+  if (!quiet) {
+    progress = [what, unit](std::size_t done, std::size_t total) {
+      std::fprintf(stderr, "\r%s: %zu/%zu %s", what, done, total, unit);
+    };
+  }
+  std::string table = biped::io::sweep_table(spec, model, jobs, progress);
   if (!quiet) std::fprintf(stderr, "\n");
-  if (error) std::rethrow_exception(error);
-  std::string table = biped::io::sweep_csv_header(spec) + "\n";
-  for (const std::string& r : rows) table += r + "\n";
   return table;
 }
 
@@ -422,7 +406,7 @@ int integer_flag(const std::string& key, const std::string& v, int lo, int hi) {
 struct AnalysisSetup {
   std::string scenario;
   std::vector<std::pair<std::string, std::string>> sets;
-  std::string model_file;
+  std::string model_file, terrain_file;
   std::shared_ptr<const biped::Model> model;
   biped::RunConfig config;
 };
@@ -441,6 +425,10 @@ bool analysis_arg(AnalysisSetup& a, int argc, char** argv, int& i) {
     a.model_file = flag_value(argc, argv, i, "--model");
     return true;
   }
+  if (arg == "--terrain") {
+    a.terrain_file = flag_value(argc, argv, i, "--terrain");
+    return true;
+  }
   if (!arg.empty() && arg[0] != '-' && a.scenario.empty()) {
     a.scenario = arg;
     return true;
@@ -454,6 +442,7 @@ void resolve_analysis(AnalysisSetup& a, const char* command) {
   a.model = std::make_shared<const biped::Model>(a.model_file.empty() ? biped::Model()
                                                                       : biped::io::load_model_file(a.model_file));
   a.config = sc.config;
+  apply_terrain_file(a.config, a.terrain_file);
   for (const auto& [k, v] : a.sets) biped::set_param(a.config, *a.model, k, v);
   biped::validate(a.config, *a.model);
 }
@@ -623,6 +612,76 @@ int cmd_push_limit(int argc, char** argv) {
     write_file(json_file, j.dump(2) + "\n");
   }
   return kExitOk;
+}
+
+int cmd_limit(int argc, char** argv) {
+  AnalysisSetup a;
+  std::string key, json_file;
+  double survives_at = std::nan(""), falls_at = std::nan(""), duration = -1.0;
+  int bisections = 12;
+  bool quiet = false;
+  for (int i = 2; i < argc; ++i) {
+    const std::string arg = argv[i];
+    auto value = [&](const char* flag) { return flag_value(argc, argv, i, flag); };
+    if (analysis_arg(a, argc, argv, i)) continue;
+    if (arg == "--param") {
+      key = value("--param");
+    } else if (arg == "--survives") {
+      survives_at = number_flag("survives", value("--survives"), -1e9, 1e9);
+    } else if (arg == "--falls") {
+      falls_at = number_flag("falls", value("--falls"), -1e9, 1e9);
+    } else if (arg == "--duration") {
+      duration = number_flag("duration", value("--duration"), 1e-3, 1e5);
+    } else if (arg == "--bisections") {
+      bisections = integer_flag("bisections", value("--bisections"), 1, 60);
+    } else if (arg == "--json") {
+      json_file = value("--json");
+    } else if (arg == "--quiet") {
+      quiet = true;
+    } else if (arg == "--help" || arg == "-h") {
+      std::cout << kUsage;
+      return kExitOk;
+    } else if (!arg.empty() && arg[0] == '-') {
+      throw UsageError("unknown option '" + arg + "'");
+    } else {
+      throw UsageError("unexpected argument '" + arg + "'");
+    }
+  }
+  if (key.empty()) throw UsageError("limit needs --param KEY (see 'biped-sim params')");
+  if (std::isnan(survives_at) || std::isnan(falls_at)) {
+    throw UsageError("limit needs --survives A and --falls B: a value the run survives and one it falls at");
+  }
+  resolve_analysis(a, "limit");
+  if (duration > 0.0) a.config.duration = duration;
+  (void)biped::get_param(a.config, key);  // an unknown key is refused before any run
+  const biped::RunSpec spec = biped::make_run_spec(biped::find_scenario(a.scenario), a.config);
+  const biped::ParameterLimit l = biped::find_parameter_limit(a.model, spec, key, survives_at, falls_at, bisections);
+  if (!quiet) {
+    if (l.found) {
+      std::printf("%s: %s: survives %.6g, falls at %.6g (%s at %.3f s) over %.3g s; %d trials, %.2f s\n",
+                  a.scenario.c_str(), key.c_str(), l.survives, l.falls, l.fall_reason.c_str(), l.fall_time,
+                  a.config.duration, l.trials, l.wall_seconds);
+    } else {
+      std::printf("%s: %s: no limit found: %s\n", a.scenario.c_str(), key.c_str(), l.why.c_str());
+    }
+  }
+  if (!json_file.empty()) {
+    nlohmann::ordered_json sets = nlohmann::ordered_json::object();
+    for (const auto& [k, v] : a.sets) sets[k] = v;
+    nlohmann::ordered_json j = {{"scenario", a.scenario}, {"set", std::move(sets)}, {"param", key},
+                                {"duration", a.config.duration}, {"found", l.found}};
+    if (!l.found) j["why"] = l.why;
+    j["survives"] = l.found ? nlohmann::ordered_json(l.survives) : nlohmann::ordered_json();
+    j["falls"] = l.found ? nlohmann::ordered_json(l.falls) : nlohmann::ordered_json();
+    if (l.found) {
+      j["fall_reason"] = l.fall_reason;
+      j["fall_time"] = l.fall_time;
+    }
+    j["trials"] = l.trials;
+    j["wall_seconds"] = l.wall_seconds;
+    write_file(json_file, j.dump(2) + "\n");
+  }
+  return kExitOk;  // "no limit in the bracket" is an answer, as for push-limit
 }
 
 int cmd_continue(int argc, char** argv) {
@@ -829,6 +888,7 @@ int main(int argc, char** argv) {
     if (cmd == "continue") return cmd_continue(argc, argv);
     if (cmd == "basin") return cmd_basin(argc, argv);
     if (cmd == "push-limit") return cmd_push_limit(argc, argv);
+    if (cmd == "limit") return cmd_limit(argc, argv);
     throw UsageError("unknown command '" + cmd + "'");
   } catch (const biped::InvalidParameter& e) {
     std::cerr << "biped-sim: invalid " << e.what() << '\n';

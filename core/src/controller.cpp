@@ -53,9 +53,20 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
       double sw = 0.0, cw = 0.0;
       sin_cos(q[angle_index(w)], sw, cw);
       const double c = std::max(cw, 0.2);
-      const double clear_length = (q[kZ] - p.ground_clearance) / c;
+      const double clear_length = (q[kZ] - m.ground_height - p.ground_clearance) / c;
       swing_length = std::clamp(clear_length, model.params().min_leg_length + 0.02,
                                 p.retract_length);
+      if (std::isfinite(p.friction_coefficient) && p.friction_share > 0.0) {
+        // friction-aware: the stance hip torque's share of the ground force (about tau / l
+        // across the leg, with R along it) is held inside the planned cone
+        double ss = 0.0, cs = 0.0;
+        sin_cos(q[angle_index(s)], ss, cs);
+        const double mu = p.friction_share * p.friction_coefficient;
+        const double l = q[length_index(s)];
+        const double lo = -p.stance_force * (mu * cs + ss) / std::max(cs - mu * ss, 1e-3);
+        const double hi = p.stance_force * (mu * cs - ss) / (cs + mu * ss);
+        if (lo <= hi) u.hip_torque[s] = std::clamp(u.hip_torque[s], l * lo, l * hi);
+      }
     }
     u.leg_force[w] = leg_length_force(p, swing_length, q, qd, w);
     return u;
@@ -125,9 +136,16 @@ double plan_touchdown_angle(const Model& model, const ControlParams& p, Controll
   const double vz_nominal = equilibrium_vertical_speed(model, p, m.reference_speed);
   const double vz_target = regulated_vertical_speed(model, p, m.reference_speed);
   const double angle_ff = p.touchdown_angle * vz_target / vz_nominal;
+  // friction-aware: a landing angle whose leg-axis force would leave the planned cone is not
+  // commanded
+  const double max_angle =
+      std::isfinite(p.friction_coefficient) && p.friction_share > 0.0
+          ? std::clamp(std::atan(p.friction_share * p.friction_coefficient), kMinRegulatedAngle,
+                       kMaxRegulatedAngle)
+          : kMaxRegulatedAngle;
   m.touchdown_angle =
       std::clamp(angle_ff + p.speed_kp * error + p.speed_ki * m.speed_error_integral,
-                 kMinRegulatedAngle, kMaxRegulatedAngle);
+                 kMinRegulatedAngle, max_angle);
   return m.touchdown_angle;
 }
 
@@ -185,7 +203,7 @@ void plan_swing(const Model& model, const ControlParams& p, ControllerMemory& m,
   const Vec2 v_cm = cm_velocity(model, q, qd);
   // ballistic time until the hip is at touchdown height
   const double hip_at_touchdown = p.touchdown_length * std::cos(angle_td);
-  const double disc = v_cm.y() * v_cm.y() + 2.0 * g * (q[kZ] - hip_at_touchdown);
+  const double disc = v_cm.y() * v_cm.y() + 2.0 * g * (q[kZ] - m.ground_height - hip_at_touchdown);
   const double ballistic = disc > 0.0 ? (v_cm.y() + std::sqrt(disc)) / g : 0.0;
   // the leg only extends after the apex, so touchdown is no sooner than the apex plus the
   // extension's rise time (about 2.5 / natural frequency of the length PD)

@@ -1,6 +1,7 @@
 #include "biped/dynamics.hpp"
 
 #include <cmath>
+#include <limits>
 
 namespace biped {
 namespace {
@@ -340,6 +341,17 @@ Accel solve_dynamics(const MassMatrix& m, const VecQ& q, const VecQ& qd, const V
   return {a0 + y * lambda, lambda};
 }
 
+Accel solve_sliding_dynamics(const MassMatrix& m, const VecQ& q, const VecQ& qd, const VecQ& rhs,
+                             const Trig& trig, int leg, const Vec2& n, const Vec2& t, double mu_s) {
+  const VecQ a0 = m.solve(rhs);
+  const FootJacobian j = foot_jacobian(q, leg, trig);
+  const Eigen::Matrix<double, 1, kDof> jn = n.transpose() * j;
+  const Vec2 d = n - mu_s * t;  // direction of the ground's force per unit normal force
+  const VecQ y = m.solve(VecQ(j.transpose() * d));
+  const double lambda = -(n.dot(foot_bias_acceleration(q, qd, leg, trig)) + jn * a0) / (jn * y);
+  return {a0 + y * lambda, d * lambda};
+}
+
 Accel flight_dynamics(const Model& model, const VecQ& q, const VecQ& qd, const VecQ& tau) {
   const Trig trig(q);
   return solve_dynamics(mass_matrix(model, q, trig), q, qd, tau - bias_forces(model, q, qd, trig),
@@ -376,6 +388,73 @@ Impact touchdown_impact(const Model& model, const VecQ& q, const VecQ& qd, int l
   // energy lost = -(Lambda . v- + 1/2 Lambda^T W Lambda)
   out.energy_loss = -(out.impulse.dot(v) + 0.5 * out.impulse.dot(w * out.impulse));
   return out;
+}
+
+Impact touchdown_impact(const Model& model, const VecQ& q, const VecQ& qd, int leg, const Vec2& n,
+                        double mu) {
+  if (std::isinf(mu) && n.x() == 0.0 && n.y() == 1.0) return touchdown_impact(model, q, qd, leg);
+  const MassMatrix m = mass_matrix(model, q);
+  const FootJacobian j = foot_jacobian(q, leg);
+  const Eigen::Matrix<double, kDof, 2> y = m.solve(Eigen::Matrix<double, kDof, 2>(j.transpose()));
+  const Mat2 w = j * y;
+  const Vec2 v = j * qd;
+  const Vec2 t(n.y(), -n.x());
+  Mat2 frame;  // columns: tangent, normal
+  frame.col(0) = t;
+  frame.col(1) = n;
+  const Mat2 wc = frame.transpose() * w * frame;  // inverse apparent mass in (t, n)
+  const Vec2 u0 = frame.transpose() * v;          // the foot's (slide, approach) velocity
+  Impact out;
+  auto finish = [&](const Vec2& p_contact) {
+    out.impulse = frame * p_contact;
+    out.qd_plus = qd + y * out.impulse;
+    out.energy_loss = -(out.impulse.dot(v) + 0.5 * out.impulse.dot(w * out.impulse));
+    return out;
+  };
+  // the sticking impulse, and whether the cone holds it
+  constexpr double kPullTolerance = 1e-9;  // N s
+  Vec2 stick = -wc.inverse() * u0;
+  const bool stick_inside = stick.y() >= -kPullTolerance &&
+                            std::abs(stick.x()) <= mu * std::max(stick.y(), 0.0) + kPullTolerance;
+  if (stick_inside) {
+    stick.y() = std::max(stick.y(), 0.0);
+    return finish(stick);
+  }
+  // the direction a slide from rest takes: the one whose friction keeps it going
+  const int rest_slide = wc(0, 1) >= 0.0 ? 1 : -1;
+  int s = u0.x() > 0.0 ? 1 : (u0.x() < 0.0 ? -1 : rest_slide);
+  Vec2 p = Vec2::Zero();
+  Vec2 u = u0;
+  for (int phase = 0; phase < 3; ++phase) {
+    // while sliding along s t: dP = (-mu s, 1) dP_n
+    const double a_n = wc(1, 1) - mu * s * wc(1, 0);
+    const double a_t = wc(0, 1) - mu * s * wc(0, 0);
+    if (!(a_n > 0.0)) {
+      // sliding cannot end the approach: the contact jams and sticks
+      out.jammed = true;
+      out.slide = 0;
+      return finish(p - wc.inverse() * u);
+    }
+    const double to_separation = -u.y() / a_n;
+    const double to_rest = (s * a_t < 0.0) ? -u.x() / a_t : std::numeric_limits<double>::infinity();
+    if (to_separation <= to_rest) {
+      p += Vec2(-mu * s, 1.0) * to_separation;
+      out.slide = s;
+      return finish(p);
+    }
+    // the slide stops before the approach ends: stick if the cone holds the rest, else reverse
+    p += Vec2(-mu * s, 1.0) * to_rest;
+    u = u0 + wc * p;
+    u.x() = 0.0;
+    const Vec2 rest = -wc.inverse() * u;
+    if (std::abs(rest.x()) <= mu * rest.y()) {
+      out.slide = 0;
+      return finish(p + rest);
+    }
+    s = rest_slide;
+  }
+  out.slide = s;
+  return finish(p);
 }
 
 }  // namespace biped

@@ -15,6 +15,18 @@
 
 namespace biped {
 
+void check_orbit_options(const OrbitOptions& o) {
+  if (o.period < 1 || o.period > 16) throw InvalidParameter("period", "must be an integer in [1, 16]");
+  if (!(o.tolerance >= 1e-14 && o.tolerance <= 1.0)) throw InvalidParameter("tolerance", "must be in [1e-14, 1]");
+  if (o.max_iterations < 1 || o.max_iterations > 1000) {
+    throw InvalidParameter("max_iterations", "must be an integer in [1, 1000]");
+  }
+  if (!(o.jacobian_step >= 1e-10 && o.jacobian_step <= 1e-2)) {
+    throw InvalidParameter("jacobian_step", "must be in [1e-10, 1e-2]");
+  }
+  if (o.warmup_steps < 0 || o.warmup_steps > 10000) throw InvalidParameter("warmup", "must be an integer in [0, 10000]");
+}
+
 namespace {
 
 // A stride map starts its simulations at this simulated time, so that the times the controller

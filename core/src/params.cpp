@@ -59,6 +59,10 @@ Entry choice(const char* key, const char* description, std::vector<std::string> 
 #define BIPED_RUN_NUMBER(key, unit, desc, lo, hi, lo_ex)                                  \
   number(#key, unit, desc, lo, hi, lo_ex, false, [](const RunConfig& c) { return c.key; }, \
          [](RunConfig& c, double v) { c.key = v; })
+#define BIPED_TERRAIN_NUMBER(key, unit, desc, lo, hi)                                     \
+  number("terrain_" #key, unit, desc, lo, hi, false, false,                               \
+         [](const RunConfig& c) { return c.terrain.key; },                                \
+         [](RunConfig& c, double v) { c.terrain.key = v; })
 
 const std::vector<Entry>& entries() {
   static const std::vector<Entry> table = {
@@ -134,7 +138,7 @@ const std::vector<Entry>& entries() {
                        false),
       BIPED_RUN_NUMBER(max_pitch, "rad", "torso pitch beyond which the run has fallen", 0.05,
                        1.5, false),
-      BIPED_RUN_NUMBER(min_hip_height, "m", "hip height below which the run has fallen", 0.0,
+      BIPED_RUN_NUMBER(min_hip_height, "m", "hip height over the ground below which the run has fallen", 0.0,
                        1.0, false),
       number("push_force_x", "N", "push: forward force on the torso at its CM (0: none)", -5000.0,
              5000.0, false, true, [](const RunConfig& c) { return c.push_force_x; },
@@ -142,12 +146,37 @@ const std::vector<Entry>& entries() {
       number("push_force_z", "N", "push: upward force on the torso at its CM (0: none)", -5000.0,
              5000.0, false, true, [](const RunConfig& c) { return c.push_force_z; },
              [](RunConfig& c, double v) { c.push_force_z = v; }),
+      number("friction_coefficient", "1",
+             "Coulomb friction coefficient of foot on ground (inf: no slip, the paper's)", 0.05,
+             std::numeric_limits<double>::infinity(), false, true,
+             [](const RunConfig& c) { return c.control.friction_coefficient; },
+             [](RunConfig& c, double v) { c.control.friction_coefficient = v; }),
+      BIPED_CONTROL_NUMBER(friction_share, "1",
+                           "regulator: fraction of mu its planned ground force stays within (0: "
+                           "it ignores mu)",
+                           0.0, 1.0, false),
+      BIPED_RUN_NUMBER(max_slip, "m", "a stance foot that slides this far has slid away (a fall)",
+                       0.001, 10.0, false),
+      choice("terrain",
+             "ground: flat, a grade, a step up or down, seeded rough ground, or a profile of "
+             "vertices given with the run",
+             {"flat", "grade", "step", "rough", "profile"}, false,
+             [](const RunConfig& c) { return static_cast<double>(c.terrain.kind); },
+             [](RunConfig& c, double v) { c.terrain.kind = static_cast<TerrainKind>(v); }),
+      BIPED_TERRAIN_NUMBER(start, "m", "where the grade, step or rough stretch begins", -1e4, 1e5),
+      BIPED_TERRAIN_NUMBER(grade, "1", "grade: rise over run (negative: downhill)", -0.5, 0.5),
+      BIPED_TERRAIN_NUMBER(step, "m", "step: height change (negative: a step down)", -0.5, 0.5),
+      BIPED_TERRAIN_NUMBER(roughness, "m", "rough: largest height above or below flat", 0.0, 0.2),
+      BIPED_TERRAIN_NUMBER(spacing, "m", "rough: distance between its vertices", 0.05, 10.0),
+      BIPED_TERRAIN_NUMBER(length, "m", "grade and rough: length of the stretch", 0.1, 1e5),
+      BIPED_TERRAIN_NUMBER(seed, "1", "rough: the generator's seed (an integer)", 0.0, 4294967295.0),
   };
   return table;
 }
 
 #undef BIPED_CONTROL_NUMBER
 #undef BIPED_RUN_NUMBER
+#undef BIPED_TERRAIN_NUMBER
 
 const Entry& entry(std::string_view key) {
   for (const Entry& e : entries()) {
@@ -169,7 +198,8 @@ std::string range_text(const ParamSpec& s) {
 }
 
 void check_value(const ParamSpec& s, double v) {
-  if (!std::isfinite(v)) {
+  const bool infinite_allowed = std::isinf(s.max) && s.max > 0.0 && v == s.max;
+  if (!std::isfinite(v) && !infinite_allowed) {
     throw InvalidParameter(s.key, "must be a finite number in " + range_text(s));
   }
   const bool low_ok = s.min_exclusive ? v > s.min : v >= s.min;
@@ -178,6 +208,9 @@ void check_value(const ParamSpec& s, double v) {
   }
   if (s.kind == ParamKind::kChoice && v != std::floor(v)) {
     throw InvalidParameter(s.key, "must be " + range_text(s));
+  }
+  if (s.key == "terrain_seed" && v != std::floor(v)) {
+    throw InvalidParameter(s.key, "must be an integer in " + range_text(s));
   }
 }
 
@@ -192,6 +225,10 @@ void check_cross_fields(const RunConfig& c, const Model& model) {
     throw InvalidParameter("retract_length", "must lie within the model's leg-length limits [" +
                                                  number_text(p.min_leg_length) + ", " +
                                                  number_text(p.max_leg_length) + "] m");
+  }
+  if (c.terrain.kind == TerrainKind::kProfile && (!c.terrain.points || c.terrain.points->size() < 2)) {
+    throw InvalidParameter("terrain", "a profile needs its vertices (biped-sim --terrain FILE, "
+                                      "createRun.terrain): at least two");
   }
   if (c.control.touchdown_length <= c.control.retract_length ||
       c.control.touchdown_length > p.max_leg_length) {

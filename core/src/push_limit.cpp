@@ -143,4 +143,76 @@ PushLimit find_push_limit(const std::shared_ptr<const Model>& model, const RunSp
   return finish();
 }
 
+namespace {
+
+struct Outcome {
+  bool fell = false;
+  std::string reason;
+  double time = 0.0;
+};
+
+Outcome run_with(const std::shared_ptr<const Model>& model, const RunSpec& spec, const std::string& key,
+                 double value) {
+  RunSpec trial = spec;
+  set_param(trial.config, *model, key, value);
+  Run run(model, trial);
+  while (run.tick()) {
+  }
+  const State& s = run.sim().state();
+  return {s.fallen, s.fallen ? to_string(s.fall_reason) : "", s.fall_time};
+}
+
+}  // namespace
+
+ParameterLimit find_parameter_limit(const std::shared_ptr<const Model>& model, const RunSpec& spec,
+                                    const std::string& key, double survives_at, double falls_at,
+                                    int bisections, const std::atomic<bool>* cancel) {
+  if (!(spec.config.duration > 0.0)) {
+    throw InvalidParameter("duration", "a limit needs runs of a set duration, not open-ended ones");
+  }
+  if (bisections < 1 || bisections > 60) throw InvalidParameter("bisections", "must be 1 to 60");
+  if (!(survives_at != falls_at)) throw InvalidParameter(key, "the two ends of the bracket must differ");
+  const auto start = std::chrono::steady_clock::now();
+  ParameterLimit out;
+  out.key = key;
+  auto finish = [&]() {
+    out.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return out;
+  };
+  const Outcome at_survive = run_with(model, spec, key, survives_at);
+  const Outcome at_fall = run_with(model, spec, key, falls_at);
+  out.trials = 2;
+  if (at_survive.fell) {
+    out.why = "the run falls at " + key + " = " + std::to_string(survives_at) + " (" + at_survive.reason + ")";
+    return finish();
+  }
+  if (!at_fall.fell) {
+    out.why = "the run survives at " + key + " = " + std::to_string(falls_at);
+    return finish();
+  }
+  double a = survives_at, b = falls_at;
+  Outcome fall = at_fall;
+  for (int i = 0; i < bisections; ++i) {
+    if (cancel != nullptr && cancel->load(std::memory_order_relaxed)) {
+      out.why = "cancelled";
+      return finish();
+    }
+    const double mid = 0.5 * (a + b);
+    const Outcome o = run_with(model, spec, key, mid);
+    ++out.trials;
+    if (o.fell) {
+      b = mid;
+      fall = o;
+    } else {
+      a = mid;
+    }
+  }
+  out.found = true;
+  out.survives = a;
+  out.falls = b;
+  out.fall_reason = fall.reason;
+  out.fall_time = fall.time;
+  return finish();
+}
+
 }  // namespace biped

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cassert>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 
 namespace biped {
@@ -76,7 +77,9 @@ Run::Run(const Run& other)
       next_replay_(other.next_replay_),
       pending_(other.pending_),
       steps_(other.steps_),
-      events_(other.events_) {}
+      events_(other.events_),
+      pushes_(other.pushes_),
+      last_apex_vx_(other.last_apex_vx_) {}
 
 void Run::reset() {
   sim_ = std::make_unique<Simulation>(model_, spec_.config, spec_.schedule);
@@ -86,6 +89,8 @@ void Run::reset() {
   pending_.clear();
   steps_.clear();
   events_.clear();
+  pushes_.clear();
+  last_apex_vx_ = std::nan("");
 }
 
 void Run::apply(const LiveChange& c) {
@@ -97,6 +102,49 @@ void Run::apply(const LiveChange& c) {
   }
   changes_.push_back(c);
   events_.push_back(param_change_event(sim_->state().t, spec, get_param(sim_->config(), c.key)));
+}
+
+void Run::track_push() {
+  const RunConfig& c = sim_->config();
+  const bool on = c.push_force_x != 0.0 || c.push_force_z != 0.0;
+  const double t = sim_->state().t;
+  PushRecord* open = !pushes_.empty() && std::isnan(pushes_.back().end) ? &pushes_.back() : nullptr;
+  if (open != nullptr && on && open->force_x == c.push_force_x && open->force_z == c.push_force_z) return;
+  if (open != nullptr && open->start == t) {
+    // changed again in the tick it began
+    open->force_x = c.push_force_x;
+    open->force_z = c.push_force_z;
+    if (!on) pushes_.pop_back();  // on and off in one tick: no push
+    return;
+  }
+  if (open != nullptr) open->end = t;  // it ends, or another replaces it
+  if (!on) return;
+  PushRecord p;
+  p.start = t;
+  p.force_x = c.push_force_x;
+  p.force_z = c.push_force_z;
+  const State& s = sim_->state();
+  p.speed_before = std::isnan(last_apex_vx_) ? cm_velocity(*model_, s.q, s.qd).x() : last_apex_vx_;
+  pushes_.push_back(p);
+}
+
+void Run::on_apex() {
+  const State& s = sim_->state();
+  last_apex_vx_ = cm_velocity(*model_, s.q, s.qd).x();
+  for (PushRecord& p : pushes_) {
+    if (std::isnan(p.end) || p.recovery_steps >= 0 || p.fell) continue;
+    ++p.apexes_after;
+    p.within = std::abs(last_apex_vx_ - p.speed_before) <= kRecoverTolerance * std::abs(p.speed_before)
+                   ? p.within + 1
+                   : 0;
+    if (p.within < kRecoverHold) continue;
+    p.recovery_steps = p.apexes_after - kRecoverHold + 1;
+    Event e;
+    e.type = EventType::kPushRecovered;
+    e.t = s.t;
+    e.value = p.recovery_steps;
+    events_.push_back(e);
+  }
 }
 
 bool Run::tick() {
@@ -115,14 +163,21 @@ bool Run::tick() {
     c.t = sim_->state().t;
     apply(c);
   }
+  track_push();
   ++tick_;
   sim_->advance_to(static_cast<double>(tick_) * kTickSeconds);
   for (const Event* e = sim_->events_begin(); e != sim_->events_end(); ++e) collect(*e);
+  if (sim_->state().fallen) {
+    for (PushRecord& p : pushes_) {
+      if (p.recovery_steps < 0) p.fell = true;
+    }
+  }
   return true;
 }
 
 void Run::collect(const Event& e) {
   events_.push_back(e);
+  if (e.type == EventType::kApex) on_apex();
   if (!options_.keep_steps) return;
   switch (e.type) {
     case EventType::kTouchdown: steps_.push_back(e.step); break;
@@ -152,6 +207,7 @@ std::vector<LiveChange> Run::change(const std::vector<ParamSetting>& settings) {
     apply(c);
     applied.push_back(std::move(c));
   }
+  track_push();
   return applied;
 }
 
@@ -253,6 +309,18 @@ LiveChange parse_change(const std::string& text) {
     c.number = std::strtod(value.c_str(), nullptr);
   }
   return c;
+}
+
+void check_change_times(const RunConfig& config, const std::vector<LiveChange>& changes) {
+  if (config.duration == 0.0) return;
+  for (const LiveChange& c : changes) {
+    if (c.t >= config.duration) {
+      char buf[160];
+      std::snprintf(buf, sizeof buf, "%s at %g s: after the run's end (duration %g s)", c.key.c_str(), c.t,
+                    config.duration);
+      throw InvalidParameter("change", buf);
+    }
+  }
 }
 
 std::vector<LiveChange> parse_push(const std::string& text) {

@@ -53,6 +53,35 @@ const std::vector<Scenario>& scenarios() {
     out.push_back(robust);
     out.push_back(slow);
     out.push_back(saddle);
+
+    // the ground (docs/reproduction.md, "Ground and disturbances"): the steady run's release
+    // on a 5 % grade from x = 5 m, down a 5 cm step at x = 10 m, and over seeded rough ground
+    Scenario uphill = steady;
+    uphill.name = "uphill";
+    uphill.description = "the steady run onto a 5 % uphill grade that begins at x = 5 m";
+    uphill.config.terrain.kind = TerrainKind::kGrade;
+    uphill.config.terrain.start = 5.0;
+    uphill.config.terrain.grade = 0.05;
+    out.push_back(uphill);
+
+    Scenario step_down = steady;
+    step_down.name = "step-down";
+    step_down.description = "the steady run down a 5 cm step at x = 10 m";
+    step_down.config.terrain.kind = TerrainKind::kStep;
+    step_down.config.terrain.start = 10.0;
+    step_down.config.terrain.step = -0.05;
+    out.push_back(step_down);
+
+    Scenario rough = steady;
+    rough.name = "rough";
+    rough.description =
+        "the steady run over rough ground from x = 2 m: heights within +-2 cm every 25 cm, seed 1";
+    rough.config.terrain.kind = TerrainKind::kRough;
+    rough.config.terrain.start = 2.0;
+    rough.config.terrain.roughness = 0.02;
+    rough.config.terrain.spacing = 0.25;
+    rough.config.terrain.seed = 1.0;
+    out.push_back(rough);
     return out;
   }();
   return list;

@@ -6,6 +6,7 @@
 #include <cassert>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <stdexcept>
 #include <utility>
 
@@ -20,6 +21,8 @@ const char* to_string(FallReason r) {
     case FallReason::kLegLengthLimit: return "leg_length_limit";
     case FallReason::kNumerical: return "numerical";
     case FallReason::kEventChatter: return "event_chatter";
+    case FallReason::kFootSlid: return "foot_slid";
+    case FallReason::kTripped: return "tripped";
   }
   return "unknown";
 }
@@ -36,12 +39,15 @@ const char* to_string(EventType t) {
     case EventType::kFall: return "fall";
     case EventType::kParamChange: return "param_change";
     case EventType::kFinished: return "finished";
+    case EventType::kSlipStart: return "slip_start";
+    case EventType::kSlipEnd: return "slip_end";
+    case EventType::kPushRecovered: return "push_recovered";
   }
   return "unknown";
 }
 
 struct Simulation::Y {
-  Eigen::Matrix<double, 2 * kDof + 1, 1> v;
+  Eigen::Matrix<double, 2 * kDof + 2, 1> v;
   auto q() const { return v.head<kDof>(); }
   auto qd() const { return v.segment<kDof>(kDof); }
 };
@@ -55,6 +61,7 @@ Vec2 torso_cm(const Model& model, const VecQ& q) {
 }
 
 constexpr int kWork = 2 * kDof;
+constexpr int kFriction = 2 * kDof + 1;  // energy friction took out, J
 // Event slots: one event function each, firing when its value goes from > 0 to <= 0. Slots 0-2
 // mean one thing in flight and another in stance; the others mean the same in both.
 namespace slot {
@@ -72,7 +79,11 @@ constexpr int kHipLow = 3;        // hip height above min_hip_height
 constexpr int kPitchLimit = 4;    // torso pitch inside max_pitch
 constexpr int kLegLimit0 = 5;     // leg 0 inside the prismatic joint's range
 constexpr int kLegLimit1 = 6;     // leg 1 inside it
-constexpr int kCount = 8;
+// stance with finite friction
+constexpr int kFriction = 8;      // sticking: mu F_n - |F_t|; sliding: the slide's speed
+constexpr int kSlideLimit = 9;    // sliding: max_slip less the distance slid
+constexpr int kSegmentEnd = 10;   // sliding on a profile: distance to the segment's end
+constexpr int kCount = 11;
 static_assert(kCount == Simulation::kEventSlots);
 }  // namespace slot
 constexpr int kSlots = slot::kCount;
@@ -93,6 +104,7 @@ Simulation::Simulation(std::shared_ptr<const Model> model, RunConfig config,
                        std::vector<ScheduledChange> schedule)
     : model_(std::move(model)), config_(std::move(config)), schedule_(std::move(schedule)) {
   validate(config_, *model_);
+  terrain_ = Terrain::from_config(config_);
   std::stable_sort(schedule_.begin(), schedule_.end(),
                    [](const ScheduledChange& a, const ScheduledChange& b) { return a.t < b.t; });
   for (const ScheduledChange& c : schedule_) {
@@ -146,10 +158,19 @@ void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
     rhs[kZ] += config_.push_force_z;
     rhs[kPitch] += -d * (trig.c_pitch * config_.push_force_x + trig.s_pitch * config_.push_force_z);
   }
-  const Accel a = solve_dynamics(m, q, qd, rhs, trig, leg);
+  const int slide = leg >= 0 ? state_.slide : 0;
+  const Accel a = slide == 0 ? solve_dynamics(m, q, qd, rhs, trig, leg)
+                             : solve_sliding_dynamics(m, q, qd, rhs, trig, leg, state_.ground_normal,
+                                                      state_.ground_tangent,
+                                                      config_.control.friction_coefficient * slide);
   dy.v.head<kDof>() = qd;
   dy.v.segment<kDof>(kDof) = a.qdd;
   dy.v[kWork] = tau.dot(qd);
+  // friction's power is -mu F_n |v_t|: what it takes out, >= 0
+  dy.v[kFriction] =
+      slide == 0 ? 0.0
+                 : -a.grf.dot(state_.ground_tangent) *
+                       state_.ground_tangent.dot(foot_jacobian(q, leg, trig) * qd);
   if (grf != nullptr) *grf = a.grf;
   cache_valid_ = true;
   cache_t_ = t;
@@ -210,7 +231,9 @@ void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlo
   const VecQ qd = y.qd();
   const ModelParams& mp = model_->params();
   const ControllerMemory& m = state_.memory;
-  g[slot::kHipLow] = q[kZ] - config_.min_hip_height;
+  // the hip's height over the ground under it
+  g[slot::kHipLow] = terrain_ ? q[kZ] - terrain_->height(q[kX]) - config_.min_hip_height
+                              : q[kZ] - config_.min_hip_height;
   g[slot::kPitchLimit] = config_.max_pitch - std::abs(q[kPitch]);
   for (int i = 0; i < 2; ++i) {
     const double l = q[length_index(i)];
@@ -218,20 +241,48 @@ void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlo
   }
   if (state_.phase == Phase::kFlight) {
     const Trig trig(q);
-    g[slot::kFoot0Ground] = foot_position(q, 0, trig).y();
-    g[slot::kFoot1Ground] = foot_position(q, 1, trig).y();
+    for (int i = 0; i < 2; ++i) {
+      const Vec2 f = foot_position(q, i, trig);
+      g[slot::kFoot0Ground + i] = terrain_ ? f.y() - terrain_->height(f.x()) : f.y();
+    }
     if (!m.lead_extending) g[slot::kApex] = cm_velocity(*model_, q, qd, trig).y();
     // the landing leg's planned swing ends: its feed-forward changes, so a step must end here
     if (!m.swing_done) g[slot::kSwingEnd] = m.swing_start + m.swing_duration - t;
     return;
   }
   const int s = m.stance_leg;
-  g[slot::kSwingFootGround] = foot_position(q, 1 - s).y();
+  const Vec2 swing_foot = foot_position(q, 1 - s);
+  g[slot::kSwingFootGround] =
+      terrain_ ? swing_foot.y() - terrain_->height(swing_foot.x()) : swing_foot.y();
   g[slot::kRelease] = m.compression_done ? m.release_length - q[length_index(s)] : -qd[length_index(s)];
   Y dy;
   Vec2 grf;
   derivative(y, t, dy, &grf);
-  g[slot::kUnloaded] = grf.y();
+  g[slot::kUnloaded] = normal_component(grf);
+  if (std::isinf(config_.control.friction_coefficient)) return;
+  if (state_.slide == 0) {
+    g[slot::kFriction] = config_.control.friction_coefficient * normal_component(grf) - std::abs(tangential(grf));
+    return;
+  }
+  const Vec2 foot = foot_position(q, s);
+  const Vec2& tangent = state_.ground_tangent;
+  const double slide_speed = state_.slide * tangent.dot(foot_jacobian(q, s) * qd);
+  g[slot::kFriction] = slide_speed;
+  const double slid = current_step_.slip_distance + state_.slide * (tangent.dot(foot) - state_.slide_origin);
+  g[slot::kSlideLimit] = config_.max_slip - slid;
+  if (terrain_) {
+    const int seg = state_.ground_segment;
+    g[slot::kSegmentEnd] =
+        state_.slide > 0 ? terrain_->end_x(seg) - foot.x() : foot.x() - terrain_->begin_x(seg);
+  }
+}
+
+double Simulation::tangential(const Vec2& f) const {
+  return terrain_ ? state_.ground_tangent.dot(f) : f.x();
+}
+
+double Simulation::normal_component(const Vec2& f) const {
+  return terrain_ ? state_.ground_normal.dot(f) : f.y();
 }
 
 void Simulation::take_step(double t_goal) {
@@ -239,9 +290,11 @@ void Simulation::take_step(double t_goal) {
   double remaining = t_goal - state_.t;
   while (remaining > 1e-13 && !done() && !stopped_) {
     Y y0;
-    y0.v << state_.q, state_.qd, state_.actuator_work;
-    // stance forces at the start of the step (the state the last step ended in)
+    // stance forces at the start of the step (the state the last step ended in); a sticking
+    // foot whose needed friction left the cone (after a change of mu, or at touchdown) slides
     track_stance_forces();
+    if (done()) return;
+    y0.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
     Y y1;
     double step = remaining;
     if (fixed) {
@@ -265,6 +318,11 @@ void Simulation::take_step(double t_goal) {
     std::array<double, kEventSlots> g1;
     if (!g_start_valid_) event_values(y0, state_.t, g_start_);
     const std::array<double, kEventSlots> g0 = g_start_;
+    // a slide that begins from rest starts its speed's event at zero: a return to rest within
+    // this first step is a crossing, located from a bisection (the value at the start is no
+    // guide to where)
+    const bool from_rest = slide_from_rest_ && stance && state_.slide != 0;
+    slide_from_rest_ = false;
     // the time at the end of this step, computed once so that the state and the cached
     // evaluation carry the same bits
     const double t1 = step == remaining ? t_goal : state_.t + step;
@@ -272,9 +330,10 @@ void Simulation::take_step(double t_goal) {
     int which = -1;
     double tau_event = step;
     for (int k = 0; k < kSlots; ++k) {
-      if (!(g0[k] > 0.0 && g1[k] <= 0.0)) continue;
+      const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
+      if (!((g0[k] > 0.0 || rest_start) && g1[k] <= 0.0)) continue;
       // Illinois root finding on g_k(step(y0, tau)), each trial a real step from y0
-      double a = 0.0, fa = g0[k], b = step, fb = g1[k];
+      double a = 0.0, fa = rest_start ? std::max(-g1[k], 1e-300) : g0[k], b = step, fb = g1[k];
       int side = 0;
       for (int iter = 0; iter < 80 && b - a > 1e-14 * std::max(1.0, state_.t); ++iter) {
         const double c = b - fb * (b - a) / (fb - fa);
@@ -311,6 +370,7 @@ void Simulation::take_step(double t_goal) {
     state_.q = y1.q();
     state_.qd = y1.qd();
     state_.actuator_work = y1.v[kWork];
+    state_.friction_loss = y1.v[kFriction];
     state_.t = which >= 0 ? state_.t + tau_event : t1;
     g_start_ = g1;
     g_start_valid_ = which < 0;
@@ -334,28 +394,109 @@ void Simulation::take_step(double t_goal) {
   if (fixed && !done() && !stopped_) state_.t = t_goal;
 }
 
-void Simulation::track_stance_forces() {
+void Simulation::track_stance_forces(bool may_slide) {
   if (state_.phase != Phase::kStance) {
     state_.grf.setZero();
     return;
   }
   Y y, dy;
-  y.v << state_.q, state_.qd, state_.actuator_work;
+  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
   Vec2 grf;
   derivative(y, state_.t, dy, &grf);
   state_.grf = grf;
   const int s = state_.memory.stance_leg;
   current_step_.max_grf_leg_angle =
       std::max(current_step_.max_grf_leg_angle, grf_leg_angle(grf, state_.q, s));
-  if (grf.y() > 0.0) {
-    current_step_.max_friction_ratio =
-        std::max(current_step_.max_friction_ratio, std::abs(grf.x() / grf.y()));
+  const double f_n = normal_component(grf), f_t = tangential(grf);
+  if (!(f_n > 0.0)) return;
+  if (may_slide && state_.slide == 0 && std::abs(f_t) > config_.control.friction_coefficient * f_n) {
+    // the foot slides away from the force it would need: friction then pushes as it did
+    start_slide(f_t > 0.0 ? -1 : 1);
+    if (state_.slide != 0) {
+      // the force is the sliding one from here
+      current_step_.max_friction_ratio =
+          std::max(current_step_.max_friction_ratio, config_.control.friction_coefficient);
+      return;
+    }
   }
+  // a sticking force outside the cone lasts no time (the foot slides at once): the cone's edge
+  const double ratio = std::min(std::abs(f_t / f_n), config_.control.friction_coefficient);
+  current_step_.max_friction_ratio = std::max(current_step_.max_friction_ratio, ratio);
+}
+
+int Simulation::slide_direction(int preferred) {
+  // a slide from rest along s t is consistent when friction, opposing it, still lets the foot
+  // accelerate along s t; Coulomb's law picks the direction away from the force sticking needs,
+  // which is consistent unless the contact is in a Painleve-type configuration
+  const int leg = state_.memory.stance_leg;
+  for (int s : {preferred, -preferred}) {
+    state_.slide = s;
+    invalidate_evaluations();
+    Y y, dy;
+    y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+    derivative(y, state_.t, dy, nullptr);
+    const Vec2 foot_acc = foot_jacobian(state_.q, leg) * VecQ(dy.v.segment<kDof>(kDof)) +
+                          foot_bias_acceleration(state_.q, state_.qd, leg);
+    state_.slide = 0;
+    invalidate_evaluations();
+    if (s * state_.ground_tangent.dot(foot_acc) > 0.0) return s;
+  }
+  return 0;
+}
+
+void Simulation::start_slide(int s) {
+  invalidate_evaluations();
+  s = slide_direction(s);
+  if (s == 0) return;  // no consistent slide: the foot stays stuck
+  state_.slide = s;
+  slide_from_rest_ = true;
+  const Vec2 foot = foot_position(state_.q, state_.memory.stance_leg);
+  state_.slide_origin = state_.ground_tangent.dot(foot);
+  state_.slide_start = state_.t;
+  ++current_step_.slips;
+  Event e;
+  e.type = EventType::kSlipStart;
+  e.t = state_.t;
+  e.leg = state_.memory.stance_leg;
+  e.value = s;
+  emit(e);
+  // the foot's normal constraint only from here: nothing to project
+  Y y, dy;
+  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  derivative(y, state_.t, dy, &state_.grf);
+}
+
+double Simulation::slide_distance_now() const {
+  if (state_.slide == 0) return 0.0;
+  const Vec2 foot = foot_position(state_.q, state_.memory.stance_leg);
+  return state_.slide * (state_.ground_tangent.dot(foot) - state_.slide_origin);
+}
+
+void Simulation::settle_slide() {
+  if (state_.slide == 0) return;
+  current_step_.slip_distance += slide_distance_now();
+  current_step_.slip_time += state_.t - state_.slide_start;
+  const Vec2 foot = foot_position(state_.q, state_.memory.stance_leg);
+  state_.slide_origin = state_.ground_tangent.dot(foot);
+  state_.slide_start = state_.t;
+}
+
+Vec2 Simulation::pinned_grf() {
+  const int slide = state_.slide;
+  state_.slide = 0;
+  invalidate_evaluations();
+  Y y, dy;
+  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  Vec2 grf;
+  derivative(y, state_.t, dy, &grf);
+  state_.slide = slide;
+  invalidate_evaluations();
+  return grf;
 }
 
 void Simulation::project_stance() {
   Y y;
-  y.v << state_.q, state_.qd, state_.actuator_work;
+  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
   project_onto_stance(y);
   state_.q = y.q();
   state_.qd = y.qd();
@@ -365,6 +506,23 @@ void Simulation::project_onto_stance(Y& y) const {
   // position: the foot is affine in the hip position, so shifting the hip removes drift exactly
   const int s = state_.memory.stance_leg;
   VecQ q = y.q();
+  if (state_.slide != 0) {
+    // sliding: only the foot's height over the ground line is held
+    const Vec2& n = state_.ground_normal;
+    const double e = n.dot(foot_position(q, s) - state_.anchor);
+    q[kX] -= e * n.x();
+    q[kZ] -= e * n.y();
+    const Trig trig(q);
+    const MassMatrix m = mass_matrix(*model_, q, trig);
+    shape_memo_.emplace(ShapeMemo{{}, trig, m});
+    std::memcpy(shape_memo_->shape.data(), q.data() + kPitch, sizeof(shape_memo_->shape));
+    const Eigen::Matrix<double, 1, kDof> jn = n.transpose() * foot_jacobian(q, s, trig);
+    const VecQ w_inv_jt = m.solve(VecQ(jn.transpose()));
+    const VecQ qd = y.qd();
+    y.v.head<kDof>() = q;
+    y.v.segment<kDof>(kDof) = qd - w_inv_jt * ((jn * qd) / (jn * w_inv_jt));
+    return;
+  }
   const Vec2 e = foot_position(q, s) - state_.anchor;
   q[kX] -= e.x();
   q[kZ] -= e.y();
@@ -411,7 +569,18 @@ void Simulation::apply_event(int which) {
     const int leg = which;  // the touchdown slots are the legs' numbers
     assert(leg == 0 || leg == 1);
     const Vec2 v_cm = cm_velocity(*model_, s.q, s.qd);
-    const Impact impact = touchdown_impact(*model_, s.q, s.qd, leg);
+    const Vec2 foot = foot_position(s.q, leg);
+    int segment = -1;
+    if (terrain_) {
+      if (terrain_->on_riser(foot.x(), foot.y(), 1e-6)) {
+        fall(FallReason::kTripped);
+        return;
+      }
+      segment = terrain_->segment(foot.x());
+    }
+    const Vec2 normal = terrain_ ? terrain_->normal(segment) : Vec2(0.0, 1.0);
+    const Impact impact =
+        touchdown_impact(*model_, s.q, s.qd, leg, normal, config_.control.friction_coefficient);
     s.qd = impact.qd_plus;
     s.impact_loss += impact.energy_loss;
     e.leg = leg;
@@ -432,8 +601,13 @@ void Simulation::apply_event(int which) {
       emit(done_event);
     }
     s.phase = Phase::kStance;
-    s.anchor = Vec2(foot_position(s.q, leg).x(), 0.0);
+    s.anchor = Vec2(foot.x(), terrain_ ? terrain_->height_on(segment, foot.x()) : 0.0);
+    s.ground_segment = segment;
+    s.ground_normal = normal;
+    s.ground_tangent = Vec2(normal.y(), -normal.x());
+    s.slide = impact.slide;
     on_touchdown(*model_, p, m, s.q, s.qd, leg);
+    m.ground_height = s.anchor.y();
     project_stance();
     if (s.qd[length_index(leg)] >= 0.0) m.compression_done = true;
     StepMetrics st;
@@ -457,10 +631,27 @@ void Simulation::apply_event(int which) {
     st.impact_loss = impact.energy_loss;
     current_step_ = st;
     stance_cm_x_ = cm_position(*model_, s.q).x();
-    track_stance_forces();
+    stance_friction_start_ = s.friction_loss;
+    if (s.slide != 0) {
+      // the impact ended on the cone's edge: the stance begins sliding
+      s.slide_origin = s.ground_tangent.dot(foot_position(s.q, leg));
+      s.slide_start = s.t;
+      current_step_.slips = 1;
+    }
+    track_stance_forces(false);
     e.type = EventType::kTouchdown;
     e.step = current_step_;
     emit(e);
+    if (s.slide != 0) {
+      Event slip;
+      slip.type = EventType::kSlipStart;
+      slip.t = s.t;
+      slip.leg = leg;
+      slip.value = s.slide;
+      emit(slip);
+    } else if (std::isfinite(p.friction_coefficient)) {
+      track_stance_forces();  // a sticking impact whose stance needs more than the cone slides
+    }
     return;
   }
   // stance
@@ -469,12 +660,74 @@ void Simulation::apply_event(int which) {
     fall(FallReason::kSwingFootGround);
     return;
   }
+  if (which == slot::kSlideLimit) {
+    settle_slide();
+    fall(FallReason::kFootSlid);
+    return;
+  }
+  if (which == slot::kFriction) {
+    if (s.slide == 0) {
+      // sticking ends: the needed friction reached the cone's edge
+      start_slide(tangential(pinned_grf()) > 0.0 ? -1 : 1);
+      return;
+    }
+    // the slide stopped: the foot sticks where it is if the cone holds the force it needs
+    settle_slide();
+    const double slid = current_step_.slip_distance;
+    const int old = s.slide;
+    s.anchor = foot_position(s.q, leg);
+    const Vec2 grf = pinned_grf();
+    const double f_n = normal_component(grf), f_t = tangential(grf);
+    if (f_n > 0.0 && std::abs(f_t) <= config_.control.friction_coefficient * f_n) {
+      s.slide = 0;
+      project_stance();
+      Event end;
+      end.type = EventType::kSlipEnd;
+      end.t = s.t;
+      end.leg = leg;
+      end.value = slid;
+      emit(end);
+    } else {
+      // it slides on, away from the force sticking would need (usually back)
+      s.slide = 0;
+      const int next = slide_direction(f_t > 0.0 ? -1 : 1);
+      s.slide = next != 0 ? next : -old;
+      slide_from_rest_ = true;
+    }
+    return;
+  }
+  if (which == slot::kSegmentEnd) {
+    // the sliding foot reached the end of its ground segment
+    settle_slide();
+    const Vec2 foot = foot_position(s.q, leg);
+    const int next = s.ground_segment + s.slide;
+    const int count = static_cast<int>(terrain_->vertices().size());
+    const bool riser = next >= 0 && next + 1 < count &&
+                       terrain_->begin_x(next) == terrain_->end_x(next);
+    if (riser) {
+      fall(FallReason::kFootSlid);  // off the edge of a step, or into its face
+      return;
+    }
+    s.ground_segment = next;
+    s.ground_normal = terrain_->normal(next);
+    s.ground_tangent = terrain_->tangent(next);
+    s.anchor = foot;
+    s.slide_origin = s.ground_tangent.dot(foot);
+    // the foot follows the new segment: a plastic impact onto its line removes the normal speed
+    const double before = kinetic_energy(*model_, s.q, s.qd);
+    project_stance();
+    s.impact_loss += before - kinetic_energy(*model_, s.q, s.qd);
+    return;
+  }
   if (which == slot::kRelease && !m.compression_done) {
     m.compression_done = true;
     if (s.q[length_index(leg)] < m.release_length) return;
   }
   // liftoff: rule 3's release, or the ground force vanished
   assert(which == slot::kRelease || which == slot::kUnloaded);
+  settle_slide();
+  s.slide = 0;
+  current_step_.friction_loss = s.friction_loss - stance_friction_start_;
   current_step_.unloaded = which == slot::kUnloaded;
   current_step_.t_contact = s.t - current_step_.t_touchdown;
   current_step_.liftoff_angle = s.q[angle_index(leg)];
@@ -668,9 +921,10 @@ Frame Simulation::frame() const {
   }
   f.phase = s.phase;
   f.stance_leg = s.phase == Phase::kStance ? s.memory.stance_leg : -1;
+  f.slide = s.phase == Phase::kStance ? s.slide : 0;
   if (s.phase == Phase::kStance) {
     Y y, dy;
-    y.v << s.q, s.qd, s.actuator_work;
+    y.v << s.q, s.qd, s.actuator_work, s.friction_loss;
     derivative(y, s.t, dy, &f.grf);
   }
   f.eri = current_step_.index >= 0 ? current_step_.eri : 0.0;

@@ -805,6 +805,7 @@ void to_proto(const biped::Frame& f, std::string_view run_id, v1::Frame& out) {
   out.add_leg_length(f.leg_length[1]);
   out.set_eri(f.eri);
   out.set_steps(static_cast<std::uint32_t>(f.steps));
+  out.set_slide(f.slide);
 }
 
 std::string encode_frame_body(const biped::Frame& f, std::string_view run_id, Encoding encoding) {
@@ -837,6 +838,7 @@ std::string encode_frame_body(const biped::Frame& f, std::string_view run_id, En
   w.pair("legLength", f.leg_length);
   w.number("eri", f.eri);
   w.integer("steps", f.steps);
+  w.integer("slide", f.slide);
   return out;
 }
 

@@ -82,6 +82,8 @@ struct Manager::Impl {
   RunTable table{config.limits};
   Owners owners;
   std::string demo_owner{config.operator_token.empty() ? Owners::issue() : config.operator_token};
+  // this start of the server, as hello and RunInfo name it
+  const std::string instance_id{Owners::issue()};
   // recorded runs no longer in memory: from earlier servers, or past their retention
   Archive archive_files{model, config, downloads};
   std::map<std::string, ArchivedRun>& archive = archive_files.runs();
@@ -139,6 +141,7 @@ struct Manager::Impl {
     nlohmann::json header = {
         {"format", recording::kFormat},
         {"run_id", r.id},
+        {"server_instance_id", instance_id},
         {"created_unix_s", unix_now()},
         {"request", nlohmann::json::parse(encode(req, Encoding::kJson))},
         {"scenario", r.spec().scenario},
@@ -586,7 +589,15 @@ struct Manager::Impl {
       out.set_forked_from(r.forked_from);
       out.set_forked_at_sim_time(r.forked_at);
     }
-    if (with_params) add_params(r.sim().config(), out);
+    out.set_server_instance_id(instance_id);
+    // listRuns carries the short form only: the controller and what differs from the defaults
+    add_params(r.sim().config(), out);
+    add_param_summary(out);
+    if (with_params) {
+      add_terrain(r.sim().config(), out);
+    } else {
+      out.clear_params();
+    }
   }
 
   v1::RunInfo info(LiveRun& r, bool with_params) const {
@@ -638,6 +649,7 @@ struct Manager::Impl {
     if (req.params_size() != 0) refuse_field("params");
     if (!req.integrator().empty()) refuse_field("integrator");
     if (req.has_duration_s()) refuse_field("durationS");
+    if (req.terrain_size() != 0) refuse_field("terrain");
     std::shared_ptr<LiveRun> source;
     try {
       source = find(req.fork_of());
@@ -810,6 +822,7 @@ v1::ListRunsReply Manager::list_runs() const {
   for (auto& [id, a] : m.archive) {
     v1::RunInfo* info = reply.add_runs();
     *info = a.info;
+    add_param_summary(*info);
     info->clear_params();
   }
   // in the order they were created
@@ -1197,6 +1210,7 @@ void Manager::describe(v1::HelloReply& out) const {
     p->set_default_value(s.default_text);
   }
   out.set_demo_run_id(impl_->table.demo_id());
+  out.set_server_instance_id(impl_->instance_id);
   describe_step_metrics(out);
 }
 

@@ -147,7 +147,8 @@ Row Row::from(const Frame& f, int landing_leg) {
          f.cm_velocity.x(),
          f.cm_velocity.y(),
          f.pitch,
-         static_cast<double>(static_cast<int>(f.phase)),
+         // 0 flight, 1 stance, 2 and 3 a stance sliding forward and backward (format 2)
+         f.phase == Phase::kStance ? (f.slide == 0 ? 1.0 : f.slide > 0 ? 2.0 : 3.0) : 0.0,
          static_cast<double>(f.stance_leg),
          static_cast<double>(landing_leg),
          f.leg_angle[0],
@@ -168,7 +169,8 @@ Frame Row::frame() const {
   f.cm = Vec2(v[1], v[2]);
   f.cm_velocity = Vec2(v[3], v[4]);
   f.pitch = v[5];
-  f.phase = v[6] == 1.0 ? Phase::kStance : Phase::kFlight;
+  f.phase = v[6] >= 1.0 ? Phase::kStance : Phase::kFlight;
+  f.slide = v[6] == 2.0 ? 1 : v[6] == 3.0 ? -1 : 0;
   f.stance_leg = static_cast<int>(v[7]);
   f.leg_angle[0] = v[9];
   f.leg_angle[1] = v[10];
@@ -185,7 +187,7 @@ int Row::landing_leg() const { return static_cast<int>(v[8]); }
 std::string Row::csv() const { return io::csv_row(frame(), landing_leg()); }
 
 bool Row::plausible() const {
-  return std::isfinite(v[0]) && (v[6] == 0.0 || v[6] == 1.0) &&
+  return std::isfinite(v[0]) && (v[6] == 0.0 || v[6] == 1.0 || v[6] == 2.0 || v[6] == 3.0) &&
          (v[7] == -1.0 || v[7] == 0.0 || v[7] == 1.0) && (v[8] == 0.0 || v[8] == 1.0);
 }
 
@@ -445,8 +447,10 @@ class Parser {
     switch (type) {
       case RecordType::kHeader: {
         const auto format = j.find("format");
-        if (format != j.end() && (!format->is_number_integer() || format->get<long>() != kFormat)) {
-          why = "is a header of format " + format->dump() + " (this server reads " +
+        // format 1 is format 2 without sliding stances: both read the same
+        if (format != j.end() && (!format->is_number_integer() || format->get<long>() < 1 ||
+                                  format->get<long>() > kFormat)) {
+          why = "is a header of format " + format->dump() + " (this server reads 1 to " +
                 std::to_string(kFormat) + ")";
           return false;
         }

@@ -34,3 +34,16 @@ set_tests_properties(browser_viewer PROPERTIES
   TIMEOUT 420
   LABELS browser
   ENVIRONMENT "BIPED_SERVER_PATH=$<TARGET_FILE:biped-server>;BIPED_WEB_ROOT=${PROJECT_SOURCE_DIR}/web;BIPED_CHROMIUM=${BIPED_CHROMIUM_EXECUTABLE};BIPED_BROWSER_ARTIFACTS=${CMAKE_CURRENT_BINARY_DIR}/artifacts")
+
+# Two panes' frame rate against one pane's, measured alternately in one run (the ratio is
+# checked, the figures printed): on its own, so a loaded machine's timing can be rerun alone,
+# and never beside another test (RUN_SERIAL: a second Chromium drawing at the same time halves
+# the frame rate of whichever configuration it overlaps).
+add_test(NAME browser_framerate
+         COMMAND ${BIPED_NODE_EXECUTABLE} --test --test-concurrency=1 --test-reporter=spec framerate.test.mjs
+         WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(browser_framerate PROPERTIES
+  TIMEOUT 300
+  RUN_SERIAL TRUE
+  LABELS "browser;timing"
+  ENVIRONMENT "BIPED_SERVER_PATH=$<TARGET_FILE:biped-server>;BIPED_WEB_ROOT=${PROJECT_SOURCE_DIR}/web;BIPED_CHROMIUM=${BIPED_CHROMIUM_EXECUTABLE};BIPED_BROWSER_ARTIFACTS=${CMAKE_CURRENT_BINARY_DIR}/artifacts")

@@ -427,6 +427,43 @@ test("a run that falls shows its status and the fall reason the server gives", a
   await snap(page.locator("#pane-a"), "05-fallen");
 });
 
+test("the ground is drawn as the run's profile with the camera on it, and a sliding foot is ringed", async () => {
+  const start = async (scenario, controller, friction, pacing, speed) => {
+    await page.selectOption("#start-form select[name=scenario]", scenario);
+    if (!(await page.locator("#start-form details.params").evaluate((d) => d.open))) await page.locator("#start-form details.params summary").click();
+    await page.selectOption('#start-form .param-row[data-key="controller"] select', controller);
+    await page.fill('#start-form .param-row[data-key="friction_coefficient"] input', friction);
+    await page.selectOption("#start-form select[name=pacing]", pacing);
+    if (speed) await page.fill("#start-form input[name=speed]", speed);
+    await page.selectOption("#start-form select[name=target]", "a");
+    const before = await text("#start-form .form-status");
+    await page.click("#start-form button[type=submit]");
+    const status = await waitFor(async () => { const t = await text("#start-form .form-status"); return t !== before && /started (r\d+)/.exec(t); }, { what: "started" });
+    await joined("a", status[1]);
+    return status[1];
+  };
+  // a 5 % grade from x = 5 m: two vertices; past them the drawn ground under the CM is the grade's
+  const uphill = await start("uphill", "regulated", "inf", "PACING_MULTIPLE", "4");
+  const info = await api.getRun(uphill);
+  assert.equal(paramValue(info, "terrain"), "grade");
+  assert.equal((info.terrain || []).length, 2, "the run's profile comes with it");
+  const climbing = await waitFor(async () => { const d = await drawn("a"); return d && d.cm.x > 9 && d; }, { what: "the runner past x = 9 m", timeoutMs: 20000 });
+  assert.equal(climbing.terrainVertices, 2);
+  assert.ok(Math.abs(climbing.cameraZ - 0.05 * (climbing.cm.x - 5)) < 1e-9, `camera on the grade: ${climbing.cameraZ} at x = ${climbing.cm.x}`);
+  assert.ok(Math.abs(climbing.groundPx.y - climbing.groundY) < 1e-6, "the ground under the CM stays where the flat ground would be drawn");
+  await snap(page.locator("#pane-a"), "05-uphill");
+  await api.request("controlRun", { runId: uphill, action: "CONTROL_ACTION_STOP" });
+  // the literal rules on little friction slide every few steps: the drawing rings the foot
+  const slippery = await start("steady", "paper", "0.25", "PACING_REALTIME");
+  const sliding = await waitFor(async () => { const d = await drawn("a"); return d && d.slipPx && d; }, { what: "a sliding foot drawn", timeoutMs: 20000, intervalMs: 5 });
+  assert.ok([1, -1].includes(sliding.slipPx.direction));
+  assert.equal(sliding.terrainVertices, 0, "flat ground: no profile");
+  await snap(page.locator("#pane-a"), "05-slipping");
+  await api.request("controlRun", { runId: slippery, action: "CONTROL_ACTION_STOP" });
+  await page.fill('#start-form .param-row[data-key="friction_coefficient"] input', "");
+  await page.selectOption("#start-form select[name=scenario]", "steady");
+});
+
 test("a finished run, opened from the list or loaded from its address, shows its whole past: plots over 0–3 s and its steps", async () => {
   const created = await api.request("createRun", { scenario: "steady", durationS: 3, pacing: "PACING_AS_FAST_AS_POSSIBLE" });
   const runId = created.runCreated.run.runId;
@@ -598,7 +635,7 @@ test("after the server restarts, the page reconnects and shows the new server's 
   await waitFor(async () => (await page.locator("#pane-a").getAttribute("data-run-id")) === demo, { what: "demo run after restart" });
   const before = await drawn("a");
   await waitFor(async () => { const d = await drawn("a"); return d && d.simTime !== before?.simTime && d.simTime > 0.3; }, { what: "drawing the new stream", timeoutMs: 20000 });
-  assert.match(await text("#pane-a .pane-message"), /not on the server any more/);
+  assert.match(await text("#pane-a .pane-message"), /server restarted: the run r\d+ this pane showed was its previous start's, and this server has no run r\d+; showing this server's demo run/);
   // the compared pane showed the old server's demo run: with the main pane fallen back to the new
   // server's demo, both would show the same run, so the compare pane closes, saying so
   await waitFor(async () => (await page.locator("#pane-b").count()) === 0, { what: "the compare pane closed" });
@@ -608,6 +645,50 @@ test("after the server restarts, the page reconnects and shows the new server's 
   // (a download that was in flight as the server stopped is answered 503: it is shutting down)
   const unexpected = browser.consoleErrors.filter((m) => !/WebSocket connection to .* failed|ERR_CONNECTION_REFUSED|status of 503/.test(m));
   assert.deepEqual(unexpected, [], "only the expected connection failures were logged while the server was down");
+});
+
+describe("a restarted server whose run ids name other runs", () => {
+  test("a reload after the server restarted does not re-attach a pane to another run with its run's id, and says so", async () => {
+    let srv = await startServer();
+    let srvApi = await ApiClient.connect(srv.port);
+    const viewer = await openBrowser();
+    try {
+      const p = viewer.page;
+      const first = (await srvApi.request("hello", {})).hello;
+      const mine = (await srvApi.request("createRun", { scenario: "steady", durationS: 0 })).runCreated.run;
+      assert.equal(mine.serverInstanceId, first.serverInstanceId);
+      await p.goto(`${srv.url}?run=${mine.runId}`);
+      await joined("a", mine.runId, p);
+      // the tab goes elsewhere; the server restarts on the same port and gives the id to another run
+      await p.goto("about:blank");
+      const port = srv.port;
+      srvApi.close();
+      await srv.stop();
+      srv = await startServer({ port });
+      srvApi = await ApiClient.connect(srv.port);
+      const second = (await srvApi.request("hello", {})).hello;
+      assert.notEqual(second.serverInstanceId, first.serverInstanceId, "a new start, a new instance id");
+      const other = (await srvApi.request("createRun", { scenario: "steady", durationS: 0, params: [{ key: "stance_force", number: 1700 }] })).runCreated.run;
+      assert.equal(other.runId, mine.runId, "the restarted server reuses the run id");
+      // back in the same tab (its session storage kept), at the address naming the run
+      await p.goto(`${srv.url}?run=${mine.runId}`);
+      await joined("a", second.demoRunId, p);
+      assert.match(await p.locator("#pane-a .pane-message").textContent(),
+                   new RegExp(`server restarted: the run ${mine.runId} this pane showed was its previous start's, and this server's ${mine.runId} is another run \\(not opened\\)`));
+      assert.match(await p.locator("#server-messages").textContent(), /server restarted since this page last talked to it/);
+      assert.equal((await srvApi.getRun(other.runId)).subscribers ?? 0, 0, "nothing subscribed to the other run");
+      assert.equal(new URL(p.url()).searchParams.get("run"), second.demoRunId, "the address names what is shown");
+      // a plain reload now re-attaches to what the pane shows
+      await p.reload();
+      await joined("a", second.demoRunId, p);
+      assert.doesNotMatch(await p.locator("#pane-a .pane-message").textContent(), /restarted/);
+      assert.deepEqual(viewer.consoleErrors, []);
+    } finally {
+      await viewer.close();
+      srvApi.close();
+      await srv.stop();
+    }
+  });
 });
 
 describe("a server that needs an access token", () => {
@@ -1195,6 +1276,32 @@ describe("reviewing and steering runs: re-attach, every step, sliders, controls,
     await form("select[name=scenario]").selectOption("steady");
   });
 
+  test("the runs list shows each run's controller and changed parameters from listRuns alone: no getRun per row", async () => {
+    const created = await srvApi.request("createRun", { scenario: "steady", durationS: 0, startPaused: true,
+                                                        params: [{ key: "controller", text: "paper" }, { key: "stance_force", number: 1500 }] });
+    const runId = created.runCreated.run.runId;
+    // what the page sends from now on
+    await p.evaluate(() => {
+      window.__sent = [];
+      const send = WebSocket.prototype.send;
+      WebSocket.prototype.send = function (data) { if (typeof data === "string") window.__sent.push(JSON.parse(data)); return send.call(this, data); };
+    });
+    await waitFor(async () => (await rowOf(runId).locator("[data-controller]").textContent()) === "paper", { what: "the run's controller in the list" });
+    const changed = rowOf(runId).locator("[data-changed-params]");
+    assert.match(await changed.getAttribute("data-changed-params"), /\bstance_force\b/);
+    assert.match(await changed.textContent(), /stance_force 1500 N/);
+    // the list reply's own short form, as the server gives it
+    const listed = (await srvApi.request("listRuns", {})).runs.runs.find((r) => r.runId === runId);
+    assert.equal(listed.controller, "paper");
+    assert.equal(listed.params, undefined, "listRuns carries no full parameter list");
+    for (const pv of listed.changedParams) if (pv.key !== "controller") assert.match(await changed.getAttribute("data-changed-params"), new RegExp(`\\b${pv.key}\\b`));
+    await sleep(4500);  // two refreshes of the list
+    const sent = await p.evaluate(() => window.__sent);
+    assert.ok(sent.filter((m) => m.listRuns).length >= 2, "the list was refreshed");
+    assert.deepEqual(sent.filter((m) => m.getRun).map((m) => m.getRun.runId), [], "no getRun for the rows");
+    await srvApi.request("controlRun", { runId, action: "CONTROL_ACTION_STOP" });
+  });
+
   test("a reload re-attaches to the page's run: it carries on, with its whole history drawn", async () => {
     const runId = await startFromForm();
     await drawnAdvance("a", 1.5, p);
@@ -1457,6 +1564,58 @@ describe("reviewing runs: zoom, scrub, overlay, export, the stride speed", () =>
       await over.hover();
       await p.mouse.wheel(0, -200);
       await waitFor(async () => { const r = await xRange(p); return r[1] - r[0] < 3 - 0.1; }, { what: "the wheel to zoom in" });
+      assert.deepEqual(tab.consoleErrors, []);
+    } finally { await tab.page.close(); }
+  });
+
+  test("the full-run overview marks the window the plots show; a click or a drag on it moves the window, the end follows the run", async () => {
+    const runId = await finishedRun(20);
+    const tab = await tabShowing(`?run=${runId}`, [["a", runId]]);
+    try {
+      const p = tab.page;
+      const strip = p.locator('#pane-a figure[data-plot="overview"]');
+      const hook = () => strip.evaluate((box) => box.overviewHook());
+      const near = (a, b, tol = 0.25) => Math.abs(a - b) <= tol;
+      // the whole run under the scrolling window: the velocity plot's last 6 s marked
+      const start = await waitFor(async () => { const o = await hook(); return o.span && near(o.span[1], 20, 0.02) && o.window && near(o.window[1], 20) && o; },
+                                  { what: "the overview over 0–20 s with the last seconds marked" });
+      assert.ok(start.span[0] <= 0.01, `it starts at the run's start (${start.span})`);
+      const v0 = await xRange(p);
+      assert.ok(near(start.window[0], v0[0]) && near(start.window[1], v0[1]), `the window marked is the plot's (${start.window} for ${v0})`);
+      let box = await strip.locator("canvas").boundingBox();
+      const at = (t) => box.x + box.width * t / 20;
+      // a click centres the window there; the scroll is paused
+      await p.mouse.click(at(5), box.y + box.height / 2);
+      const moved = await waitFor(async () => { const r = await xRange(p); return near((r[0] + r[1]) / 2, 5, 0.3) && r; }, { what: "the window centred on 5 s" });
+      assert.ok(near(moved[1] - moved[0], v0[1] - v0[0], 0.05), "the window keeps its span");
+      assert.equal(await p.locator('#pane-a [data-plot-action="freeze"]').getAttribute("aria-pressed"), "true", "the scroll paused there");
+      const o1 = await waitFor(async () => { const o = await hook(); return near(o.window[0], moved[0]) && o; }, { what: "the overview's window moved" });
+      assert.ok(near(o1.window[1], moved[1]));
+      await snap(p.locator("#pane-a .plots"), "22-overview");
+      box = await strip.locator("canvas").boundingBox();  // the screenshot may have scrolled it
+      // a drag carries it along; to the end, it follows the run again
+      await p.mouse.move(at(5), box.y + box.height / 2);
+      await p.mouse.down();
+      await p.mouse.move(at(10), box.y + box.height / 2, { steps: 5 });
+      await waitFor(async () => { const r = await xRange(p); return near((r[0] + r[1]) / 2, 10, 0.3); }, { what: "the window dragged to 10 s" });
+      await p.mouse.move(box.x + box.width - 1, box.y + box.height / 2, { steps: 5 });
+      await p.mouse.up();
+      await waitFor(async () => { const r = await xRange(p); return near(r[1], 20, 0.05); }, { what: "the window back at the run's end" });
+      assert.equal(await p.locator('#pane-a [data-plot-action="freeze"]').getAttribute("aria-pressed"), "false", "following the run again");
+      // zoomed, the window keeps the zoom's span where it is moved; the arrow keys step it by a second
+      const over = p.locator('#pane-a figure[data-plot="velocity"] .u-over');
+      const ob = await over.boundingBox();
+      box = await strip.locator("canvas").boundingBox();
+      await p.mouse.move(ob.x + ob.width * 0.4, ob.y + ob.height / 2);
+      await p.mouse.down();
+      await p.mouse.move(ob.x + ob.width * 0.6, ob.y + ob.height / 2, { steps: 4 });
+      await p.mouse.up();
+      const zoomed = await waitFor(async () => { const r = await xRange(p); return r[1] - r[0] < 2 && r; }, { what: "zoomed" });
+      await p.mouse.click(at(8), box.y + box.height / 2);
+      const z = await waitFor(async () => { const r = await xRange(p); return near((r[0] + r[1]) / 2, 8, 0.3) && r; }, { what: "the zoomed window at 8 s" });
+      assert.ok(near(z[1] - z[0], zoomed[1] - zoomed[0], 1e-6), "the zoom's span kept");
+      await p.keyboard.press("ArrowLeft");
+      await waitFor(async () => { const r = await xRange(p); return near((r[0] + r[1]) / 2, 7, 0.3); }, { what: "ArrowLeft to step it back a second" });
       assert.deepEqual(tab.consoleErrors, []);
     } finally { await tab.page.close(); }
   });

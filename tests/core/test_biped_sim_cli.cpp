@@ -321,3 +321,44 @@ TEST(BipedSimCli, BasinWritesOnePointPerRowAndShardsAddUp) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST(BipedSimCli, AProfileFromAFileIsTheRunsGroundAndBadOnesAreRefusedNamingTheVertex) {
+  const std::string ground = testing::TempDir() + "/ground.json";
+  {
+    std::ofstream out(ground);
+    out << R"({"vertices": [[-1, 0], [4, 0], [30, 0.52]]})" << '\n';  // a 2 % grade from x = 4 m
+  }
+  const std::string summary = testing::TempDir() + "/profile.json";
+  const Result ok = run("run steady --set controller=regulated --terrain " + ground +
+                        " --duration 8 --summary " + summary + " --quiet");
+  ASSERT_EQ(ok.code, 0) << ok.output;
+  const nlohmann::json s = nlohmann::json::parse(slurp(summary));
+  EXPECT_EQ(s["config"]["terrain"], "profile");
+  EXPECT_EQ(s["outcome"], "running");
+  // the same ground as the grade scenario's parameters give
+  const std::string graded = testing::TempDir() + "/graded.json";
+  ASSERT_EQ(run("run uphill --set controller=regulated --set terrain_start=4 --set terrain_grade=0.02 "
+                "--set terrain_length=26 --duration 8 --summary " + graded + " --quiet").code, 0);
+  const nlohmann::json g = nlohmann::json::parse(slurp(graded));
+  EXPECT_EQ(s["steps"].size(), g["steps"].size());
+  EXPECT_EQ(s["energy"], g["energy"]);
+
+  const std::string steep = testing::TempDir() + "/steep.json";
+  {
+    std::ofstream out(steep);
+    out << "[[0, 0], [1, 0], [2, 5]]\n";
+  }
+  expect_refused("run steady --terrain " + steep, "vertex 2");
+  const std::string bad = testing::TempDir() + "/bad.json";
+  {
+    std::ofstream out(bad);
+    out << "[[0, 0], [1]]\n";
+  }
+  expect_refused("run steady --terrain " + bad, "vertex 1 must be [x, z]");
+  expect_refused("run steady --terrain /nonexistent/ground.json", "cannot open");
+  expect_refused("run steady --set terrain=profile", "needs its vertices");
+}
+
+}  // namespace

@@ -41,6 +41,24 @@ TEST_P(NoAllocation, AdvancingARunAllocatesNothing) {
   EXPECT_EQ(after - before, 0);
 }
 
+TEST(NoAllocationOnGround, SlidingOnRoughGroundAllocatesNothing) {
+  RunConfig c = find_scenario("rough").config;
+  c.control.friction_coefficient = 0.35;  // the literal rules slip on it, every few steps
+  Simulation sim(std::make_shared<const Model>(), c);
+  sim.advance_to(0.01);
+  const long before = g_allocations.load();
+  int slips = 0;
+  for (long k = 11; k <= 8000; ++k) {
+    sim.advance_to(static_cast<double>(k) * 1e-3);
+    for (const Event* e = sim.events_begin(); e != sim.events_end(); ++e) slips += e->type == EventType::kSlipStart;
+  }
+  (void)sim.frame();
+  const long after = g_allocations.load();
+  EXPECT_FALSE(sim.state().fallen);
+  EXPECT_GT(slips, 3);
+  EXPECT_EQ(after - before, 0);
+}
+
 INSTANTIATE_TEST_SUITE_P(BothIntegrators, NoAllocation,
                          ::testing::Values(IntegratorKind::kRk4, IntegratorKind::kDopri5));
 

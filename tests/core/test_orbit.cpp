@@ -8,6 +8,7 @@
 
 #include <cmath>
 #include <memory>
+#include <string>
 
 #include <Eigen/Eigenvalues>
 
@@ -25,6 +26,33 @@ biped::RunConfig regulated(double stance_force = 1400.0) {
   biped::set_param(c, biped::Model(), "controller", std::string_view("regulated"));
   biped::set_param(c, biped::Model(), "stance_force", stance_force);
   return c;
+}
+
+TEST(Orbit, OptionsOutsideTheirRangesAreRefusedByName) {
+  const auto field = [](biped::OrbitOptions o) {
+    try {
+      biped::check_orbit_options(o);
+    } catch (const biped::InvalidParameter& e) {
+      return e.field();
+    }
+    return std::string();
+  };
+  EXPECT_EQ(field({}), "");
+  biped::OrbitOptions o;
+  o.period = 0;
+  EXPECT_EQ(field(o), "period");
+  o = {};
+  o.tolerance = 0.0;
+  EXPECT_EQ(field(o), "tolerance");
+  o = {};
+  o.max_iterations = 0;
+  EXPECT_EQ(field(o), "max_iterations");
+  o = {};
+  o.jacobian_step = std::nan("");
+  EXPECT_EQ(field(o), "jacobian_step");
+  o = {};
+  o.warmup_steps = -1;
+  EXPECT_EQ(field(o), "warmup");
 }
 
 TEST(Orbit, TheRegulatedGaitHasOneStableFixedPointFoundFromEveryStart) {

@@ -295,3 +295,70 @@ TEST(PushLimit, BadOptionsAreRefusedNamingTheField) {
 
 }  // namespace
 }  // namespace biped
+
+namespace biped {
+namespace {
+
+TEST(PushRecovery, ARunCountsTheStepsToRecoverAsPushLimitDoesAndSaysSoWithAnEvent) {
+  const auto model = std::make_shared<const Model>();
+  RunConfig c = find_scenario("steady").config;
+  c.control.mode = ControllerMode::kRegulated;
+  c.duration = 0.0;
+  const RunSpec spec = make_run_spec(find_scenario("steady"), c);
+  PushLimitOptions opt;
+  opt.settle_s = 8.0;
+  const biped::Run at = run_to_push(model, spec, opt);
+  for (double force : {300.0, -300.0}) {  // 30 N s each way
+    const PushTrial trial = push_trial(at, force, 0.0, opt);
+    ASSERT_FALSE(trial.fell);
+    ASSERT_GE(trial.recovery_steps, 1);
+    biped::Run run(at);
+    const biped::Run::PushTimes times = run.push(force, 0.0, opt.duration);
+    int event_steps = -1;
+    double event_time = 0.0;
+    while (run.sim().state().t < times.end + opt.settle_s - 1e-9 && run.tick()) {
+      for (const Event& e : run.events()) {
+        if (e.type != EventType::kPushRecovered) continue;
+        EXPECT_EQ(event_steps, -1) << "said once";
+        event_steps = static_cast<int>(e.value);
+        event_time = e.t;
+      }
+    }
+    ASSERT_EQ(run.pushes().size(), 1u);
+    const biped::Run::PushRecord& p = run.pushes().front();
+    EXPECT_EQ(p.start, times.start);
+    EXPECT_NEAR(p.end, times.end, 1e-12);
+    EXPECT_EQ(p.force_x, force);
+    EXPECT_EQ(p.recovery_steps, trial.recovery_steps) << force;
+    EXPECT_EQ(event_steps, trial.recovery_steps);
+    EXPECT_GT(event_time, times.end);
+    EXPECT_FALSE(p.fell);
+    // a replay of the change log tells the same push and the same recovery
+    biped::Run replay(model, spec, run.changes());
+    while (replay.tick_index() < run.tick_index()) replay.tick();
+    ASSERT_EQ(replay.pushes().size(), 1u);
+    EXPECT_EQ(replay.pushes().front().recovery_steps, p.recovery_steps);
+  }
+}
+
+TEST(PushRecovery, APushTooHardIsMarkedAsFallenAndAReplacedPushEnds) {
+  const auto model = std::make_shared<const Model>();
+  RunConfig c = find_scenario("steady").config;
+  c.control.mode = ControllerMode::kRegulated;
+  c.duration = 20.0;
+  biped::Run run(model, make_run_spec(find_scenario("steady"), c));
+  while (run.sim().state().t < 3.0) run.tick();
+  run.push(200.0, 0.0, 0.5);
+  for (int i = 0; i < 100; ++i) run.tick();
+  run.push(3000.0, 0.0, 0.5);  // replaces the first: 150 N s more
+  while (run.tick()) {
+  }
+  ASSERT_TRUE(run.sim().state().fallen);
+  ASSERT_EQ(run.pushes().size(), 2u);
+  EXPECT_NEAR(run.pushes()[0].end, run.pushes()[1].start, 1e-12);
+  EXPECT_TRUE(run.pushes()[1].fell);
+  EXPECT_EQ(run.pushes()[1].recovery_steps, -1);
+}
+
+}  // namespace
+}  // namespace biped

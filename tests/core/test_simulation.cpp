@@ -12,6 +12,7 @@
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
+#include "run_ms.hpp"
 
 namespace biped {
 namespace {
@@ -25,14 +26,7 @@ RunConfig regulated(double duration) {
   return c;
 }
 
-// Advances on the 1 kHz grid the CLI and server use, calling `each` after every millisecond.
-template <typename F>
-void run_ms(Simulation& sim, double until, F each) {
-  for (long k = 1; !sim.done() && static_cast<double>(k) * 1e-3 <= until + 1e-12; ++k) {
-    sim.advance_to(static_cast<double>(k) * 1e-3);
-    each(sim);
-  }
-}
+using test::run_ms;
 
 TEST(Simulation, StanceFootStaysWhereItLanded) {
   Simulation sim(table_one(), regulated(6.0));

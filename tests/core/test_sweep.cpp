@@ -293,5 +293,33 @@ TEST(Sweep, DescriptionRecordsEveryParameterOfTheBaseRun) {
   EXPECT_EQ(d["model"].size(), nlohmann::json(model_params_to_json(kModel.params())).size());
 }
 
+TEST(Sweep, TableIsTheSameOnAnyNumberOfThreadsAndCountsItsPoints) {
+  const auto model = std::make_shared<const Model>();
+  const SweepSpec spec = parse_sweep(
+      R"({"scenario": "steady", "duration": 2,
+          "grid": [{"key": "stance_force", "values": [1300, 1400, 1500]}]})", *model);
+  std::size_t calls = 0, last_done = 0, total = 0;
+  const std::string one = sweep_table(spec, model, 1, [&](std::size_t done, std::size_t all) {
+    ++calls;
+    last_done = done;
+    total = all;
+  });
+  EXPECT_EQ(calls, 3u);
+  EXPECT_EQ(last_done, 3u);
+  EXPECT_EQ(total, 3u);
+  EXPECT_EQ(sweep_table(spec, model, 3), one);
+  std::string expected = sweep_csv_header(spec) + "\n";
+  for (const SweepPoint& p : spec.points) expected += point_csv_row(spec, p, model) + "\n";
+  EXPECT_EQ(one, expected);
+}
+
+TEST(Sweep, TableRethrowsAFailedPointsError) {
+  const auto model = std::make_shared<const Model>();
+  SweepSpec spec = parse_sweep(R"({"scenario": "steady", "duration": 1, "grid": {"stance_force": [1300, 1400]}})",
+                               *model);
+  spec.points[1].values[0].second = "1";  // below m g: the point's configuration is refused
+  EXPECT_THROW(sweep_table(spec, model, 2), InvalidParameter);
+}
+
 }  // namespace
 }  // namespace biped::io

@@ -4,11 +4,15 @@
 #include <google/protobuf/util/message_differencer.h>
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
 #include <optional>
 
 #include "biped/io/run_record.hpp"
 #include "biped/orbit.hpp"
 #include "biped/scenario.hpp"
+#include "biped/terrain.hpp"
 #include "server_fixture.hpp"
 #include "stream_helpers.hpp"
 
@@ -18,6 +22,14 @@ namespace {
 namespace pb = google::protobuf;
 
 std::string error_code(const v1::ServerMessage& m) { return m.has_error() ? m.error().code() : "(no error)"; }
+
+double param_number(const v1::RunInfo& info, const std::string& key) {
+  for (const auto& p : info.params()) {
+    if (p.key() == key) return p.number();
+  }
+  return std::nan("");
+}
+
 
 TEST(Api, HelloDescribesTheServerInBothEncodings) {
   RunningServer server;
@@ -307,6 +319,111 @@ TEST(Api, APushIsAcknowledgedWithItsTimesAndTheDownloadIsTheCoresPushedRun) {
   }
   EXPECT_EQ(csv.body.size(), want.size());
   EXPECT_TRUE(csv.body == want);
+}
+
+TEST(Api, TheGroundComesOnceWithTheRunAndSlidesStreamAsEventsAndFrames) {
+  RunningServer server;
+  WsClient c(server.port());
+  for (const Encoding enc : {Encoding::kJson, Encoding::kBinary}) {
+    v1::ClientMessage create = create_run("c", 4.0, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true);
+    create.mutable_create_run()->set_scenario("rough");
+    auto* mu = create.mutable_create_run()->add_params();
+    mu->set_key("friction_coefficient");
+    mu->set_number(0.35);
+    const auto created = c.request(create, enc);
+    ASSERT_TRUE(created.has_run_created()) << created.DebugString();
+    const v1::RunInfo& info = created.run_created().run();
+    // the profile, vertex for vertex, as the core builds it
+    const auto terrain = Terrain::from_config(find_scenario("rough").config);
+    ASSERT_TRUE(terrain);
+    ASSERT_EQ(info.terrain_size(), static_cast<int>(terrain->vertices().size()));
+    for (int i = 0; i < info.terrain_size(); ++i) {
+      EXPECT_EQ(info.terrain(i).x(), terrain->vertices()[static_cast<size_t>(i)].x());
+      EXPECT_EQ(info.terrain(i).z(), terrain->vertices()[static_cast<size_t>(i)].y());
+    }
+    const std::string run = info.run_id();
+    ASSERT_TRUE(c.request(subscribe("s", run, 1000), enc).has_subscribed());
+    ASSERT_TRUE(c.request(control("go", run, v1::CONTROL_ACTION_RESUME), enc).has_controlled());
+    StreamLog log;
+    read_stream(c, log, 30s);
+    ASSERT_TRUE(log.ended);
+    int starts = 0, ends = 0, sliding_frames = 0;
+    for (const auto& e : log.events) {
+      if (e.type() == v1::EVENT_TYPE_SLIP_START) {
+        ++starts;
+        EXPECT_TRUE(e.value() == 1.0 || e.value() == -1.0) << e.DebugString();
+      }
+      if (e.type() == v1::EVENT_TYPE_SLIP_END) {
+        ++ends;
+        EXPECT_GE(e.value(), 0.0);
+      }
+    }
+    for (const auto& [seq, f] : log.frames) {
+      if (f.slide() != 0) {
+        ++sliding_frames;
+        EXPECT_EQ(f.phase(), v1::PHASE_STANCE);
+      }
+    }
+    EXPECT_GT(starts, 3);
+    EXPECT_GT(ends, 0);
+    EXPECT_GT(sliding_frames, 3);
+    // a step's slides are in its metrics
+    const auto got = c.request(get_run("g", run), enc);
+    EXPECT_EQ(got.run().run().terrain_size(), info.terrain_size());
+    // flat ground sends no profile; friction given as the text "inf" is the paper's no slip
+    v1::ClientMessage flat = create_run("f", 1.0, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true);
+    auto* inf = flat.mutable_create_run()->add_params();
+    inf->set_key("friction_coefficient");
+    inf->set_text("inf");
+    const auto flat_created = c.request(flat, enc);
+    ASSERT_TRUE(flat_created.has_run_created()) << flat_created.DebugString();
+    EXPECT_EQ(flat_created.run_created().run().terrain_size(), 0);
+    EXPECT_TRUE(std::isinf(param_number(flat_created.run_created().run(), "friction_coefficient")));
+    // bad ground values are refused naming the key
+    v1::ClientMessage bad = create_run("b", 1.0, v1::PACING_AS_FAST_AS_POSSIBLE);
+    auto* grade = bad.mutable_create_run()->add_params();
+    grade->set_key("terrain_grade");
+    grade->set_number(0.9);
+    const auto refused = c.request(bad, enc);
+    ASSERT_TRUE(refused.has_error()) << refused.DebugString();
+    EXPECT_EQ(refused.error().code(), "invalid_parameter");
+    EXPECT_NE(refused.error().message().find("terrain_grade"), std::string::npos) << refused.DebugString();
+    v1::ClientMessage low = create_run("l", 1.0, v1::PACING_AS_FAST_AS_POSSIBLE);
+    auto* tiny = low.mutable_create_run()->add_params();
+    tiny->set_key("friction_coefficient");
+    tiny->set_number(0.01);
+    const auto low_refused = c.request(low, enc);
+    ASSERT_TRUE(low_refused.has_error());
+    EXPECT_NE(low_refused.error().message().find("[0.05, inf]"), std::string::npos) << low_refused.DebugString();
+    // a profile given with the run: it comes back as the run's ground, and bad vertices are
+    // refused naming the field and the vertex
+    v1::ClientMessage profile = create_run("pr", 2.0, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true);
+    for (auto [x, z] : {std::pair{-1.0, 0.0}, {3.0, 0.0}, {6.0, 0.15}, {6.0, 0.1}, {20.0, 0.1}}) {
+      auto* v = profile.mutable_create_run()->add_terrain();
+      v->set_x(x);
+      v->set_z(z);
+    }
+    const auto with_profile = c.request(profile, enc);
+    ASSERT_TRUE(with_profile.has_run_created()) << with_profile.DebugString();
+    const v1::RunInfo& pinfo = with_profile.run_created().run();
+    EXPECT_EQ(pinfo.terrain_size(), 5);
+    EXPECT_EQ(pinfo.terrain(2).z(), 0.15);
+    for (const auto& p : pinfo.params()) {
+      if (p.key() == "terrain") {
+        EXPECT_EQ(p.text(), "profile");
+      }
+    }
+    v1::ClientMessage steep = create_run("st", 2.0, v1::PACING_AS_FAST_AS_POSSIBLE);
+    for (auto [x, z] : {std::pair{0.0, 0.0}, {1.0, 3.0}}) {
+      auto* v = steep.mutable_create_run()->add_terrain();
+      v->set_x(x);
+      v->set_z(z);
+    }
+    const auto steep_refused = c.request(steep, enc);
+    ASSERT_TRUE(steep_refused.has_error());
+    EXPECT_EQ(steep_refused.error().field(), "createRun.terrain");
+    EXPECT_NE(steep_refused.error().message().find("vertex 1"), std::string::npos) << steep_refused.DebugString();
+  }
 }
 
 TEST(Api, BadInputsGetStructuredErrorsAndDisturbNoOne) {
@@ -649,12 +766,6 @@ TEST(Api, AFallingRunEndsWithAnEventSayingWhyAndTheServerCarriesOn) {
   EXPECT_TRUE(c.request(hello("after"), Encoding::kJson).has_hello());
 }
 
-double param_number(const v1::RunInfo& info, const std::string& key) {
-  for (const auto& p : info.params()) {
-    if (p.key() == key) return p.number();
-  }
-  return std::nan("");
-}
 
 TEST(Api, EveryControlledReplyCarriesTheRunsParams) {
   RunningServer server;
@@ -693,6 +804,74 @@ TEST(Api, EveryControlledReplyCarriesTheRunsParams) {
   EXPECT_EQ(replies["reset"].params_size(), created.params_size());
   EXPECT_EQ(param_number(ctl(v1::CONTROL_ACTION_STOP), "stance_force"), 1450.0);
   EXPECT_EQ(param_number(ctl(v1::CONTROL_ACTION_DELETE), "stance_force"), 1450.0);
+}
+
+// listRuns carries each run's controller and the parameters that differ from hello's
+// defaults (no params), in both encodings; every RunInfo names the server start that made it.
+TEST(Api, ListRunsCarriesEachRunsControllerAndChangedParams) {
+  RunningServer server;
+  WsClient c(server.port());
+  const v1::HelloReply h = c.request(hello("h"), Encoding::kBinary).hello();
+  ASSERT_EQ(h.server_instance_id().size(), 32u);
+  WsClient other(server.port());
+  EXPECT_EQ(other.request(hello("h"), Encoding::kJson).hello().server_instance_id(), h.server_instance_id())
+      << "one start of the server, one id";
+  RunningServer restarted;
+  WsClient later(restarted.port());
+  EXPECT_NE(later.request(hello("h"), Encoding::kJson).hello().server_instance_id(), h.server_instance_id());
+
+  v1::ClientMessage create = create_run("c", 0.0, v1::PACING_REALTIME, 0.0, true);
+  auto* p = create.mutable_create_run()->add_params();
+  p->set_key("controller");
+  p->set_text("regulated");
+  p = create.mutable_create_run()->add_params();
+  p->set_key("stance_force");
+  p->set_number(1450.0);
+  const v1::RunInfo created = c.request(create, Encoding::kJson).run_created().run();
+  ASSERT_FALSE(created.run_id().empty());
+  ASSERT_TRUE(c.request(set_param("p", created.run_id(), "leg_extension", 0.015), Encoding::kJson).has_params_set());
+  const v1::RunInfo full = c.request(get_run("g", created.run_id()), Encoding::kJson).run().run();
+  // the short form is exactly the full list's values that differ from hello's defaults
+  std::map<std::string, std::string> defaults;
+  for (const auto& info : h.params()) defaults[info.key()] = info.default_value();
+  std::vector<std::string> differing;
+  for (const auto& v : full.params()) {
+    ASSERT_TRUE(defaults.count(v.key())) << v.key();
+    const bool is_default = v.has_text() ? v.text() == defaults[v.key()]
+                                         : v.number() == std::strtod(defaults[v.key()].c_str(), nullptr);
+    if (!is_default) differing.push_back(v.key());
+  }
+  for (Encoding e : {Encoding::kJson, Encoding::kBinary}) {
+    const v1::ListRunsReply listed = c.request([] {
+      v1::ClientMessage m;
+      m.set_request_id("l");
+      m.mutable_list_runs();
+      return m;
+    }(), e).runs();
+    const v1::RunInfo* mine = nullptr;
+    for (const auto& r : listed.runs()) {
+      EXPECT_EQ(r.params_size(), 0) << r.run_id();
+      EXPECT_FALSE(r.controller().empty()) << r.run_id();
+      EXPECT_EQ(r.server_instance_id(), h.server_instance_id()) << r.run_id();
+      if (r.run_id() == created.run_id()) mine = &r;
+    }
+    ASSERT_NE(mine, nullptr);
+    EXPECT_EQ(mine->controller(), "regulated");
+    std::vector<std::string> changed;
+    for (const auto& v : mine->changed_params()) changed.push_back(v.key());
+    EXPECT_EQ(changed, differing);
+    const auto changed_number = [&](const std::string& key) {
+      for (const auto& v : mine->changed_params()) {
+        if (v.key() == key) return v.number();
+      }
+      return std::nan("");
+    };
+    EXPECT_EQ(changed_number("stance_force"), 1450.0);
+    EXPECT_EQ(changed_number("leg_extension"), 0.015) << "a live change is the run's current value";
+    EXPECT_EQ(std::count(changed.begin(), changed.end(), "controller"), 1);
+  }
+  EXPECT_EQ(full.controller(), "regulated");
+  EXPECT_EQ(full.changed_params_size(), static_cast<int>(differing.size()));
 }
 
 // A subscription's frames and events in the order they arrived.

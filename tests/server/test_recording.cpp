@@ -291,13 +291,31 @@ TEST(Recording, GarbageAndEmptyAndUnreadableFilesAreReported) {
   EXPECT_EQ(tail.rows.size(), s.rows.size());
   EXPECT_TRUE(tail.end.is_object());
 
-  // a header of another format is refused rather than misread
+  // a header of a newer format is refused rather than misread; the older format 1 (rows whose
+  // stance never slides) reads as before
   {
     const Frame f;
-    { rec::Writer w(dir.path / "r8.bipedrun", {{"format", 2}, {"run_id", "r8"}}, f, 0); }
+    { rec::Writer w(dir.path / "r8.bipedrun", {{"format", rec::kFormat + 1}, {"run_id", "r8"}}, f, 0); }
     const rec::Recording newer = rec::read(dir.path / "r8.bipedrun", true);
     EXPECT_TRUE(newer.header.is_null());
-    EXPECT_NE(newer.damage.find("format 2"), std::string::npos) << newer.damage;
+    EXPECT_NE(newer.damage.find("format " + std::to_string(rec::kFormat + 1)), std::string::npos) << newer.damage;
+    { rec::Writer w(dir.path / "r9.bipedrun", {{"format", 1}, {"run_id", "r9"}}, f, 0); }
+    const rec::Recording older = rec::read(dir.path / "r9.bipedrun", true);
+    EXPECT_TRUE(older.damage.empty()) << older.damage;
+    EXPECT_EQ(older.header.value("run_id", ""), "r9");
+  }
+  // a sliding stance's row keeps its slide
+  {
+    Frame f;
+    f.phase = Phase::kStance;
+    f.stance_leg = 1;
+    for (int slide : {1, -1, 0}) {
+      f.slide = slide;
+      const rec::Row r = rec::Row::from(f, 1);
+      EXPECT_TRUE(r.plausible());
+      EXPECT_EQ(r.frame().slide, slide);
+      EXPECT_EQ(r.frame().phase, Phase::kStance);
+    }
   }
 
   write_file(dir.path / "empty.bipedrun", "");

@@ -125,10 +125,12 @@ TEST(RecordingRestart, KillNineLosesOnlyTheUnflushedTailAndADamagedFileHidesNoth
   std::string complete, damaged, interrupted, complete_csv, complete_summary, damaged_csv;
   std::vector<LiveChange> changes;
   double t_seen = 0.0;
+  std::string first_instance;
   {
     ServerProcess a(dir, base / "first.log");
     ASSERT_NE(a.port, 0) << read_file(base / "first.log");
     WsClient c(a.port);
+    first_instance = c.request(hello("h"), Encoding::kJson).hello().server_instance_id();
     // a completed run with a live change
     const auto created = c.request(create_run("c1", 1.5, v1::PACING_AS_FAST_AS_POSSIBLE, 0.0, true), Encoding::kBinary);
     complete = created.run_created().run().run_id();
@@ -180,6 +182,24 @@ TEST(RecordingRestart, KillNineLosesOnlyTheUnflushedTailAndADamagedFileHidesNoth
   std::map<std::string, v1::RunInfo> runs;
   for (const auto& r : listed.runs()) runs[r.run_id()] = r;
   ASSERT_TRUE(runs.count(complete) && runs.count(damaged) && runs.count(interrupted)) << listed.DebugString();
+
+  // the restarted server is another instance; the recorded runs name the one that made them
+  const std::string second_instance = c.request(hello("h"), Encoding::kJson).hello().server_instance_id();
+  EXPECT_EQ(first_instance.size(), 32u);
+  EXPECT_NE(second_instance, first_instance);
+  for (const std::string& id : {complete, damaged, interrupted}) {
+    EXPECT_EQ(runs[id].server_instance_id(), first_instance) << id;
+    EXPECT_EQ(runs[id].controller(), "paper") << id;
+  }
+  {
+    // the short form of the recorded params, the live change included
+    double r = 0.0;
+    for (const auto& v : runs[complete].changed_params()) {
+      if (v.key() == "stance_force") r = v.number();
+    }
+    EXPECT_EQ(r, 1450.0);
+    EXPECT_EQ(runs[complete].params_size(), 0) << "listRuns carries the short form only";
+  }
 
   // the completed run: as it was, downloads byte for byte the same
   const v1::RunInfo& done = runs[complete];

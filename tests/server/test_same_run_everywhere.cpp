@@ -50,13 +50,19 @@ constexpr TimedChange kChanges[] = {
 struct Case {
   const char* scenario;
   const char* integrator;
+  // a finite Coulomb friction, set when the run is made (0: the scenario's, no slip)
+  double friction = 0.0;
 };
 
 // (a test's name in ctest carries its parameter as printed here)
-void PrintTo(const Case& k, std::ostream* out) { *out << k.scenario << " " << k.integrator; }
+void PrintTo(const Case& k, std::ostream* out) {
+  *out << k.scenario << " " << k.integrator;
+  if (k.friction > 0.0) *out << " mu " << k.friction;
+}
 
 std::string case_name(const testing::TestParamInfo<Case>& info) {
   std::string name = std::string(info.param.scenario) + "_" + info.param.integrator;
+  if (info.param.friction > 0.0) name += "_friction";
   for (char& c : name) {
     if (c == '-') c = '_';
   }
@@ -109,6 +115,11 @@ void run_on_server(WsClient& c, const Case& k, std::string& run, bool& recorded)
     p->set_text(k.integrator);
   } else {
     create.mutable_create_run()->set_integrator(k.integrator);
+  }
+  if (k.friction > 0.0) {
+    auto* p = create.mutable_create_run()->add_params();
+    p->set_key("friction_coefficient");
+    p->set_number(k.friction);
   }
   const auto created = c.request(create, enc);
   ASSERT_TRUE(created.has_run_created()) << created.DebugString();
@@ -172,8 +183,10 @@ TEST_P(SameRun, EverywhereGivesTheSameCsvAndSummary) {
 
   // biped-sim run --change
   const fs::path csv_file = dir.path / "run.csv", summary_file = dir.path / "run.json";
+  const std::string friction_args =
+      k.friction > 0.0 ? " --set friction_coefficient=" + std::to_string(k.friction) : std::string();
   const std::string base_args = std::string("run ") + k.scenario + " --set integrator=" + k.integrator +
-                                " --duration 6 --quiet";
+                                friction_args + " --duration 6 --quiet";
   ASSERT_EQ(biped_sim(base_args + change_args() + " --csv " + csv_file.string() + " --summary " +
                           summary_file.string(),
                       dir.path / "run.log"),
@@ -195,6 +208,11 @@ TEST_P(SameRun, EverywhereGivesTheSameCsvAndSummary) {
   ASSERT_EQ(biped_sim(base_args + " --csv " + unchanged_csv.string(), dir.path / "unchanged.log"), 0)
       << read_file(dir.path / "unchanged.log");
   EXPECT_NE(read_file(unchanged_csv), csv) << "the changes made no difference";
+  if (k.friction > 0.0) {
+    int slips = 0;
+    for (const json& step : summary.at("steps")) slips += step.at("slips").get<int>();
+    EXPECT_GT(slips, 0) << "the run was meant to slide";
+  }
 
   // the server: stepped to each change, changed, stepped to the end, downloaded
   {
@@ -218,7 +236,9 @@ TEST_P(SameRun, EverywhereGivesTheSameCsvAndSummary) {
       changes.push_back({{"t", static_cast<double>(ch.tick) * kTickSeconds}, {"key", ch.key}, {"value", ch.value}});
     }
     const json sweep = {{"scenario", k.scenario},
-                        {"set", {{"integrator", k.integrator}}},
+                        {"set", k.friction > 0.0 ? json{{"integrator", k.integrator},
+                                                        {"friction_coefficient", std::to_string(k.friction)}}
+                                                  : json{{"integrator", k.integrator}}},
                         {"duration", kDuration},
                         {"points", json::array({json::object()})},
                         {"changes", changes}};
@@ -275,7 +295,10 @@ TEST_P(SameRun, EverywhereGivesTheSameCsvAndSummary) {
 INSTANTIATE_TEST_SUITE_P(SingleRunScenarios, SameRun,
                          testing::Values(Case{"steady", "rk4"}, Case{"steady", "dopri5"},
                                          Case{"no-extension", "rk4"}, Case{"no-extension", "dopri5"},
-                                         Case{"accelerate", "rk4"}, Case{"accelerate", "dopri5"}),
+                                         Case{"accelerate", "rk4"}, Case{"accelerate", "dopri5"},
+                                         // slides (the literal rules on rough ground, little friction)
+                                         // and a grade
+                                         Case{"rough", "rk4", 0.35}, Case{"uphill", "dopri5", 0.6}),
                          case_name);
 
 }  // namespace

@@ -16,6 +16,10 @@ export function h(tag, attributes = {}, ...children) {
   return element;
 }
 
+/** Sets an element's text or attribute only when it changes: a write of the same value still costs a repaint. */
+export function setText(element, text) { if (element.textContent !== text) element.textContent = text; }
+export function setProperty(element, key, value) { if (element[key] !== value) element[key] = value; }
+
 const statusNames = {
   RUN_STATUS_RUNNING: "running", RUN_STATUS_PAUSED: "paused", RUN_STATUS_FINISHED: "finished",
   RUN_STATUS_FALLEN: "fallen", RUN_STATUS_STOPPED: "stopped", RUN_STATUS_INTERRUPTED: "interrupted",
@@ -31,7 +35,7 @@ export function pacingName(run) {
 /** The parameter's range as the server states it, e.g. "(0, 20000] N". */
 export function rangeText(param) {
   if (param.isChoice) return (param.choices || []).join(" | ");
-  const lo = param.min ?? 0, hi = param.max ?? 0;
+  const lo = param.min ?? 0, hi = Number(param.max) === Infinity ? "inf" : param.max ?? 0;
   // a unitless quantity ("1" in the server's list) shows no unit
   return `${param.minExclusive ? "(" : "["}${lo}, ${hi}]${param.unit && param.unit !== "1" ? ` ${param.unit}` : ""}`;
 }

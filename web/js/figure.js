@@ -1,6 +1,8 @@
-// Draws one frame of the runner on a canvas: ground with distance marks, torso, both legs and
-// feet, the whole-body CM, and the ground reaction force as an arrow at the stance foot.
-// World frame: x forward, z up, metres. The camera follows the CM horizontally.
+// Draws one frame of the runner on a canvas: the ground (flat, or the run's profile) with
+// distance marks, torso, both legs and feet, the whole-body CM, and the ground reaction force as
+// an arrow at the stance foot; a sliding stance foot is ringed, with its direction.
+// World frame: x forward, z up, metres. The camera follows the CM horizontally and the ground
+// under it vertically.
 //
 // Angles follow docs/model.md: the torso pitch is from the upward vertical and counter-clockwise
 // positive (positive leans back); a leg angle is from the downward vertical, positive with the
@@ -14,7 +16,8 @@ export const CM_COLOUR = [230, 57, 70];  // the CM marker's fill, checked by the
 
 const colours = {
   sky: "#f7f9fc", ground: "#5b6470", mark: "#8a94a3", label: "#4a5361",
-  torso: "#2d3e50", leg: ["#1f77b4", "#ff7f0e"], foot: "#111", grf: "#2a9d8f",
+  torso: "#2d3e50", leg: ["#1f77b4", "#ff7f0e"], foot: "#111", grf: "#2a9d8f", slip: "#d62828",
+  earth: "#e4e7ec",
   cm: `rgb(${CM_COLOUR.join(",")})`,
 };
 
@@ -25,8 +28,31 @@ export class Figure {
     this.torsoLength = torsoLength || TORSO_LENGTH;
     this.context = canvas.getContext("2d");
     this.cameraX = null;
+    this.cameraZ = 0;
+    /** The ground's vertices [{x, z}] (empty: flat at z = 0), from the run's info. */
+    this.terrain = [];
     /** What was drawn last, in world and canvas pixels (read by the tests and by tooltips). */
     this.drawn = null;
+  }
+
+  /** @param {{x?: number, z?: number}[]} vertices the run's ground profile (RunInfo.terrain) */
+  setTerrain(vertices) {
+    this.terrain = (vertices || []).map((v) => ({ x: v.x ?? 0, z: v.z ?? 0 }));
+  }
+
+  /** Ground height at x, m: the profile's, flat beyond its ends (docs/model.md#terrain). */
+  groundAt(x) {
+    const v = this.terrain;
+    if (v.length === 0) return 0;
+    if (x < v[0].x) return v[0].z;
+    let lo = 0, hi = v.length - 1;
+    if (x >= v[hi].x) return v[hi].z;
+    while (hi - lo > 1) {  // the last vertex at or before x
+      const mid = (lo + hi) >> 1;
+      if (v[mid].x <= x) lo = mid; else hi = mid;
+    }
+    const a = v[lo], b = v[lo + 1];
+    return b.x > a.x ? a.z + ((b.z - a.z) * (x - a.x)) / (b.x - a.x) : b.z;
   }
 
   resize() {
@@ -50,26 +76,40 @@ export class Figure {
 
     const cm = vec(frame.cm), hip = vec(frame.hip);
     this.cameraX = cm.x;
+    this.cameraZ = this.groundAt(cm.x);
     const groundY = height - Math.max(28, height * 0.14);
     const scale = Math.min(width / VIEW_WIDTH, (groundY - 8) / 1.7);  // px per m; 1.7 m of height fits
     const halfView = width / scale / 2;
-    const toPx = (p) => ({ x: width / 2 + (p.x - this.cameraX) * scale, y: groundY - p.z * scale });
+    const toPx = (p) => ({ x: width / 2 + (p.x - this.cameraX) * scale, y: groundY - (p.z - this.cameraZ) * scale });
 
-    // ground and distance marks every 0.5 m, labelled every metre
+    // the ground: a line at z = 0, or the profile's polyline over the view with earth below
+    const left = this.cameraX - halfView, right = this.cameraX + halfView;
+    const outline = [{ x: left, z: this.groundAt(left) }];
+    for (const v of this.terrain) if (v.x > left && v.x < right) outline.push(v);
+    outline.push({ x: right, z: this.groundAt(right) });
+    ctx.fillStyle = colours.earth;
+    ctx.beginPath();
+    outline.forEach((p, i) => { const q = toPx(p); if (i === 0) ctx.moveTo(q.x, q.y); else ctx.lineTo(q.x, q.y); });
+    ctx.lineTo(width, height);
+    ctx.lineTo(0, height);
+    ctx.closePath();
+    ctx.fill();
     ctx.strokeStyle = colours.ground;
     ctx.lineWidth = 2;
-    line(ctx, { x: 0, y: groundY }, { x: width, y: groundY });
+    ctx.beginPath();
+    outline.forEach((p, i) => { const q = toPx(p); if (i === 0) ctx.moveTo(q.x, q.y); else ctx.lineTo(q.x, q.y); });
+    ctx.stroke();
+    // distance marks every 0.5 m on the ground, labelled every metre
     ctx.fillStyle = colours.label;
     ctx.font = "11px system-ui, sans-serif";
     ctx.textAlign = "center";
-    const left = this.cameraX - halfView, right = this.cameraX + halfView;
     for (let m = Math.floor(left * 2) / 2; m <= right; m += 0.5) {
-      const x = width / 2 + (m - this.cameraX) * scale;
+      const at = toPx({ x: m, z: this.groundAt(m) });
       const whole = Math.abs(m - Math.round(m)) < 1e-9;
       ctx.strokeStyle = colours.mark;
       ctx.lineWidth = 1;
-      line(ctx, { x, y: groundY }, { x, y: groundY + (whole ? 9 : 5) });
-      if (whole) ctx.fillText(`${Math.round(m)} m`, x, groundY + 21);
+      line(ctx, at, { x: at.x, y: at.y + (whole ? 9 : 5) });
+      if (whole) ctx.fillText(`${Math.round(m)} m`, at.x, at.y + 21);
     }
 
     // legs (the stance leg drawn last, on top) and feet
@@ -113,7 +153,19 @@ export class Figure {
 
     // ground reaction force at the stance foot, scaled to its magnitude; drawn last, on top,
     // and set off the stance leg sideways (the force runs nearly along the leg), with a halo
-    let grfPx = null;
+    let grfPx = null, slipPx = null;
+    if (stanceLeg >= 0 && frame.slide) {
+      // a sliding stance foot: a ring and an arrow along the slide
+      const at = toPx({ x: frame.stanceFoot?.x ?? 0, z: frame.stanceFoot?.z ?? 0 });
+      ctx.strokeStyle = ctx.fillStyle = colours.slip;
+      ctx.lineWidth = 2.5;
+      ctx.beginPath(); ctx.arc(at.x, at.y, 10, 0, 2 * Math.PI); ctx.stroke();
+      arrow(ctx, { x: at.x, y: at.y + 16 }, { x: at.x + 22 * Math.sign(frame.slide), y: at.y + 16 }, 7);
+      ctx.textAlign = "center";
+      ctx.font = "11px system-ui, sans-serif";
+      ctx.fillText("slipping", at.x, at.y + 32);
+      slipPx = { at, direction: Math.sign(frame.slide) };
+    }
     if (stanceLeg >= 0) {
       const foot = { x: frame.stanceFoot?.x ?? 0, z: frame.stanceFoot?.z ?? 0 };
       const grf = vec(frame.grf);
@@ -136,6 +188,8 @@ export class Figure {
     }
 
     this.drawn = { simTime: frame.simTime, seq: frame.seq ?? 0, cm, cmPx: c, scale, groundY, grfPx,
+                   slipPx, cameraZ: this.cameraZ, terrainVertices: this.terrain.length,
+                   groundPx: toPx({ x: cm.x, z: this.cameraZ }),
                    cssWidth: width, cssHeight: height };
   }
 }

@@ -29,8 +29,19 @@ const app = {
   analysis: null,  // the gait-analysis pane, made with the first hello
   wanted: { a: null, b: null },  // the run each pane shows, kept across reconnects
   form: null,
-  controllers: new Map(),  // run id -> its controller, for the runs list (listRuns carries no params)
+  instance: null,  // the hello's serverInstanceId: which start of the server the page talks to
 };
+
+// The runs the panes show, with the server start that created each (RunInfo.serverInstanceId),
+// kept for this tab: a reload, or a reconnect to a restarted server, re-attaches a pane only to
+// the very run it showed, never to another run that reuses its id.
+const SHOWN_KEY = "biped.shownRuns";
+const shown = (() => { try { return JSON.parse(sessionStorage.getItem(SHOWN_KEY) || "{}") || {}; } catch { return {}; } })();
+function noteShown(name, run) {
+  if (run) shown[name] = { runId: run.runId, instance: run.serverInstanceId || "", demo: Boolean(run.demo) };
+  else delete shown[name];
+  try { sessionStorage.setItem(SHOWN_KEY, JSON.stringify(shown)); } catch { /* kept in memory */ }
+}
 
 // the runs this tab started: the ones a new run from the form may stop when it replaces them
 const CREATED_KEY = "biped.createdRuns";
@@ -38,6 +49,18 @@ const created = new Set((() => { try { return JSON.parse(sessionStorage.getItem(
 function noteCreated(runId) {
   created.add(runId);
   try { sessionStorage.setItem(CREATED_KEY, JSON.stringify([...created].slice(-200))); } catch { /* kept in memory */ }
+}
+// which server start those run ids belong to: another start's ids name other runs
+const INSTANCE_KEY = "biped.serverInstance";
+function restartedSince(instance) {
+  let kept = app.instance;
+  if (kept == null) { try { kept = sessionStorage.getItem(INSTANCE_KEY); } catch { kept = null; } }
+  app.instance = instance;
+  try { sessionStorage.setItem(INSTANCE_KEY, instance); } catch { /* kept in memory */ }
+  if (!kept || !instance || kept === instance) return false;
+  created.clear();
+  try { sessionStorage.removeItem(CREATED_KEY); } catch { /* nothing kept */ }
+  return true;
 }
 
 loadToken();  // first: it takes the token out of the address
@@ -107,6 +130,8 @@ async function start() {
   const hello = await sayHello();
   const firstTime = !app.hello;
   app.hello = hello;
+  const restarted = restartedSince(hello.serverInstanceId || "");
+  if (restarted) showServerMessage("The server restarted since this page last talked to it: its run ids may name other runs now.");
   document.getElementById("server-version").textContent = `${hello.schemaVersion} · server ${hello.serverVersion}`;
   if (firstTime) {
     for (const p of hello.params || []) if (p.unit === "1") p.unit = "";  // unitless: no unit shown
@@ -129,6 +154,8 @@ async function start() {
     panesHost.append(app.panes.a.element);
     app.wanted.a = query.get("run") || hello.demoRunId;
     if (query.get("compare")) app.wanted.b = query.get("compare");
+    // what this tab showed before a reload: only the runs the address still names
+    for (const name of ["a", "b"]) if (shown[name] && shown[name].runId !== app.wanted[name]) noteShown(name, null);
   }
   // a reconnect: what only said the connection was lost is stale now
   for (const pane of Object.values(app.panes)) {
@@ -152,6 +179,22 @@ async function start() {
   for (const name of ["a", "b"]) {
     const runId = app.wanted[name];
     if (!runId) continue;
+    const other = await anotherRunNow(name, runId, hello);
+    if (other) {
+      const was = `The server restarted: the run ${runId} this pane showed was its previous start's, and ${other}`;
+      if (name === "b") {
+        closeCompare();
+        const text = `${was}; the compare pane is closed.`;
+        showServerMessage(text);
+        app.panes.a?.say(`${app.panes.a.message.textContent} ${text}`.trim(), "info");
+      } else if (hello.demoRunId) {
+        await openIn("a", hello.demoRunId);
+        app.panes.a.say(`${was}; showing this server's demo run ${hello.demoRunId}.`, "info");
+      } else {
+        app.panes.a.say(`${was}; start a run, or open one from the list.`, "info");
+      }
+      continue;
+    }
     await openIn(name, runId).catch(async (error) => {
       if (error.code === "unknown_run" && name === "b") {
         closeCompare();
@@ -168,6 +211,25 @@ async function start() {
     app.panes.a.say(`${app.panes.a.message.textContent} The compare pane showed the same run and is closed.`.trim(), "info");
   }
   refreshRuns();
+}
+
+// After a restart, whether `runId` (the run pane `name` showed) is another run on this server:
+// a description of what it is now, or "" when it is the same run (or nothing says otherwise).
+// The old server's demo gives way to the new one's without a word: it is the demo either way.
+async function anotherRunNow(name, runId, hello) {
+  const kept = shown[name];
+  if (!kept || kept.runId !== runId || !kept.instance || kept.instance === hello.serverInstanceId) return "";
+  let run;
+  try {
+    run = (await app.connection.request("getRun", { runId })).run;
+  } catch (error) {
+    if (error.code !== "unknown_run") throw error;
+    return kept.demo ? "" : `this server has no run ${runId}`;
+  }
+  // a run recorded by the earlier start and read back by this one is the same run
+  if (run.serverInstanceId === kept.instance) return "";
+  if (kept.demo && run.demo) return "";
+  return `this server's ${runId} is another run (not opened)`;
 }
 
 // What a pane needs of the app: the connection, the server's lists, and forking into itself.
@@ -194,6 +256,7 @@ function closeCompare() {
   pane.element.remove();
   app.panes.b = null;
   app.wanted.b = null;
+  noteShown("b", null);
   panesHost.classList.remove("two");
   const url = new URL(location.href);
   url.searchParams.delete("compare");
@@ -204,6 +267,7 @@ async function openIn(name, runId) {
   const pane = name === "b" ? comparePane() : app.panes.a;
   app.wanted[name] = runId;
   await pane.open(runId);
+  if (pane.runId === runId) noteShown(name, pane.run);
   highlightRuns();
   // the address names the runs shown, so a reload or a shared link opens them again
   const url = new URL(location.href);
@@ -263,11 +327,10 @@ async function refreshRuns() {
   if (app.connection.state !== "connected") return;
   let runs;
   try { runs = (await app.connection.request("listRuns", {})).runs || []; } catch { return; }
-  learnControllers(runs);
   runsBody.replaceChildren(...runs.map((run) => {
     const demo = run.demo || run.runId === app.hello?.demoRunId;
     const allowed = applicableActions(run.status, { demo });
-    const controller = app.controllers.get(run.runId);
+    const controller = run.controller ?? "";
     return h("tr", { dataset: { runId: run.runId, status: statusName(run.status) } },
     h("td", {}, h("strong", {}, run.runId),
       demo ? h("small", { class: "demo-mark" }, " demo") : null,
@@ -279,41 +342,36 @@ async function refreshRuns() {
                                     onclick: () => controlFromList(run.runId, "stop") }, "stop"),
         demo ? null : h("button", { type: "button", "data-run-action": "delete", disabled: !allowed.has("delete"), "aria-label": `delete ${run.runId}`,
                                     onclick: () => controlFromList(run.runId, "delete") }, "delete"))),
-    h("td", {}, run.scenario, h("br"), h("small", { "data-controller": controller ?? "" }, controller ?? "")),
+    h("td", {}, run.scenario, h("br"), h("small", { "data-controller": controller }, controller), changedParams(run)),
     h("td", {}, statusName(run.status), run.outcome ? h("small", {}, ` ${run.outcome}`) : null,
       h("br"), h("small", {}, pacingName(run))),
     h("td", { class: "num" }, `${fixed(run.simTime, 1)} s`, h("br"), h("small", {}, `${fixed(run.meanSpeed, 2)} m/s`)));
   }));
   highlightRuns();
-  for (const pane of Object.values(app.panes)) if (pane) pane.refresh();
+  // the panes' runs are in the list (all but their params, which their streams keep current)
+  for (const pane of Object.values(app.panes)) {
+    if (!pane?.runId || "deleted" in pane.element.dataset) continue;
+    const listed = runs.find((run) => run.runId === pane.runId);
+    if (listed) pane.setRun(listed); else pane.refresh();
+  }
 }
 
-// listRuns carries no parameters: each run's controller is read once with getRun (and again for a
-// run shown in a pane, whose changes the pane sees)
-const asking = new Set();
-function learnControllers(runs) {
-  for (const pane of Object.values(app.panes)) {
-    const c = pane?.values.get("controller");
-    if (pane?.runId && typeof c === "string") app.controllers.set(pane.runId, c);
-  }
-  for (const run of runs) {
-    if (app.controllers.has(run.runId) || asking.has(run.runId)) continue;
-    asking.add(run.runId);
-    app.connection.request("getRun", { runId: run.runId }).then(({ run: info }) => {
-      const c = (info.params || []).find((p) => p.key === "controller");
-      app.controllers.set(run.runId, c?.text ?? "");
-      const cell = runsBody.querySelector(`tr[data-run-id="${run.runId}"] [data-controller]`);
-      if (cell) { cell.textContent = c?.text ?? ""; cell.dataset.controller = c?.text ?? ""; }
-    }).catch(() => {}).finally(() => asking.delete(run.runId));
-  }
+// What sets a run apart, from listRuns' short form: its parameters that differ from the
+// server's defaults (the controller is shown on its own), with their units.
+function changedParams(run) {
+  const changed = (run.changedParams || []).filter((p) => p.key !== "controller");
+  if (!changed.length) return null;
+  const unitOf = (key) => app.params?.find((p) => p.key === key)?.unit || "";
+  const text = changed.map((p) => `${p.key} ${p.text ?? `${formatValue(p.number)}${unitOf(p.key) ? ` ${unitOf(p.key)}` : ""}`}`).join(", ");
+  return h("small", { class: "changed-params", "data-changed-params": changed.map((p) => p.key).join(" "), title: `differs from the defaults: ${text}` }, h("br"), text);
 }
+function formatValue(v) { return typeof v === "number" ? String(Number(v.toPrecision(6))) : String(v ?? 0); }
 
 // stop or delete a run from the list; a pane showing a deleted run is told by its stream
 async function controlFromList(runId, action) {
   if (action === "delete" && !confirmDelete(runId)) return;
   try {
     await app.connection.request("controlRun", { runId, action: `CONTROL_ACTION_${action.toUpperCase()}` });
-    if (action === "delete") app.controllers.delete(runId);
   } catch (error) {
     showServerMessage(`${action} ${runId} refused: ${error.message}${error.code ? ` (${error.code})` : ""}`);
   }

@@ -142,6 +142,8 @@ export class RunPlots {
     this.syncKeyName = `run-plots-${++plotsMade}`;  // the time plots' cursors move together
     this.toolbar = this.makeToolbar();
     host.append(this.toolbar);
+    this.overview = new Overview(this);
+    host.append(this.overview.box);
     const plugins = [markerPlugin(() => this.marks), timeCursorPlugin(() => this.cursorTime)];
     const timeAxis = { label: "sim time (s)", values: (u, ticks) => ticks.map((t) => t.toFixed(1)) };
     this.charts = {
@@ -219,11 +221,35 @@ export class RunPlots {
   }
 
   /** Stops the time plots' window where it is (the run goes on), or lets it follow again. */
-  setFrozen(on) {
-    this.frozenAt = on ? (this.lastTime ?? 0) : null;
+  setFrozen(on) { this.freezeAt(on ? (this.lastTime ?? 0) : null); }
+
+  /** The time plots' windows end at simulated time `end` while the run goes on (null: follow it). */
+  freezeAt(end) {
+    this.frozenAt = end;
+    const on = end != null;
     this.freezeButton.setAttribute("aria-pressed", String(on));
     this.freezeButton.textContent = on ? "Follow the run" : "Pause scroll";
     this.invalidate();
+  }
+
+  /**
+   * Moves the time plots' window to be centred on simulated time `t` (from the overview): a
+   * zoomed window keeps its width; the scrolling windows stop there, each keeping its own span,
+   * and follow the run again when moved to its end. The full-run view gives way to the window.
+   */
+  moveWindowTo(t) {
+    const last = this.lastTime ?? 0, first = this.velocity.length ? this.velocity.cols[0][0] : 0;
+    if (this.zoom.time) {
+      const w = this.zoom.time.max - this.zoom.time.min;
+      const min = Math.min(Math.max(t - w / 2, first), Math.max(first, last - w));
+      this.zoom.time = { min, max: min + w };
+      this.invalidate();
+      return;
+    }
+    if (this.view === "full") this.setView("scroll");
+    const end = t + VELOCITY_WINDOW_S / 2;
+    if (end >= last - VELOCITY_WINDOW_S * 0.02) this.freezeAt(null);
+    else this.freezeAt(Math.max(end, Math.min(first + VELOCITY_WINDOW_S, last)));
   }
 
   /** Draws the compared pane's run over these plots (shared axes, both in simulated time from 0). */
@@ -378,6 +404,7 @@ export class RunPlots {
 
   reset() {
     for (const c of [this.velocity, this.eri, this.grf, this.speed]) c.clear();
+    this.overview.clear();
     this.marks = [];
     this.touchdowns = [];
     this.assumed.clear();
@@ -545,6 +572,7 @@ export class RunPlots {
     const overlaid = this.overlay && partner ? partner : null;
     if (overlaid && overlaid.renderedAt !== this.partnerRenderedAt) this.dirty = true;
     if (Boolean(overlaid) !== Boolean(this.overlaid)) this.dirty = true;
+    if (!this.dirty && this.overview.pending) this.overview.render(now, this.charts.velocity.scales.x);
     if (!this.dirty || now - (this.renderedAt ?? 0) < 50) return;
     this.renderedAt = now;
     this.dirty = false;
@@ -583,6 +611,7 @@ export class RunPlots {
       });
     }
     if (due(this.charts.grf, `${this.grf.length},${this.grf.cols[0][0]},${this.zoom.grf?.min},${this.zoom.grf?.max},${this.version}`)) this.renderGrf();
+    this.overview.render(now, this.charts.velocity.scales.x);
     this.showCounts();
   }
 
@@ -610,3 +639,154 @@ export class RunPlots {
 }
 
 function numberOrNaN(v) { return typeof v === "number" ? v : Number(v); }
+
+const OVERVIEW_HEIGHT_PX = 44;
+// the overview's trace is drawn again at most this often as the run grows, ms: the window
+// marked on it moves at every render, drawn over the kept trace
+const OVERVIEW_TRACE_MS = 500;
+
+/**
+ * The full-run overview: the forward CM velocity over everything the plots hold, one min-max
+ * bar per pixel column, with the live changes as ticks and the velocity plot's window shaded.
+ * Clicking or dragging on it moves the window (RunPlots.moveWindowTo); arrow keys step it by a
+ * second, Home and End go to the start and back to following the run. Drawn on a plain canvas
+ * (no chart library): the trace into an offscreen canvas when the data grew, and that copied
+ * with the window over it when the window moved by a pixel or more.
+ */
+class Overview {
+  constructor(plots) {
+    this.plots = plots;
+    this.box = document.createElement("figure");
+    this.box.className = "plot-overview";
+    this.box.dataset.plot = "overview";
+    this.canvas = document.createElement("canvas");
+    this.canvas.tabIndex = 0;
+    this.canvas.setAttribute("role", "slider");
+    this.canvas.setAttribute("aria-label", "time window over the whole run (arrow keys move it, End follows the run)");
+    this.canvas.setAttribute("aria-valuemin", "0");
+    const caption = document.createElement("figcaption");
+    caption.className = "plot-caption";
+    caption.textContent = "Whole run: forward CM velocity, live changes as ticks; shaded, the window the time plots show. Click or drag to move it; drag to the end to follow the run.";
+    this.box.append(this.canvas, caption);
+    this.trace = document.createElement("canvas");
+    this.drawnKey = "";
+    this.traceKey = "";
+    this.traceAt = 0;
+    this.pending = false;  // a change of the trace waits to be drawn
+    this.span = null;     // [t0, t1] the overview spans, s
+    this.window = null;   // [min, max] the window marked, s
+    this.box.overviewHook = () => ({ span: this.span, window: this.window, width: this.canvas.clientWidth });
+    const timeAt = (clientX) => {
+      const r = this.canvas.getBoundingClientRect();
+      const [t0, t1] = this.span ?? [0, 1];
+      return t0 + (t1 - t0) * Math.min(Math.max((clientX - r.left) / Math.max(r.width, 1), 0), 1);
+    };
+    this.canvas.addEventListener("pointerdown", (e) => {
+      if (e.button !== 0) return;
+      e.preventDefault();
+      this.canvas.setPointerCapture(e.pointerId);
+      this.canvas.focus();
+      this.plots.moveWindowTo(timeAt(e.clientX));
+      const move = (m) => this.plots.moveWindowTo(timeAt(m.clientX));
+      const up = () => { this.canvas.removeEventListener("pointermove", move); this.canvas.removeEventListener("pointerup", up); this.canvas.removeEventListener("pointercancel", up); };
+      this.canvas.addEventListener("pointermove", move);
+      this.canvas.addEventListener("pointerup", up);
+      this.canvas.addEventListener("pointercancel", up);
+    });
+    this.canvas.addEventListener("keydown", (e) => {
+      if (!this.window) return;
+      const centre = (this.window[0] + this.window[1]) / 2;
+      const moves = { ArrowLeft: centre - 1, ArrowRight: centre + 1, Home: this.span?.[0] ?? 0, End: Infinity };
+      if (!(e.key in moves)) return;
+      e.preventDefault();
+      this.plots.moveWindowTo(moves[e.key]);
+    });
+  }
+
+  clear() { this.traceKey = ""; this.drawnKey = ""; this.span = null; this.pending = true; }
+
+  /** Draws what changed; `x`: the velocity plot's x scale (its window). */
+  render(now, x) {
+    const plots = this.plots, cols = plots.velocity.cols, n = plots.velocity.length;
+    const ratio = devicePixelRatio || 1;
+    const cssWidth = Math.max(100, Math.floor(this.canvas.clientWidth || this.box.clientWidth));
+    const W = Math.round(cssWidth * ratio), H = Math.round(OVERVIEW_HEIGHT_PX * ratio);
+    const t0 = n ? cols[0][0] : 0, t1 = Math.max(n ? cols[0][n - 1] : 0, t0 + 1);
+    const sized = this.canvas.width === W && this.canvas.height === H;
+    if (!sized) {
+      this.canvas.width = W; this.canvas.height = H;
+      this.trace.width = W; this.trace.height = H;
+      this.traceKey = "";
+    }
+    const traceKey = `${W},${n},${t0},${plots.marks.length},${plots.version}`;
+    // a trace put off is drawn at a later animation frame, even if nothing else changes
+    this.pending = traceKey !== this.traceKey;
+    if (this.pending && (!this.traceKey || now - this.traceAt >= OVERVIEW_TRACE_MS)) {
+      this.drawTrace(W, H, t0, t1);
+      this.traceKey = traceKey;
+      this.traceAt = now;
+      this.drawnKey = "";
+      this.pending = false;
+    }
+    const [s0, s1] = this.span ?? [t0, t1];
+    const px = (t) => ((t - s0) / (s1 - s0)) * W;
+    const min = Number.isFinite(x?.min) ? x.min : s0, max = Number.isFinite(x?.max) ? x.max : s1;
+    const cursor = plots.cursorTime;
+    const key = `${this.traceKey},${Math.round(px(min))},${Math.round(px(max))},${cursor == null ? "" : Math.round(px(cursor))}`;
+    if (key === this.drawnKey) return;
+    this.drawnKey = key;
+    this.window = [min, max];
+    const ctx = this.canvas.getContext("2d");
+    ctx.clearRect(0, 0, W, H);
+    ctx.drawImage(this.trace, 0, 0);
+    const a = Math.max(0, px(min)), b = Math.min(W, px(max));
+    ctx.fillStyle = "rgba(38, 70, 83, 0.16)";
+    ctx.fillRect(a, 0, Math.max(b - a, 2 * ratio), H);
+    ctx.strokeStyle = "#264653";
+    ctx.lineWidth = ratio;
+    ctx.strokeRect(a + 0.5 * ratio, 0.5 * ratio, Math.max(b - a, 2 * ratio) - ratio, H - ratio);
+    if (cursor != null) {
+      ctx.fillStyle = "#d62828";
+      ctx.fillRect(px(cursor) - 0.5 * ratio, 0, ratio, H);
+    }
+    this.canvas.setAttribute("aria-valuemax", s1.toFixed(1));
+    this.canvas.setAttribute("aria-valuenow", ((min + max) / 2).toFixed(1));
+    this.canvas.setAttribute("aria-valuetext", `${min.toFixed(1)} to ${max.toFixed(1)} s of ${s0.toFixed(1)} to ${s1.toFixed(1)} s`);
+  }
+
+  /** The velocity trace as one min-max bar per pixel column, and the live changes as ticks. */
+  drawTrace(W, H, t0, t1) {
+    this.span = [t0, t1];
+    const ctx = this.trace.getContext("2d");
+    ctx.clearRect(0, 0, W, H);
+    ctx.fillStyle = "#f6f8fa";
+    ctx.fillRect(0, 0, W, H);
+    const cols = this.plots.velocity.cols, n = this.plots.velocity.length;
+    if (n) {
+      const ts = cols[0], vx = cols[1];
+      const lo = new Float64Array(W).fill(Infinity), hi = new Float64Array(W).fill(-Infinity);
+      let vmin = Infinity, vmax = -Infinity;
+      const scale = W / (t1 - t0);
+      for (let i = 0; i < n; i++) {
+        const c = Math.min(W - 1, Math.floor((ts[i] - t0) * scale)), v = vx[i];
+        if (v < lo[c]) lo[c] = v;
+        if (v > hi[c]) hi[c] = v;
+        if (v < vmin) vmin = v;
+        if (v > vmax) vmax = v;
+      }
+      const pad = Math.max(0.1, (vmax - vmin) * 0.08);
+      const y = (v) => H - ((v - vmin + pad) / (vmax - vmin + 2 * pad)) * H;
+      ctx.fillStyle = "#1f77b4";
+      for (let c = 0; c < W; c++) {
+        if (lo[c] > hi[c]) continue;
+        const top = y(hi[c]);
+        ctx.fillRect(c, top, 1, Math.max(1, y(lo[c]) - top));
+      }
+    }
+    ctx.fillStyle = "#e76f51";
+    for (const m of this.plots.marks) {
+      const c = ((m.t - t0) / (t1 - t0)) * W;
+      if (c >= 0 && c <= W) ctx.fillRect(c - 1, 0, 2, H / 3);
+    }
+  }
+}

@@ -11,7 +11,7 @@ import { RunPlots, PAST_S } from "./plots.js";
 import { PushControl } from "./push.js";
 import { SteerPanel } from "./steer.js";
 import { StepTable } from "./steptable.js";
-import { h, statusName, pacingName, fixed } from "./dom.js";
+import { h, statusName, pacingName, fixed, setText, setProperty } from "./dom.js";
 import { withToken } from "./access.js";
 import { applicableActions, MAX_STEP_TICKS } from "./controls.js";
 import { guardDownload } from "./downloads.js";
@@ -20,6 +20,7 @@ const SHORT_NAMES = { stance_force: "R", leg_extension: "Δl", target_speed: "v 
 const FRAME_RATE_HZ = 100;  // enough samples to trace each 0.1 s stance in the GRF plot
 const TICK_S = 0.001;       // the server's tick (hello's limits.tickS): a stream taken up again starts at the next one
 const RECORDING_MAX_S = 600;  // longest recording whose trajectory download the pane reads
+const READOUT_INTERVAL_MS = 100;  // the status readouts and the scrubber are brought up to date this often at most
 const ENDED = ["RUN_STATUS_FINISHED", "RUN_STATUS_FALLEN", "RUN_STATUS_STOPPED", "RUN_STATUS_INTERRUPTED"];
 
 export class RunView {
@@ -76,7 +77,7 @@ export class RunView {
     const key = (cls, label) => h("span", { class: `key ${cls}` }, h("i", {}), label);
     const legend = h("p", { class: "figure-legend", "data-figure-legend": "" },
       key("leg0", "leg 0"), key("leg1", "leg 1"), key("torso", "torso"), key("cm", "whole-body CM"),
-      key("grf", "ground reaction force (at the stance foot)"));
+      key("grf", "ground reaction force (at the stance foot)"), key("slip", "a sliding foot (finite friction)"));
     const scrubRow = h("div", { class: "scrub-row" }, h("label", {}, "review: ", this.scrubber), this.scrubLabel);
     const plotHost = h("div", { class: "plots" });
     this.steer = new SteerPanel(app.params, (key, value) => this.setParam(key, value));
@@ -259,6 +260,8 @@ export class RunView {
       this.say(`The runner fell at t = ${fixed(this.run.simTime, 3)} s: ${this.run.outcome || "?"}.`, "info");
     }
     if (run.params) {
+      // the ground comes with the parameters (proto3 JSON leaves an empty profile out: flat)
+      this.figure.setTerrain(run.terrain || []);
       for (const p of run.params) this.values.set(p.key, p.text ?? p.number ?? 0);
       this.steer.setValues(run.params);
       // while the past streams in, its changes set the plots' (they end at the current values)
@@ -272,7 +275,8 @@ export class RunView {
 
   showStatus() {
     const run = this.run || {};
-    const set = (key, text) => { this.statusList.querySelector(`[data-field="${key}"]`).textContent = text; };
+    this.statusFields ??= new Map([...this.statusList.querySelectorAll("[data-field]")].map((e) => [e.dataset.field, e]));
+    const set = (key, text) => setText(this.statusFields.get(key), text);
     set("runId", run.runId ?? "–");
     set("scenario", run.scenario ?? "–");
     set("status", statusName(run.status));
@@ -291,7 +295,7 @@ export class RunView {
     set("stance_force", value("stance_force", " N"));
     set("leg_extension", value("leg_extension", " m"));
     set("outcome", run.status === "RUN_STATUS_FALLEN" ? `fell: ${run.outcome || "?"}` : run.outcome || "–");
-    this.element.dataset.status = statusName(run.status);
+    if (this.element.dataset.status !== statusName(run.status)) this.element.dataset.status = statusName(run.status);
     this.showActions(run);
     this.showOrigin(run);
   }
@@ -300,29 +304,28 @@ export class RunView {
   showActions(run) {
     const allowed = applicableActions(run.status);
     const paused = run.status === "RUN_STATUS_PAUSED";
-    this.pauseToggle.dataset.action = paused ? "resume" : "pause";
-    this.pauseToggle.textContent = paused ? "Resume" : "Pause";
-    for (const button of this.element.querySelectorAll(".run-controls button[data-action]")) {
-      button.disabled = !allowed.has(button.dataset.action);
-    }
-    this.stepTicks.disabled = !allowed.has("step");
+    if (this.pauseToggle.dataset.action !== (paused ? "resume" : "pause")) this.pauseToggle.dataset.action = paused ? "resume" : "pause";
+    setText(this.pauseToggle, paused ? "Resume" : "Pause");
+    this.actionButtons ??= [...this.element.querySelectorAll(".run-controls button[data-action]")];
+    for (const button of this.actionButtons) setProperty(button, "disabled", !allowed.has(button.dataset.action));
+    setProperty(this.stepTicks, "disabled", !allowed.has("step"));
   }
 
   /** The demo (read-only, with the fork offered) or the run a fork was copied from. */
   showOrigin(run) {
     const readOnly = run.demo === true || this.refusedAsDemo;
-    this.element.toggleAttribute("data-read-only", readOnly);
-    this.forkButton.hidden = !readOnly;
+    if (this.element.hasAttribute("data-read-only") !== readOnly) this.element.toggleAttribute("data-read-only", readOnly);
+    setProperty(this.forkButton, "hidden", !readOnly);
     if (readOnly) {
-      this.originText.textContent = run.demo === true
+      setText(this.originText, run.demo === true
         ? `${run.runId} is the server's demo run: anyone may watch it, only its operator may steer it.`
-        : `${run.runId ?? this.runId} may only be watched from here.`;
+        : `${run.runId ?? this.runId} may only be watched from here.`);
     } else if (run.forkedFrom) {
-      this.originText.textContent = `fork of ${run.forkedFrom} at ${fixed(run.forkedAtSimTime ?? 0, 1)} s`;
+      setText(this.originText, `fork of ${run.forkedFrom} at ${fixed(run.forkedAtSimTime ?? 0, 1)} s`);
     } else {
-      this.originText.textContent = "";
+      setText(this.originText, "");
     }
-    this.origin.hidden = this.originText.textContent === "";
+    setProperty(this.origin, "hidden", this.originText.textContent === "");
   }
 
   /** Forks this (read-only) run; the fork opens in this pane. */
@@ -375,8 +378,12 @@ export class RunView {
 
   async setParam(key, value) {
     const param = this.labels.get(key);
-    const entry = param?.isChoice ? { key, text: String(value) } : { key, number: value };
-    if (!param?.isChoice && !Number.isFinite(value)) throw new Error(`${key}: enter a number`);
+    // infinity (a range open above, as friction's "inf": no slip) goes as text: JSON has no number for it
+    const infinite = value === Infinity && Number(param?.max) === Infinity;
+    const entry = param?.isChoice || infinite ? { key, text: infinite ? "inf" : String(value) } : { key, number: value };
+    if (!param?.isChoice && !infinite && !Number.isFinite(value)) {
+      throw new Error(`${key}: enter a number${Number(param?.max) === Infinity ? " or inf" : ""}`);
+    }
     try {
       return await this.app.connection.request("setParams", { runId: this.runId, params: [entry] });
     } catch (error) {
@@ -456,6 +463,9 @@ export class RunView {
       case "EVENT_TYPE_STOPPED":
         this.setRun({ status: "RUN_STATUS_STOPPED", outcome: event.reason || "" }, true);
         this.replayMissed();
+        break;
+      case "EVENT_TYPE_PUSH_RECOVERED":
+        if (!this.catchingUp) this.say(`Back to its speed before the push ${event.value ?? 0} steps after it.`, "info");
         break;
       case "EVENT_TYPE_FALL":
         this.setRun({ status: "RUN_STATUS_FALLEN", outcome: event.reason || "" }, true);
@@ -561,10 +571,10 @@ export class RunView {
 
   showScrubRange() {
     const first = this.history.first, last = this.history.last;
-    this.scrubber.min = String(first?.simTime ?? 0);
-    this.scrubber.max = String(last?.simTime ?? 0);
-    this.scrubber.value = String(last?.simTime ?? 0);
-    this.scrubLabel.textContent = last ? `t = ${last.simTime.toFixed(2)} s` : "";
+    setProperty(this.scrubber, "min", String(first?.simTime ?? 0));
+    setProperty(this.scrubber, "max", String(last?.simTime ?? 0));
+    setProperty(this.scrubber, "value", String(last?.simTime ?? 0));
+    setText(this.scrubLabel, last ? `t = ${last.simTime.toFixed(2)} s` : "");
   }
 
   /** What was drawn last (read by the tests). */
@@ -572,6 +582,7 @@ export class RunView {
     const d = this.figure.drawn, frame = this.scrubbed ?? this.frame;
     if (!d || !frame) return null;
     return { simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, grfPx: d.grfPx, scale: d.scale, groundY: d.groundY,
+             slipPx: d.slipPx, cameraZ: d.cameraZ, terrainVertices: d.terrainVertices, groundPx: d.groundPx,
              steps: frame.steps ?? 0, eriPoints: this.plots.eri.length, scrubbed: Boolean(this.scrubbed) };
   }
 
@@ -581,6 +592,8 @@ export class RunView {
     if (reviewable !== !this.scrubber.disabled) {
       this.scrubber.disabled = !reviewable;  // the slider's range is kept only while it is usable
       if (reviewable && !this.scrubbed) this.showScrubRange();
+      // a run going on is not under review: no time of an earlier run left beside the slider
+      if (!reviewable) setText(this.scrubLabel, "");
     }
     if (this.frameDirty) {
       this.frameDirty = false;
@@ -589,7 +602,15 @@ export class RunView {
       const d = frame && this.figure.drawn;
       // the attribute changes with each frame drawn (its simulated time); the rest on request
       if (d) this.canvas.dataset.drawn = String(d.simTime);
-      this.element.dataset.missed = String(this.missed);
+      if (this.element.dataset.missed !== String(this.missed)) this.element.dataset.missed = String(this.missed);
+      this.readoutsDirty = true;
+    }
+    // the readouts (time, steps, the scrubber's range) at most 10 times a second: text that
+    // changes at every animation frame would repaint the page around it at every frame
+    const now = performance.now();
+    if (this.readoutsDirty && now - (this.readoutsAt ?? 0) >= READOUT_INTERVAL_MS) {
+      this.readoutsDirty = false;
+      this.readoutsAt = now;
       if (!this.scrubbed && !this.scrubber.disabled) this.showScrubRange();
       this.showStatus();
     }

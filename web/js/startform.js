@@ -82,7 +82,8 @@ export class StartForm {
     for (const { param, input } of this.fields.values()) {
       const raw = input.value.trim();
       if (raw === "") continue;
-      if (param.isChoice) params.push({ key: param.key, text: raw });
+      // "inf" for a range open above (friction: no slip) goes as text, as JSON has no infinity
+      if (param.isChoice || (Number(param.max) === Infinity && /^\+?inf(inity)?$/i.test(raw))) params.push({ key: param.key, text: raw });
       else params.push({ key: param.key, number: Number(raw) });
     }
     const body = { scenario: this.scenario.value, params, pacing: this.pacing.value };

@@ -27,9 +27,11 @@ function stepFor(param, span) {
 
 /** The slider's span: the parameter's range, or a span around the value when that is huge. */
 export function sliderRange(param, value = Number(param.defaultValue)) {
-  const min = param.min ?? 0, max = param.max ?? 1;
+  // an infinite maximum (friction's "inf") comes as the text "Infinity": Number() reads it
+  const min = Number(param.min ?? 0), max = Number(param.max ?? 1);
   let lo = min, hi = max;
-  const scale = Math.abs(Number(param.defaultValue)) || Math.abs(value) || 1;
+  const finite = (x) => (Number.isFinite(x) ? x : NaN);
+  const scale = Math.abs(finite(Number(param.defaultValue))) || Math.abs(finite(value)) || 1;
   const huge = hi - lo > 100 * scale;
   if (huge) {
     // from the range's low end (or a span below the value) to ten times the value
@@ -77,7 +79,9 @@ export class SteerPanel {
       const { lo, hi, step } = range;
       slider = h("input", { type: "range", name: `${param.key}-slider`, min: lo, max: hi, step, "aria-label": `${label} slider`,
                             "aria-valuetext": "" });
-      input = h("input", { type: "number", name: param.key, step: "any", "aria-label": label, inputmode: "decimal" });
+      // a range open above (friction) takes "inf" too, so its field is text
+      const openAbove = Number(param.max) === Infinity;
+      input = h("input", { type: openAbove ? "text" : "number", name: param.key, step: "any", "aria-label": label, inputmode: "decimal" });
       const sliderValue = () => Number(Number(slider.value).toFixed(decimals(this.rows.get(param.key).range.step)));
       slider.addEventListener("input", () => { input.value = String(sliderValue()); this.settle(param, sliderValue()); });
       slider.addEventListener("change", () => this.settle(param, sliderValue()));
@@ -85,7 +89,8 @@ export class SteerPanel {
       slider.addEventListener("pointerdown", () => { this.rows.get(param.key).held = true; });
       slider.addEventListener("pointerup", () => { this.rows.get(param.key).held = false; this.settle(param, sliderValue()); });
       slider.addEventListener("blur", () => this.flush(param));
-      input.addEventListener("change", () => this.commit(param, input.value === "" ? NaN : Number(input.value)));
+      const read = (text) => (/^\s*\+?inf(inity)?\s*$/i.test(text) && openAbove ? Infinity : text === "" ? NaN : Number(text));
+      input.addEventListener("change", () => this.commit(param, read(input.value)));
     }
     const row = h("div", { class: "steer-row", dataset: { key: param.key }, title: param.description },
       h("label", {}, label, h("span", { class: "range" }, rangeText(param))),

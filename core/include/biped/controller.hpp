@@ -56,6 +56,10 @@ struct ControllerMemory {
   double speed_error_integral = 0.0;
   /// Time of the last regulator update, s.
   double last_regulator_time = 0.0;
+  /// Height of the last foothold, m (0 before the first): the ground the controller plans its
+  /// flight and the swing foot's clearance against. A robot knows it from its leg's kinematics
+  /// at touchdown; it does not see the ground ahead.
+  double ground_height = 0.0;
 };
 
 /// Joint efforts for the current state.

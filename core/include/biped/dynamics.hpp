@@ -124,6 +124,12 @@ Vec2 cm_velocity(const MassMatrix& m, const VecQ& qd);
 Accel solve_dynamics(const MassMatrix& m, const VecQ& q, const VecQ& qd, const VecQ& rhs,
                      const Trig& trig, int leg);
 
+/// Accelerations with foot `leg` sliding on a ground line of unit normal `n` and tangent `t`:
+/// only its normal acceleration is held at zero, and the ground's force is lambda_n (n - mu_s t),
+/// Coulomb's friction opposing a slide along s t (`mu_s` = mu s, s = +-1).
+Accel solve_sliding_dynamics(const MassMatrix& m, const VecQ& q, const VecQ& qd, const VecQ& rhs,
+                             const Trig& trig, int leg, const Vec2& n, const Vec2& t, double mu_s);
+
 /// Flight: all 7 DOF free.
 Accel flight_dynamics(const Model& model, const VecQ& q, const VecQ& qd, const VecQ& tau);
 /// Stance on foot `leg`: the foot's acceleration is held at zero.
@@ -140,9 +146,24 @@ struct Impact {
   bool sticks = true;
   /// Kinetic energy lost, J (never negative).
   double energy_loss = 0.0;
+  /// With finite friction: 0 when the foot sticks; +1 or -1 when the impact ends with the foot
+  /// sliding forward or backward along the ground's tangent (stance begins sliding).
+  int slide = 0;
+  /// The impact "jammed": sliding could not stop the foot's approach (a Painleve-type case),
+  /// so it ended with the sticking impulse.
+  bool jammed = false;
 };
 
 /// Unilateral plastic impact of foot `leg` with rigid, no-slip ground.
 Impact touchdown_impact(const Model& model, const VecQ& q, const VecQ& qd, int leg);
+
+/// The same impact on a ground line of unit normal `n` with Coulomb friction `mu` (may be
+/// +infinity: then exactly the no-slip impact above when n = (0, 1)). Routh's incremental
+/// method for one point contact: the foot's velocity moves linearly with the impulse, sliding
+/// impulse on the friction cone's edge until the normal approach ends (plastic: no restitution)
+/// or the slide stops; a stopped slide sticks if the sticking impulse lies inside the cone and
+/// reverses otherwise (docs/model.md). Every increment does non-positive work.
+Impact touchdown_impact(const Model& model, const VecQ& q, const VecQ& qd, int leg, const Vec2& n,
+                        double mu);
 
 }  // namespace biped

@@ -106,6 +106,12 @@ struct OrbitOptions {
   const std::atomic<bool>* cancel = nullptr;
 };
 
+/// Checks what find_orbit is given: period in [1, 16], tolerance in [1e-14, 1], max_iterations
+/// in [1, 1000], jacobian_step in [1e-10, 1e-2], warmup_steps in [0, 10000]. Throws
+/// InvalidParameter naming the option ("period", "tolerance", "max_iterations",
+/// "jacobian_step", "warmup") and its range.
+void check_orbit_options(const OrbitOptions& options);
+
 struct Orbit {
   bool converged = false;
   std::string why;  // when not converged

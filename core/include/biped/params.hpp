@@ -4,6 +4,9 @@
 // One registry names every key with its unit, range and default; the command-line runner, the
 // server and the viewer's forms are all built from it.
 
+#include <array>
+#include <limits>
+#include <memory>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -17,6 +20,30 @@ enum class ControllerMode { kPaper = 0, kRegulated = 1 };
 /// How the paper-mode controller picks the touchdown angle.
 enum class TouchdownPolicy { kFixed = 0, kMirror = 1 };
 enum class IntegratorKind { kRk4 = 0, kDopri5 = 1 };
+/// The ground profile a run has (biped/terrain.hpp builds it from TerrainParams).
+enum class TerrainKind { kFlat = 0, kGrade = 1, kStep = 2, kRough = 3, kProfile = 4 };
+
+/// The ground under a run. Fixed when the run starts.
+struct TerrainParams {
+  TerrainKind kind = TerrainKind::kFlat;
+  /// x where the grade, the step or the rough stretch begins, m.
+  double start = 5.0;
+  /// Grade: rise over run (0.05 is a 5 % uphill; negative runs downhill).
+  double grade = 0.05;
+  /// Step: height change at `start`, m (negative: a step down).
+  double step = -0.05;
+  /// Rough: largest height above or below the flat ground, m.
+  double roughness = 0.02;
+  /// Rough: distance between its vertices, m.
+  double spacing = 0.25;
+  /// Grade and rough: length of the stretch, m (flat after it).
+  double length = 200.0;
+  /// Rough: the generator's seed (the same seed, the same ground).
+  double seed = 1.0;
+  /// Profile: its vertices (x, z), m, in order (biped-sim --terrain FILE, createRun.terrain).
+  /// Shared, so a copy of a configuration does not copy them.
+  std::shared_ptr<const std::vector<std::array<double, 2>>> points;
+};
 
 /// Controller parameters. Every field may change between steps.
 struct ControlParams {
@@ -66,6 +93,13 @@ struct ControlParams {
   double extension_kp = 0.5;
   /// Regulator: the swing foot keeps at least this height above the ground in stance, m.
   double ground_clearance = 0.08;
+  /// Coulomb friction coefficient mu between foot and ground; +infinity (the default) is the
+  /// paper's "friction sufficient to avoid slip". The ground's property, kept here because the
+  /// regulated controller is told it: it plans within friction_share of it.
+  double friction_coefficient = std::numeric_limits<double>::infinity();
+  /// Regulator: the fraction of mu its touchdown angle and stance hip torque keep the planned
+  /// ground force within (finite mu only; 0: it ignores mu, as before it was told).
+  double friction_share = 0.9;
 };
 
 /// Everything that defines a run.
@@ -91,6 +125,9 @@ struct RunConfig {
   /// push of a given duration is two changes, on and off (Run::push).
   double push_force_x = 0.0;
   double push_force_z = 0.0;
+  /// The run ends as a fall (the foot slid away) when a stance foot has slid this far, m.
+  double max_slip = 0.2;
+  TerrainParams terrain;
 };
 
 enum class ParamKind { kNumber, kChoice };
@@ -103,7 +140,7 @@ struct ParamSpec {
   ParamKind kind = ParamKind::kNumber;
   double min = 0.0;
   double max = 0.0;
-  /// True when `min` itself is not allowed.
+  /// True when `min` itself is not allowed. `max` may be +infinity (then allowed, as "inf").
   bool min_exclusive = false;
   /// True when the key can change while a run is going.
   bool live = true;

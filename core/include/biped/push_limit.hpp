@@ -76,4 +76,30 @@ PushLimit find_push_limit(const std::shared_ptr<const Model>& model, const RunSp
 
 void check_push_limit_options(const PushLimitOptions& options);
 
+/// Where the gait stops surviving as one parameter goes from a value it survives to one it falls
+/// at: the smallest friction coefficient, the steepest grade, the highest step.
+struct ParameterLimit {
+  std::string key;
+  /// False when there is no bracket (`why`: the run falls at `survives_at`, or survives
+  /// `falls_at`).
+  bool found = false;
+  std::string why;
+  /// The value nearest the boundary found to survive the whole run, and the nearest found to fall.
+  double survives = 0.0;
+  double falls = 0.0;
+  /// The fall at `falls`: its reason and simulated time, s.
+  std::string fall_reason;
+  double fall_time = 0.0;
+  int trials = 0;
+  double wall_seconds = 0.0;
+};
+
+/// The boundary in `key` between a run of `spec` that lasts its whole duration and one that
+/// falls, by bisection between `survives_at` and `falls_at` (assumed monotonic between them:
+/// the bracket found is one boundary). Each trial sets `key` before the run starts (live or
+/// not). A bad key or value throws InvalidParameter naming it; the spec must have a duration.
+ParameterLimit find_parameter_limit(const std::shared_ptr<const Model>& model, const RunSpec& spec,
+                                    const std::string& key, double survives_at, double falls_at,
+                                    int bisections = 12, const std::atomic<bool>* cancel = nullptr);
+
 }  // namespace biped

@@ -135,6 +135,28 @@ class Run {
   };
   PushTimes push(double force_x, double force_z, double duration);
   static constexpr double kMaxPushSeconds = 10.0;
+  /// A push and what followed it: pushes are told from the push force turning on and off
+  /// (Run::push, a client's changes of push_force_x/z, a replay's), and the run recovers when
+  /// the CM's forward speed at kRecoverHold flight apexes in a row after the push's end is
+  /// within kRecoverTolerance of its speed at the last apex before the push.
+  struct PushRecord {
+    double start = 0.0;
+    double end = std::nan("");  // s; NaN while the push is on
+    double force_x = 0.0, force_z = 0.0;
+    /// CM forward speed at the last apex before the push (or at its start), m/s.
+    double speed_before = 0.0;
+    /// Apexes after the end until the speed was back (the first of the kRecoverHold); -1
+    /// while it is not (yet).
+    int recovery_steps = -1;
+    /// The run fell before it recovered.
+    bool fell = false;
+    int apexes_after = 0;
+    int within = 0;
+  };
+  static constexpr double kRecoverTolerance = 0.05;
+  static constexpr int kRecoverHold = 3;
+  /// Every push so far, in order (a push that replaced another ends that one).
+  const std::vector<PushRecord>& pushes() const { return pushes_; }
   /// Starts the run again from its spec: tick 0, empty change log and step log.
   void reset();
 
@@ -162,6 +184,9 @@ class Run {
  private:
   void apply(const LiveChange& c);
   void collect(const Event& e);
+  // pushes begin and end with the push force; at an apex, recovery is checked
+  void track_push();
+  void on_apex();
 
   std::shared_ptr<const Model> model_;
   RunSpec spec_;
@@ -175,11 +200,19 @@ class Run {
   std::vector<LiveChange> pending_;
   std::vector<StepMetrics> steps_;
   std::vector<Event> events_;
+  std::vector<PushRecord> pushes_;
+  // CM forward speed at the latest apex (NaN before the first), m/s
+  double last_apex_vx_ = std::nan("");
 };
 
 /// Parses "T:KEY=VALUE" (a live change at simulated time T s, on the 1 ms grid). Throws
 /// InvalidParameter("change", ...) naming what is wrong.
 LiveChange parse_change(const std::string& text);
+
+/// Checks that every change of a run of `config` falls before its end (config.duration s; an
+/// open-ended run takes any). Throws InvalidParameter("change", ...) naming the first that does
+/// not.
+void check_change_times(const RunConfig& config, const std::vector<LiveChange>& changes);
 
 /// Parses "T:FX,FZ,DURATION" (a push of force (FX, FZ) N on the torso from simulated time T s
 /// for DURATION s, both on the 1 ms grid) into the four changes Run::push makes: push_force_x

@@ -22,6 +22,7 @@
 #include "biped/dynamics.hpp"
 #include "biped/params.hpp"
 #include "biped/step_metrics.hpp"
+#include "biped/terrain.hpp"
 
 namespace biped {
 
@@ -34,6 +35,8 @@ enum class FallReason {
   kLegLengthLimit,    // a leg left the prismatic joint's range
   kNumerical,         // a NaN or infinity in the state
   kEventChatter,      // events kept firing without time advancing (e.g. a foot chattering)
+  kFootSlid,          // the stance foot slid max_slip, or off the edge of a step
+  kTripped,           // a landing foot struck a step's riser instead of its tread
 };
 const char* to_string(FallReason reason);
 const char* to_string(Phase phase);
@@ -47,6 +50,11 @@ enum class EventType {
   kFall,           // the run ended; `reason`
   kParamChange,    // a scheduled or live parameter change took effect; `key`, `value`
   kFinished,       // the requested duration was reached
+  kSlipStart,      // the stance foot began to slide (friction reached mu F_n); `leg`, `value` the
+                   // slide's direction along the ground's tangent (+1 forward, -1 backward)
+  kSlipEnd,        // the stance foot stopped sliding and sticks again; `leg`, `value` the
+                   // distance it slid, m
+  kPushRecovered,  // after a push, the speed is back (Run::pushes); `value` the apexes it took
 };
 const char* to_string(EventType type);
 
@@ -89,6 +97,19 @@ struct State {
   Vec2 push_origin = Vec2::Zero();
   /// Ground force on the stance foot at the current time, N.
   Vec2 grf = Vec2::Zero();
+  /// Stance with finite friction: 0 while the foot sticks, +1 or -1 while it slides forward or
+  /// backward along the ground's tangent.
+  int slide = 0;
+  /// The ground segment under the stance foot (biped/terrain.hpp; -1 on flat ground), and its
+  /// unit normal and tangent.
+  int ground_segment = -1;
+  Vec2 ground_normal = Vec2(0.0, 1.0);
+  Vec2 ground_tangent = Vec2(1.0, 0.0);
+  /// Energy friction took out in slides since the start, J (never negative).
+  double friction_loss = 0.0;
+  /// The current slide: the foot's position along the tangent and the time when it began.
+  double slide_origin = 0.0;
+  double slide_start = 0.0;
   bool fallen = false;
   bool finished = false;
   FallReason fall_reason = FallReason::kNone;
@@ -123,13 +144,15 @@ struct Frame {
   double eri = 0.0;
   /// Touchdowns so far.
   int steps = 0;
+  /// The stance foot slides: +1 forward, -1 backward, 0 when it sticks or in flight.
+  int slide = 0;
 };
 
 class Simulation {
  public:
   static constexpr int kMaxEventsPerAdvance = 64;
   /// Event functions located in time (touchdowns, apex, release, unloading, the fall limits).
-  static constexpr int kEventSlots = 8;
+  static constexpr int kEventSlots = 11;
 
   /// Validates `config` (throws `InvalidParameter`) and places the biped at a flight apex.
   Simulation(std::shared_ptr<const Model> model, RunConfig config,
@@ -177,6 +200,12 @@ class Simulation {
   /// Work done on the biped by pushes since the start, J. A push's force is constant between
   /// two ticks, so its work is exactly the force times its point's displacement.
   double external_work() const;
+  /// Kinetic energy friction dissipated so far, J.
+  double friction_loss() const { return state_.friction_loss; }
+  /// The run's ground profile, or nullptr for flat ground.
+  const Terrain* terrain() const { return terrain_.get(); }
+  /// Ground height under x, m.
+  double ground_height(double x) const { return terrain_ ? terrain_->height(x) : 0.0; }
   /// Number of dynamics evaluations so far.
   std::uint64_t evaluations() const { return evaluations_; }
 
@@ -189,10 +218,25 @@ class Simulation {
   void apply_event(int which);
   void project_stance();
   void project_onto_stance(Y& y) const;
+  // the foot slides from now on, along s times the ground's tangent
+  void start_slide(int s);
+  // the direction a slide from rest takes (preferred first), or 0 when neither is consistent
+  int slide_direction(int preferred);
+  // the current slide's distance so far, m
+  double slide_distance_now() const;
+  // closes the current slide's distance and time into the step's metrics
+  void settle_slide();
+  // the ground force of the stance with the foot pinned where it is now
+  Vec2 pinned_grf();
+  // friction and normal components of a ground force in the stance segment's frame
+  double tangential(const Vec2& f) const;
+  double normal_component(const Vec2& f) const;
   void emit(const Event& e);
   void fall(FallReason reason);
   void sample_speed();
-  void track_stance_forces();
+  // the stance's forces now, into the step's metrics; a sticking foot whose force left the cone
+  // starts to slide unless `may_slide` is false
+  void track_stance_forces(bool may_slide = true);
   void apply_schedule();
   // closes the work of the push in effect before its force changes
   void settle_push_work();
@@ -202,6 +246,11 @@ class Simulation {
 
   std::shared_ptr<const Model> model_;
   RunConfig config_;
+  std::shared_ptr<const Terrain> terrain_;
+  // the slide began from rest at the start of the coming step
+  bool slide_from_rest_ = false;
+  // friction loss at the current stance's touchdown, for the step's share
+  double stance_friction_start_ = 0.0;
   std::vector<ScheduledChange> schedule_;
   size_t next_scheduled_ = 0;
   State state_;
@@ -216,7 +265,7 @@ class Simulation {
   // parameters change
   mutable bool cache_valid_ = false;
   mutable double cache_t_ = 0.0;
-  mutable Eigen::Matrix<double, 2 * kDof + 1, 1> cache_y_, cache_dy_;
+  mutable Eigen::Matrix<double, 2 * kDof + 2, 1> cache_y_, cache_dy_;
   mutable Vec2 cache_grf_ = Vec2::Zero();
   // the mass matrix of the last stance projection, keyed by the shape coordinates q[2..6] it
   // depends on (the projection moves only the hip): the event check that follows evaluates the

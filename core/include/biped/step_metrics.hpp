@@ -49,7 +49,11 @@
   X(double, impulse_z, impulse_z, 0.0, "N s", "upward touchdown impulse on the foot")              \
   X(double, impact_loss, impact_loss, 0.0, "J", "kinetic energy the touchdown impact lost")        \
   X(bool, unloaded, unloaded, false, "",                                                           \
-    "the stance ended because the ground force vanished, not on the controller's release")
+    "the stance ended because the ground force vanished, not on the controller's release")       \
+  X(int, slips, slips, 0, "", "times the stance foot began to slide (finite friction)")            \
+  X(double, slip_distance, slip_distance, 0.0, "m", "distance the stance foot slid")               \
+  X(double, slip_time, slip_time, 0.0, "s", "time the stance foot spent sliding")                  \
+  X(double, friction_loss, friction_loss, 0.0, "J", "energy friction took out in the stance")
 
 namespace biped {
 

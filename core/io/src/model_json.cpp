@@ -1,5 +1,7 @@
 #include "biped/io/model_json.hpp"
 
+#include "biped/terrain.hpp"
+
 #include <fstream>
 #include <sstream>
 #include <utility>
@@ -56,6 +58,37 @@ Model load_model_file(const std::string& path) {
     throw InvalidParameter("model_file", "'" + path + "' is not valid JSON: " + e.what());
   }
   return Model(model_params_from_json(j));
+}
+
+std::shared_ptr<const std::vector<std::array<double, 2>>> load_terrain_file(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw InvalidParameter("terrain", "cannot open '" + path + "'");
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(in);
+  } catch (const nlohmann::json::exception& e) {
+    throw InvalidParameter("terrain", "'" + path + "' is not valid JSON: " + e.what());
+  }
+  if (j.is_object() && j.contains("vertices")) j = j["vertices"];
+  if (!j.is_array()) {
+    throw InvalidParameter("terrain", "'" + path + "' must hold an array of [x, z] vertices (or {\"vertices\": [...]})");
+  }
+  auto points = std::make_shared<std::vector<std::array<double, 2>>>();
+  for (size_t i = 0; i < j.size(); ++i) {
+    const nlohmann::json& v = j[i];
+    if (!v.is_array() || v.size() != 2 || !v[0].is_number() || !v[1].is_number()) {
+      throw InvalidParameter("terrain", "'" + path + "': vertex " + std::to_string(i) + " must be [x, z], two numbers in m");
+    }
+    points->push_back({v[0].get<double>(), v[1].get<double>()});
+  }
+  std::vector<Eigen::Vector2d> check;
+  for (const auto& p : *points) check.emplace_back(p[0], p[1]);
+  try {
+    Terrain t(std::move(check));
+  } catch (const InvalidParameter& e) {
+    throw InvalidParameter("terrain", "'" + path + "': " + std::string(e.what()).substr(std::string("terrain: ").size()));
+  }
+  return points;
 }
 
 nlohmann::json model_params_to_json(const ModelParams& p) {

@@ -8,22 +8,47 @@ namespace biped::io {
 const std::string& csv_header() {
   static const std::string header =
       "t,x,z,vx,vz,pitch,phase,stance_leg,leg_angle,leg_length,grf_x,grf_z,eri,"
-      "hip_x,hip_z,angle_0,angle_1,length_0,length_1";
+      "hip_x,hip_z,angle_0,angle_1,length_0,length_1,slide";
   return header;
 }
 
-std::string csv_row(const Frame& f, int landing_leg) {
+CsvValues csv_values(const Frame& f, int landing_leg) {
   const int leg = f.stance_leg >= 0 ? f.stance_leg : landing_leg;
+  return {f.t,
+          f.cm.x(),
+          f.cm.y(),
+          f.cm_velocity.x(),
+          f.cm_velocity.y(),
+          f.pitch,
+          static_cast<double>(f.phase),
+          static_cast<double>(f.stance_leg),
+          f.leg_angle[leg],
+          f.leg_length[leg],
+          f.grf.x(),
+          f.grf.y(),
+          f.eri,
+          f.hip.x(),
+          f.hip.y(),
+          f.leg_angle[0],
+          f.leg_angle[1],
+          f.leg_length[0],
+          f.leg_length[1],
+          static_cast<double>(f.slide)};
+}
+
+std::string csv_row(const CsvValues& v) {
+  const Phase phase = v[kCsvPhaseColumn] == 0.0 ? Phase::kFlight : Phase::kStance;
   char buf[512];
   std::snprintf(buf, sizeof buf,
                 "%.6f,%.9g,%.9g,%.9g,%.9g,%.9g,%s,%d,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,"
-                "%.9g,%.9g,%.9g",
-                f.t, f.cm.x(), f.cm.y(), f.cm_velocity.x(), f.cm_velocity.y(), f.pitch,
-                to_string(f.phase), f.stance_leg, f.leg_angle[leg], f.leg_length[leg], f.grf.x(),
-                f.grf.y(), f.eri, f.hip.x(), f.hip.y(), f.leg_angle[0], f.leg_angle[1],
-                f.leg_length[0], f.leg_length[1]);
+                "%.9g,%.9g,%.9g,%d",
+                v[0], v[1], v[2], v[3], v[4], v[5], to_string(phase),
+                static_cast<int>(v[kCsvStanceLegColumn]), v[8], v[9], v[10], v[11], v[12], v[13],
+                v[14], v[15], v[16], v[17], v[18], static_cast<int>(v[kCsvSlideColumn]));
   return buf;
 }
+
+std::string csv_row(const Frame& f, int landing_leg) { return csv_row(csv_values(f, landing_leg)); }
 
 namespace {
 nlohmann::json number(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
@@ -69,7 +94,8 @@ StepMetrics step_from_json(const nlohmann::json& j) {
 nlohmann::json config_json(const RunConfig& config) {
   nlohmann::json j = nlohmann::json::object();
   for (const ParamSpec& spec : param_specs()) {
-    if (spec.kind == ParamKind::kChoice) {
+    // a choice by name, and a number JSON cannot hold (friction's "inf") as its text
+    if (spec.kind == ParamKind::kChoice || !std::isfinite(get_param(config, spec.key))) {
       j[spec.key] = get_param_text(config, spec.key);
     } else {
       j[spec.key] = get_param(config, spec.key);
@@ -109,6 +135,7 @@ nlohmann::json summary_json(const Run& run, const StatsOptions& options) {
   j["energy"] = {{"mechanical", sim.energy()},
                  {"actuator_work", s.actuator_work},
                  {"impact_loss", s.impact_loss},
+                 {"friction_loss", s.friction_loss},
                  {"external_work", sim.external_work()}};
   j["config"] = config_json(sim.config());
   nlohmann::json changes = nlohmann::json::array();
@@ -119,6 +146,17 @@ nlohmann::json summary_json(const Run& run, const StatsOptions& options) {
                        {"value", c.is_text ? nlohmann::json(c.text) : nlohmann::json(c.number)}});
   }
   j["changes"] = std::move(changes);
+  nlohmann::json pushes = nlohmann::json::array();
+  for (const Run::PushRecord& p : run.pushes()) {
+    pushes.push_back({{"start", p.start},
+                      {"end", number(p.end)},
+                      {"force_x", p.force_x},
+                      {"force_z", p.force_z},
+                      {"speed_before", p.speed_before},
+                      {"recovery_steps", p.recovery_steps < 0 ? nlohmann::json() : nlohmann::json(p.recovery_steps)},
+                      {"fell", p.fell}});
+  }
+  j["pushes"] = std::move(pushes);
   j["stats"] = stats_json(run.stats(options), options);
   nlohmann::json arr = nlohmann::json::array();
   for (const StepMetrics& st : run.steps()) arr.push_back(step_to_json(st));

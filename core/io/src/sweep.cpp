@@ -1,6 +1,7 @@
 #include "biped/io/sweep.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <charconv>
 #include <cmath>
 #include <complex>
@@ -8,6 +9,7 @@
 #include <fstream>
 #include <mutex>
 #include <sstream>
+#include <thread>
 
 #include "biped/io/model_json.hpp"
 #include "biped/io/run_record.hpp"
@@ -470,7 +472,7 @@ nlohmann::ordered_json sweep_description(const SweepSpec& spec, const Model& mod
   ordered parameters = ordered::object();
   // numbers as JSON numbers: their shortest text reads back to the same double
   for (const ParamSpec& p : param_specs()) {
-    if (p.kind == ParamKind::kChoice) {
+    if (p.kind == ParamKind::kChoice || !std::isfinite(get_param(base, p.key))) {
       parameters[p.key] = get_param_text(base, p.key);
     } else {
       parameters[p.key] = get_param(base, p.key);
@@ -513,6 +515,40 @@ std::pair<int, int> parse_shard(const std::string& text) {
     throw InvalidParameter("shard", "expected i/N with 0 <= i < N, got '" + text + "'");
   }
   return {i, n};
+}
+
+std::string sweep_table(const SweepSpec& spec, const std::shared_ptr<const Model>& model, int jobs,
+                        const SweepProgress& on_point) {
+  const std::vector<SweepPoint>& mine = spec.points;  // only the shard's were made
+  std::vector<std::string> rows(mine.size());
+  std::atomic<std::size_t> next{0};
+  std::size_t done = 0;
+  std::mutex progress_mu;
+  std::atomic<bool> failed{false};  // a point failed: the others stop, its error is thrown
+  std::exception_ptr error;
+  std::mutex error_mu;
+  auto worker = [&] {
+    try {
+      for (std::size_t k; !failed && (k = next.fetch_add(1)) < mine.size();) {
+        rows[k] = point_csv_row(spec, mine[k], model);
+        std::lock_guard lock(progress_mu);
+        ++done;
+        if (on_point) on_point(done, mine.size());
+      }
+    } catch (...) {
+      failed = true;
+      std::lock_guard lock(error_mu);
+      if (!error) error = std::current_exception();
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < std::min<int>(jobs, static_cast<int>(mine.size())); ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+  if (error) std::rethrow_exception(error);
+  std::string table = sweep_csv_header(spec) + "\n";
+  for (const std::string& r : rows) table += r + "\n";
+  return table;
 }
 
 }  // namespace biped::io

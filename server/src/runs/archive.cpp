@@ -121,6 +121,7 @@ ArchivedRun Archive::from_recording(const std::string& id, const std::filesystem
   v1::RunInfo& out = a.info;
   const nlohmann::json& h = rec.header;
   out.set_run_id(id);
+  out.set_server_instance_id(text_of(h, "server_instance_id"));
   out.set_scenario(text_of(h, "scenario"));
   v1::Pacing pacing = v1::PACING_REALTIME;
   v1::Pacing_Parse(text_of(h, "pacing"), &pacing);
@@ -152,6 +153,7 @@ ArchivedRun Archive::from_recording(const std::string& id, const std::filesystem
   RunConfig final_config;
   if (recorded_config(rec, t_end, final_config)) {
     add_params(final_config, out);
+    add_param_summary(out);
   } else {
     spdlog::warn("recording {}: its request cannot be resolved by this build; run {} is listed "
                  "without parameters and its summary cannot be replayed", file.string(), id);

@@ -11,7 +11,8 @@ namespace {
 
 bool part_of_the_past(EventType t) {
   return t == EventType::kTouchdown || t == EventType::kLiftoff || t == EventType::kStepComplete ||
-         t == EventType::kApex || t == EventType::kScuff || t == EventType::kParamChange;
+         t == EventType::kApex || t == EventType::kScuff || t == EventType::kParamChange ||
+         t == EventType::kSlipStart || t == EventType::kSlipEnd || t == EventType::kPushRecovered;
 }
 
 class HistoryJob : public std::enable_shared_from_this<HistoryJob> {

@@ -1,6 +1,11 @@
 #include "resolve.hpp"
 
+#include <array>
+#include <memory>
 #include <sstream>
+#include <vector>
+
+#include "biped/terrain.hpp"
 
 #include "biped/server/request_error.hpp"
 #include "wire.hpp"
@@ -16,8 +21,29 @@ Resolved resolve(const v1::CreateRunRequest& req, const Model& model, const std:
     throw RequestError("unknown_scenario", e.what(), field + ".scenario");
   }
   out.config = out.scenario->config;
+  if (req.terrain_size() > 0) {
+    auto points = std::make_shared<std::vector<std::array<double, 2>>>();
+    std::vector<Eigen::Vector2d> vertices;
+    for (const v1::Vec2& v : req.terrain()) {
+      points->push_back({v.x(), v.z()});
+      vertices.emplace_back(v.x(), v.z());
+    }
+    try {
+      Terrain check(std::move(vertices));
+    } catch (const InvalidParameter& e) {
+      throw RequestError("invalid_parameter", field + ".terrain: " + std::string(e.what()).substr(9), field + ".terrain");
+    }
+    out.config.terrain.points = std::move(points);
+    out.config.terrain.kind = TerrainKind::kProfile;
+  }
   for (int i = 0; i < req.params_size(); ++i) {
     set_from(out.config, model, req.params(i), field + ".params[" + std::to_string(i) + "]");
+  }
+  if (req.terrain_size() > 0 && out.config.terrain.kind != TerrainKind::kProfile) {
+    throw RequestError("invalid_value",
+                       field + ".terrain: vertices are given but the parameters set terrain to '" +
+                           get_param_text(out.config, "terrain") + "'",
+                       field + ".terrain");
   }
   try {
     if (!req.integrator().empty()) biped::set_param(out.config, model, "integrator", req.integrator());

@@ -25,6 +25,12 @@ v1::EventType event_type(EventType t) {
       return v1::EVENT_TYPE_PARAM_CHANGE;
     case EventType::kFinished:
       return v1::EVENT_TYPE_FINISHED;
+    case EventType::kSlipStart:
+      return v1::EVENT_TYPE_SLIP_START;
+    case EventType::kSlipEnd:
+      return v1::EVENT_TYPE_SLIP_END;
+    case EventType::kPushRecovered:
+      return v1::EVENT_TYPE_PUSH_RECOVERED;
   }
   return v1::EVENT_TYPE_UNSPECIFIED;
 }
@@ -42,6 +48,9 @@ void to_proto(const Event& e, v1::Event& out) {
   }
   if (e.type == EventType::kParamChange && e.key != nullptr) {
     out.set_key(e.key);
+    out.set_value(e.value);
+  }
+  if (e.type == EventType::kSlipStart || e.type == EventType::kSlipEnd || e.type == EventType::kPushRecovered) {
     out.set_value(e.value);
   }
 }
@@ -73,6 +82,16 @@ void set_from(RunConfig& config, const Model& model, const v1::ParamValue& p, co
   }
 }
 
+void add_terrain(const RunConfig& config, v1::RunInfo& out) {
+  const std::shared_ptr<const Terrain> terrain = Terrain::from_config(config);
+  if (!terrain) return;
+  for (const Eigen::Vector2d& p : terrain->vertices()) {
+    v1::Vec2* v = out.add_terrain();
+    v->set_x(p.x());
+    v->set_z(p.y());
+  }
+}
+
 void add_params(const RunConfig& config, v1::RunInfo& out) {
   for (const ParamSpec& spec : param_specs()) {
     v1::ParamValue* p = out.add_params();
@@ -82,6 +101,25 @@ void add_params(const RunConfig& config, v1::RunInfo& out) {
     } else {
       p->set_number(get_param(config, spec.key));
     }
+  }
+}
+
+void add_param_summary(v1::RunInfo& out) {
+  static const RunConfig defaults{};
+  out.clear_controller();
+  out.clear_changed_params();
+  for (const v1::ParamValue& p : out.params()) {
+    const ParamSpec* spec = find_param(p.key());
+    if (spec == nullptr) continue;
+    bool is_default = false;
+    if (spec->kind == ParamKind::kChoice) {
+      is_default = p.has_text() && p.text() == get_param_text(defaults, spec->key);
+      if (spec->key == "controller") out.set_controller(p.text());
+    } else {
+      // exact: a default stays bit for bit the default unless it is changed
+      is_default = p.has_number() && p.number() == get_param(defaults, spec->key);
+    }
+    if (!is_default) *out.add_changed_params() = p;
   }
 }
 

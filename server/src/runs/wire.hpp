@@ -26,6 +26,11 @@ ParamSetting setting_of(const v1::ParamValue& p, const std::string& path);
 void set_from(RunConfig& config, const Model& model, const v1::ParamValue& p, const std::string& path);
 /// Every parameter's value in `config`, as RunInfo lists them.
 void add_params(const RunConfig& config, v1::RunInfo& out);
+/// RunInfo's short form of its `params`: `controller` and `changed_params` (the values that
+/// differ from the defaults hello states). Leaves both empty when `out` has no params.
+void add_param_summary(v1::RunInfo& out);
+/// The run's ground profile (its vertices; none for flat ground).
+void add_terrain(const RunConfig& config, v1::RunInfo& out);
 /// A periodic orbit (at a continuation's parameter `value`).
 void to_proto(const Orbit& orbit, double value, v1::OrbitInfo& out);
 void to_proto(const Bifurcation& b, v1::Bifurcation& out);

@@ -33,8 +33,9 @@ namespace biped::server::recording {
 
 /// The first bytes of every recording.
 inline constexpr std::string_view kMagic = "BIPEDRUN";
-/// The header's `format`; a reader refuses another.
-inline constexpr int kFormat = 1;
+/// The header's `format` (2: a row's phase also says whether the stance foot slides); a reader
+/// takes every format up to it and refuses another.
+inline constexpr int kFormat = 2;
 /// Trajectory rows per record: at most 100 ms of simulated time is staged in memory.
 inline constexpr std::uint32_t kRowsPerRecord = 100;
 /// Largest payload a reader accepts, bytes (a record this long is damage, not data).

@@ -29,6 +29,7 @@
 //   }
 
 #include <cstddef>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -131,6 +132,16 @@ SweepRow run_point(const SweepSpec& spec, const SweepPoint& point,
 /// what `biped-sim sweep` and the server's sweeps write.
 std::string point_csv_row(const SweepSpec& spec, const SweepPoint& point,
                           const std::shared_ptr<const Model>& model);
+
+/// Called after each point a sweep_table computes: points done so far, points in all.
+using SweepProgress = std::function<void(std::size_t done, std::size_t total)>;
+
+/// Computes the points of `spec` (the shard's that were parsed) on `jobs` threads (at least 1;
+/// the calling thread is one of them) and gives the table, header first, one line a row in
+/// index order: what `biped-sim sweep` writes. `on_point` is called from the computing threads,
+/// one call at a time. When a point fails the others stop and its error is thrown.
+std::string sweep_table(const SweepSpec& spec, const std::shared_ptr<const Model>& model, int jobs,
+                        const SweepProgress& on_point = {});
 
 /// The results table's header and rows, CSV without a trailing newline.
 std::string sweep_csv_header(const SweepSpec& spec);
