@@ -2,6 +2,9 @@
 add_library(biped_core
   src/model.cpp
   src/dynamics.cpp
+  src/tree.cpp
+  src/tree_models.cpp
+  src/mjcf.cpp
   src/params.cpp
   src/controller.cpp
   src/simulation.cpp

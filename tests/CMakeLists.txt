@@ -28,6 +28,21 @@ target_link_libraries(test_step_metrics PRIVATE biped::core_io)
 biped_test(test_orbit core/test_orbit.cpp)
 biped_test(test_push core/test_push.cpp)
 biped_test(test_ground core/test_ground.cpp)
+biped_test(test_tree core/test_tree.cpp)
+
+# the cross-check against MuJoCo (Debian's libmujoco-dev, scripts/install-deps test); where it
+# is missing, a test that reports itself skipped
+find_path(MUJOCO_INCLUDE_DIR mujoco/mujoco.h)
+find_library(MUJOCO_LIB mujoco)
+if(MUJOCO_INCLUDE_DIR AND MUJOCO_LIB)
+  biped_test(test_mujoco core/test_mujoco.cpp)
+  target_include_directories(test_mujoco SYSTEM PRIVATE ${MUJOCO_INCLUDE_DIR})
+  target_link_libraries(test_mujoco PRIVATE ${MUJOCO_LIB})
+else()
+  add_test(NAME test_mujoco_skipped
+           COMMAND sh -c "echo 'libmujoco-dev not found: skipped (scripts/install-deps test installs it)'; exit 77")
+  set_tests_properties(test_mujoco_skipped PROPERTIES SKIP_RETURN_CODE 77)
+endif()
 biped_test(test_biped_sim_cli core/test_biped_sim_cli.cpp)
 target_link_libraries(test_biped_sim_cli PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_biped_sim_cli PRIVATE BIPED_SIM_PATH="$<TARGET_FILE:biped-sim>")

@@ -1,0 +1,175 @@
+#pragma once
+// Planar kinematic trees from data, and their rigid-body dynamics.
+//
+// A `Tree` is a list of rigid bodies moving in the x-z plane (world frame W: x forward, z up,
+// angles counter-clockwise positive), each attached to its parent (or to the world) by one
+// joint with one coordinate: revolute about the plane's normal, or prismatic along a fixed unit
+// direction in the parent's frame. A floating base is three bodies: an x-slide, a z-slide (both
+// massless) and a pitch hinge. Bodies are listed parents first, so one pass in list order is a
+// pass from the root outwards; coordinate k is body k's joint.
+//
+// The algorithms work on world-aligned vectors referred to each body's own origin (the joint's
+// point), so nothing is ever referred to the world origin: a run 200 m down the track loses no
+// digits. Everything a dynamics evaluation needs lives in fixed-size storage (at most
+// `kMaxTreeDof` coordinates): an evaluation allocates nothing.
+//
+//   forward_kinematics   body angles, origins, velocities and velocity-product accelerations
+//   mass_matrix          composite-rigid-body algorithm (CRBA)
+//   bias_forces          recursive Newton-Euler (RNEA) with qdd = 0: gravity, Coriolis and
+//                        centrifugal terms h(q, qd) of M qdd + h = tau + J^T lambda
+//
+// The model is immutable once built; `TreeKinematics` is the per-evaluation scratch state.
+
+#include <Eigen/Cholesky>
+#include <Eigen/Core>
+#include <array>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "biped/model.hpp"
+
+namespace biped {
+
+/// Largest number of coordinates (and bodies) a tree may have.
+inline constexpr int kMaxTreeDof = 16;
+
+using TreeVec = Eigen::Matrix<double, Eigen::Dynamic, 1, Eigen::ColMajor, kMaxTreeDof, 1>;
+using TreeMat =
+    Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor, kMaxTreeDof, kMaxTreeDof>;
+using TreeRow = Eigen::Matrix<double, 1, Eigen::Dynamic, Eigen::RowMajor, 1, kMaxTreeDof>;
+/// d p_W / dq of a point: 2 rows (x, z), one column per coordinate.
+using PointJacobian = Eigen::Matrix<double, 2, Eigen::Dynamic, Eigen::ColMajor, 2, kMaxTreeDof>;
+
+enum class JointType { kRevolute, kPrismatic };
+
+/// One joint: how a body moves relative to its parent.
+struct TreeJoint {
+  JointType type = JointType::kRevolute;
+  /// Revolute: +1 turns the body counter-clockwise for a growing coordinate, -1 clockwise.
+  double sign = 1.0;
+  /// Prismatic: unit direction of travel in the parent's frame (the body does not turn).
+  Eigen::Vector2d axis = Eigen::Vector2d(1.0, 0.0);
+
+  static TreeJoint revolute(double sign = 1.0) { return {JointType::kRevolute, sign, {1.0, 0.0}}; }
+  static TreeJoint prismatic(const Eigen::Vector2d& axis) { return {JointType::kPrismatic, 1.0, axis}; }
+};
+
+/// One rigid body and the joint that carries it. At zero coordinate the body's frame is its
+/// parent's frame moved to `joint_position`; the joint then turns it about that point
+/// (revolute) or slides it along `axis` (prismatic).
+struct TreeBody {
+  /// Name of the body (its joint, in MJCF, carries the same name).
+  std::string name;
+  /// Index of the parent body, -1 for the world; always less than the body's own index.
+  int parent = -1;
+  TreeJoint joint;
+  /// Where the joint sits in the parent's frame (in W for a root body), m.
+  Eigen::Vector2d joint_position = Eigen::Vector2d::Zero();
+  /// Mass, kg (zero for the massless slides of a floating base).
+  double mass = 0.0;
+  /// Centre of mass in the body's frame, m.
+  Eigen::Vector2d com = Eigen::Vector2d::Zero();
+  /// Rotational inertia about the centre of mass, about the plane's normal, kg m^2.
+  double inertia = 0.0;
+};
+
+/// A named point fixed on a body (a foot, a knee, the hip).
+struct TreePoint {
+  std::string name;
+  int body = 0;
+  /// Position in the body's frame, m.
+  Eigen::Vector2d position = Eigen::Vector2d::Zero();
+};
+
+/// A validated planar tree; immutable, shared by any number of evaluations.
+class Tree {
+ public:
+  /// Validates the bodies (parents listed first, finite non-negative masses and inertias, unit
+  /// prismatic axes, revolute signs of +-1, at most kMaxTreeDof bodies, a positive total mass)
+  /// and the points (on existing bodies, names unique); throws `InvalidParameter` naming the body
+  /// or point. `gravity`, m/s^2, acts along -z.
+  Tree(std::vector<TreeBody> bodies, std::vector<TreePoint> points, double gravity);
+
+  int dof() const noexcept { return static_cast<int>(bodies_.size()); }
+  const std::vector<TreeBody>& bodies() const noexcept { return bodies_; }
+  const std::vector<TreePoint>& points() const noexcept { return points_; }
+  const TreeBody& body(int i) const { return bodies_[static_cast<std::size_t>(i)]; }
+  const TreePoint& point(int i) const { return points_[static_cast<std::size_t>(i)]; }
+  double gravity() const noexcept { return gravity_; }
+  /// Sum of the body masses, kg.
+  double total_mass() const noexcept { return total_mass_; }
+  /// Index of the body (and coordinate) of that name, -1 when there is none.
+  int body_index(std::string_view name) const noexcept;
+  /// Index of the point of that name; throws `InvalidParameter` when there is none.
+  int point_index(std::string_view name) const;
+  /// True when body `ancestor` is `body` or lies on its path to the root.
+  bool supports(int ancestor, int body) const noexcept;
+
+ private:
+  std::vector<TreeBody> bodies_;
+  std::vector<TreePoint> points_;
+  double gravity_;
+  double total_mass_ = 0.0;
+};
+
+/// Positions, velocities and velocity-product accelerations of every body, in W.
+struct TreeKinematics {
+  int n = 0;
+  /// Absolute angle of each body's frame, rad, and its cosine and sine.
+  std::array<double, kMaxTreeDof> angle{}, cos_angle{}, sin_angle{};
+  /// Angular velocity, rad/s, and angular acceleration at qdd = 0, rad/s^2.
+  std::array<double, kMaxTreeDof> omega{}, alpha_bias{};
+  /// Body frame origin in W, m; its velocity, m/s; its acceleration at qdd = 0, m/s^2.
+  std::array<Eigen::Vector2d, kMaxTreeDof> origin{}, velocity{}, accel_bias{};
+  /// Centre of mass in W, m.
+  std::array<Eigen::Vector2d, kMaxTreeDof> com{};
+  /// Prismatic joints: the direction of travel in W (zero for revolute joints).
+  std::array<Eigen::Vector2d, kMaxTreeDof> axis{};
+};
+
+/// One pass from the root: `q` and `qd` have `tree.dof()` entries.
+TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const TreeVec& qd);
+
+/// Joint-space mass matrix M(q), kg and kg m^2 (CRBA); symmetric positive definite when every
+/// coordinate moves some mass.
+TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k);
+/// h(q, qd): gravity, Coriolis and centrifugal generalised forces (RNEA with qdd = 0).
+TreeVec bias_forces(const Tree& tree, const TreeKinematics& k);
+
+/// Position of point `point` in W, m.
+Eigen::Vector2d point_position(const Tree& tree, const TreeKinematics& k, int point);
+/// Its velocity in W, m/s.
+Eigen::Vector2d point_velocity(const Tree& tree, const TreeKinematics& k, int point);
+/// d p_W / dq.
+PointJacobian point_jacobian(const Tree& tree, const TreeKinematics& k, int point);
+/// Jdot qd: the point's acceleration when qdd = 0 (no gravity), m/s^2.
+Eigen::Vector2d point_bias_acceleration(const Tree& tree, const TreeKinematics& k, int point);
+
+/// Whole-tree centre of mass in W, m, and its velocity, m/s.
+Eigen::Vector2d cm_position(const Tree& tree, const TreeKinematics& k);
+Eigen::Vector2d cm_velocity(const Tree& tree, const TreeKinematics& k);
+/// Kinetic energy from the bodies' velocities (not from M), J.
+double kinetic_energy(const Tree& tree, const TreeKinematics& k);
+/// Gravitational potential energy relative to z = 0, J.
+double potential_energy(const Tree& tree, const TreeKinematics& k);
+/// Angular momentum about the whole-tree CM, kg m^2/s, counter-clockwise positive.
+double angular_momentum_about_cm(const Tree& tree, const TreeKinematics& k);
+
+/// qdd of M qdd = rhs (a Cholesky solve in fixed-size storage).
+TreeVec solve_free(const TreeMat& m, const TreeVec& rhs);
+
+/// Accelerations with one point pinned, and the force that pins it.
+struct PinnedAccel {
+  TreeVec qdd;
+  /// Force on the point in W, N.
+  Eigen::Vector2d force = Eigen::Vector2d::Zero();
+};
+
+/// KKT solve of M qdd = rhs + J^T f with J qdd + jdot_qd = 0 (by the Schur complement
+/// J M^-1 J^T). Takes M, J and Jdot qd from any source, so that the same solve can be fed a
+/// second engine's matrices.
+PinnedAccel solve_pinned(const TreeMat& m, const TreeVec& rhs, const PointJacobian& j,
+                         const Eigen::Vector2d& jdot_qd);
+
+}  // namespace biped
