@@ -1,7 +1,9 @@
 // Core throughput: simulated seconds per wall second for the steady run with each integrator,
 // driven as every product path drives it (biped::Run, the 1 ms output tick),
-// the cost of one dynamics evaluation, and the fixed-step method's accuracy against a tight
-// adaptive reference (reported as a counter, in mm, on the RK4 benchmark).
+// the cost of one dynamics evaluation (the closed form, and the generic planar tree for the
+// telescoping and the articulated model: kinematics, M by CRBA, h by RNEA and the solve), and
+// the fixed-step method's accuracy against a tight adaptive reference (reported as a counter,
+// in mm, on the RK4 benchmark).
 //
 //   build/bench/bench_core --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
 
@@ -14,6 +16,8 @@
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
+#include "biped/tree.hpp"
+#include "biped/tree_models.hpp"
 
 namespace {
 
@@ -134,6 +138,64 @@ void BM_StanceDynamics(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_StanceDynamics);
+
+// the generic tree, from the same states (the telescoping one's mapped to relative hip angles)
+struct TreeBench {
+  biped::Tree tree;
+  std::vector<biped::TreeVec> q, qd;
+  biped::TreeVec tau = biped::TreeVec::Constant(biped::kDof, 10.0);
+  int foot;
+  explicit TreeBench(biped::Tree t, bool telescoping) : tree(std::move(t)), foot(tree.point_index("foot_0")) {
+    const RandomStates s;
+    for (std::size_t i = 0; i < s.q.size(); ++i) {
+      biped::TreeVec a = telescoping ? biped::tree_from_telescoping(s.q[i]) : biped::TreeVec(s.q[i]);
+      if (!telescoping) a.tail<2>() << 0.4, 0.7;  // knee flexions
+      q.push_back(a);
+      qd.push_back(s.qd[i]);
+    }
+  }
+};
+
+void tree_flight(benchmark::State& state, const TreeBench& b) {
+  size_t i = 0;
+  for (auto _ : state) {
+    const biped::TreeKinematics k = biped::forward_kinematics(b.tree, b.q[i & 255], b.qd[i & 255]);
+    benchmark::DoNotOptimize(
+        biped::solve_free(biped::mass_matrix(b.tree, k), b.tau - biped::bias_forces(b.tree, k)));
+    ++i;
+  }
+}
+
+void tree_stance(benchmark::State& state, const TreeBench& b) {
+  size_t i = 0;
+  for (auto _ : state) {
+    const biped::TreeKinematics k = biped::forward_kinematics(b.tree, b.q[i & 255], b.qd[i & 255]);
+    benchmark::DoNotOptimize(biped::solve_pinned(biped::mass_matrix(b.tree, k), b.tau - biped::bias_forces(b.tree, k),
+                                                 biped::point_jacobian(b.tree, k, b.foot),
+                                                 biped::point_bias_acceleration(b.tree, k, b.foot)));
+    ++i;
+  }
+}
+
+void BM_TreeFlightDynamics_Telescoping(benchmark::State& state) {
+  tree_flight(state, TreeBench(biped::telescoping_tree(*model()), true));
+}
+BENCHMARK(BM_TreeFlightDynamics_Telescoping);
+
+void BM_TreeStanceDynamics_Telescoping(benchmark::State& state) {
+  tree_stance(state, TreeBench(biped::telescoping_tree(*model()), true));
+}
+BENCHMARK(BM_TreeStanceDynamics_Telescoping);
+
+void BM_TreeFlightDynamics_Articulated(benchmark::State& state) {
+  tree_flight(state, TreeBench(biped::articulated_tree(*model()), false));
+}
+BENCHMARK(BM_TreeFlightDynamics_Articulated);
+
+void BM_TreeStanceDynamics_Articulated(benchmark::State& state) {
+  tree_stance(state, TreeBench(biped::articulated_tree(*model()), false));
+}
+BENCHMARK(BM_TreeStanceDynamics_Articulated);
 
 }  // namespace
 

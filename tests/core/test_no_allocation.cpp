@@ -1,13 +1,17 @@
-// The step loop allocates nothing: global operator new is counted while a run advances.
+// The step loop allocates nothing: global operator new is counted while a run advances, and
+// while the planar trees' dynamics are evaluated.
 
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cmath>
 #include <cstdlib>
 #include <new>
 
 #include "biped/scenario.hpp"
 #include "biped/simulation.hpp"
+#include "biped/tree.hpp"
+#include "biped/tree_models.hpp"
 
 namespace {
 std::atomic<long> g_allocations{0};
@@ -57,6 +61,35 @@ TEST(NoAllocationOnGround, SlidingOnRoughGroundAllocatesNothing) {
   EXPECT_FALSE(sim.state().fallen);
   EXPECT_GT(slips, 3);
   EXPECT_EQ(after - before, 0);
+}
+
+TEST(NoAllocationInTrees, EvaluatingATreesDynamicsAllocatesNothing) {
+  const Model model;
+  for (const Tree& tree : {telescoping_tree(model), articulated_tree(model)}) {
+    const int hip = tree.point_index("hip"), foot = tree.point_index("foot_0");
+    TreeVec q(7), qd(7), tau(7);
+    q << 0.1, 1.0, 0.1, 0.3, -0.3, 0.8, 0.6;
+    qd << 3.0, -1.0, 0.5, 2.0, -2.0, 0.4, -0.4;
+    tau << 0.0, 0.0, 0.0, 30.0, -30.0, 100.0, 50.0;
+    double sink = 0.0;
+    const long before = g_allocations.load();
+    for (int i = 0; i < 100; ++i) {
+      q[kTreeX] += 0.01;
+      const TreeKinematics k = forward_kinematics(tree, q, qd);
+      const TreeMat m = mass_matrix(tree, k);
+      const TreeVec rhs = tau - bias_forces(tree, k);
+      sink += solve_free(m, rhs)[0];
+      const PinnedAccel pinned =
+          solve_pinned(m, rhs, point_jacobian(tree, k, foot), point_bias_acceleration(tree, k, foot));
+      sink += pinned.qdd[0] + pinned.force[1];
+      sink += virtual_leg(tree, k, hip, foot).jacobian(1, 3);
+      sink += cm_velocity(tree, k)[0] + angular_momentum_about_cm(tree, k) + kinetic_energy(tree, k) +
+              potential_energy(tree, k) + point_velocity(tree, k, foot)[0];
+    }
+    const long after = g_allocations.load();
+    EXPECT_TRUE(std::isfinite(sink));
+    EXPECT_EQ(after - before, 0);
+  }
 }
 
 INSTANTIATE_TEST_SUITE_P(BothIntegrators, NoAllocation,

@@ -117,15 +117,15 @@ class Tree {
 struct TreeKinematics {
   int n = 0;
   /// Absolute angle of each body's frame, rad, and its cosine and sine.
-  std::array<double, kMaxTreeDof> angle{}, cos_angle{}, sin_angle{};
+  std::array<double, kMaxTreeDof> angle, cos_angle, sin_angle;
   /// Angular velocity, rad/s, and angular acceleration at qdd = 0, rad/s^2.
-  std::array<double, kMaxTreeDof> omega{}, alpha_bias{};
+  std::array<double, kMaxTreeDof> omega, alpha_bias;
   /// Body frame origin in W, m; its velocity, m/s; its acceleration at qdd = 0, m/s^2.
-  std::array<Eigen::Vector2d, kMaxTreeDof> origin{}, velocity{}, accel_bias{};
+  std::array<Eigen::Vector2d, kMaxTreeDof> origin, velocity, accel_bias;
   /// Centre of mass in W, m.
-  std::array<Eigen::Vector2d, kMaxTreeDof> com{};
+  std::array<Eigen::Vector2d, kMaxTreeDof> com;
   /// Prismatic joints: the direction of travel in W (zero for revolute joints).
-  std::array<Eigen::Vector2d, kMaxTreeDof> axis{};
+  std::array<Eigen::Vector2d, kMaxTreeDof> axis;
 };
 
 /// One pass from the root: `q` and `qd` have `tree.dof()` entries.
