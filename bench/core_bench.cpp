@@ -161,7 +161,7 @@ void tree_flight(benchmark::State& state, const TreeBench& b) {
   for (auto _ : state) {
     const biped::TreeKinematics k = biped::forward_kinematics(b.tree, b.q[i & 255], b.qd[i & 255]);
     benchmark::DoNotOptimize(
-        biped::solve_free(biped::mass_matrix(b.tree, k), b.tau - biped::bias_forces(b.tree, k)));
+        biped::solve_free(b.tree, biped::mass_matrix(b.tree, k), b.tau - biped::bias_forces(b.tree, k)));
     ++i;
   }
 }
@@ -170,7 +170,7 @@ void tree_stance(benchmark::State& state, const TreeBench& b) {
   size_t i = 0;
   for (auto _ : state) {
     const biped::TreeKinematics k = biped::forward_kinematics(b.tree, b.q[i & 255], b.qd[i & 255]);
-    benchmark::DoNotOptimize(biped::solve_pinned(biped::mass_matrix(b.tree, k), b.tau - biped::bias_forces(b.tree, k),
+    benchmark::DoNotOptimize(biped::solve_pinned(b.tree, biped::mass_matrix(b.tree, k), b.tau - biped::bias_forces(b.tree, k),
                                                  biped::point_jacobian(b.tree, k, b.foot),
                                                  biped::point_bias_acceleration(b.tree, k, b.foot)));
     ++i;

@@ -1,6 +1,7 @@
 #include "biped/tree.hpp"
 
 #include <cmath>
+#include <limits>
 #include <sstream>
 
 #include "biped/dynamics.hpp"
@@ -46,6 +47,7 @@ Tree::Tree(std::vector<TreeBody> bodies, std::vector<TreePoint> points, double g
       refuse(name, "a prismatic joint's axis must be a unit vector");
     }
     total_mass_ += b.mass;
+    parents_[static_cast<std::size_t>(i)] = b.parent;
   }
   if (!(total_mass_ > 0.0)) refuse("bodies", "the total mass must be positive");
   for (std::size_t i = 0; i < points_.size(); ++i) {
@@ -73,7 +75,7 @@ int Tree::point_index(std::string_view name) const {
 }
 
 bool Tree::supports(int ancestor, int b) const noexcept {
-  for (; b >= 0; b = body(b).parent) {
+  for (; b >= 0; b = parent(b)) {
     if (b == ancestor) return true;
   }
   return false;
@@ -152,7 +154,7 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
     inertia[ui] = b.inertia + b.mass * d.squaredNorm();
   }
   for (int i = n - 1; i >= 0; --i) {
-    const int p = tree.body(i).parent;
+    const int p = tree.parent(i);
     if (p < 0) continue;
     const auto ui = static_cast<std::size_t>(i), up = static_cast<std::size_t>(p);
     const Vector2d d = k.origin[ui] - k.origin[up];
@@ -177,7 +179,7 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
       force = mass[ui] * k.axis[ui];
     }
     m(i, i) = project(tree, k, i, mom, force);
-    for (int j = i, p = b.parent; p >= 0; j = p, p = tree.body(p).parent) {
+    for (int j = i, p = b.parent; p >= 0; j = p, p = tree.parent(p)) {
       mom += cross(k.origin[static_cast<std::size_t>(j)] - k.origin[static_cast<std::size_t>(p)], force);
       m(i, p) = m(p, i) = project(tree, k, p, mom, force);
     }
@@ -203,7 +205,7 @@ TreeVec bias_forces(const Tree& tree, const TreeKinematics& k) {
   for (int i = n - 1; i >= 0; --i) {
     const auto ui = static_cast<std::size_t>(i);
     h[i] = project(tree, k, i, moment[ui], force[ui]);
-    const int p = tree.body(i).parent;
+    const int p = tree.parent(i);
     if (p < 0) continue;
     const auto up = static_cast<std::size_t>(p);
     moment[up] += moment[ui] + cross(k.origin[ui] - k.origin[up], force[ui]);
@@ -236,7 +238,7 @@ PointJacobian point_jacobian(const Tree& tree, const TreeKinematics& k, int poin
   const Vector2d p = point_position(tree, k, point);
   PointJacobian j(2, k.n);
   j.setZero();
-  for (int b = tree.point(point).body; b >= 0; b = tree.body(b).parent) {
+  for (int b = tree.point(point).body; b >= 0; b = tree.parent(b)) {
     const auto ub = static_cast<std::size_t>(b);
     const TreeBody& body = tree.body(b);
     j.col(b) = body.joint.type == JointType::kRevolute ? Vector2d(body.joint.sign * perp(p - k.origin[ub]))
@@ -298,14 +300,61 @@ double angular_momentum_about_cm(const Tree& tree, const TreeKinematics& k) {
   return l;
 }
 
-TreeVec solve_free(const TreeMat& m, const TreeVec& rhs) { return Eigen::LLT<TreeMat>(m).solve(rhs); }
+namespace {
 
-PinnedAccel solve_pinned(const TreeMat& m, const TreeVec& rhs, const PointJacobian& j,
+// M = L^T D L in place, L unit lower triangular with the tree's sparsity (an entry (i, j) only
+// where j is i's ancestor, so no fill-in): Featherstone's LTDL factorisation, "Rigid Body
+// Dynamics Algorithms" (2008), Table 6.3. Returns false when a pivot is not positive.
+bool factor_ltdl(const Tree& tree, TreeMat& h) {
+  for (int k = static_cast<int>(h.rows()) - 1; k >= 0; --k) {
+    if (!(h(k, k) > 0.0)) return false;
+    const double pivot_inv = 1.0 / h(k, k);
+    for (int i = tree.parent(k); i >= 0; i = tree.parent(i)) {
+      const double a = h(k, i) * pivot_inv;
+      for (int j = i; j >= 0; j = tree.parent(j)) h(i, j) -= a * h(k, j);
+      h(k, i) = a;
+    }
+  }
+  return true;
+}
+
+// x = M^-1 x from the factors
+template <class Column>
+void solve_ltdl(const Tree& tree, const TreeMat& h, Column&& x) {
+  const int n = static_cast<int>(h.rows());
+  for (int i = n - 1; i >= 0; --i) {
+    for (int j = tree.parent(i); j >= 0; j = tree.parent(j)) x[j] -= h(i, j) * x[i];
+  }
+  for (int i = 0; i < n; ++i) x[i] /= h(i, i);
+  for (int i = 0; i < n; ++i) {
+    for (int j = tree.parent(i); j >= 0; j = tree.parent(j)) x[i] -= h(i, j) * x[j];
+  }
+}
+
+TreeMat factored(const Tree& tree, const TreeMat& m) {
+  TreeMat h = m;
+  if (!factor_ltdl(tree, h)) h.setConstant(std::numeric_limits<double>::quiet_NaN());
+  return h;
+}
+
+}  // namespace
+
+TreeVec solve_free(const Tree& tree, const TreeMat& m, const TreeVec& rhs) {
+  const TreeMat h = factored(tree, m);
+  TreeVec x = rhs;
+  solve_ltdl(tree, h, x);
+  return x;
+}
+
+PinnedAccel solve_pinned(const Tree& tree, const TreeMat& m, const TreeVec& rhs, const PointJacobian& j,
                          const Vector2d& jdot_qd) {
-  const Eigen::LLT<TreeMat> llt(m);
-  const TreeVec a0 = llt.solve(rhs);
+  const TreeMat h = factored(tree, m);
+  TreeVec a0 = rhs;
+  solve_ltdl(tree, h, a0);
   using TreeCols2 = Eigen::Matrix<double, Eigen::Dynamic, 2, Eigen::ColMajor, kMaxTreeDof, 2>;
-  const TreeCols2 y = llt.solve(TreeCols2(j.transpose()));
+  TreeCols2 y = j.transpose();
+  solve_ltdl(tree, h, y.col(0));
+  solve_ltdl(tree, h, y.col(1));
   const Eigen::Matrix2d w = j * y;  // the point's inverse apparent mass
   PinnedAccel out;
   out.force = w.inverse() * (-jdot_qd - j * a0);

@@ -191,7 +191,7 @@ TEST(Mujoco, MassMatrixAndBiasForcesAgreeInFlight) {
       const TreeVec h = bias_forces(c.tree, k);
       worst_m = std::max(worst_m, rel_max(m, mj.mass_matrix()));
       worst_h = std::max(worst_h, rel_max(h, mj.bias_forces()));
-      worst_a = std::max(worst_a, rel_max(solve_free(m, tau - h), mj.qacc()));
+      worst_a = std::max(worst_a, rel_max(solve_free(c.tree, m, tau - h), mj.qacc()));
     }
     EXPECT_LT(worst_m, kTolerance);
     EXPECT_LT(worst_h, kTolerance);
@@ -223,8 +223,8 @@ TEST(Mujoco, PinnedFootAgreesWithTheEqualityConstraint) {
         const Vector2d b = point_bias_acceleration(c.tree, k, point);
         const Vector2d b_mj = mj.site_bias_acceleration(foot);
         worst_b = std::max(worst_b, (b - b_mj).norm() / std::max(b_mj.norm(), 1.0));
-        const PinnedAccel ours = solve_pinned(mass_matrix(c.tree, k), tau - bias_forces(c.tree, k), j, b);
-        const PinnedAccel theirs = solve_pinned(mj.mass_matrix(), tau - mj.bias_forces(), j_mj, b_mj);
+        const PinnedAccel ours = solve_pinned(c.tree, mass_matrix(c.tree, k), tau - bias_forces(c.tree, k), j, b);
+        const PinnedAccel theirs = solve_pinned(c.tree, mj.mass_matrix(), tau - mj.bias_forces(), j_mj, b_mj);
         worst_a = std::max(worst_a, rel_max(ours.qdd, theirs.qdd));
         worst_f = std::max(worst_f, (ours.force - theirs.force).norm() / theirs.force.norm());
       }

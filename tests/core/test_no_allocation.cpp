@@ -78,9 +78,9 @@ TEST(NoAllocationInTrees, EvaluatingATreesDynamicsAllocatesNothing) {
       const TreeKinematics k = forward_kinematics(tree, q, qd);
       const TreeMat m = mass_matrix(tree, k);
       const TreeVec rhs = tau - bias_forces(tree, k);
-      sink += solve_free(m, rhs)[0];
+      sink += solve_free(tree, m, rhs)[0];
       const PinnedAccel pinned =
-          solve_pinned(m, rhs, point_jacobian(tree, k, foot), point_bias_acceleration(tree, k, foot));
+          solve_pinned(tree, m, rhs, point_jacobian(tree, k, foot), point_bias_acceleration(tree, k, foot));
       sink += pinned.qdd[0] + pinned.force[1];
       sink += virtual_leg(tree, k, hip, foot).jacobian(1, 3);
       sink += cm_velocity(tree, k)[0] + angular_momentum_about_cm(tree, k) + kinetic_energy(tree, k) +

@@ -10,6 +10,8 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Cholesky>
+
 #include <cmath>
 #include <random>
 
@@ -104,11 +106,11 @@ TEST(Tree, TelescopingTreeFlightAndStanceAccelerationsEqualTheClosedForm) {
     // generalised forces map as h does: tau_tree = T^T tau
     const TreeVec rhs = vec(t.transpose() * tau) - bias_forces(tree, k);
     const Accel free = flight_dynamics(model, q, qd, tau);
-    EXPECT_LT(rel_max(VecQ(t * VecQ(solve_free(m, rhs))), free.qdd), 1e-11);
+    EXPECT_LT(rel_max(VecQ(t * VecQ(solve_free(tree, m, rhs))), free.qdd), 1e-11);
     for (int leg = 0; leg < 2; ++leg) {
       const int foot = tree.point_index(kFoot[leg]);
       const PinnedAccel pinned =
-          solve_pinned(m, rhs, point_jacobian(tree, k, foot), point_bias_acceleration(tree, k, foot));
+          solve_pinned(tree, m, rhs, point_jacobian(tree, k, foot), point_bias_acceleration(tree, k, foot));
       const Accel closed = stance_dynamics(model, q, qd, tau, leg);
       EXPECT_LT(rel_max(VecQ(t * VecQ(pinned.qdd)), closed.qdd), 1e-10);
       EXPECT_LT((pinned.force - closed.grf).norm(), 1e-10 * closed.grf.norm());
@@ -307,7 +309,7 @@ struct Flight {
   }
   TreeVec accel(const TreeVec& q, const TreeVec& qd, double t) const {
     const TreeKinematics k = forward_kinematics(tree, q, qd);
-    return solve_free(mass_matrix(tree, k), torque(t) - bias_forces(tree, k));
+    return solve_free(tree, mass_matrix(tree, k), torque(t) - bias_forces(tree, k));
   }
   void step(TreeVec& q, TreeVec& qd, double t, double dt) const {
     const TreeVec k1q = qd, k1v = accel(q, qd, t);

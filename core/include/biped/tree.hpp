@@ -17,10 +17,11 @@
 //   mass_matrix          composite-rigid-body algorithm (CRBA)
 //   bias_forces          recursive Newton-Euler (RNEA) with qdd = 0: gravity, Coriolis and
 //                        centrifugal terms h(q, qd) of M qdd + h = tau + J^T lambda
+//   solve_free/_pinned   M qdd = rhs, free or with one point pinned, by a factorisation of M
+//                        that follows the tree (LTDL: no fill-in)
 //
 // The model is immutable once built; `TreeKinematics` is the per-evaluation scratch state.
 
-#include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <array>
 #include <string>
@@ -96,6 +97,9 @@ class Tree {
   const std::vector<TreePoint>& points() const noexcept { return points_; }
   const TreeBody& body(int i) const { return bodies_[static_cast<std::size_t>(i)]; }
   const TreePoint& point(int i) const { return points_[static_cast<std::size_t>(i)]; }
+  /// Body i's parent, -1 for the world (the same as body(i).parent, kept compact for the
+  /// algorithms' walks towards the root).
+  int parent(int i) const noexcept { return parents_[static_cast<std::size_t>(i)]; }
   double gravity() const noexcept { return gravity_; }
   /// Sum of the body masses, kg.
   double total_mass() const noexcept { return total_mass_; }
@@ -109,6 +113,7 @@ class Tree {
  private:
   std::vector<TreeBody> bodies_;
   std::vector<TreePoint> points_;
+  std::array<int, kMaxTreeDof> parents_{};
   double gravity_;
   double total_mass_ = 0.0;
 };
@@ -156,8 +161,10 @@ double potential_energy(const Tree& tree, const TreeKinematics& k);
 /// Angular momentum about the whole-tree CM, kg m^2/s, counter-clockwise positive.
 double angular_momentum_about_cm(const Tree& tree, const TreeKinematics& k);
 
-/// qdd of M qdd = rhs (a Cholesky solve in fixed-size storage).
-TreeVec solve_free(const TreeMat& m, const TreeVec& rhs);
+/// qdd of M qdd = rhs, for a matrix with the tree's sparsity (M_ij = 0 unless one of i, j
+/// supports the other: any joint-space mass matrix of this tree). The factorisation follows the
+/// tree (no fill-in); a matrix that is not positive definite gives NaN.
+TreeVec solve_free(const Tree& tree, const TreeMat& m, const TreeVec& rhs);
 
 /// Accelerations with one point pinned, and the force that pins it.
 struct PinnedAccel {
@@ -168,8 +175,8 @@ struct PinnedAccel {
 
 /// KKT solve of M qdd = rhs + J^T f with J qdd + jdot_qd = 0 (by the Schur complement
 /// J M^-1 J^T). Takes M, J and Jdot qd from any source, so that the same solve can be fed a
-/// second engine's matrices.
-PinnedAccel solve_pinned(const TreeMat& m, const TreeVec& rhs, const PointJacobian& j,
+/// second engine's matrices (with the tree's sparsity, as for `solve_free`).
+PinnedAccel solve_pinned(const Tree& tree, const TreeMat& m, const TreeVec& rhs, const PointJacobian& j,
                          const Eigen::Vector2d& jdot_qd);
 
 }  // namespace biped
