@@ -82,6 +82,8 @@ bool Tree::supports(int ancestor, int b) const noexcept {
 }
 
 TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const TreeVec& qd) {
+  // Written in scalars: vectors assembled from two scalar stores and read back as one pair stall
+  // store forwarding, which cost more than the arithmetic here.
   TreeKinematics k;
   k.n = tree.dof();
   for (int i = 0; i < k.n; ++i) {
@@ -89,7 +91,7 @@ TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const Tree
     const auto ui = static_cast<std::size_t>(i);
     // the parent's state; the world is at rest with zero angle
     double angle = 0.0, c = 1.0, s = 0.0, omega = 0.0, alpha = 0.0;
-    Vector2d origin = Vector2d::Zero(), velocity = Vector2d::Zero(), accel = Vector2d::Zero();
+    double ox = 0.0, oz = 0.0, vx = 0.0, vz = 0.0, ax = 0.0, az = 0.0;
     if (b.parent >= 0) {
       const auto up = static_cast<std::size_t>(b.parent);
       angle = k.angle[up];
@@ -97,33 +99,47 @@ TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const Tree
       s = k.sin_angle[up];
       omega = k.omega[up];
       alpha = k.alpha_bias[up];
-      origin = k.origin[up];
-      velocity = k.velocity[up];
-      accel = k.accel_bias[up];
+      ox = k.origin[up].x(), oz = k.origin[up].y();
+      vx = k.velocity[up].x(), vz = k.velocity[up].y();
+      ax = k.accel_bias[up].x(), az = k.accel_bias[up].y();
     }
-    Vector2d offset = rotate(c, s, b.joint_position);  // parent origin to this origin, in W
+    // parent origin to this origin, in W
+    double dx = c * b.joint_position.x() - s * b.joint_position.y();
+    double dz = s * b.joint_position.x() + c * b.joint_position.y();
+    double ux = 0.0, uz = 0.0;
     if (b.joint.type == JointType::kRevolute) {
-      k.axis[ui] = Vector2d::Zero();
+      vx -= omega * dz;
+      vz += omega * dx;
+      ax += -alpha * dz - omega * omega * dx;
+      az += alpha * dx - omega * omega * dz;
       angle += b.joint.sign * q[i];
       sin_cos(angle, s, c);
-      k.velocity[ui] = velocity + omega * perp(offset);
-      k.accel_bias[ui] = accel + alpha * perp(offset) - omega * omega * offset;
       omega += b.joint.sign * qd[i];
     } else {
-      const Vector2d u = rotate(c, s, b.joint.axis);
-      k.axis[ui] = u;
-      offset += q[i] * u;
-      k.velocity[ui] = velocity + omega * perp(offset) + qd[i] * u;
+      ux = c * b.joint.axis.x() - s * b.joint.axis.y();
+      uz = s * b.joint.axis.x() + c * b.joint.axis.y();
+      dx += q[i] * ux;
+      dz += q[i] * uz;
+      vx += -omega * dz + qd[i] * ux;
+      vz += omega * dx + qd[i] * uz;
       // the slide's Coriolis term 2 omega x u qd beside the parent's point acceleration
-      k.accel_bias[ui] = accel + alpha * perp(offset) - omega * omega * offset + 2.0 * omega * qd[i] * perp(u);
+      const double coriolis = 2.0 * omega * qd[i];
+      ax += -alpha * dz - omega * omega * dx - coriolis * uz;
+      az += alpha * dx - omega * omega * dz + coriolis * ux;
     }
+    ox += dx;
+    oz += dz;
     k.angle[ui] = angle;
     k.cos_angle[ui] = c;
     k.sin_angle[ui] = s;
     k.omega[ui] = omega;
     k.alpha_bias[ui] = alpha;
-    k.origin[ui] = origin + offset;
-    k.com[ui] = k.origin[ui] + rotate(c, s, b.com);
+    k.axis[ui].x() = ux, k.axis[ui].y() = uz;
+    k.origin[ui].x() = ox, k.origin[ui].y() = oz;
+    k.velocity[ui].x() = vx, k.velocity[ui].y() = vz;
+    k.accel_bias[ui].x() = ax, k.accel_bias[ui].y() = az;
+    k.com[ui].x() = ox + c * b.com.x() - s * b.com.y();
+    k.com[ui].y() = oz + s * b.com.x() + c * b.com.y();
   }
   return k;
 }
