@@ -5,6 +5,9 @@
 //
 //   biped-load [--host 127.0.0.1] [--port 8080] [--connections 100] [--rate 30]
 //              [--encoding json|binary] [--pacing realtime|afap] [--duration 20] [--warmup 5]
+//              [--repeat 1]
+// With --repeat N it measures N windows of --duration in a row on the same runs and reports each,
+// then every figure's median, min and max over them.
 
 #include <utility>  // before Boost: Beast in C++20 needs std::exchange
 
@@ -48,6 +51,7 @@ struct Options {
   double duration = 20.0;
   double warmup = 5.0;
   bool afap = false;  // as-fast-as-possible runs instead of real-time ones
+  int repeat = 1;     // measurement windows of `duration` in a row, on the same runs
 };
 
 // The number after `key` in a flat JSON text, 0 when absent (proto3 JSON omits zeros).
@@ -238,6 +242,10 @@ Options parse(int argc, char** argv) {
     else if (a == "--rate") o.rate = std::stod(next());
     else if (a == "--duration") o.duration = std::stod(next());
     else if (a == "--warmup") o.warmup = std::stod(next());
+    else if (a == "--repeat") {
+      o.repeat = std::stoi(next());
+      if (o.repeat < 1 || o.repeat > 100) throw std::runtime_error("--repeat is 1 to 100 measurement windows");
+    }
     else if (a == "--pacing") {
       const std::string p = next();
       if (p != "realtime" && p != "afap") throw std::runtime_error("--pacing is realtime or afap");
@@ -249,13 +257,144 @@ Options parse(int argc, char** argv) {
     } else if (a == "--help" || a == "-h") {
       std::cout << "usage: biped-load [--host H] [--port P] [--connections N] [--rate HZ]\n"
                    "                  [--encoding json|binary] [--pacing realtime|afap]\n"
-                   "                  [--duration S] [--warmup S]\n";
+                   "                  [--duration S] [--warmup S] [--repeat N]\n"
+                   "  --repeat N: N measurement windows of --duration in a row on the same runs, each\n"
+                   "  reported, then the median, min and max of each figure over them\n";
       std::exit(0);
     } else {
       throw std::runtime_error("unknown option " + a);
     }
   }
   return o;
+}
+
+
+// One measurement window's figures.
+struct Figures {
+  double window = 0.0;         // s
+  double frames_per_s = 0.0;
+  double sim_ms_per_s = 0.0;   // simulated ms per wall second over all runs
+  bool delays = false;
+  double p50 = 0.0, p99 = 0.0, max = 0.0;  // frame delay, ms
+  std::size_t samples = 0;
+  bool per_second = false;
+  double p99_second_median = 0.0, p99_second_best = 0.0, p99_second_worst = 0.0;
+  double seconds_over = 0.0, seconds = 0.0;  // seconds whose p99 reached 50 ms, of all
+  double server_cores = 0.0, rss = 0.0, rss_per_run_kib = 0.0, dropped = 0.0, lag = 0.0;
+  std::uint64_t missed_max = 0;
+  double own_cores = 0.0;
+  int failed = 0;
+};
+
+template <class PostSync>
+Figures measure(const Options& o, Stats& stats, PostSync& post_sync, double rss_before) {
+  post_sync([&] {
+    stats.frames = 0;
+    stats.missed_max = 0;
+    stats.delays_ms.clear();
+    stats.delay_second.clear();
+    stats.measure_start = unix_now();
+    stats.measuring = true;
+  });
+  const double cpu0 = server_metric(o, "process_cpu_seconds_total");
+  const double ticks0 = server_metric(o, "biped_sim_ticks_total");
+  const double dropped0 = server_metric(o, "biped_frames_dropped_total");
+  const double lag0 = server_metric(o, "biped_pacer_lag_total");
+  const auto t0 = std::chrono::steady_clock::now();
+  const double own0 = own_cpu_seconds();
+  std::this_thread::sleep_for(std::chrono::duration<double>(o.duration));
+  Stats result;
+  post_sync([&] {
+    stats.measuring = false;
+    result = stats;
+  });
+  Figures f;
+  f.window = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  f.own_cores = (own_cpu_seconds() - own0) / f.window;
+  const double cpu1 = server_metric(o, "process_cpu_seconds_total");
+  const double ticks1 = server_metric(o, "biped_sim_ticks_total");
+  f.rss = server_metric(o, "process_resident_memory_bytes");
+  f.dropped = server_metric(o, "biped_frames_dropped_total") - dropped0;
+  f.lag = server_metric(o, "biped_pacer_lag_total") - lag0;
+  f.server_cores = (cpu1 - cpu0) / f.window;
+  f.rss_per_run_kib = (f.rss - rss_before) / 1024.0 / std::max(1, o.connections);
+  f.frames_per_s = static_cast<double>(result.frames) / f.window;
+  f.sim_ms_per_s = (ticks1 - ticks0) / f.window;
+  f.missed_max = result.missed_max;
+  f.failed = result.failed;
+  if (!o.afap && !result.delays_ms.empty()) {
+    // p99 of each second on its own: a tail made by a few bad seconds (a noisy machine) shows
+    // as a worst second far above the median second
+    std::vector<std::vector<double>> by_second;
+    for (size_t i = 0; i < result.delays_ms.size(); ++i) {
+      const size_t k = result.delay_second[i];
+      if (k >= by_second.size()) by_second.resize(k + 1);
+      by_second[k].push_back(result.delays_ms[i]);
+    }
+    std::vector<double> p99s;
+    for (auto& v : by_second) {
+      if (!v.empty()) p99s.push_back(percentile(v, 0.99));
+    }
+    std::sort(p99s.begin(), p99s.end());
+    f.per_second = true;
+    f.p99_second_median = p99s[p99s.size() / 2];
+    f.p99_second_best = p99s.front();
+    f.p99_second_worst = p99s.back();
+    f.seconds_over = static_cast<double>(std::count_if(p99s.begin(), p99s.end(), [](double d) { return d >= 50.0; }));
+    f.seconds = static_cast<double>(p99s.size());
+    f.delays = true;
+    f.samples = result.delays_ms.size();
+    f.max = *std::max_element(result.delays_ms.begin(), result.delays_ms.end());
+    f.p50 = percentile(result.delays_ms, 0.5);
+    f.p99 = percentile(result.delays_ms, 0.99);
+  }
+  return f;
+}
+
+void print(const Options& o, const Figures& f, int streaming) {
+  std::printf("connections %d (streaming %d at warm-up end, failed %d), rate %.0f Hz, encoding %s\n", o.connections,
+              streaming, f.failed, o.rate, o.encoding == Encoding::kJson ? "json" : "binary");
+  std::printf("frames received %.0f/s (expected %.0f/s)\n", f.frames_per_s, o.rate * o.connections);
+  std::printf("simulated %.0f ms per wall second over all runs (%.1f x real time per run)\n", f.sim_ms_per_s,
+              f.sim_ms_per_s / 1000.0 / std::max(1, o.connections));
+  if (f.delays) {
+    std::printf("frame delay ms: p50 %.2f  p99 %.2f  max %.2f  (%zu samples)\n", f.p50, f.p99, f.max, f.samples);
+  }
+  if (f.per_second) {
+    std::printf("p99 of each second, ms: median %.2f  best %.2f  worst %.2f  (%.0f of %.0f seconds at 50 ms or more)\n",
+                f.p99_second_median, f.p99_second_best, f.p99_second_worst, f.seconds_over, f.seconds);
+  }
+  std::printf("server CPU %.2f cores, RSS %.1f MiB (%.1f KiB per run over the idle server), frames dropped %.0f, "
+              "pacer slips %.0f, largest missed count %llu; load generator %.2f cores\n",
+              f.server_cores, f.rss / 1048576.0, f.rss_per_run_kib, f.dropped, f.lag,
+              static_cast<unsigned long long>(f.missed_max), f.own_cores);
+}
+
+// median (min-max) of one figure over the repetitions
+void print_spread(const char* name, const std::vector<Figures>& reps, double Figures::*field, const char* unit) {
+  std::vector<double> v;
+  for (const Figures& f : reps) v.push_back(f.*field);
+  std::sort(v.begin(), v.end());
+  const double median = v.size() % 2 == 1 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+  std::printf("  %-28s median %8.2f  min %8.2f  max %8.2f %s  [", name, median, v.front(), v.back(), unit);
+  for (size_t i = 0; i < reps.size(); ++i) std::printf("%s%.2f", i == 0 ? "" : " ", reps[i].*field);
+  std::printf("]\n");
+}
+
+void print_summary(const std::vector<Figures>& reps) {
+  std::printf("=== over %zu repetitions (median, min, max; then each repetition in order)\n", reps.size());
+  if (reps.front().delays) {
+    print_spread("frame delay p99", reps, &Figures::p99, "ms");
+    print_spread("frame delay p50", reps, &Figures::p50, "ms");
+    print_spread("per-second p99, median", reps, &Figures::p99_second_median, "ms");
+    print_spread("seconds with p99 >= 50 ms", reps, &Figures::seconds_over, "s");
+  }
+  print_spread("frames received", reps, &Figures::frames_per_s, "/s");
+  print_spread("server CPU", reps, &Figures::server_cores, "cores");
+  print_spread("load generator CPU", reps, &Figures::own_cores, "cores");
+  int below = 0;
+  for (const Figures& f : reps) below += f.delays && f.p99 < 50.0 ? 1 : 0;
+  if (reps.front().delays) std::printf("  p99 under 50 ms in %d of %zu repetitions\n", below, reps.size());
 }
 
 }  // namespace
@@ -292,72 +431,20 @@ int main(int argc, char** argv) {
     done.get_future().wait();
   };
   std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
-  int streaming = 0, failed = 0;
-  post_sync([&] {
-    streaming = stats.streaming;
-    failed = stats.failed;
-    stats.measure_start = unix_now();
-    stats.measuring = true;
-  });
-  const double cpu0 = server_metric(o, "process_cpu_seconds_total");
-  const double ticks0 = server_metric(o, "biped_sim_ticks_total");
-  const auto t0 = std::chrono::steady_clock::now();
-  const double own0 = own_cpu_seconds();
-  std::this_thread::sleep_for(std::chrono::duration<double>(o.duration));
-  Stats result;
-  post_sync([&] {
-    stats.measuring = false;
-    result = stats;
-  });
-  const double window = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  const double own_cores = (own_cpu_seconds() - own0) / window;
-  const double cpu1 = server_metric(o, "process_cpu_seconds_total");
-  const double ticks1 = server_metric(o, "biped_sim_ticks_total");
-  const double rss = server_metric(o, "process_resident_memory_bytes");
-  const double dropped = server_metric(o, "biped_frames_dropped_total");
-  const double lag = server_metric(o, "biped_pacer_lag_total");
-  // (before the percentiles below reorder the delays)
-  std::vector<double> per_second;
-  if (!o.afap && !result.delays_ms.empty()) {
-    // p99 of each second on its own: a tail made by a few bad seconds (a noisy machine) shows
-    // as a worst second far above the median second
-    std::vector<std::vector<double>> by_second;
-    for (size_t i = 0; i < result.delays_ms.size(); ++i) {
-      const size_t k = result.delay_second[i];
-      if (k >= by_second.size()) by_second.resize(k + 1);
-      by_second[k].push_back(result.delays_ms[i]);
-    }
-    std::vector<double> p99s;
-    for (auto& v : by_second) {
-      if (!v.empty()) p99s.push_back(percentile(v, 0.99));
-    }
-    std::vector<double> sorted = p99s;
-    std::sort(sorted.begin(), sorted.end());
-    const size_t over = static_cast<size_t>(std::count_if(p99s.begin(), p99s.end(), [](double d) { return d >= 50.0; }));
-    per_second = {sorted[sorted.size() / 2], sorted.front(), sorted.back(), static_cast<double>(over),
-                  static_cast<double>(sorted.size())};
+  int streaming = 0;
+  post_sync([&] { streaming = stats.streaming; });
+  std::vector<Figures> reps;
+  int failed = 0;
+  for (int rep = 0; rep < o.repeat; ++rep) {
+    const Figures f = measure(o, stats, post_sync, rss_before);
+    failed = std::max(failed, f.failed);
+    if (o.repeat > 1) std::printf("--- repetition %d of %d\n", rep + 1, o.repeat);
+    print(o, f, streaming);
+    reps.push_back(f);
   }
-  std::printf("connections %d (streaming %d at warm-up end, failed %d), rate %.0f Hz, encoding %s\n", o.connections,
-              streaming, result.failed, o.rate, o.encoding == Encoding::kJson ? "json" : "binary");
-  std::printf("frames received %.0f/s (expected %.0f/s)\n", static_cast<double>(result.frames) / window,
-              o.rate * o.connections);
-  std::printf("simulated %.0f ms per wall second over all runs (%.1f x real time per run)\n",
-              (ticks1 - ticks0) / window, (ticks1 - ticks0) / window / 1000.0 / std::max(1, o.connections));
-  if (!o.afap) std::printf("frame delay ms: p50 %.2f  p99 %.2f  max %.2f  (%zu samples)\n", percentile(result.delays_ms, 0.5),
-              percentile(result.delays_ms, 0.99),
-              result.delays_ms.empty() ? 0.0 : *std::max_element(result.delays_ms.begin(), result.delays_ms.end()),
-              result.delays_ms.size());
-  if (!per_second.empty()) {
-    std::printf("p99 of each second, ms: median %.2f  best %.2f  worst %.2f  (%.0f of %.0f seconds at 50 ms or more)\n",
-                per_second[0], per_second[1], per_second[2], per_second[3], per_second[4]);
-  }
-  std::printf("server CPU %.2f cores, RSS %.1f MiB (%.1f KiB per run over the idle server), frames dropped %.0f, "
-              "pacer slips %.0f, largest missed count %llu; load generator %.2f cores\n",
-              (cpu1 - cpu0) / window, rss / 1048576.0, (rss - rss_before) / 1024.0 / std::max(1, o.connections),
-              dropped, lag, static_cast<unsigned long long>(result.missed_max), own_cores);
-  (void)failed;
+  if (o.repeat > 1) print_summary(reps);
   work.reset();
   ioc.stop();
   io.join();
-  return result.failed == 0 ? 0 : 1;
+  return failed == 0 ? 0 : 1;
 }

@@ -77,6 +77,7 @@ global options (before the subcommand):
 subcommands:
   hello                       server information (limits, scenarios, parameters) as JSON
   list [--json]               the runs, one per line: id status scenario sim_time steps mean_speed
+                              pacing controller changed (the parameters off the defaults)
   get RUN                     one run's state as JSON
   create [SCENARIO] ...       create a run and stay with it until it ends (prints its id first)
   fork RUN ...                create a copy of a going run (the demo: steer a copy), as create
@@ -481,11 +482,18 @@ int cmd_list(Api& api, Args& args) {
     std::cout << to_json(r.runs()) << "\n";
     return kExitOk;
   }
-  std::cout << "id\tstatus\tscenario\tsim_time\tsteps\tmean_speed\tpacing\n";
+  std::cout << "id\tstatus\tscenario\tsim_time\tsteps\tmean_speed\tpacing\tcontroller\tchanged\n";
   for (const v1::RunInfo& run : r.runs().runs()) {
+    // the parameters that differ from the server's defaults, key=value separated by commas
+    std::string changed;
+    for (const v1::ParamValue& p : run.changed_params()) {
+      changed += (changed.empty() ? "" : ",") + p.key() + "=" + (p.has_text() ? p.text() : num(p.number()));
+    }
     std::cout << run.run_id() << "\t" << lower_status(run.status()) << "\t" << run.scenario() << "\t"
               << num(run.sim_time()) << "\t" << run.step_count() << "\t" << num(run.mean_speed()) << "\t"
-              << short_name(v1::Pacing_Name(run.pacing()), "PACING_") << "\n";
+              << short_name(v1::Pacing_Name(run.pacing()), "PACING_") << "\t"
+              << (run.controller().empty() ? "-" : run.controller()) << "\t" << (changed.empty() ? "-" : changed)
+              << "\n";
   }
   return kExitOk;
 }

@@ -64,11 +64,20 @@ def test_hello_and_list(ctl):
     assert hello["schemaVersion"] == "biped.v1"
     demo = hello["demoRunId"]
     lines = ctl("list", check=EXIT_OK).stdout.splitlines()
-    assert lines[0].split("\t") == ["id", "status", "scenario", "sim_time", "steps", "mean_speed", "pacing"]
+    assert lines[0].split("\t") == ["id", "status", "scenario", "sim_time", "steps", "mean_speed", "pacing",
+                                     "controller", "changed"]
     rows = {line.split("\t")[0]: line.split("\t") for line in lines[1:]}
     assert rows[demo][1] == "running" and rows[demo][2] == "steady" and rows[demo][6] == "REALTIME"
     runs = json.loads(ctl("list", "--json", check=EXIT_OK).stdout)["runs"]
     assert demo in [r["runId"] for r in runs]
+    # the controller and the parameters off the defaults, as listRuns gives them
+    info = next(r for r in runs if r["runId"] == demo)
+    assert rows[demo][7] == info["controller"] != ""
+    changed = {p["key"]: p.get("text", p.get("number")) for p in info.get("changedParams", [])}
+    shown = dict(kv.split("=", 1) for kv in rows[demo][8].split(",")) if rows[demo][8] != "-" else {}
+    assert set(shown) == set(changed)
+    for key, value in changed.items():
+        assert shown[key] == value if isinstance(value, str) else float(shown[key]) == value
 
 
 def test_get_and_unknown_run(ctl):

@@ -224,3 +224,37 @@ def test_beside_the_source_tree_and_biped_client(tmp_path):
               "assert biped.run('steady', duration=1).outcome == 'running'\n"
               "assert biped_client.pb.Frame().DESCRIPTOR.full_name == 'biped.v1.Frame'\n")
     subprocess.run([sys.executable, "-c", script], check=True, env=env, cwd=tmp_path)
+
+
+PROFILE = [(0.0, 0.0), (4.0, 0.0), (6.0, 0.06), (9.0, 0.06), (9.5, 0.02), (40.0, 0.02)]
+
+
+def test_terrain_profile_equals_biped_sim_terrain_file(sim, tmp_path):
+    # a profile given as vertices, as a file path (str and pathlib.Path), and biped-sim --terrain
+    path = tmp_path / "ground.json"
+    path.write_text(json.dumps({"vertices": [list(v) for v in PROFILE]}))
+    csv_bytes, summary = sim_run(sim, tmp_path, "steady", "--terrain", str(path), "--set",
+                                 "controller=regulated", "--duration", "8")
+    for terrain in (PROFILE, np.array(PROFILE), str(path), path):
+        r = biped.run("steady", duration=8, terrain=terrain, controller="regulated")
+        assert_same_run(r, csv_bytes, summary)
+        assert r.summary["config"]["terrain"] == "profile"
+    # the ground was not flat under the run: the CM rode 6 cm higher on the raised stretch
+    flat = biped.run("steady", duration=8, controller="regulated")
+    on_step = (flat.trajectory["x"] > 6.5) & (flat.trajectory["x"] < 8.5)
+    raised = (r.trajectory["x"] > 6.5) & (r.trajectory["x"] < 8.5)
+    assert r.trajectory["z"][raised].mean() - flat.trajectory["z"][on_step].mean() == pytest.approx(0.06, abs=0.02)
+
+
+@pytest.mark.parametrize("terrain, names", [
+    ([(0.0, 0.0)], "at least two"),
+    ([(0.0, 0.0), (1.0, "up")], "vertex 1"),
+    ([(0.0, 0.0), (1.0, 0.0, 2.0)], "vertex 1"),
+    ([(0.0, 0.0), (-1.0, 0.0)], "terrain"),
+    ("no-such-ground.json", "neither a kind"),
+    (42, "terrain"),
+])
+def test_bad_terrain_profile_raises(terrain, names):
+    with pytest.raises(biped.InvalidParameter) as e:
+        biped.run("steady", duration=1, terrain=terrain)
+    assert "terrain" in str(e.value) and names in str(e.value)

@@ -167,9 +167,12 @@ def run(scenario="steady", duration=None, changes=(), *, model=None, trajectory=
         (``biped-sim --model``). trajectory: False keeps no trajectory (faster, for fits and large
         studies). params: parameter overrides by key (:func:`params`), numbers in their units or a
         choice's name, e.g. ``controller="regulated", stance_force=1500, integrator="dopri5"``.
+        ``terrain`` takes a kind's name ("flat", "grade", "step", "rough") or a profile: its
+        vertices ``[(x, z), ...]`` in m (a list or an N x 2 array), or the path of a profile file
+        (``biped-sim --terrain FILE``: a JSON array of [x, z], or {"vertices": [...]}).
 
     Raises :class:`InvalidParameter` naming the key and its range for an unknown scenario or key,
-    a value out of range, a change off the grid or after the end.
+    a value out of range, a change off the grid or after the end, a bad terrain vertex.
     """
     return Result(_core.run(scenario, duration, list(changes or ()), params, model, trajectory))
 

@@ -16,6 +16,8 @@ class InvalidParameter(ValueError):
 Number = Union[int, float]
 #: A parameter value: a number in the key's unit, or a choice's name.
 Value = Union[Number, str]
+# terrain=: a kind's name, a profile's vertices [(x, z), ...] in m, or a profile file's path
+TerrainArg = Union[str, Sequence[Sequence[Number]], os.PathLike[str]]
 #: A model: None (Table I), a dict of model parameters, or the path of a model file.
 ModelArg = Union[None, Mapping[str, Number], str, os.PathLike[str]]
 #: A live change: (t s on the 1 ms grid, key, value).
@@ -68,7 +70,8 @@ class Result:
     def to_csv(self, path: str | os.PathLike[str] | None = ...) -> str | None: ...
 
 def run(scenario: str = ..., duration: Number | None = ..., changes: Sequence[Change] = ..., *,
-        model: ModelArg = ..., trajectory: bool = ..., **params: Value) -> Result: ...
+        model: ModelArg = ..., trajectory: bool = ..., terrain: TerrainArg = ...,
+        **params: Value) -> Result: ...
 
 class Simulation:
     def __init__(self, scenario: str = ..., duration: Number = ..., *, model: ModelArg = ...,

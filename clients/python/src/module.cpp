@@ -34,6 +34,7 @@
 #include "biped/params.hpp"
 #include "biped/run.hpp"
 #include "biped/scenario.hpp"
+#include "biped/terrain.hpp"
 
 namespace py = pybind11;
 using namespace pybind11::literals;
@@ -124,11 +125,63 @@ void set_value(biped::RunConfig& config, const biped::Model& model, const std::s
   }
 }
 
+// terrain= beyond a kind's name: a profile's vertices, [(x, z), ...] in m, or the path of a
+// profile file (biped-sim --terrain FILE). Either makes the run's ground that profile.
+bool set_terrain_profile(biped::RunConfig& config, const py::handle& v) {
+  static const char* const kinds[] = {"flat", "grade", "step", "rough", "profile"};
+  const py::object os_path = py::module_::import("os").attr("PathLike");
+  if (py::isinstance<py::str>(v)) {
+    const std::string text = v.cast<std::string>();
+    for (const char* k : kinds) {
+      if (text == k) return false;  // a kind: set_param takes it
+    }
+    std::FILE* f = std::fopen(text.c_str(), "r");
+    if (f == nullptr) {
+      throw biped::InvalidParameter("terrain", "'" + text +
+                                                   "' is neither a kind (flat, grade, step, rough, profile) "
+                                                   "nor a readable profile file");
+    }
+    std::fclose(f);
+    config.terrain.points = biped::io::load_terrain_file(text);
+  } else if (py::isinstance(v, os_path)) {
+    config.terrain.points = biped::io::load_terrain_file(py::str(py::module_::import("os").attr("fspath")(v)).cast<std::string>());
+  } else if (py::isinstance<py::sequence>(v) || py::hasattr(v, "__array__")) {
+    const py::sequence seq = py::isinstance<py::sequence>(v) ? py::reinterpret_borrow<py::sequence>(v)
+                                                             : py::sequence(py::module_::import("numpy").attr("asarray")(v).attr("tolist")());
+    std::vector<Eigen::Vector2d> check;
+    auto points = std::make_shared<std::vector<std::array<double, 2>>>();
+    for (size_t i = 0; i < seq.size(); ++i) {
+      const py::object p = seq[i];  // owned: a row of an array exists only here
+      const std::string where = "vertex " + std::to_string(i) + " must be (x, z), two numbers in m, got ";
+      if (py::isinstance<py::str>(p) || !py::isinstance<py::sequence>(p) || py::len(p) != 2) {
+        throw biped::InvalidParameter("terrain", where + text_of(p));
+      }
+      const py::sequence xz = py::reinterpret_borrow<py::sequence>(p);
+      std::array<double, 2> xy{};
+      for (size_t j = 0; j < 2; ++j) {
+        const py::object c = xz[j];
+        if (py::isinstance<py::bool_>(c) || PyNumber_Check(c.ptr()) == 0) throw biped::InvalidParameter("terrain", where + text_of(p));
+        xy[j] = py::float_(py::reinterpret_borrow<py::object>(c)).cast<double>();
+      }
+      points->push_back(xy);
+      check.emplace_back(xy[0], xy[1]);
+    }
+    const biped::Terrain validated(std::move(check));  // throws naming the first bad vertex
+    config.terrain.points = std::move(points);
+  } else {
+    throw biped::InvalidParameter("terrain", "must be a kind's name, a profile's vertices [(x, z), ...] or a profile "
+                                             "file's path, got " + text_of(v));
+  }
+  config.terrain.kind = biped::TerrainKind::kProfile;
+  return true;
+}
+
 // A scenario's configuration with keyword overrides, as biped-sim's --set makes it.
 biped::RunConfig make_config(const biped::Scenario& scenario, const biped::Model& model, const py::dict& params) {
   biped::RunConfig config = scenario.config;
   for (const auto& [k, v] : params) {
     const std::string key = py::str(k).cast<std::string>();
+    if (key == "terrain" && set_terrain_profile(config, v)) continue;
     set_value(config, model, key, to_value(key, v));
   }
   return config;
