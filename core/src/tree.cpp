@@ -158,25 +158,26 @@ inline double project(const Tree& tree, const TreeKinematics& k, int j, double n
 TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
   const int n = k.n;
   // composite bodies referred to each body's origin: mass, first moment sum m (c - o) and
-  // rotational inertia about the origin
-  std::array<double, kMaxTreeDof> mass{}, inertia{};
-  std::array<Vector2d, kMaxTreeDof> moment{};
+  // rotational inertia about the origin (in scalars, as forward_kinematics)
+  std::array<double, kMaxTreeDof> mass, inertia, hx, hz;  // entries [0, n) are written first
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     const TreeBody& b = tree.body(i);
-    const Vector2d d = k.com[ui] - k.origin[ui];
+    const double dx = k.com[ui].x() - k.origin[ui].x(), dz = k.com[ui].y() - k.origin[ui].y();
     mass[ui] = b.mass;
-    moment[ui] = b.mass * d;
-    inertia[ui] = b.inertia + b.mass * d.squaredNorm();
+    hx[ui] = b.mass * dx;
+    hz[ui] = b.mass * dz;
+    inertia[ui] = b.inertia + b.mass * (dx * dx + dz * dz);
   }
   for (int i = n - 1; i >= 0; --i) {
     const int p = tree.parent(i);
     if (p < 0) continue;
     const auto ui = static_cast<std::size_t>(i), up = static_cast<std::size_t>(p);
-    const Vector2d d = k.origin[ui] - k.origin[up];
+    const double dx = k.origin[ui].x() - k.origin[up].x(), dz = k.origin[ui].y() - k.origin[up].y();
     // parallel axes from the child's origin to the parent's
-    inertia[up] += inertia[ui] + 2.0 * d.dot(moment[ui]) + mass[ui] * d.squaredNorm();
-    moment[up] += moment[ui] + mass[ui] * d;
+    inertia[up] += inertia[ui] + 2.0 * (dx * hx[ui] + dz * hz[ui]) + mass[ui] * (dx * dx + dz * dz);
+    hx[up] += hx[ui] + mass[ui] * dx;
+    hz[up] += hz[ui] + mass[ui] * dz;
     mass[up] += mass[ui];
   }
   TreeMat m(n, n);
@@ -184,20 +185,31 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     const TreeBody& b = tree.body(i);
-    // the momentum (moment about the origin, force) of composite i moving with joint i at unit rate
-    double mom;
-    Vector2d force;
+    // the momentum (moment about the origin, force) of composite i moving with joint i at unit
+    // rate, then moved to each ancestor's origin and projected on its joint
+    double mom, fx, fz;
     if (b.joint.type == JointType::kRevolute) {
       mom = b.joint.sign * inertia[ui];
-      force = b.joint.sign * perp(moment[ui]);
+      fx = -b.joint.sign * hz[ui];
+      fz = b.joint.sign * hx[ui];
     } else {
-      mom = cross(moment[ui], k.axis[ui]);
-      force = mass[ui] * k.axis[ui];
+      const double ux = k.axis[ui].x(), uz = k.axis[ui].y();
+      mom = hx[ui] * uz - hz[ui] * ux;
+      fx = mass[ui] * ux;
+      fz = mass[ui] * uz;
     }
-    m(i, i) = project(tree, k, i, mom, force);
+    const auto project = [&](int j) {
+      const TreeBody& bj = tree.body(j);
+      const auto uj = static_cast<std::size_t>(j);
+      return bj.joint.type == JointType::kRevolute ? bj.joint.sign * mom
+                                                    : k.axis[uj].x() * fx + k.axis[uj].y() * fz;
+    };
+    m(i, i) = project(i);
     for (int j = i, p = b.parent; p >= 0; j = p, p = tree.parent(p)) {
-      mom += cross(k.origin[static_cast<std::size_t>(j)] - k.origin[static_cast<std::size_t>(p)], force);
-      m(i, p) = m(p, i) = project(tree, k, p, mom, force);
+      const auto uj = static_cast<std::size_t>(j), up = static_cast<std::size_t>(p);
+      const double dx = k.origin[uj].x() - k.origin[up].x(), dz = k.origin[uj].y() - k.origin[up].y();
+      mom += dx * fz - dz * fx;
+      m(i, p) = m(p, i) = project(p);
     }
   }
   return m;
@@ -206,8 +218,8 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
 TreeVec bias_forces(const Tree& tree, const TreeKinematics& k) {
   const int n = k.n;
   const Vector2d lift(0.0, tree.gravity());  // gravity as an upward acceleration of the world
-  std::array<double, kMaxTreeDof> moment{};
-  std::array<Vector2d, kMaxTreeDof> force{};
+  std::array<double, kMaxTreeDof> moment;  // entries [0, n) are written first
+  std::array<Vector2d, kMaxTreeDof> force;
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     const TreeBody& b = tree.body(i);
