@@ -9,11 +9,13 @@
 //
 // The stance check compares two KKT solves of M qdd = tau - h + J^T f, J qdd + Jdot qd = 0: one
 // from our M, h, J, Jdot qd and one from MuJoCo's. MuJoCo's own constrained qacc is not compared:
-// its equality constraints are soft (the constraint force is the regularised solution of a
-// convex problem that drives the constraint violation towards a spring-damper reference
-// acceleration set by solref/solimp), so its qacc satisfies J qacc + Jdot qd = 0 only to the
-// regularisation's order, about 1e-4 relative, not to 1e-9. In flight, with no constraints,
-// MuJoCo's forward dynamics is exact, and its qacc is compared with ours.
+// its equality constraints are soft. The constraint force is the regularised solution of a
+// convex problem whose reference acceleration is a spring-damper on the constraint's violation
+// (solref), scaled by an impedance below 1 (solimp), so J qacc + Jdot qd is not zero: at a random
+// state, where the foot is neither at the anchor MuJoCo fixed at the reference configuration nor
+// at rest, the spring and damper dominate; even with the foot at its anchor and at rest, the
+// default impedance leaves qacc some 13 % from the rigid constraint's. In flight, with no
+// constraints, MuJoCo's forward dynamics is exact, and its qacc is compared with ours.
 
 #include <gtest/gtest.h>
 #include <mujoco/mujoco.h>
