@@ -14,8 +14,9 @@
 // (solref), scaled by an impedance below 1 (solimp), so J qacc + Jdot qd is not zero: at a random
 // state, where the foot is neither at the anchor MuJoCo fixed at the reference configuration nor
 // at rest, the spring and damper dominate; even with the foot at its anchor and at rest, the
-// default impedance leaves qacc some 13 % from the rigid constraint's. In flight, with no
-// constraints, MuJoCo's forward dynamics is exact, and its qacc is compared with ours.
+// default impedance leaves qacc of the order of 10 % from the rigid constraint's (13 % at one
+// state measured). In flight, with no constraints, MuJoCo's forward dynamics is exact, and its
+// qacc is compared with ours.
 
 #include <gtest/gtest.h>
 #include <mujoco/mujoco.h>
