@@ -118,7 +118,9 @@ class Tree {
   double total_mass_ = 0.0;
 };
 
-/// Positions, velocities and velocity-product accelerations of every body, in W.
+/// Positions, velocities and velocity-product accelerations of every body, in W. Only the first
+/// `n` entries of each array are set; the rest is left uninitialised, which spares every
+/// evaluation the filling of all 16.
 struct TreeKinematics {
   int n = 0;
   /// Absolute angle of each body's frame, rad, and its cosine and sine.
