@@ -48,7 +48,17 @@ target_link_libraries(test_biped_sim_cli PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_biped_sim_cli PRIVATE BIPED_SIM_PATH="$<TARGET_FILE:biped-sim>")
 add_dependencies(test_biped_sim_cli biped-sim)
 
-foreach(dir server clients python browser)
+# the service's tests need the service (BIPED_BUILD_SERVICE=OFF builds the core alone); the
+# Python module's, the module
+set(_biped_test_dirs)
+if(BIPED_BUILD_SERVICE)
+  list(APPEND _biped_test_dirs server clients)
+endif()
+list(APPEND _biped_test_dirs python)
+if(BIPED_BUILD_SERVICE)
+  list(APPEND _biped_test_dirs browser)
+endif()
+foreach(dir ${_biped_test_dirs})
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
     add_subdirectory(${dir})
   endif()
@@ -59,3 +69,10 @@ endforeach()
 add_test(NAME scripts_run_without_node
          COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/scripts/vendor_without_node.sh ${PROJECT_SOURCE_DIR})
 set_tests_properties(scripts_run_without_node PROPERTIES TIMEOUT 60 LABELS scripts)
+
+# the core alone (BIPED_BUILD_SERVICE=OFF: no protobuf, Boost or server) still configures, tests
+# and benchmarks included
+add_test(NAME cmake_core_only_configures
+         COMMAND ${CMAKE_COMMAND} -S ${PROJECT_SOURCE_DIR} -B ${CMAKE_CURRENT_BINARY_DIR}/core-only
+                 -DBIPED_BUILD_SERVICE=OFF -DBIPED_BUILD_PYTHON=OFF -DCMAKE_BUILD_TYPE=Release)
+set_tests_properties(cmake_core_only_configures PROPERTIES TIMEOUT 120 LABELS scripts)
