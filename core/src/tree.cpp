@@ -48,6 +48,19 @@ Tree::Tree(std::vector<TreeBody> bodies, std::vector<TreePoint> points, double g
     }
     total_mass_ += b.mass;
     parents_[static_cast<std::size_t>(i)] = b.parent;
+    TreeBodyConstants& d = constants_[static_cast<std::size_t>(i)];
+    const bool revolute = b.joint.type == JointType::kRevolute;
+    d.revolute_sign = revolute ? b.joint.sign : 0.0;
+    d.axis_x = revolute ? 0.0 : b.joint.axis.x();
+    d.axis_z = revolute ? 0.0 : b.joint.axis.y();
+    d.joint_x = b.joint_position.x();
+    d.joint_z = b.joint_position.y();
+    d.mass = b.mass;
+    d.com_x = b.com.x();
+    d.com_z = b.com.y();
+    d.mass_com_x = b.mass * b.com.x();
+    d.mass_com_z = b.mass * b.com.y();
+    d.inertia_about_origin = b.inertia + b.mass * b.com.squaredNorm();
   }
   if (!(total_mass_ > 0.0)) refuse("bodies", "the total mass must be positive");
   for (std::size_t i = 0; i < points_.size(); ++i) {
@@ -87,13 +100,14 @@ TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const Tree
   TreeKinematics k;
   k.n = tree.dof();
   for (int i = 0; i < k.n; ++i) {
-    const TreeBody& b = tree.body(i);
+    const TreeBodyConstants& b = tree.constants(i);
+    const int parent = tree.parent(i);
     const auto ui = static_cast<std::size_t>(i);
     // the parent's state; the world is at rest with zero angle
     double angle = 0.0, c = 1.0, s = 0.0, omega = 0.0, alpha = 0.0;
     double ox = 0.0, oz = 0.0, vx = 0.0, vz = 0.0, ax = 0.0, az = 0.0;
-    if (b.parent >= 0) {
-      const auto up = static_cast<std::size_t>(b.parent);
+    if (parent >= 0) {
+      const auto up = static_cast<std::size_t>(parent);
       angle = k.angle[up];
       c = k.cos_angle[up];
       s = k.sin_angle[up];
@@ -104,20 +118,20 @@ TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const Tree
       ax = k.accel_bias[up].x(), az = k.accel_bias[up].y();
     }
     // parent origin to this origin, in W
-    double dx = c * b.joint_position.x() - s * b.joint_position.y();
-    double dz = s * b.joint_position.x() + c * b.joint_position.y();
+    double dx = c * b.joint_x - s * b.joint_z;
+    double dz = s * b.joint_x + c * b.joint_z;
     double ux = 0.0, uz = 0.0;
-    if (b.joint.type == JointType::kRevolute) {
+    if (b.revolute_sign != 0.0) {
       vx -= omega * dz;
       vz += omega * dx;
       ax += -alpha * dz - omega * omega * dx;
       az += alpha * dx - omega * omega * dz;
-      angle += b.joint.sign * q[i];
+      angle += b.revolute_sign * q[i];
       sin_cos(angle, s, c);
-      omega += b.joint.sign * qd[i];
+      omega += b.revolute_sign * qd[i];
     } else {
-      ux = c * b.joint.axis.x() - s * b.joint.axis.y();
-      uz = s * b.joint.axis.x() + c * b.joint.axis.y();
+      ux = c * b.axis_x - s * b.axis_z;
+      uz = s * b.axis_x + c * b.axis_z;
       dx += q[i] * ux;
       dz += q[i] * uz;
       vx += -omega * dz + qd[i] * ux;
@@ -138,19 +152,29 @@ TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const Tree
     k.origin[ui].x() = ox, k.origin[ui].y() = oz;
     k.velocity[ui].x() = vx, k.velocity[ui].y() = vz;
     k.accel_bias[ui].x() = ax, k.accel_bias[ui].y() = az;
-    k.com[ui].x() = ox + c * b.com.x() - s * b.com.y();
-    k.com[ui].y() = oz + s * b.com.x() + c * b.com.y();
+    k.com[ui].x() = ox + c * b.com_x - s * b.com_z;
+    k.com[ui].y() = oz + s * b.com_x + c * b.com_z;
   }
   return k;
 }
 
 namespace {
 
-// the generalised force a spatial force (moment n about body j's origin, force f) puts on j's
-// coordinate: S_j^T (n, f)
-inline double project(const Tree& tree, const TreeKinematics& k, int j, double n, const Vector2d& f) {
-  const TreeBody& b = tree.body(j);
-  return b.joint.type == JointType::kRevolute ? b.joint.sign * n : k.axis[static_cast<std::size_t>(j)].dot(f);
+// S_j^T (n, f): the generalised force a spatial force (moment n about body j's origin, force f)
+// puts on j's coordinate; without a branch, as a revolute joint has a zero axis and a prismatic
+// one a zero sign
+inline double project(const Tree& tree, const TreeKinematics& k, int j, double n, double fx, double fz) {
+  const auto uj = static_cast<std::size_t>(j);
+  return tree.constants(j).revolute_sign * n + k.axis[uj].x() * fx + k.axis[uj].y() * fz;
+}
+
+// m (c - o) of body i, in W
+inline void first_moment(const Tree& tree, const TreeKinematics& k, int i, double& hx, double& hz) {
+  const TreeBodyConstants& b = tree.constants(i);
+  const auto ui = static_cast<std::size_t>(i);
+  const double c = k.cos_angle[ui], s = k.sin_angle[ui];
+  hx = c * b.mass_com_x - s * b.mass_com_z;
+  hz = s * b.mass_com_x + c * b.mass_com_z;
 }
 
 }  // namespace
@@ -162,12 +186,9 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
   std::array<double, kMaxTreeDof> mass, inertia, hx, hz;  // entries [0, n) are written first
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
-    const TreeBody& b = tree.body(i);
-    const double dx = k.com[ui].x() - k.origin[ui].x(), dz = k.com[ui].y() - k.origin[ui].y();
-    mass[ui] = b.mass;
-    hx[ui] = b.mass * dx;
-    hz[ui] = b.mass * dz;
-    inertia[ui] = b.inertia + b.mass * (dx * dx + dz * dz);
+    mass[ui] = tree.constants(i).mass;
+    inertia[ui] = tree.constants(i).inertia_about_origin;
+    first_moment(tree, k, i, hx[ui], hz[ui]);
   }
   for (int i = n - 1; i >= 0; --i) {
     const int p = tree.parent(i);
@@ -182,34 +203,23 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
   }
   TreeMat m(n, n);
   m.setZero();
+  double* const md = m.data();  // column-major, n rows
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
-    const TreeBody& b = tree.body(i);
+    const double sign = tree.constants(i).revolute_sign;
+    const double ux = k.axis[ui].x(), uz = k.axis[ui].y();
     // the momentum (moment about the origin, force) of composite i moving with joint i at unit
-    // rate, then moved to each ancestor's origin and projected on its joint
-    double mom, fx, fz;
-    if (b.joint.type == JointType::kRevolute) {
-      mom = b.joint.sign * inertia[ui];
-      fx = -b.joint.sign * hz[ui];
-      fz = b.joint.sign * hx[ui];
-    } else {
-      const double ux = k.axis[ui].x(), uz = k.axis[ui].y();
-      mom = hx[ui] * uz - hz[ui] * ux;
-      fx = mass[ui] * ux;
-      fz = mass[ui] * uz;
-    }
-    const auto project = [&](int j) {
-      const TreeBody& bj = tree.body(j);
-      const auto uj = static_cast<std::size_t>(j);
-      return bj.joint.type == JointType::kRevolute ? bj.joint.sign * mom
-                                                    : k.axis[uj].x() * fx + k.axis[uj].y() * fz;
-    };
-    m(i, i) = project(i);
-    for (int j = i, p = b.parent; p >= 0; j = p, p = tree.parent(p)) {
+    // rate (one of the two terms of each is zero), then moved to each ancestor's origin and
+    // projected on its joint
+    double mom = sign * inertia[ui] + (hx[ui] * uz - hz[ui] * ux);
+    const double fx = -sign * hz[ui] + mass[ui] * ux;
+    const double fz = sign * hx[ui] + mass[ui] * uz;
+    md[i + i * n] = project(tree, k, i, mom, fx, fz);
+    for (int j = i, p = tree.parent(i); p >= 0; j = p, p = tree.parent(p)) {
       const auto uj = static_cast<std::size_t>(j), up = static_cast<std::size_t>(p);
       const double dx = k.origin[uj].x() - k.origin[up].x(), dz = k.origin[uj].y() - k.origin[up].y();
       mom += dx * fz - dz * fx;
-      m(i, p) = m(p, i) = project(p);
+      md[i + p * n] = md[p + i * n] = project(tree, k, p, mom, fx, fz);
     }
   }
   return m;
@@ -217,27 +227,32 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
 
 TreeVec bias_forces(const Tree& tree, const TreeKinematics& k) {
   const int n = k.n;
-  const Vector2d lift(0.0, tree.gravity());  // gravity as an upward acceleration of the world
-  std::array<double, kMaxTreeDof> moment;  // entries [0, n) are written first
-  std::array<Vector2d, kMaxTreeDof> force;
+  const double lift = tree.gravity();  // gravity as an upward acceleration of the world
+  // each body's force m a_com and moment about its origin I_o alpha + m (c - o) x (a_o + lift)
+  // (the centripetal part of a_com is along c - o and has no moment)
+  std::array<double, kMaxTreeDof> moment, fx, fz;  // entries [0, n) are written first
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
-    const TreeBody& b = tree.body(i);
-    const Vector2d d = k.com[ui] - k.origin[ui];
-    const double w = k.omega[ui];
-    const Vector2d a_com = k.accel_bias[ui] + k.alpha_bias[ui] * perp(d) - w * w * d;
-    force[ui] = b.mass * (a_com + lift);
-    moment[ui] = b.inertia * k.alpha_bias[ui] + cross(d, force[ui]);
+    const TreeBodyConstants& b = tree.constants(i);
+    double hx, hz;
+    first_moment(tree, k, i, hx, hz);
+    const double w2 = k.omega[ui] * k.omega[ui], alpha = k.alpha_bias[ui];
+    const double ax = k.accel_bias[ui].x(), az = k.accel_bias[ui].y() + lift;
+    fx[ui] = b.mass * ax - alpha * hz - w2 * hx;
+    fz[ui] = b.mass * az + alpha * hx - w2 * hz;
+    moment[ui] = b.inertia_about_origin * alpha + (hx * az - hz * ax);
   }
   TreeVec h(n);
   for (int i = n - 1; i >= 0; --i) {
     const auto ui = static_cast<std::size_t>(i);
-    h[i] = project(tree, k, i, moment[ui], force[ui]);
+    h[i] = project(tree, k, i, moment[ui], fx[ui], fz[ui]);
     const int p = tree.parent(i);
     if (p < 0) continue;
     const auto up = static_cast<std::size_t>(p);
-    moment[up] += moment[ui] + cross(k.origin[ui] - k.origin[up], force[ui]);
-    force[up] += force[ui];
+    const double dx = k.origin[ui].x() - k.origin[up].x(), dz = k.origin[ui].y() - k.origin[up].y();
+    moment[up] += moment[ui] + (dx * fz[ui] - dz * fx[ui]);
+    fx[up] += fx[ui];
+    fz[up] += fz[ui];
   }
   return h;
 }
@@ -268,9 +283,9 @@ PointJacobian point_jacobian(const Tree& tree, const TreeKinematics& k, int poin
   j.setZero();
   for (int b = tree.point(point).body; b >= 0; b = tree.parent(b)) {
     const auto ub = static_cast<std::size_t>(b);
-    const TreeBody& body = tree.body(b);
-    j.col(b) = body.joint.type == JointType::kRevolute ? Vector2d(body.joint.sign * perp(p - k.origin[ub]))
-                                                       : k.axis[ub];
+    const double sign = tree.constants(b).revolute_sign;
+    j(0, b) = -sign * (p.y() - k.origin[ub].y()) + k.axis[ub].x();
+    j(1, b) = sign * (p.x() - k.origin[ub].x()) + k.axis[ub].y();
   }
   return j;
 }
@@ -332,61 +347,114 @@ namespace {
 
 // M = L^T D L in place, L unit lower triangular with the tree's sparsity (an entry (i, j) only
 // where j is i's ancestor, so no fill-in): Featherstone's LTDL factorisation, "Rigid Body
-// Dynamics Algorithms" (2008), Table 6.3. Returns false when a pivot is not positive.
-bool factor_ltdl(const Tree& tree, TreeMat& h) {
-  for (int k = static_cast<int>(h.rows()) - 1; k >= 0; --k) {
-    if (!(h(k, k) > 0.0)) return false;
-    const double pivot_inv = 1.0 / h(k, k);
+// Dynamics Algorithms" (2008), Table 6.3. Keeps 1 / D. Returns false when a pivot is not
+// positive.
+bool factor_ltdl(const Tree& tree, TreeMat& h, std::array<double, kMaxTreeDof>& pivot_inv) {
+  const int n = static_cast<int>(h.rows());
+  double* const a = h.data();  // column-major, n rows
+  for (int k = n - 1; k >= 0; --k) {
+    const double pivot = a[k + k * n];
+    if (!(pivot > 0.0)) return false;
+    const double inv = 1.0 / pivot;
+    pivot_inv[static_cast<std::size_t>(k)] = inv;
     for (int i = tree.parent(k); i >= 0; i = tree.parent(i)) {
-      const double a = h(k, i) * pivot_inv;
-      for (int j = i; j >= 0; j = tree.parent(j)) h(i, j) -= a * h(k, j);
-      h(k, i) = a;
+      const double l = a[k + i * n] * inv;
+      for (int j = i; j >= 0; j = tree.parent(j)) a[i + j * n] -= l * a[k + j * n];
+      a[k + i * n] = l;
     }
   }
   return true;
 }
 
-// x = M^-1 x from the factors
-template <class Column>
-void solve_ltdl(const Tree& tree, const TreeMat& h, Column&& x) {
+// x_c = M^-1 x_c for `Columns` right-hand sides at once, from the factors
+template <int Columns>
+void solve_ltdl(const Tree& tree, const TreeMat& h, const std::array<double, kMaxTreeDof>& pivot_inv,
+                std::array<std::array<double, kMaxTreeDof>, Columns>& x) {
   const int n = static_cast<int>(h.rows());
+  const double* const a = h.data();
   for (int i = n - 1; i >= 0; --i) {
-    for (int j = tree.parent(i); j >= 0; j = tree.parent(j)) x[j] -= h(i, j) * x[i];
+    const auto ui = static_cast<std::size_t>(i);
+    for (int j = tree.parent(i); j >= 0; j = tree.parent(j)) {
+      const double l = a[i + j * n];
+      const auto uj = static_cast<std::size_t>(j);
+      for (auto& col : x) col[uj] -= l * col[ui];
+    }
   }
-  for (int i = 0; i < n; ++i) x[i] /= h(i, i);
   for (int i = 0; i < n; ++i) {
-    for (int j = tree.parent(i); j >= 0; j = tree.parent(j)) x[i] -= h(i, j) * x[j];
+    const auto ui = static_cast<std::size_t>(i);
+    for (auto& col : x) col[ui] *= pivot_inv[ui];
+  }
+  for (int i = 0; i < n; ++i) {
+    const auto ui = static_cast<std::size_t>(i);
+    for (int j = tree.parent(i); j >= 0; j = tree.parent(j)) {
+      const double l = a[i + j * n];
+      const auto uj = static_cast<std::size_t>(j);
+      for (auto& col : x) col[ui] -= l * col[uj];
+    }
   }
 }
 
-TreeMat factored(const Tree& tree, const TreeMat& m) {
-  TreeMat h = m;
-  if (!factor_ltdl(tree, h)) h.setConstant(std::numeric_limits<double>::quiet_NaN());
-  return h;
-}
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 }  // namespace
 
 TreeVec solve_free(const Tree& tree, const TreeMat& m, const TreeVec& rhs) {
-  const TreeMat h = factored(tree, m);
-  TreeVec x = rhs;
-  solve_ltdl(tree, h, x);
-  return x;
+  const int n = static_cast<int>(m.rows());
+  TreeMat h = m;
+  std::array<double, kMaxTreeDof> pivot_inv;
+  TreeVec out(n);
+  if (!factor_ltdl(tree, h, pivot_inv)) {
+    out.setConstant(kNaN);
+    return out;
+  }
+  std::array<std::array<double, kMaxTreeDof>, 1> x;
+  for (int i = 0; i < n; ++i) x[0][static_cast<std::size_t>(i)] = rhs[i];
+  solve_ltdl<1>(tree, h, pivot_inv, x);
+  for (int i = 0; i < n; ++i) out[i] = x[0][static_cast<std::size_t>(i)];
+  return out;
 }
 
 PinnedAccel solve_pinned(const Tree& tree, const TreeMat& m, const TreeVec& rhs, const PointJacobian& j,
                          const Vector2d& jdot_qd) {
-  const TreeMat h = factored(tree, m);
-  TreeVec a0 = rhs;
-  solve_ltdl(tree, h, a0);
-  using TreeCols2 = Eigen::Matrix<double, Eigen::Dynamic, 2, Eigen::ColMajor, kMaxTreeDof, 2>;
-  TreeCols2 y = j.transpose();
-  solve_ltdl(tree, h, y.col(0));
-  solve_ltdl(tree, h, y.col(1));
-  const Eigen::Matrix2d w = j * y;  // the point's inverse apparent mass
+  const int n = static_cast<int>(m.rows());
   PinnedAccel out;
-  out.force = w.inverse() * (-jdot_qd - j * a0);
-  out.qdd = a0 + y * out.force;
+  out.qdd.resize(n);
+  TreeMat h = m;
+  std::array<double, kMaxTreeDof> pivot_inv;
+  if (!factor_ltdl(tree, h, pivot_inv)) {
+    out.qdd.setConstant(kNaN);
+    out.force.setConstant(kNaN);
+    return out;
+  }
+  // a0 = M^-1 rhs and y = M^-1 J^T in one sweep over the factors
+  std::array<std::array<double, kMaxTreeDof>, 3> x;
+  for (int i = 0; i < n; ++i) {
+    const auto ui = static_cast<std::size_t>(i);
+    x[0][ui] = rhs[i];
+    x[1][ui] = j(0, i);
+    x[2][ui] = j(1, i);
+  }
+  solve_ltdl<3>(tree, h, pivot_inv, x);
+  // the point's inverse apparent mass W = J M^-1 J^T, and its free acceleration J a0 + Jdot qd
+  double w00 = 0.0, w01 = 0.0, w10 = 0.0, w11 = 0.0, b0 = jdot_qd.x(), b1 = jdot_qd.y();
+  for (int i = 0; i < n; ++i) {
+    const auto ui = static_cast<std::size_t>(i);
+    const double j0 = j(0, i), j1 = j(1, i);
+    w00 += j0 * x[1][ui];
+    w01 += j0 * x[2][ui];
+    w10 += j1 * x[1][ui];
+    w11 += j1 * x[2][ui];
+    b0 += j0 * x[0][ui];
+    b1 += j1 * x[0][ui];
+  }
+  const double det_inv = 1.0 / (w00 * w11 - w01 * w10);
+  const double f0 = -(w11 * b0 - w01 * b1) * det_inv;
+  const double f1 = -(w00 * b1 - w10 * b0) * det_inv;
+  out.force = Vector2d(f0, f1);
+  for (int i = 0; i < n; ++i) {
+    const auto ui = static_cast<std::size_t>(i);
+    out.qdd[i] = x[0][ui] + x[1][ui] * f0 + x[2][ui] * f1;
+  }
   return out;
 }
 

@@ -83,6 +83,23 @@ struct TreePoint {
   Eigen::Vector2d position = Eigen::Vector2d::Zero();
 };
 
+/// What the algorithms read of one body, derived once when the tree is built, so that an
+/// evaluation neither branches on the joint type nor recomputes the body's constants.
+struct TreeBodyConstants {
+  /// The joint's sign for a revolute joint, 0 for a prismatic one.
+  double revolute_sign = 0.0;
+  /// The prismatic joint's unit axis in the parent's frame, zero for a revolute one.
+  double axis_x = 0.0, axis_z = 0.0;
+  /// `joint_position`, m.
+  double joint_x = 0.0, joint_z = 0.0;
+  /// Mass, kg; centre of mass in the body's frame, m; mass times it, kg m.
+  double mass = 0.0;
+  double com_x = 0.0, com_z = 0.0;
+  double mass_com_x = 0.0, mass_com_z = 0.0;
+  /// Rotational inertia about the body's origin (the joint's point), kg m^2.
+  double inertia_about_origin = 0.0;
+};
+
 /// A validated planar tree; immutable, shared by any number of evaluations.
 class Tree {
  public:
@@ -109,11 +126,14 @@ class Tree {
   int point_index(std::string_view name) const;
   /// True when body `ancestor` is `body` or lies on its path to the root.
   bool supports(int ancestor, int body) const noexcept;
+  /// Body i's derived constants.
+  const TreeBodyConstants& constants(int i) const noexcept { return constants_[static_cast<std::size_t>(i)]; }
 
  private:
   std::vector<TreeBody> bodies_;
   std::vector<TreePoint> points_;
   std::array<int, kMaxTreeDof> parents_{};
+  std::array<TreeBodyConstants, kMaxTreeDof> constants_{};
   double gravity_;
   double total_mass_ = 0.0;
 };
