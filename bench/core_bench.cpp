@@ -177,6 +177,15 @@ void tree_stance(benchmark::State& state, const TreeBench& b) {
   }
 }
 
+// the same evaluations in one call (biped::evaluate_dynamics)
+void tree_evaluate(benchmark::State& state, const TreeBench& b, int point) {
+  size_t i = 0;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(biped::evaluate_dynamics(b.tree, b.q[i & 255], b.qd[i & 255], b.tau, point));
+    ++i;
+  }
+}
+
 void BM_TreeFlightDynamics_Telescoping(benchmark::State& state) {
   tree_flight(state, TreeBench(biped::telescoping_tree(*model()), true));
 }
@@ -196,6 +205,28 @@ void BM_TreeStanceDynamics_Articulated(benchmark::State& state) {
   tree_stance(state, TreeBench(biped::articulated_tree(*model()), false));
 }
 BENCHMARK(BM_TreeStanceDynamics_Articulated);
+
+void BM_TreeFlightEvaluateDynamics_Telescoping(benchmark::State& state) {
+  tree_evaluate(state, TreeBench(biped::telescoping_tree(*model()), true), -1);
+}
+BENCHMARK(BM_TreeFlightEvaluateDynamics_Telescoping);
+
+void BM_TreeStanceEvaluateDynamics_Telescoping(benchmark::State& state) {
+  const TreeBench b(biped::telescoping_tree(*model()), true);
+  tree_evaluate(state, b, b.foot);
+}
+BENCHMARK(BM_TreeStanceEvaluateDynamics_Telescoping);
+
+void BM_TreeFlightEvaluateDynamics_Articulated(benchmark::State& state) {
+  tree_evaluate(state, TreeBench(biped::articulated_tree(*model()), false), -1);
+}
+BENCHMARK(BM_TreeFlightEvaluateDynamics_Articulated);
+
+void BM_TreeStanceEvaluateDynamics_Articulated(benchmark::State& state) {
+  const TreeBench b(biped::articulated_tree(*model()), false);
+  tree_evaluate(state, b, b.foot);
+}
+BENCHMARK(BM_TreeStanceEvaluateDynamics_Articulated);
 
 }  // namespace
 

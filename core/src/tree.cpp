@@ -349,18 +349,17 @@ namespace {
 // where j is i's ancestor, so no fill-in): Featherstone's LTDL factorisation, "Rigid Body
 // Dynamics Algorithms" (2008), Table 6.3. Keeps 1 / D. Returns false when a pivot is not
 // positive.
-bool factor_ltdl(const Tree& tree, TreeMat& h, std::array<double, kMaxTreeDof>& pivot_inv) {
-  const int n = static_cast<int>(h.rows());
-  double* const a = h.data();  // column-major, n rows
+// (the matrix is column-major with `stride` rows of storage: entry (r, c) at a[r + c * stride])
+bool factor_ltdl(const Tree& tree, int n, double* a, int stride, std::array<double, kMaxTreeDof>& pivot_inv) {
   for (int k = n - 1; k >= 0; --k) {
-    const double pivot = a[k + k * n];
+    const double pivot = a[k + k * stride];
     if (!(pivot > 0.0)) return false;
     const double inv = 1.0 / pivot;
     pivot_inv[static_cast<std::size_t>(k)] = inv;
     for (int i = tree.parent(k); i >= 0; i = tree.parent(i)) {
-      const double l = a[k + i * n] * inv;
-      for (int j = i; j >= 0; j = tree.parent(j)) a[i + j * n] -= l * a[k + j * n];
-      a[k + i * n] = l;
+      const double l = a[k + i * stride] * inv;
+      for (int j = i; j >= 0; j = tree.parent(j)) a[i + j * stride] -= l * a[k + j * stride];
+      a[k + i * stride] = l;
     }
   }
   return true;
@@ -368,14 +367,12 @@ bool factor_ltdl(const Tree& tree, TreeMat& h, std::array<double, kMaxTreeDof>& 
 
 // x_c = M^-1 x_c for `Columns` right-hand sides at once, from the factors
 template <int Columns>
-void solve_ltdl(const Tree& tree, const TreeMat& h, const std::array<double, kMaxTreeDof>& pivot_inv,
+void solve_ltdl(const Tree& tree, int n, const double* a, int stride, const std::array<double, kMaxTreeDof>& pivot_inv,
                 std::array<std::array<double, kMaxTreeDof>, Columns>& x) {
-  const int n = static_cast<int>(h.rows());
-  const double* const a = h.data();
   for (int i = n - 1; i >= 0; --i) {
     const auto ui = static_cast<std::size_t>(i);
     for (int j = tree.parent(i); j >= 0; j = tree.parent(j)) {
-      const double l = a[i + j * n];
+      const double l = a[i + j * stride];
       const auto uj = static_cast<std::size_t>(j);
       for (auto& col : x) col[uj] -= l * col[ui];
     }
@@ -387,10 +384,35 @@ void solve_ltdl(const Tree& tree, const TreeMat& h, const std::array<double, kMa
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     for (int j = tree.parent(i); j >= 0; j = tree.parent(j)) {
-      const double l = a[i + j * n];
+      const double l = a[i + j * stride];
       const auto uj = static_cast<std::size_t>(j);
       for (auto& col : x) col[ui] -= l * col[uj];
     }
+  }
+}
+
+// the pinned point's force and the accelerations from x = (M^-1 rhs, M^-1 J^T): the point's
+// inverse apparent mass W = J M^-1 J^T, its free acceleration J a0 + Jdot qd, f = -W^-1 (J a0 +
+// Jdot qd) and qdd = a0 + M^-1 J^T f; j0, j1 are J's rows
+void pin(int n, const std::array<std::array<double, kMaxTreeDof>, 3>& x, const double* j0, const double* j1,
+         double jdot_x, double jdot_z, PinnedAccel& out) {
+  double w00 = 0.0, w01 = 0.0, w10 = 0.0, w11 = 0.0, b0 = jdot_x, b1 = jdot_z;
+  for (int i = 0; i < n; ++i) {
+    const auto ui = static_cast<std::size_t>(i);
+    w00 += j0[i] * x[1][ui];
+    w01 += j0[i] * x[2][ui];
+    w10 += j1[i] * x[1][ui];
+    w11 += j1[i] * x[2][ui];
+    b0 += j0[i] * x[0][ui];
+    b1 += j1[i] * x[0][ui];
+  }
+  const double det_inv = 1.0 / (w00 * w11 - w01 * w10);
+  const double f0 = -(w11 * b0 - w01 * b1) * det_inv;
+  const double f1 = -(w00 * b1 - w10 * b0) * det_inv;
+  out.force = Vector2d(f0, f1);
+  for (int i = 0; i < n; ++i) {
+    const auto ui = static_cast<std::size_t>(i);
+    out.qdd[i] = x[0][ui] + x[1][ui] * f0 + x[2][ui] * f1;
   }
 }
 
@@ -403,13 +425,13 @@ TreeVec solve_free(const Tree& tree, const TreeMat& m, const TreeVec& rhs) {
   TreeMat h = m;
   std::array<double, kMaxTreeDof> pivot_inv;
   TreeVec out(n);
-  if (!factor_ltdl(tree, h, pivot_inv)) {
+  if (!factor_ltdl(tree, n, h.data(), n, pivot_inv)) {
     out.setConstant(kNaN);
     return out;
   }
   std::array<std::array<double, kMaxTreeDof>, 1> x;
   for (int i = 0; i < n; ++i) x[0][static_cast<std::size_t>(i)] = rhs[i];
-  solve_ltdl<1>(tree, h, pivot_inv, x);
+  solve_ltdl<1>(tree, n, h.data(), n, pivot_inv, x);
   for (int i = 0; i < n; ++i) out[i] = x[0][static_cast<std::size_t>(i)];
   return out;
 }
@@ -421,40 +443,147 @@ PinnedAccel solve_pinned(const Tree& tree, const TreeMat& m, const TreeVec& rhs,
   out.qdd.resize(n);
   TreeMat h = m;
   std::array<double, kMaxTreeDof> pivot_inv;
-  if (!factor_ltdl(tree, h, pivot_inv)) {
+  if (!factor_ltdl(tree, n, h.data(), n, pivot_inv)) {
     out.qdd.setConstant(kNaN);
     out.force.setConstant(kNaN);
     return out;
   }
   // a0 = M^-1 rhs and y = M^-1 J^T in one sweep over the factors
   std::array<std::array<double, kMaxTreeDof>, 3> x;
+  std::array<double, kMaxTreeDof> j0, j1;
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     x[0][ui] = rhs[i];
-    x[1][ui] = j(0, i);
-    x[2][ui] = j(1, i);
+    x[1][ui] = j0[ui] = j(0, i);
+    x[2][ui] = j1[ui] = j(1, i);
   }
-  solve_ltdl<3>(tree, h, pivot_inv, x);
-  // the point's inverse apparent mass W = J M^-1 J^T, and its free acceleration J a0 + Jdot qd
-  double w00 = 0.0, w01 = 0.0, w10 = 0.0, w11 = 0.0, b0 = jdot_qd.x(), b1 = jdot_qd.y();
+  solve_ltdl<3>(tree, n, h.data(), n, pivot_inv, x);
+  pin(n, x, j0.data(), j1.data(), jdot_qd.x(), jdot_qd.y(), out);
+  return out;
+}
+
+PinnedAccel evaluate_dynamics(const Tree& tree, const TreeVec& q, const TreeVec& qd, const TreeVec& tau,
+                              int pinned_point) {
+  // One pass out for the kinematics and each body's own inertia and inertial force, one pass in
+  // for the composite bodies (CRBA) and the transmitted forces (RNEA) together, the columns of M
+  // towards the root, then the factorisation, all in scalar arrays with a fixed stride.
+  const int n = tree.dof();
+  constexpr int kS = kMaxTreeDof;
+  std::array<double, kS> c, s, ox, oz, px, pz, ux, uz;
+  std::array<double, kS> mass, inertia, hx, hz, fx, fz, moment;
+  std::array<double, kS> angle, omega, alpha, ax, az;
+  const double lift = tree.gravity();  // gravity as an upward acceleration of the world
+  {
+    for (int i = 0; i < n; ++i) {
+      const TreeBodyConstants& b = tree.constants(i);
+      const int parent = tree.parent(i);
+      const auto ui = static_cast<std::size_t>(i);
+      double th = 0.0, ci = 1.0, si = 0.0, w = 0.0, al = 0.0, oxi = 0.0, ozi = 0.0, axi = 0.0, azi = lift;
+      if (parent >= 0) {
+        const auto up = static_cast<std::size_t>(parent);
+        th = angle[up], ci = c[up], si = s[up], w = omega[up], al = alpha[up];
+        oxi = ox[up], ozi = oz[up], axi = ax[up], azi = az[up];
+      }
+      double dx = ci * b.joint_x - si * b.joint_z;
+      double dz = si * b.joint_x + ci * b.joint_z;
+      double uxi = 0.0, uzi = 0.0;
+      if (b.revolute_sign != 0.0) {
+        axi += -al * dz - w * w * dx;
+        azi += al * dx - w * w * dz;
+        th += b.revolute_sign * q[i];
+        sin_cos(th, si, ci);
+        w += b.revolute_sign * qd[i];
+      } else {
+        uxi = ci * b.axis_x - si * b.axis_z;
+        uzi = si * b.axis_x + ci * b.axis_z;
+        dx += q[i] * uxi;
+        dz += q[i] * uzi;
+        const double coriolis = 2.0 * w * qd[i];
+        axi += -al * dz - w * w * dx - coriolis * uzi;
+        azi += al * dx - w * w * dz + coriolis * uxi;
+      }
+      angle[ui] = th, c[ui] = ci, s[ui] = si, omega[ui] = w, alpha[ui] = al;
+      ox[ui] = oxi + dx, oz[ui] = ozi + dz, px[ui] = dx, pz[ui] = dz;
+      ax[ui] = axi, az[ui] = azi, ux[ui] = uxi, uz[ui] = uzi;
+      // the body's own inertia about its origin, and its force and moment (as bias_forces; the
+      // origin's acceleration carries the lift)
+      const double hxi = ci * b.mass_com_x - si * b.mass_com_z;
+      const double hzi = si * b.mass_com_x + ci * b.mass_com_z;
+      mass[ui] = b.mass, inertia[ui] = b.inertia_about_origin, hx[ui] = hxi, hz[ui] = hzi;
+      fx[ui] = b.mass * axi - al * hzi - w * w * hxi;
+      fz[ui] = b.mass * azi + al * hxi - w * w * hzi;
+      moment[ui] = b.inertia_about_origin * al + (hxi * azi - hzi * axi);
+    }
+  }
+  PinnedAccel out;
+  out.qdd.resize(n);
+  std::array<std::array<double, kS>, 3> x;
+  for (int i = n - 1; i >= 0; --i) {
+    const auto ui = static_cast<std::size_t>(i);
+    x[0][ui] = tau[i] - (tree.constants(i).revolute_sign * moment[ui] + ux[ui] * fx[ui] + uz[ui] * fz[ui]);
+    const int p = tree.parent(i);
+    if (p < 0) continue;
+    const auto up = static_cast<std::size_t>(p);
+    const double dx = px[ui], dz = pz[ui];
+    moment[up] += moment[ui] + (dx * fz[ui] - dz * fx[ui]);
+    fx[up] += fx[ui];
+    fz[up] += fz[ui];
+    inertia[up] += inertia[ui] + 2.0 * (dx * hx[ui] + dz * hz[ui]) + mass[ui] * (dx * dx + dz * dz);
+    hx[up] += hx[ui] + mass[ui] * dx;
+    hz[up] += hz[ui] + mass[ui] * dz;
+    mass[up] += mass[ui];
+  }
+  // M's lower triangle (entries (i, ancestor of i)), as mass_matrix does
+  std::array<double, kS * kS> a;
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
-    const double j0 = j(0, i), j1 = j(1, i);
-    w00 += j0 * x[1][ui];
-    w01 += j0 * x[2][ui];
-    w10 += j1 * x[1][ui];
-    w11 += j1 * x[2][ui];
-    b0 += j0 * x[0][ui];
-    b1 += j1 * x[0][ui];
+    const double sign = tree.constants(i).revolute_sign;
+    double mom = sign * inertia[ui] + (hx[ui] * uz[ui] - hz[ui] * ux[ui]);
+    const double fxi = -sign * hz[ui] + mass[ui] * ux[ui];
+    const double fzi = sign * hx[ui] + mass[ui] * uz[ui];
+    a[ui + ui * kS] = sign * mom + ux[ui] * fxi + uz[ui] * fzi;
+    for (int j = i, p = tree.parent(i); p >= 0; j = p, p = tree.parent(p)) {
+      const auto uj = static_cast<std::size_t>(j), up = static_cast<std::size_t>(p);
+      mom += px[uj] * fzi - pz[uj] * fxi;
+      a[ui + up * kS] = tree.constants(p).revolute_sign * mom + ux[up] * fxi + uz[up] * fzi;
+    }
   }
-  const double det_inv = 1.0 / (w00 * w11 - w01 * w10);
-  const double f0 = -(w11 * b0 - w01 * b1) * det_inv;
-  const double f1 = -(w00 * b1 - w10 * b0) * det_inv;
-  out.force = Vector2d(f0, f1);
+  std::array<double, kS> pivot_inv;
+  if (!factor_ltdl(tree, n, a.data(), kS, pivot_inv)) {
+    out.qdd.setConstant(kNaN);
+    out.force.setConstant(pinned_point < 0 ? 0.0 : kNaN);
+    return out;
+  }
+  if (pinned_point < 0) {
+    std::array<std::array<double, kS>, 1> x0;
+    x0[0] = x[0];
+    solve_ltdl<1>(tree, n, a.data(), kS, pivot_inv, x0);
+    for (int i = 0; i < n; ++i) out.qdd[i] = x0[0][static_cast<std::size_t>(i)];
+    return out;
+  }
+  // the point's Jacobian and Jdot qd (as point_jacobian and point_bias_acceleration)
+  const TreePoint& pt = tree.point(pinned_point);
+  const auto ub = static_cast<std::size_t>(pt.body);
+  const double rx = c[ub] * pt.position.x() - s[ub] * pt.position.y();
+  const double rz = s[ub] * pt.position.x() + c[ub] * pt.position.y();
+  std::array<double, kS> j0{}, j1{};
+  for (int b = pt.body; b >= 0; b = tree.parent(b)) {
+    const auto u = static_cast<std::size_t>(b);
+    const double sign = tree.constants(b).revolute_sign;
+    j0[u] = -sign * ((oz[ub] + rz) - oz[u]) + ux[u];
+    j1[u] = sign * ((ox[ub] + rx) - ox[u]) + uz[u];
+  }
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
-    out.qdd[i] = x[0][ui] + x[1][ui] * f0 + x[2][ui] * f1;
+    x[1][ui] = j0[ui];
+    x[2][ui] = j1[ui];
   }
+  solve_ltdl<3>(tree, n, a.data(), kS, pivot_inv, x);
+  // Jdot qd: the point's acceleration at qdd = 0 without gravity
+  const double w2 = omega[ub] * omega[ub];
+  const double jdot_x = ax[ub] - alpha[ub] * rz - w2 * rx;
+  const double jdot_z = (az[ub] - lift) + alpha[ub] * rx - w2 * rz;
+  pin(n, x, j0.data(), j1.data(), jdot_x, jdot_z, out);
   return out;
 }
 

@@ -47,6 +47,44 @@ TreeVec vec(const VecQ& v) { return TreeVec(v); }
 
 constexpr const char* kFoot[2] = {"foot_0", "foot_1"};
 
+// the one-call evaluation against the separate functions, for both models, free and pinned
+TEST(Tree, EvaluateDynamicsEqualsTheSeparateFunctions) {
+  const Model model;
+  const Tree trees[2] = {telescoping_tree(model), articulated_tree(model)};
+  std::mt19937_64 rng(23);
+  std::uniform_real_distribution<double> u(-100.0, 100.0);
+  for (int which = 0; which < 2; ++which) {
+    const Tree& tree = trees[which];
+    for (int trial = 0; trial < 100; ++trial) {
+      TreeVec q, qd;
+      if (which == 0) {
+        VecQ qc, qdc;
+        random_state(rng, qc, qdc);
+        q = tree_from_telescoping(qc);
+        qd = tree_from_telescoping(qdc);
+      } else {
+        random_articulated(rng, q, qd);
+      }
+      TreeVec tau(tree.dof());
+      for (int i = 0; i < tree.dof(); ++i) tau[i] = u(rng);
+      const TreeKinematics k = forward_kinematics(tree, q, qd);
+      const TreeMat m = mass_matrix(tree, k);
+      const TreeVec rhs = tau - bias_forces(tree, k);
+      const PinnedAccel free = evaluate_dynamics(tree, q, qd, tau);
+      EXPECT_LT(rel_max(free.qdd, solve_free(tree, m, rhs)), 1e-12);
+      EXPECT_EQ(free.force, Vector2d::Zero());
+      for (int leg = 0; leg < 2; ++leg) {
+        const int foot = tree.point_index(kFoot[leg]);
+        const PinnedAccel fused = evaluate_dynamics(tree, q, qd, tau, foot);
+        const PinnedAccel separate =
+            solve_pinned(tree, m, rhs, point_jacobian(tree, k, foot), point_bias_acceleration(tree, k, foot));
+        EXPECT_LT(rel_max(fused.qdd, separate.qdd), 1e-12);
+        EXPECT_LT((fused.force - separate.force).norm(), 1e-12 * separate.force.norm());
+      }
+    }
+  }
+}
+
 TEST(Tree, TelescopingTreeEqualsTheClosedForm) {
   const Model model;
   const Tree tree = telescoping_tree(model);

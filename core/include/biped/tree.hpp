@@ -19,6 +19,7 @@
 //                        centrifugal terms h(q, qd) of M qdd + h = tau + J^T lambda
 //   solve_free/_pinned   M qdd = rhs, free or with one point pinned, by a factorisation of M
 //                        that follows the tree (LTDL: no fill-in)
+//   evaluate_dynamics    all of the above in one call, sharing one pass out and one pass in
 //
 // The model is immutable once built; `TreeKinematics` is the per-evaluation scratch state.
 
@@ -200,5 +201,16 @@ struct PinnedAccel {
 /// second engine's matrices (with the tree's sparsity, as for `solve_free`).
 PinnedAccel solve_pinned(const Tree& tree, const TreeMat& m, const TreeVec& rhs, const PointJacobian& j,
                          const Eigen::Vector2d& jdot_qd);
+
+/// One dynamics evaluation in a single call: kinematics, M, h and the solve of M qdd = tau - h,
+/// free (`pinned_point` = -1, the force is zero) or with point `pinned_point` pinned
+/// (J qdd + Jdot qd = 0). Equals, to rounding, `solve_free` / `solve_pinned` fed by
+/// `forward_kinematics`, `mass_matrix`, `bias_forces`, `point_jacobian` and
+/// `point_bias_acceleration`, at about half their cost: one pass out and one pass in share the
+/// kinematics and carry the composite bodies and the transmitted forces together, and nothing
+/// the solve does not need (velocities, the TreeKinematics record, M's upper triangle) is formed.
+/// `tau`: generalised forces, one per coordinate (N for slides, N m for hinges).
+PinnedAccel evaluate_dynamics(const Tree& tree, const TreeVec& q, const TreeVec& qd, const TreeVec& tau,
+                              int pinned_point = -1);
 
 }  // namespace biped
