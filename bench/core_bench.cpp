@@ -1,7 +1,8 @@
 // Core throughput: simulated seconds per wall second for the steady run with each integrator,
 // driven as every product path drives it (biped::Run, the 1 ms output tick),
 // the cost of one dynamics evaluation (the closed form, and the generic planar tree for the
-// telescoping and the articulated model: kinematics, M by CRBA, h by RNEA and the solve), and
+// telescoping and the articulated model: kinematics, M by CRBA, h by RNEA and the solve, as
+// separate calls and in one, biped::evaluate_dynamics), and
 // the fixed-step method's accuracy against a tight adaptive reference (reported as a counter,
 // in mm, on the RK4 benchmark).
 //

@@ -206,7 +206,8 @@ PinnedAccel solve_pinned(const Tree& tree, const TreeMat& m, const TreeVec& rhs,
 /// free (`pinned_point` = -1, the force is zero) or with point `pinned_point` pinned
 /// (J qdd + Jdot qd = 0). Equals, to rounding, `solve_free` / `solve_pinned` fed by
 /// `forward_kinematics`, `mass_matrix`, `bias_forces`, `point_jacobian` and
-/// `point_bias_acceleration`, at about half their cost: one pass out and one pass in share the
+/// `point_bias_acceleration`, at less cost (bench_core's `BM_Tree*EvaluateDynamics*` against
+/// `BM_Tree*Dynamics*`): one pass out and one pass in share the
 /// kinematics and carry the composite bodies and the transmitted forces together, and nothing
 /// the solve does not need (velocities, the TreeKinematics record, M's upper triangle) is formed.
 /// `tau`: generalised forces, one per coordinate (N for slides, N m for hinges).
