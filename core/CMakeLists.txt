@@ -4,6 +4,7 @@ add_library(biped_core
   src/dynamics.cpp
   src/tree.cpp
   src/tree_models.cpp
+  src/articulated.cpp
   src/mjcf.cpp
   src/params.cpp
   src/controller.cpp

@@ -33,6 +33,10 @@ double commanded_touchdown_angle(const ControlParams& p, const ControllerMemory&
 
 }  // namespace
 
+BodyCm closed_form_cm(const Model& model, const VecQ& q, const VecQ& qd) {
+  return {cm_position(model, q), cm_velocity(model, q, qd)};
+}
+
 Actuation control(const Model& model, const ControlParams& p, const ControllerMemory& m,
                   double t, const VecQ& q, const VecQ& qd) {
   Actuation u;
@@ -47,6 +51,7 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
     u.hip_torque[s] = -torso_torque - tau_w;
     // constant force R along the stance leg
     u.leg_force[s] = p.stance_force;
+    u.length_target[s] = std::nan("");
     double swing_length = p.retract_length;
     if (p.mode == ControllerMode::kRegulated) {
       // ground clearance: shorten the swing leg when the hip sinks
@@ -69,6 +74,7 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
       }
     }
     u.leg_force[w] = leg_length_force(p, swing_length, q, qd, w);
+    u.length_target[w] = swing_length;
     return u;
   }
   // flight: the landing leg follows the swing planned at liftoff (or at the start)
@@ -98,14 +104,21 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
       leg_inertia_at_hip * accel_target + hip_pd(p.landing_kp, p.landing_kd, angle_target, rate_target, q, qd, lead);
   u.hip_torque[lead] = tau_lead;
   u.hip_torque[trail] = -torso_torque - tau_lead;
-  u.leg_force[lead] = leg_length_force(
-      p, m.lead_extending ? p.touchdown_length : p.retract_length, q, qd, lead);
+  const double lead_length = m.lead_extending ? p.touchdown_length : p.retract_length;
+  u.leg_force[lead] = leg_length_force(p, lead_length, q, qd, lead);
   u.leg_force[trail] = leg_length_force(p, p.retract_length, q, qd, trail);
+  u.length_target[lead] = lead_length;
+  u.length_target[trail] = p.retract_length;
   return u;
 }
 
 double plan_touchdown_angle(const Model& model, const ControlParams& p, ControllerMemory& m,
                             const VecQ& q, const VecQ& qd, double t) {
+  return plan_touchdown_angle(model, p, m, q, qd, t, closed_form_cm(model, q, qd));
+}
+
+double plan_touchdown_angle(const Model& model, const ControlParams& p, ControllerMemory& m,
+                            const VecQ&, const VecQ&, double t, const BodyCm& cm) {
   if (p.mode == ControllerMode::kPaper) {
     m.touchdown_angle = p.touchdown_policy == TouchdownPolicy::kMirror
                             ? std::clamp(m.last_liftoff_angle, 0.0, 1.2)
@@ -116,10 +129,10 @@ double plan_touchdown_angle(const Model& model, const ControlParams& p, Controll
   // forward speed (faster -> land further ahead -> brake)
   // the speed regulated is the stride average (liftoff to liftoff), which is what a run's mean
   // speed is made of; the first flight uses the CM's flight speed
-  const double cm_x = cm_position(model, q).x();
+  const double cm_x = cm.position.x();
   const double vx = m.last_liftoff_time >= 0.0 && t > m.last_liftoff_time + 1e-6
                         ? (cm_x - m.last_liftoff_cm_x) / (t - m.last_liftoff_time)
-                        : cm_velocity(model, q, qd).x();
+                        : cm.velocity.x();
   m.last_liftoff_cm_x = cm_x;
   m.last_liftoff_time = t;
   const double dt = std::max(0.0, t - m.last_regulator_time);
@@ -162,6 +175,11 @@ double regulated_vertical_speed(const Model& model, const ControlParams& p, doub
 
 void on_touchdown(const Model& model, const ControlParams& p, ControllerMemory& m, const VecQ& q,
                   const VecQ& qd, int leg) {
+  on_touchdown(model, p, m, q, qd, leg, closed_form_cm(model, q, qd));
+}
+
+void on_touchdown(const Model& model, const ControlParams& p, ControllerMemory& m, const VecQ& q,
+                  const VecQ&, int leg, const BodyCm& cm) {
   m.stance_leg = leg;
   m.touchdown_length = q[length_index(leg)];
   m.compression_done = false;
@@ -170,7 +188,7 @@ void on_touchdown(const Model& model, const ControlParams& p, ControllerMemory& 
     // section VII's leg extension as the energy actuator: R * delta-l is the net work of the
     // stance, so correct a fraction of the gap to the energy of the equilibrium gait (target
     // speed, and the vertical speed the ERI asks for at the nominal touchdown angle)
-    const Vec2 v = cm_velocity(model, q, qd);
+    const Vec2 v = cm.velocity;
     const double speed = m.reference_speed;
     const double vz_target = regulated_vertical_speed(model, p, speed);
     const double energy_gap =
@@ -184,23 +202,33 @@ void on_touchdown(const Model& model, const ControlParams& p, ControllerMemory& 
 
 void on_liftoff(const Model& model, const ControlParams& p, ControllerMemory& m, const VecQ& q,
                 const VecQ& qd, double t) {
+  on_liftoff(model, p, m, q, qd, t, closed_form_cm(model, q, qd));
+}
+
+void on_liftoff(const Model& model, const ControlParams& p, ControllerMemory& m, const VecQ& q,
+                const VecQ& qd, double t, const BodyCm& cm) {
   const int s = m.stance_leg;
   m.last_liftoff_angle = -q[angle_index(s)];
   m.lead_leg = 1 - s;
   m.stance_leg = -1;
-  m.lead_extending = cm_velocity(model, q, qd).y() <= 0.0;
-  plan_touchdown_angle(model, p, m, q, qd, t);
-  plan_swing(model, p, m, t, q, qd);
+  m.lead_extending = cm.velocity.y() <= 0.0;
+  plan_touchdown_angle(model, p, m, q, qd, t, cm);
+  plan_swing(model, p, m, t, q, qd, cm);
 }
 
 void on_apex(ControllerMemory& m) { m.lead_extending = true; }
 
 void plan_swing(const Model& model, const ControlParams& p, ControllerMemory& m, double t,
                 const VecQ& q, const VecQ& qd) {
+  plan_swing(model, p, m, t, q, qd, closed_form_cm(model, q, qd));
+}
+
+void plan_swing(const Model& model, const ControlParams& p, ControllerMemory& m, double t,
+                const VecQ& q, const VecQ& qd, const BodyCm& cm) {
   const int lead = m.lead_leg;
   const double g = model.params().gravity;
   const double angle_td = commanded_touchdown_angle(p, m);
-  const Vec2 v_cm = cm_velocity(model, q, qd);
+  const Vec2 v_cm = cm.velocity;
   // ballistic time until the hip is at touchdown height
   const double hip_at_touchdown = p.touchdown_length * std::cos(angle_td);
   const double disc = v_cm.y() * v_cm.y() + 2.0 * g * (q[kZ] - m.ground_height - hip_at_touchdown);
@@ -222,17 +250,22 @@ void plan_swing(const Model& model, const ControlParams& p, ControllerMemory& m,
 
 ControllerMemory initial_memory(const Model& model, const ControlParams& p, const VecQ& q,
                                 const VecQ& qd) {
+  return initial_memory(model, p, q, qd, closed_form_cm(model, q, qd));
+}
+
+ControllerMemory initial_memory(const Model& model, const ControlParams& p, const VecQ& q,
+                                const VecQ& qd, const BodyCm& cm) {
   ControllerMemory m;
   m.lead_leg = 0;
   m.stance_leg = -1;
-  m.lead_extending = cm_velocity(model, q, qd).y() <= 0.0;
+  m.lead_extending = cm.velocity.y() <= 0.0;
   m.touchdown_length = p.touchdown_length;
   m.leg_extension = p.leg_extension;
   m.release_length = p.touchdown_length + p.leg_extension;
   m.last_liftoff_angle = p.touchdown_angle;
-  m.reference_speed = cm_velocity(model, q, qd).x();
-  plan_touchdown_angle(model, p, m, q, qd, 0.0);
-  plan_swing(model, p, m, 0.0, q, qd);
+  m.reference_speed = cm.velocity.x();
+  plan_touchdown_angle(model, p, m, q, qd, 0.0, cm);
+  plan_swing(model, p, m, 0.0, q, qd, cm);
   return m;
 }
 

@@ -157,6 +157,9 @@ StrideMap::StrideMap(std::shared_ptr<const Model> model, RunConfig config, int p
   if (period_ < 1 || period_ > 16) throw InvalidParameter("period", "must be an integer in [1, 16]");
   config_.duration = 0.0;  // open-ended: the map runs as long as its steps take
   validate(config_, *model_);
+  if (config_.model != ModelKind::kTelescoping) {
+    throw InvalidParameter("model", "the stride map serves the telescoping model only");
+  }
 }
 
 Simulation StrideMap::simulation_at(const ApexState& s) const {

@@ -170,6 +170,32 @@ const std::vector<Entry>& entries() {
       BIPED_TERRAIN_NUMBER(spacing, "m", "rough: distance between its vertices", 0.05, 10.0),
       BIPED_TERRAIN_NUMBER(length, "m", "grade and rough: length of the stretch", 0.1, 1e5),
       BIPED_TERRAIN_NUMBER(seed, "1", "rough: the generator's seed (an integer)", 0.0, 4294967295.0),
+      choice("model",
+             "telescoping: the paper's legs; articulated: thigh, shank and knee, the rules on the "
+             "virtual leg (rigid no-slip flat ground only)",
+             {"telescoping", "articulated"}, false,
+             [](const RunConfig& c) { return static_cast<double>(c.model); },
+             [](RunConfig& c, double v) { c.model = static_cast<ModelKind>(v); }),
+      choice("knee_actuation",
+             "articulated model: torque (hip and knee motors through the virtual leg's Jacobian), "
+             "series_elastic (a spring between knee motor and knee), passive_spring (a knee "
+             "spring, the motor only on the hip)",
+             {"torque", "series_elastic", "passive_spring"}, false,
+             [](const RunConfig& c) { return static_cast<double>(c.knee_actuation); },
+             [](RunConfig& c, double v) { c.knee_actuation = static_cast<KneeActuation>(v); }),
+      BIPED_RUN_NUMBER(series_stiffness, "N m/rad",
+                       "series elastic: stiffness of the spring between knee motor and knee", 0.0,
+                       1e5, true),
+      BIPED_RUN_NUMBER(series_damping, "N m s/rad",
+                       "series elastic: damping of the spring between knee motor and knee", 0.0,
+                       1e3, false),
+      BIPED_RUN_NUMBER(knee_spring_stiffness, "N m/rad", "passive spring: knee spring stiffness",
+                       0.0, 1e5, false),
+      BIPED_RUN_NUMBER(knee_spring_damping, "N m s/rad", "passive spring: knee damping", 0.0, 1e3,
+                       false),
+      BIPED_RUN_NUMBER(knee_spring_rest_angle, "rad",
+                       "passive spring: knee flexion at which the spring is relaxed", 0.0, 2.4,
+                       false),
   };
   return table;
 }
@@ -229,6 +255,15 @@ void check_cross_fields(const RunConfig& c, const Model& model) {
   if (c.terrain.kind == TerrainKind::kProfile && (!c.terrain.points || c.terrain.points->size() < 2)) {
     throw InvalidParameter("terrain", "a profile needs its vertices (biped-sim --terrain FILE, "
                                       "createRun.terrain): at least two");
+  }
+  if (c.model == ModelKind::kArticulated) {
+    if (std::isfinite(c.control.friction_coefficient)) {
+      throw InvalidParameter("friction_coefficient",
+                             "the articulated model runs on rigid no-slip ground only (inf)");
+    }
+    if (c.terrain.kind != TerrainKind::kFlat) {
+      throw InvalidParameter("terrain", "the articulated model runs on flat ground only");
+    }
   }
   if (c.control.touchdown_length <= c.control.retract_length ||
       c.control.touchdown_length > p.max_leg_length) {

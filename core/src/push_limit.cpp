@@ -12,8 +12,7 @@ EventType event_of(PushPhase phase) {
 }
 
 double cm_vx(const Run& run) {
-  const Simulation& s = run.sim();
-  return cm_velocity(s.model(), s.state().q, s.state().qd).x();
+  return run.sim().cm_velocity_now().x();
 }
 
 bool cancelled(const PushLimitOptions& o) {

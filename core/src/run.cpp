@@ -123,14 +123,13 @@ void Run::track_push() {
   p.start = t;
   p.force_x = c.push_force_x;
   p.force_z = c.push_force_z;
-  const State& s = sim_->state();
-  p.speed_before = std::isnan(last_apex_vx_) ? cm_velocity(*model_, s.q, s.qd).x() : last_apex_vx_;
+  p.speed_before = std::isnan(last_apex_vx_) ? sim_->cm_velocity_now().x() : last_apex_vx_;
   pushes_.push_back(p);
 }
 
 void Run::on_apex() {
   const State& s = sim_->state();
-  last_apex_vx_ = cm_velocity(*model_, s.q, s.qd).x();
+  last_apex_vx_ = sim_->cm_velocity_now().x();
   for (PushRecord& p : pushes_) {
     if (std::isnan(p.end) || p.recovery_steps >= 0 || p.fell) continue;
     ++p.apexes_after;

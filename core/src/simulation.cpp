@@ -1,5 +1,6 @@
 #include "biped/simulation.hpp"
 
+#include "biped/articulated.hpp"
 #include "biped/run.hpp"
 
 #include <algorithm>
@@ -83,16 +84,19 @@ constexpr int kLegLimit1 = 6;     // leg 1 inside it
 constexpr int kFriction = 8;      // sticking: mu F_n - |F_t|; sliding: the slide's speed
 constexpr int kSlideLimit = 9;    // sliding: max_slip less the distance slid
 constexpr int kSegmentEnd = 10;   // sliding on a profile: distance to the segment's end
-constexpr int kCount = 11;
+// articulated model
+constexpr int kKneeLimit0 = 11;   // knee 0: free, its distance to the limit; held, the limit's torque
+constexpr int kKneeLimit1 = 12;   // knee 1 likewise
+constexpr int kTrailingUnloaded = 13;  // flight: the trailing foot's normal force
+constexpr int kCount = 14;
 static_assert(kCount == Simulation::kEventSlots);
 }  // namespace slot
 constexpr int kSlots = slot::kCount;
 constexpr double kInactive = 1.0;
 constexpr int kMaxEventsWithoutProgress = 32;
 
-double grf_leg_angle(const Vec2& grf, const VecQ& q, int leg) {
-  // angle between the ground force and the leg axis pointing from foot to hip
-  const double a = q[angle_index(leg)];
+double grf_leg_angle(const Vec2& grf, double a) {
+  // angle between the ground force and the leg axis pointing from foot to hip (at angle a)
   const Vec2 axis(-std::sin(a), std::cos(a));
   const double cross = axis.x() * grf.y() - axis.y() * grf.x();
   return std::abs(std::atan2(cross, axis.dot(grf)));
@@ -120,14 +124,26 @@ Simulation::Simulation(std::shared_ptr<const Model> model, RunConfig config,
   }
   const ControlParams& p = config_.control;
   State& s = state_;
-  s.q << 0.0, config_.initial_height, 0.0, p.touchdown_angle, -p.touchdown_angle,
-      p.touchdown_length, p.retract_length;
-  s.qd.setZero();
-  s.qd[kX] = config_.initial_speed;
-  s.memory = initial_memory(*model_, p, s.q, s.qd);
+  if (config_.model == ModelKind::kArticulated) {
+    art_ = std::make_shared<const ArticulatedModel>(*model_);
+    const double angle[2] = {p.touchdown_angle, -p.touchdown_angle};
+    const double length[2] = {p.touchdown_length, p.retract_length};
+    s.q = articulated_state(*art_, 0.0, config_.initial_height, 0.0, angle, length);
+    s.qd.setZero();
+    s.qd[kX] = config_.initial_speed;
+    const ArticulatedPose pose = articulated_pose(*art_, s.q, s.qd);
+    s.memory = initial_memory(*model_, p, pose.q_virtual, pose.qd_virtual,
+                              {cm_of(s.q), cm_velocity_of(s.q, s.qd)});
+  } else {
+    s.q << 0.0, config_.initial_height, 0.0, p.touchdown_angle, -p.touchdown_angle,
+        p.touchdown_length, p.retract_length;
+    s.qd.setZero();
+    s.qd[kX] = config_.initial_speed;
+    s.memory = initial_memory(*model_, p, s.q, s.qd);
+  }
   current_step_.index = -1;
   h_adaptive_ = std::min(config_.dt, 1e-3);
-  start_cm_x_ = cm_position(*model_, s.q).x();
+  start_cm_x_ = cm_of(s.q).x();
   s.push_origin = torso_cm(*model_, s.q);
   sample_speed();
 }
@@ -141,6 +157,11 @@ void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
     return;
   }
   ++evaluations_;
+  if (art_) {
+    derivative_articulated(y, t, dy);
+    if (grf != nullptr) *grf = cache_grf_;
+    return;
+  }
   const VecQ q = y.q();
   const VecQ qd = y.qd();
   const bool memo = shape_memo_ && std::memcmp(shape_memo_->shape.data(), q.data() + kPitch,
@@ -226,6 +247,10 @@ void Simulation::integrate(const Y& y0, double t0, double h, Y& y1, double* err)
 
 void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlots>& g) const {
   // every event fires when its value goes from > 0 to <= 0
+  if (art_) {
+    event_values_articulated(y, t, g);
+    return;
+  }
   g.fill(kInactive);
   const VecQ q = y.q();
   const VecQ qd = y.qd();
@@ -312,7 +337,8 @@ void Simulation::take_step(double t_goal) {
       }
     }
     const bool stance = state_.phase == Phase::kStance;
-    if (stance) project_onto_stance(y1);
+    const bool held = stance || (art_ && constrained());
+    if (held) project_onto_stance(y1);
     // the event values at the start are those the previous step ended with, unless an event or
     // a parameter change happened since
     std::array<double, kEventSlots> g1;
@@ -365,7 +391,7 @@ void Simulation::take_step(double t_goal) {
     }
     if (which >= 0 && tau_event < step) {
       integrate(y0, state_.t, tau_event, y1, nullptr);
-      if (stance) project_onto_stance(y1);
+      if (held) project_onto_stance(y1);
     }
     state_.q = y1.q();
     state_.qd = y1.qd();
@@ -405,8 +431,9 @@ void Simulation::track_stance_forces(bool may_slide) {
   derivative(y, state_.t, dy, &grf);
   state_.grf = grf;
   const int s = state_.memory.stance_leg;
-  current_step_.max_grf_leg_angle =
-      std::max(current_step_.max_grf_leg_angle, grf_leg_angle(grf, state_.q, s));
+  const double leg_angle =
+      art_ ? articulated_pose(*art_, state_.q, state_.qd).q_virtual[angle_index(s)] : state_.q[angle_index(s)];
+  current_step_.max_grf_leg_angle = std::max(current_step_.max_grf_leg_angle, grf_leg_angle(grf, leg_angle));
   const double f_n = normal_component(grf), f_t = tangential(grf);
   if (!(f_n > 0.0)) return;
   if (may_slide && state_.slide == 0 && std::abs(f_t) > config_.control.friction_coefficient * f_n) {
@@ -503,6 +530,18 @@ void Simulation::project_stance() {
 }
 
 void Simulation::project_onto_stance(Y& y) const {
+  if (art_) {
+    VecQ q = y.q(), qd = y.qd();
+    ArticulatedContacts c;
+    c.stance_leg = state_.phase == Phase::kStance ? state_.memory.stance_leg : -1;
+    c.trailing_leg = state_.phase == Phase::kFlight ? state_.trailing_leg : -1;
+    c.knee_held[0] = state_.knee_held[0];
+    c.knee_held[1] = state_.knee_held[1];
+    articulated_project(*art_, c, state_.anchor, q, qd);
+    y.v.head<kDof>() = q;
+    y.v.segment<kDof>(kDof) = qd;
+    return;
+  }
   // position: the foot is affine in the hip position, so shifting the hip removes drift exactly
   const int s = state_.memory.stance_leg;
   VecQ q = y.q();
@@ -540,6 +579,10 @@ void Simulation::project_onto_stance(Y& y) const {
 }
 
 void Simulation::apply_event(int which) {
+  if (art_) {
+    apply_event_articulated(which);
+    return;
+  }
   invalidate_evaluations();
   State& s = state_;
   ControllerMemory& m = s.memory;
@@ -771,8 +814,7 @@ void Simulation::fall(FallReason reason) {
 
 void Simulation::sample_speed() {
   while (static_cast<double>(speed_sample_count_) * kSpeedSampleDt <= state_.t + 1e-9) {
-    cm_x_ring_[static_cast<size_t>(speed_sample_count_ % kSpeedSamples)] =
-        cm_position(*model_, state_.q).x();
+    cm_x_ring_[static_cast<size_t>(speed_sample_count_ % kSpeedSamples)] = cm_of(state_.q).x();
     ++speed_sample_count_;
   }
 }
@@ -781,15 +823,15 @@ double Simulation::mean_speed(double window) const {
   if (!(window > 0.0 && window <= kMaxSpeedWindow)) {
     throw std::invalid_argument("mean_speed window must be in (0, 10] s");
   }
-  const double x_now = cm_position(*model_, state_.q).x();
-  if (state_.t <= 0.0) return cm_velocity(*model_, state_.q, state_.qd).x();
+  const double x_now = cm_of(state_.q).x();
+  if (state_.t <= 0.0) return cm_velocity_of(state_.q, state_.qd).x();
   const long back = static_cast<long>(std::floor(window / kSpeedSampleDt + 0.5));
   const long newest = speed_sample_count_ - 1;
   long index = newest - back;
   if (index < 0) return (x_now - start_cm_x_) / state_.t;
   const double t_old = static_cast<double>(index) * kSpeedSampleDt;
   const double x_old = cm_x_ring_[static_cast<size_t>(index % kSpeedSamples)];
-  if (state_.t - t_old <= 0.0) return cm_velocity(*model_, state_.q, state_.qd).x();
+  if (state_.t - t_old <= 0.0) return cm_velocity_of(state_.q, state_.qd).x();
   return (x_now - x_old) / (state_.t - t_old);
 }
 
@@ -903,21 +945,47 @@ double Simulation::external_work() const {
 }
 
 double Simulation::energy() const {
+  if (art_) return articulated_energy(*art_, state_.q, state_.qd);
   return kinetic_energy(*model_, state_.q, state_.qd) + potential_energy(*model_, state_.q);
+}
+
+Vec2 Simulation::cm_of(const VecQ& q) const {
+  return art_ ? articulated_cm(*art_, q) : cm_position(*model_, q);
+}
+
+Vec2 Simulation::cm_velocity_of(const VecQ& q, const VecQ& qd) const {
+  return art_ ? articulated_cm_velocity(*art_, q, qd) : cm_velocity(*model_, q, qd);
+}
+
+Vec2 Simulation::foot_of(const VecQ& q, int leg) const {
+  if (!art_) return foot_position(q, leg);
+  return point_position(art_->tree, forward_kinematics(art_->tree, TreeVec(q), TreeVec(VecQ::Zero())),
+                        art_->foot[leg]);
 }
 
 Frame Simulation::frame() const {
   Frame f;
   const State& s = state_;
   f.t = s.t;
-  f.cm = cm_position(*model_, s.q);
-  f.cm_velocity = cm_velocity(*model_, s.q, s.qd);
+  f.cm = cm_of(s.q);
+  f.cm_velocity = cm_velocity_of(s.q, s.qd);
   f.hip = Vec2(s.q[kX], s.q[kZ]);
   f.pitch = s.q[kPitch];
-  for (int i = 0; i < 2; ++i) {
-    f.leg_angle[i] = s.q[angle_index(i)];
-    f.leg_length[i] = s.q[length_index(i)];
-    f.foot[i] = foot_position(s.q, i);
+  if (art_) {
+    const ArticulatedPose pose = articulated_pose(*art_, s.q, s.qd);
+    f.has_knees = true;
+    for (int i = 0; i < 2; ++i) {
+      f.leg_angle[i] = pose.q_virtual[angle_index(i)];
+      f.leg_length[i] = pose.q_virtual[length_index(i)];
+      f.foot[i] = point_position(art_->tree, pose.k, art_->foot[i]);
+      f.knee[i] = point_position(art_->tree, pose.k, art_->knee[i]);
+    }
+  } else {
+    for (int i = 0; i < 2; ++i) {
+      f.leg_angle[i] = s.q[angle_index(i)];
+      f.leg_length[i] = s.q[length_index(i)];
+      f.foot[i] = foot_position(s.q, i);
+    }
   }
   f.phase = s.phase;
   f.stance_leg = s.phase == Phase::kStance ? s.memory.stance_leg : -1;
@@ -930,6 +998,283 @@ Frame Simulation::frame() const {
   f.eri = current_step_.index >= 0 ? current_step_.eri : 0.0;
   f.steps = step_count_;
   return f;
+}
+
+
+// ---------------------------------------------------------------------------------------------
+// The articulated model (biped/articulated.hpp). The state is the tree's; the controller sees
+// the virtual legs. Rigid no-slip flat ground only (the configuration refuses finite friction
+// and terrain for it), so the sliding paths above never run for it.
+
+namespace {
+// the landing leg's planned swing is over by time t
+bool past_swing_end(const ControllerMemory& m, double t) { return t >= m.swing_start + m.swing_duration; }
+}  // namespace
+
+ArticulatedContacts Simulation::contacts_now() const {
+  ArticulatedContacts c;
+  c.stance_leg = state_.phase == Phase::kStance ? state_.memory.stance_leg : -1;
+  c.trailing_leg = state_.phase == Phase::kFlight ? state_.trailing_leg : -1;
+  c.knee_held[0] = state_.knee_held[0];
+  c.knee_held[1] = state_.knee_held[1];
+  return c;
+}
+
+bool Simulation::constrained() const {
+  return state_.phase == Phase::kStance || state_.trailing_leg >= 0 || state_.knee_held[0] ||
+         state_.knee_held[1];
+}
+
+void Simulation::derivative_articulated(const Y& y, double t, Y& dy) const {
+  const VecQ q = y.q();
+  const VecQ qd = y.qd();
+  const ArticulatedPose pose = articulated_pose(*art_, q, qd);
+  const Actuation u = control(*model_, config_.control, state_.memory, t, pose.q_virtual, pose.qd_virtual);
+  const ArticulatedContacts c = contacts_now();
+  const VecQ tau =
+      articulated_joint_forces(*art_, config_, pose, u, q, qd, state_.memory.stance_leg, state_.knee_motor);
+  VecQ f = tau;
+  if (config_.push_force_x != 0.0 || config_.push_force_z != 0.0) {
+    // the torso's pitch is an absolute angle in the tree too: the same generalised force
+    const double d = model_->params().torso_cm_distance;
+    f[kX] += config_.push_force_x;
+    f[kZ] += config_.push_force_z;
+    f[kPitch] += -d * (std::cos(q[kPitch]) * config_.push_force_x + std::sin(q[kPitch]) * config_.push_force_z);
+  }
+  const ArticulatedAccel a = articulated_dynamics(*art_, pose.k, f, c);
+  dy.v.head<kDof>() = qd;
+  dy.v.segment<kDof>(kDof) = a.qdd;
+  // every joint torque's work, the knee springs' and dampers' included
+  dy.v[kWork] = tau.dot(qd);
+  dy.v[kFriction] = 0.0;
+  cache_valid_ = true;
+  cache_t_ = t;
+  cache_y_ = y.v;
+  cache_dy_ = dy.v;
+  cache_grf_ = a.grf;
+  cache_knee_torque_[0] = a.knee_limit_torque[0];
+  cache_knee_torque_[1] = a.knee_limit_torque[1];
+}
+
+void Simulation::event_values_articulated(const Y& y, double t, std::array<double, kEventSlots>& g) const {
+  g.fill(kInactive);
+  const VecQ q = y.q();
+  const VecQ qd = y.qd();
+  const ModelParams& mp = model_->params();
+  const ControllerMemory& m = state_.memory;
+  const ArticulatedPose pose = articulated_pose(*art_, q, qd);
+  g[slot::kHipLow] = q[kZ] - config_.min_hip_height;
+  g[slot::kPitchLimit] = config_.max_pitch - std::abs(q[kPitch]);
+  for (int i = 0; i < 2; ++i) {
+    // the virtual leg's length range, and the knee's range at the folded end
+    const double l = pose.q_virtual[length_index(i)];
+    g[slot::kLegLimit0 + i] = std::min({l - mp.min_leg_length, mp.max_leg_length - l,
+                                        art_->leg.max_knee_flexion - q[tree_leg_index(i)]});
+  }
+  const bool stance = state_.phase == Phase::kStance;
+  if (constrained()) {
+    Y dy;
+    derivative(y, t, dy, nullptr);
+    if (stance) g[slot::kUnloaded] = cache_grf_.y();
+    if (!stance && state_.trailing_leg >= 0) g[slot::kTrailingUnloaded] = cache_grf_.y();
+  }
+  for (int i = 0; i < 2; ++i) {
+    // a free knee reaches its limit; a held one is released when the limit would have to pull
+    g[slot::kKneeLimit0 + i] = state_.knee_held[i] ? cache_knee_torque_[i]
+                                                   : q[tree_leg_index(i)] - art_->leg.min_knee_flexion;
+  }
+  if (!stance) {
+    for (int i = 0; i < 2; ++i) {
+      if (i != state_.trailing_leg) g[slot::kFoot0Ground + i] = point_position(art_->tree, pose.k, art_->foot[i]).y();
+    }
+    if (!m.lead_extending) g[slot::kApex] = cm_velocity(art_->tree, pose.k).y();
+    if (!m.swing_done) g[slot::kSwingEnd] = m.swing_start + m.swing_duration - t;
+    return;
+  }
+  const int s = m.stance_leg;
+  g[slot::kSwingFootGround] = point_position(art_->tree, pose.k, art_->foot[1 - s]).y();
+  g[slot::kRelease] = m.compression_done ? m.release_length - pose.q_virtual[length_index(s)]
+                                         : -pose.qd_virtual[length_index(s)];
+}
+
+double Simulation::constraint_force_now(int which_knee) {
+  invalidate_evaluations();
+  Y y, dy;
+  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  derivative(y, state_.t, dy, nullptr);
+  const double f = which_knee >= 0 ? cache_knee_torque_[which_knee] : cache_grf_.y();
+  invalidate_evaluations();
+  return f;
+}
+
+void Simulation::release_pulling_knees() {
+  for (int i = 0; i < 2; ++i) {
+    if (state_.knee_held[i] && !(constraint_force_now(i) > 0.0)) state_.knee_held[i] = false;
+  }
+}
+
+void Simulation::apply_event_articulated(int which) {
+  invalidate_evaluations();
+  State& s = state_;
+  ControllerMemory& m = s.memory;
+  const ControlParams& p = config_.control;
+  Event e;
+  e.t = s.t;
+  assert(which >= 0 && which < kSlots);
+  switch (which) {
+    case slot::kHipLow: fall(FallReason::kHipTooLow); return;
+    case slot::kPitchLimit: fall(FallReason::kTorsoPitch); return;
+    case slot::kLegLimit0:
+    case slot::kLegLimit1: fall(FallReason::kLegLengthLimit); return;
+    default: break;
+  }
+  if (which == slot::kTrailingUnloaded) {
+    s.trailing_leg = -1;  // the ground stopped pushing the trailing foot: it leaves
+    release_pulling_knees();
+    return;
+  }
+  if (which == slot::kKneeLimit0 || which == slot::kKneeLimit1) {
+    const int knee = which - slot::kKneeLimit0;
+    if (s.knee_held[knee]) {
+      s.knee_held[knee] = false;  // the limit would pull: the knee leaves it
+      return;
+    }
+    // the knee reaches its limit: a plastic impulse stops it there, and the limit holds it
+    const ArticulatedImpact impact = articulated_impact(*art_, s.q, s.qd, contacts_now(), -1, knee);
+    s.qd = impact.qd_plus;
+    s.impact_loss += impact.energy_loss;
+    s.knee_held[0] = impact.knee_held[0];
+    s.knee_held[1] = impact.knee_held[1];
+    project_stance();
+    release_pulling_knees();
+    return;
+  }
+  const ArticulatedPose pose = articulated_pose(*art_, s.q, s.qd);
+  if (s.phase == Phase::kFlight) {
+    if (which == slot::kApex) {
+      on_apex(m);
+      e.type = EventType::kApex;
+      emit(e);
+      return;
+    }
+    if (which == slot::kSwingEnd) {
+      m.swing_done = true;
+      return;
+    }
+    const int leg = which;
+    assert(leg == 0 || leg == 1);
+    if (leg != m.lead_leg) {
+      // the leg released last meets the ground again: the ground holds its foot's height (a
+      // passive contact the controller, in flight, is not told of) while it pushes
+      const ArticulatedImpact impact = articulated_impact(*art_, s.q, s.qd, contacts_now(), leg, -1, true);
+      s.qd = impact.qd_plus;
+      s.impact_loss += impact.energy_loss;
+      s.knee_held[0] = impact.knee_held[0];
+      s.knee_held[1] = impact.knee_held[1];
+      s.trailing_leg = leg;
+      project_stance();
+      if (!(constraint_force_now(-1) > 0.0)) s.trailing_leg = -1;
+      release_pulling_knees();
+      return;
+    }
+    // the landing leg touches down; a trailing foot leaves the ground as the stance begins
+    s.trailing_leg = -1;
+    const Vec2 v_cm = cm_velocity(art_->tree, pose.k);
+    const Vec2 foot = point_position(art_->tree, pose.k, art_->foot[leg]);
+    const ArticulatedImpact impact = articulated_impact(*art_, s.q, s.qd, contacts_now(), leg, -1);
+    s.qd = impact.qd_plus;
+    s.impact_loss += impact.energy_loss;
+    s.knee_held[0] = impact.knee_held[0];
+    s.knee_held[1] = impact.knee_held[1];
+    e.leg = leg;
+    if (!impact.sticks) {
+      e.type = EventType::kScuff;
+      emit(e);
+      return;
+    }
+    if (current_step_.index >= 0) {
+      current_step_.t_flight = s.t - (current_step_.t_touchdown + current_step_.t_contact);
+      Event done_event;
+      done_event.type = EventType::kStepComplete;
+      done_event.t = s.t;
+      done_event.leg = current_step_.leg;
+      done_event.step = current_step_;
+      emit(done_event);
+    }
+    s.phase = Phase::kStance;
+    s.anchor = Vec2(foot.x(), 0.0);
+    s.ground_segment = -1;
+    s.ground_normal = Vec2(0.0, 1.0);
+    s.ground_tangent = Vec2(1.0, 0.0);
+    s.slide = 0;
+    m.stance_leg = leg;  // the projection holds this foot
+    project_stance();
+    const ArticulatedPose after = articulated_pose(*art_, s.q, s.qd);
+    on_touchdown(*model_, p, m, after.q_virtual, after.qd_virtual, leg, {cm_of(s.q), cm_velocity_of(s.q, s.qd)});
+    m.ground_height = 0.0;
+    if (config_.knee_actuation == KneeActuation::kSeriesElastic) {
+      s.knee_motor = series_elastic_stance_motor(*art_, config_, after, s.q, leg);
+    }
+    release_pulling_knees();
+    if (after.qd_virtual[length_index(leg)] >= 0.0) m.compression_done = true;
+    StepMetrics st;
+    st.index = step_count_++;
+    st.leg = leg;
+    st.t_touchdown = s.t;
+    st.vx_i = v_cm.x();
+    st.vz_i = -v_cm.y();
+    st.theta_o = after.q_virtual[angle_index(leg)];
+    st.l_o = after.q_virtual[length_index(leg)];
+    st.R = p.stance_force;
+    st.leg_extension = m.leg_extension;
+    st.eta = p.eta;
+    st.eri = p.eta * model_->total_mass() * st.vx_i * st.vz_i / (st.l_o * st.theta_o * (st.R - model_->weight()));
+    st.eta_measured = std::nan("");
+    st.t_contact = std::nan("");
+    st.t_flight = std::nan("");
+    st.impulse_x = impact.impulse.x();
+    st.impulse_z = impact.impulse.y();
+    st.impact_loss = impact.energy_loss;
+    current_step_ = st;
+    stance_cm_x_ = cm_of(s.q).x();
+    stance_friction_start_ = s.friction_loss;
+    track_stance_forces(false);
+    e.type = EventType::kTouchdown;
+    e.step = current_step_;
+    emit(e);
+    return;
+  }
+  const int leg = m.stance_leg;
+  if (which == slot::kSwingFootGround) {
+    fall(FallReason::kSwingFootGround);
+    return;
+  }
+  if (which == slot::kRelease && !m.compression_done) {
+    m.compression_done = true;
+    if (pose.q_virtual[length_index(leg)] < m.release_length) return;
+  }
+  assert(which == slot::kRelease || which == slot::kUnloaded);
+  current_step_.friction_loss = 0.0;
+  current_step_.unloaded = which == slot::kUnloaded;
+  current_step_.t_contact = s.t - current_step_.t_touchdown;
+  current_step_.liftoff_angle = pose.q_virtual[angle_index(leg)];
+  current_step_.liftoff_length = pose.q_virtual[length_index(leg)];
+  const double mean_vx = (cm_of(s.q).x() - stance_cm_x_) / current_step_.t_contact;
+  current_step_.eta_measured = mean_vx / current_step_.vx_i;
+  s.phase = Phase::kFlight;
+  s.grf.setZero();
+  on_liftoff(*model_, p, m, pose.q_virtual, pose.qd_virtual, s.t, {cm_of(s.q), cm_velocity_of(s.q, s.qd)});
+  if (past_swing_end(m, s.t)) m.swing_done = true;
+  if (which == slot::kRelease) {
+    // the controller's release: the foot stays on the ground while the ground pushes it
+    s.trailing_leg = leg;
+    if (!(constraint_force_now(-1) > 0.0)) s.trailing_leg = -1;
+  }
+  release_pulling_knees();
+  e.type = EventType::kLiftoff;
+  e.leg = leg;
+  e.step = current_step_;
+  emit(e);
 }
 
 }  // namespace biped

@@ -62,6 +62,16 @@ struct ControllerMemory {
   double ground_height = 0.0;
 };
 
+/// The whole-body CM the event hooks read (a robot's IMU and kinematics), in W: position, m,
+/// and velocity, m/s. The hooks without it compute it from the telescoping model's closed form;
+/// another model (the articulated one, whose `q` the controller sees as its virtual legs) passes
+/// its own.
+struct BodyCm {
+  Vec2 position = Vec2::Zero();
+  Vec2 velocity = Vec2::Zero();
+};
+BodyCm closed_form_cm(const Model& model, const VecQ& q, const VecQ& qd);
+
 /// Joint efforts for the current state.
 Actuation control(const Model& model, const ControlParams& params, const ControllerMemory& memory,
                   double t, const VecQ& q, const VecQ& qd);
@@ -77,18 +87,29 @@ double regulated_vertical_speed(const Model& model, const ControlParams& params,
 /// Event hooks: each updates the memory at an event, given the state at that instant.
 void on_touchdown(const Model& model, const ControlParams& params, ControllerMemory& memory,
                   const VecQ& q, const VecQ& qd, int leg);
+void on_touchdown(const Model& model, const ControlParams& params, ControllerMemory& memory,
+                  const VecQ& q, const VecQ& qd, int leg, const BodyCm& cm);
 void on_liftoff(const Model& model, const ControlParams& params, ControllerMemory& memory,
                 const VecQ& q, const VecQ& qd, double t);
+void on_liftoff(const Model& model, const ControlParams& params, ControllerMemory& memory,
+                const VecQ& q, const VecQ& qd, double t, const BodyCm& cm);
 void on_apex(ControllerMemory& memory);
 /// Memory for a run that starts in flight with leg 0 landing first.
 ControllerMemory initial_memory(const Model& model, const ControlParams& params, const VecQ& q,
                                 const VecQ& qd);
+ControllerMemory initial_memory(const Model& model, const ControlParams& params, const VecQ& q,
+                                const VecQ& qd, const BodyCm& cm);
 /// Plans the landing leg's swing from its current angle and rate to the touchdown angle, timed
 /// to arrive when the ballistic flight brings the hip to touchdown height.
 void plan_swing(const Model& model, const ControlParams& params, ControllerMemory& memory,
                 double t, const VecQ& q, const VecQ& qd);
+void plan_swing(const Model& model, const ControlParams& params, ControllerMemory& memory,
+                double t, const VecQ& q, const VecQ& qd, const BodyCm& cm);
 /// The touchdown angle the controller commands for the next landing, given flight state.
 double plan_touchdown_angle(const Model& model, const ControlParams& params,
                             ControllerMemory& memory, const VecQ& q, const VecQ& qd, double t);
+double plan_touchdown_angle(const Model& model, const ControlParams& params,
+                            ControllerMemory& memory, const VecQ& q, const VecQ& qd, double t,
+                            const BodyCm& cm);
 
 }  // namespace biped

@@ -41,6 +41,8 @@ struct Actuation {
   double hip_torque[2] = {0.0, 0.0};
   /// Prismatic force of leg i, N; positive pushes the foot away from the hip.
   double leg_force[2] = {0.0, 0.0};
+  /// Length leg i's force servoes it to, m (NaN for the stance leg, which pushes with R).
+  double length_target[2] = {0.0, 0.0};
 
   /// Generalised forces these efforts produce.
   VecQ generalized() const;

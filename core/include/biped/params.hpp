@@ -22,6 +22,18 @@ enum class TouchdownPolicy { kFixed = 0, kMirror = 1 };
 enum class IntegratorKind { kRk4 = 0, kDopri5 = 1 };
 /// The ground profile a run has (biped/terrain.hpp builds it from TerrainParams).
 enum class TerrainKind { kFlat = 0, kGrade = 1, kStep = 2, kRough = 3, kProfile = 4 };
+/// The biped a run simulates: the paper's telescoping legs, or legs with a knee
+/// (biped/articulated.hpp). Fixed when the run starts.
+enum class ModelKind { kTelescoping = 0, kArticulated = 1 };
+/// How the articulated model's knee is driven (the hip always has its motor).
+///   torque          hip and knee torques are the transpose of the virtual leg's Jacobian
+///                   applied to the controller's efforts (a hip torque on the virtual leg's
+///                   angle, a force along it)
+///   series_elastic  a spring and damper between a motor, an ideal position source, and the
+///                   knee: in stance the motor holds the position whose spring pushes with R at
+///                   touchdown; otherwise it goes to the knee flexion of the commanded length
+///   passive_spring  a knee spring and damper about a rest angle; no knee motor
+enum class KneeActuation { kTorque = 0, kSeriesElastic = 1, kPassiveSpring = 2 };
 
 /// The ground under a run. Fixed when the run starts.
 struct TerrainParams {
@@ -128,6 +140,18 @@ struct RunConfig {
   /// The run ends as a fall (the foot slid away) when a stance foot has slid this far, m.
   double max_slip = 0.2;
   TerrainParams terrain;
+  /// The biped simulated (fixed at start).
+  ModelKind model = ModelKind::kTelescoping;
+  /// Articulated model: how the knee is driven (fixed at start).
+  KneeActuation knee_actuation = KneeActuation::kTorque;
+  /// Series elastic: stiffness, N m/rad, and damping, N m s/rad, of the spring between the knee
+  /// motor and the knee.
+  double series_stiffness = 1000.0;
+  double series_damping = 10.0;
+  /// Passive spring: knee spring stiffness, N m/rad, damping, N m s/rad, and rest flexion, rad.
+  double knee_spring_stiffness = 500.0;
+  double knee_spring_damping = 5.0;
+  double knee_spring_rest_angle = 0.35;
 };
 
 enum class ParamKind { kNumber, kChoice };

@@ -26,6 +26,9 @@
 
 namespace biped {
 
+struct ArticulatedModel;
+struct ArticulatedContacts;
+
 enum class Phase { kFlight = 0, kStance = 1 };
 enum class FallReason {
   kNone = 0,
@@ -110,6 +113,15 @@ struct State {
   /// The current slide: the foot's position along the tangent and the time when it began.
   double slide_origin = 0.0;
   double slide_start = 0.0;
+  /// Articulated model: each knee held at its limit near full extension (a unilateral
+  /// constraint that pushes), and the series-elastic stance knee's motor position, rad.
+  bool knee_held[2] = {false, false};
+  double knee_motor = 0.0;
+  /// Articulated model, in flight: a released foot still on the ground (-1: none). After the
+  /// controller's release (or when the trailing foot meets the ground again) the ground holds
+  /// the foot's height while it pushes (its toe slides freely): a shank swinging on cannot
+  /// drive its foot through the ground. The controller is in flight meanwhile.
+  int trailing_leg = -1;
   bool fallen = false;
   bool finished = false;
   FallReason fall_reason = FallReason::kNone;
@@ -128,12 +140,16 @@ struct Frame {
   Vec2 hip = Vec2::Zero();
   /// Torso pitch from the upward vertical, rad; positive leans back.
   double pitch = 0.0;
-  /// Per leg: angle from vertical, rad, positive ahead of the hip.
+  /// Per leg: angle from vertical, rad, positive ahead of the hip (the articulated model's
+  /// virtual leg, hip to foot).
   double leg_angle[2] = {0.0, 0.0};
   /// Per leg: length from hip to foot, m.
   double leg_length[2] = {0.0, 0.0};
   /// Per leg: foot position, m.
   Vec2 foot[2] = {Vec2::Zero(), Vec2::Zero()};
+  /// The model has knees (the articulated model), and their positions, m.
+  bool has_knees = false;
+  Vec2 knee[2] = {Vec2::Zero(), Vec2::Zero()};
   /// Flight or stance.
   Phase phase = Phase::kFlight;
   /// The stance leg (0 or 1), -1 in flight.
@@ -152,7 +168,7 @@ class Simulation {
  public:
   static constexpr int kMaxEventsPerAdvance = 64;
   /// Event functions located in time (touchdowns, apex, release, unloading, the fall limits).
-  static constexpr int kEventSlots = 11;
+  static constexpr int kEventSlots = 14;
 
   /// Validates `config` (throws `InvalidParameter`) and places the biped at a flight apex.
   Simulation(std::shared_ptr<const Model> model, RunConfig config,
@@ -197,6 +213,11 @@ class Simulation {
   static constexpr double kMaxSpeedWindow = 10.0;
   /// Total mechanical energy (kinetic + potential), J.
   double energy() const;
+  /// Whole-body CM position, m, and velocity, m/s, now (of either model).
+  Vec2 cm_now() const { return cm_of(state_.q); }
+  Vec2 cm_velocity_now() const { return cm_velocity_of(state_.q, state_.qd); }
+  /// The articulated model this run simulates, or nullptr for the telescoping model.
+  const ArticulatedModel* articulated() const { return art_.get(); }
   /// Work done on the biped by pushes since the start, J. A push's force is constant between
   /// two ticks, so its work is exactly the force times its point's displacement.
   double external_work() const;
@@ -214,6 +235,21 @@ class Simulation {
   void take_step(double t_goal);
   void integrate(const Y& y0, double t0, double h, Y& y1, double* err) const;
   void derivative(const Y& y, double t, Y& dy, Vec2* grf) const;
+  // the articulated model's: its own kinematics, actuation and constraints
+  void derivative_articulated(const Y& y, double t, Y& dy) const;
+  void event_values_articulated(const Y& y, double t, std::array<double, kEventSlots>& g) const;
+  void apply_event_articulated(int which);
+  // the constraints holding now (articulated model)
+  bool constrained() const;
+  // the model's CM, foot and controller view of a state
+  Vec2 cm_of(const VecQ& q) const;
+  Vec2 cm_velocity_of(const VecQ& q, const VecQ& qd) const;
+  Vec2 foot_of(const VecQ& q, int leg) const;
+  // a knee held at its limit whose hold would not push is released
+  void release_pulling_knees();
+  // the held knee's limit torque (which_knee >= 0) or the ground's normal force now
+  double constraint_force_now(int which_knee);
+  ArticulatedContacts contacts_now() const;
   void event_values(const Y& y, double t, std::array<double, kEventSlots>& g) const;
   void apply_event(int which);
   void project_stance();
@@ -245,6 +281,8 @@ class Simulation {
   void invalidate_evaluations();
 
   std::shared_ptr<const Model> model_;
+  // the articulated model, when the run simulates it
+  std::shared_ptr<const ArticulatedModel> art_;
   RunConfig config_;
   std::shared_ptr<const Terrain> terrain_;
   // the slide began from rest at the start of the coming step
@@ -267,6 +305,7 @@ class Simulation {
   mutable double cache_t_ = 0.0;
   mutable Eigen::Matrix<double, 2 * kDof + 2, 1> cache_y_, cache_dy_;
   mutable Vec2 cache_grf_ = Vec2::Zero();
+  mutable double cache_knee_torque_[2] = {0.0, 0.0};
   // the mass matrix of the last stance projection, keyed by the shape coordinates q[2..6] it
   // depends on (the projection moves only the hip): the event check that follows evaluates the
   // dynamics at that very shape
