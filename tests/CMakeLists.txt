@@ -29,6 +29,7 @@ biped_test(test_orbit core/test_orbit.cpp)
 biped_test(test_push core/test_push.cpp)
 biped_test(test_ground core/test_ground.cpp)
 biped_test(test_tree core/test_tree.cpp)
+biped_test(test_articulated core/test_articulated.cpp)
 
 # the cross-check against MuJoCo (Debian's libmujoco-dev, scripts/install-deps test); where it
 # is missing, a test that reports itself skipped

@@ -319,6 +319,7 @@ void Simulation::take_step(double t_goal) {
     // foot whose needed friction left the cone (after a change of mu, or at touchdown) slides
     track_stance_forces();
     if (done()) return;
+    if (art_) release_unpushed_constraints();
     y0.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
     Y y1;
     double step = remaining;
@@ -1105,6 +1106,30 @@ double Simulation::constraint_force_now(int which_knee) {
   const double f = which_knee >= 0 ? cache_knee_torque_[which_knee] : cache_grf_.y();
   invalidate_evaluations();
   return f;
+}
+
+void Simulation::release_unpushed_constraints() {
+  // a change of the controller's memory or of a parameter (an apex, a swing's end, a live
+  // change) can turn a held knee's or a trailing foot's force at once: such a constraint would
+  // pull from the start of the step, where its event cannot see a crossing
+  if (!(state_.knee_held[0] || state_.knee_held[1] || (state_.phase == Phase::kFlight && state_.trailing_leg >= 0))) {
+    return;
+  }
+  Y y, dy;
+  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  derivative(y, state_.t, dy, nullptr);
+  bool changed = false;
+  for (int i = 0; i < 2; ++i) {
+    if (state_.knee_held[i] && !(cache_knee_torque_[i] > 0.0)) {
+      state_.knee_held[i] = false;
+      changed = true;
+    }
+  }
+  if (state_.phase == Phase::kFlight && state_.trailing_leg >= 0 && !(cache_grf_.y() > 0.0)) {
+    state_.trailing_leg = -1;
+    changed = true;
+  }
+  if (changed) invalidate_evaluations();
 }
 
 void Simulation::release_pulling_knees() {

@@ -247,6 +247,8 @@ class Simulation {
   Vec2 foot_of(const VecQ& q, int leg) const;
   // a knee held at its limit whose hold would not push is released
   void release_pulling_knees();
+  // the same at the start of a step, for the trailing foot too
+  void release_unpushed_constraints();
   // the held knee's limit torque (which_knee >= 0) or the ground's normal force now
   double constraint_force_now(int which_knee);
   ArticulatedContacts contacts_now() const;
