@@ -101,6 +101,17 @@ void BM_SteadyRk4PaperMode_1msGrid(benchmark::State& state) {
 }
 BENCHMARK(BM_SteadyRk4PaperMode_1msGrid)->Unit(benchmark::kMillisecond);
 
+// the articulated model (the torque scheme, the articulated settings of docs/model.md)
+void BM_SteadyArticulatedRk4_1msGrid(benchmark::State& state) {
+  auto c = steady(IntegratorKind::kRk4, biped::ControllerMode::kRegulated);
+  c.model = biped::ModelKind::kArticulated;
+  c.control.length_kp = 20000.0;
+  c.control.length_kd = 600.0;
+  c.control.touchdown_length = 0.78;
+  run_steady(state, c);
+}
+BENCHMARK(BM_SteadyArticulatedRk4_1msGrid)->Unit(benchmark::kMillisecond);
+
 struct RandomStates {
   std::vector<biped::VecQ> q, qd;
   RandomStates() {

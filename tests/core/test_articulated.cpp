@@ -291,6 +291,36 @@ TEST(ArticulatedKneeLimit, HoldsWhilePushedAndWouldPullWhenDrawnAway) {
   EXPECT_GT(articulated_dynamics(a, k, tau, c).qdd[tree_leg_index(0)], 0.0);
 }
 
+// The articulated settings (docs/model.md): the free legs' length servo stiffer, since along the
+// virtual leg it acts through the knee (its stiffness about the knee is length_kp (dl/dknee)^2,
+// 0.005 m^2/rad^2 of it at the nominal flexion), and the landing leg a little shorter than the
+// straight leg's 0.812 m so that rule 3's release at l0 + delta l stays within reach.
+RunConfig articulated_settings(RunConfig c) {
+  c.control.length_kp = 20000.0;
+  c.control.length_kd = 600.0;
+  c.control.touchdown_length = 0.78;
+  return c;
+}
+
+TEST(ArticulatedRunning, TorqueSchemeRegulatedHoldsThreeMetresASecondForAMinute) {
+  const RunConfig c = articulated_settings(articulated(ControllerMode::kRegulated, KneeActuation::kTorque, 60.0));
+  Simulation sim(table_one(), c);
+  double worst_grf_angle = 0.0;
+  run_ms(sim, 60.0, [&](const Simulation& s) {
+    for (const Event* e = s.events_begin(); e != s.events_end(); ++e) {
+      if (e->type == EventType::kLiftoff && e->step.index >= 10) {
+        worst_grf_angle = std::max(worst_grf_angle, e->step.max_grf_leg_angle);
+      }
+    }
+  });
+  ASSERT_FALSE(sim.state().fallen) << to_string(sim.state().fall_reason) << " at " << sim.state().fall_time;
+  EXPECT_NEAR(sim.mean_speed(10.0), 3.0, 0.06);
+  EXPECT_GT(sim.step_count(), 150);
+  // Section II: the ground force stays near the virtual leg's axis (it is not exactly on it:
+  // the legs' segments have mass and the hip carries the torso's torque)
+  EXPECT_LT(worst_grf_angle, 0.35);
+}
+
 TEST(ArticulatedRun, TheSameRequestGivesTheSameTrajectory) {
   const RunConfig c = articulated(ControllerMode::kRegulated, KneeActuation::kTorque, 2.0);
   Simulation one(table_one(), c), two(table_one(), c);

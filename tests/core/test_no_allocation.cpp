@@ -45,6 +45,25 @@ TEST_P(NoAllocation, AdvancingARunAllocatesNothing) {
   EXPECT_EQ(after - before, 0);
 }
 
+TEST_P(NoAllocation, AdvancingAnArticulatedRunAllocatesNothing) {
+  RunConfig c = find_scenario("steady").config;
+  c.control.mode = ControllerMode::kRegulated;
+  c.model = ModelKind::kArticulated;
+  c.control.length_kp = 20000.0;
+  c.control.length_kd = 600.0;
+  c.control.touchdown_length = 0.78;
+  c.integrator = GetParam();
+  Simulation sim(std::make_shared<const Model>(), c);
+  sim.advance_to(0.01);
+  const long before = g_allocations.load();
+  for (long k = 11; k <= 5000; ++k) sim.advance_to(static_cast<double>(k) * 1e-3);
+  (void)sim.frame();
+  const long after = g_allocations.load();
+  EXPECT_FALSE(sim.state().fallen);
+  EXPECT_GT(sim.step_count(), 10);
+  EXPECT_EQ(after - before, 0);
+}
+
 TEST(NoAllocationOnGround, SlidingOnRoughGroundAllocatesNothing) {
   RunConfig c = find_scenario("rough").config;
   c.control.friction_coefficient = 0.35;  // the literal rules slip on it, every few steps

@@ -147,7 +147,7 @@ struct RunConfig {
   /// Series elastic: stiffness, N m/rad, and damping, N m s/rad, of the spring between the knee
   /// motor and the knee.
   double series_stiffness = 1000.0;
-  double series_damping = 10.0;
+  double series_damping = 35.0;
   /// Passive spring: knee spring stiffness, N m/rad, damping, N m s/rad, and rest flexion, rad.
   double knee_spring_stiffness = 500.0;
   double knee_spring_damping = 5.0;
