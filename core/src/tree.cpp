@@ -82,6 +82,8 @@ bool Tree::supports(int ancestor, int b) const noexcept {
 }
 
 TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const TreeVec& qd) {
+  // Written in scalars: vectors assembled from two scalar stores and read back as one pair stall
+  // store forwarding, which cost more than the arithmetic here.
   TreeKinematics k;
   k.n = tree.dof();
   for (int i = 0; i < k.n; ++i) {
@@ -89,7 +91,7 @@ TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const Tree
     const auto ui = static_cast<std::size_t>(i);
     // the parent's state; the world is at rest with zero angle
     double angle = 0.0, c = 1.0, s = 0.0, omega = 0.0, alpha = 0.0;
-    Vector2d origin = Vector2d::Zero(), velocity = Vector2d::Zero(), accel = Vector2d::Zero();
+    double ox = 0.0, oz = 0.0, vx = 0.0, vz = 0.0, ax = 0.0, az = 0.0;
     if (b.parent >= 0) {
       const auto up = static_cast<std::size_t>(b.parent);
       angle = k.angle[up];
@@ -97,33 +99,47 @@ TreeKinematics forward_kinematics(const Tree& tree, const TreeVec& q, const Tree
       s = k.sin_angle[up];
       omega = k.omega[up];
       alpha = k.alpha_bias[up];
-      origin = k.origin[up];
-      velocity = k.velocity[up];
-      accel = k.accel_bias[up];
+      ox = k.origin[up].x(), oz = k.origin[up].y();
+      vx = k.velocity[up].x(), vz = k.velocity[up].y();
+      ax = k.accel_bias[up].x(), az = k.accel_bias[up].y();
     }
-    Vector2d offset = rotate(c, s, b.joint_position);  // parent origin to this origin, in W
+    // parent origin to this origin, in W
+    double dx = c * b.joint_position.x() - s * b.joint_position.y();
+    double dz = s * b.joint_position.x() + c * b.joint_position.y();
+    double ux = 0.0, uz = 0.0;
     if (b.joint.type == JointType::kRevolute) {
-      k.axis[ui] = Vector2d::Zero();
+      vx -= omega * dz;
+      vz += omega * dx;
+      ax += -alpha * dz - omega * omega * dx;
+      az += alpha * dx - omega * omega * dz;
       angle += b.joint.sign * q[i];
       sin_cos(angle, s, c);
-      k.velocity[ui] = velocity + omega * perp(offset);
-      k.accel_bias[ui] = accel + alpha * perp(offset) - omega * omega * offset;
       omega += b.joint.sign * qd[i];
     } else {
-      const Vector2d u = rotate(c, s, b.joint.axis);
-      k.axis[ui] = u;
-      offset += q[i] * u;
-      k.velocity[ui] = velocity + omega * perp(offset) + qd[i] * u;
+      ux = c * b.joint.axis.x() - s * b.joint.axis.y();
+      uz = s * b.joint.axis.x() + c * b.joint.axis.y();
+      dx += q[i] * ux;
+      dz += q[i] * uz;
+      vx += -omega * dz + qd[i] * ux;
+      vz += omega * dx + qd[i] * uz;
       // the slide's Coriolis term 2 omega x u qd beside the parent's point acceleration
-      k.accel_bias[ui] = accel + alpha * perp(offset) - omega * omega * offset + 2.0 * omega * qd[i] * perp(u);
+      const double coriolis = 2.0 * omega * qd[i];
+      ax += -alpha * dz - omega * omega * dx - coriolis * uz;
+      az += alpha * dx - omega * omega * dz + coriolis * ux;
     }
+    ox += dx;
+    oz += dz;
     k.angle[ui] = angle;
     k.cos_angle[ui] = c;
     k.sin_angle[ui] = s;
     k.omega[ui] = omega;
     k.alpha_bias[ui] = alpha;
-    k.origin[ui] = origin + offset;
-    k.com[ui] = k.origin[ui] + rotate(c, s, b.com);
+    k.axis[ui].x() = ux, k.axis[ui].y() = uz;
+    k.origin[ui].x() = ox, k.origin[ui].y() = oz;
+    k.velocity[ui].x() = vx, k.velocity[ui].y() = vz;
+    k.accel_bias[ui].x() = ax, k.accel_bias[ui].y() = az;
+    k.com[ui].x() = ox + c * b.com.x() - s * b.com.y();
+    k.com[ui].y() = oz + s * b.com.x() + c * b.com.y();
   }
   return k;
 }
@@ -142,25 +158,26 @@ inline double project(const Tree& tree, const TreeKinematics& k, int j, double n
 TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
   const int n = k.n;
   // composite bodies referred to each body's origin: mass, first moment sum m (c - o) and
-  // rotational inertia about the origin
-  std::array<double, kMaxTreeDof> mass{}, inertia{};
-  std::array<Vector2d, kMaxTreeDof> moment{};
+  // rotational inertia about the origin (in scalars, as forward_kinematics)
+  std::array<double, kMaxTreeDof> mass, inertia, hx, hz;  // entries [0, n) are written first
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     const TreeBody& b = tree.body(i);
-    const Vector2d d = k.com[ui] - k.origin[ui];
+    const double dx = k.com[ui].x() - k.origin[ui].x(), dz = k.com[ui].y() - k.origin[ui].y();
     mass[ui] = b.mass;
-    moment[ui] = b.mass * d;
-    inertia[ui] = b.inertia + b.mass * d.squaredNorm();
+    hx[ui] = b.mass * dx;
+    hz[ui] = b.mass * dz;
+    inertia[ui] = b.inertia + b.mass * (dx * dx + dz * dz);
   }
   for (int i = n - 1; i >= 0; --i) {
     const int p = tree.parent(i);
     if (p < 0) continue;
     const auto ui = static_cast<std::size_t>(i), up = static_cast<std::size_t>(p);
-    const Vector2d d = k.origin[ui] - k.origin[up];
+    const double dx = k.origin[ui].x() - k.origin[up].x(), dz = k.origin[ui].y() - k.origin[up].y();
     // parallel axes from the child's origin to the parent's
-    inertia[up] += inertia[ui] + 2.0 * d.dot(moment[ui]) + mass[ui] * d.squaredNorm();
-    moment[up] += moment[ui] + mass[ui] * d;
+    inertia[up] += inertia[ui] + 2.0 * (dx * hx[ui] + dz * hz[ui]) + mass[ui] * (dx * dx + dz * dz);
+    hx[up] += hx[ui] + mass[ui] * dx;
+    hz[up] += hz[ui] + mass[ui] * dz;
     mass[up] += mass[ui];
   }
   TreeMat m(n, n);
@@ -168,20 +185,31 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     const TreeBody& b = tree.body(i);
-    // the momentum (moment about the origin, force) of composite i moving with joint i at unit rate
-    double mom;
-    Vector2d force;
+    // the momentum (moment about the origin, force) of composite i moving with joint i at unit
+    // rate, then moved to each ancestor's origin and projected on its joint
+    double mom, fx, fz;
     if (b.joint.type == JointType::kRevolute) {
       mom = b.joint.sign * inertia[ui];
-      force = b.joint.sign * perp(moment[ui]);
+      fx = -b.joint.sign * hz[ui];
+      fz = b.joint.sign * hx[ui];
     } else {
-      mom = cross(moment[ui], k.axis[ui]);
-      force = mass[ui] * k.axis[ui];
+      const double ux = k.axis[ui].x(), uz = k.axis[ui].y();
+      mom = hx[ui] * uz - hz[ui] * ux;
+      fx = mass[ui] * ux;
+      fz = mass[ui] * uz;
     }
-    m(i, i) = project(tree, k, i, mom, force);
+    const auto project = [&](int j) {
+      const TreeBody& bj = tree.body(j);
+      const auto uj = static_cast<std::size_t>(j);
+      return bj.joint.type == JointType::kRevolute ? bj.joint.sign * mom
+                                                    : k.axis[uj].x() * fx + k.axis[uj].y() * fz;
+    };
+    m(i, i) = project(i);
     for (int j = i, p = b.parent; p >= 0; j = p, p = tree.parent(p)) {
-      mom += cross(k.origin[static_cast<std::size_t>(j)] - k.origin[static_cast<std::size_t>(p)], force);
-      m(i, p) = m(p, i) = project(tree, k, p, mom, force);
+      const auto uj = static_cast<std::size_t>(j), up = static_cast<std::size_t>(p);
+      const double dx = k.origin[uj].x() - k.origin[up].x(), dz = k.origin[uj].y() - k.origin[up].y();
+      mom += dx * fz - dz * fx;
+      m(i, p) = m(p, i) = project(p);
     }
   }
   return m;
@@ -190,8 +218,8 @@ TreeMat mass_matrix(const Tree& tree, const TreeKinematics& k) {
 TreeVec bias_forces(const Tree& tree, const TreeKinematics& k) {
   const int n = k.n;
   const Vector2d lift(0.0, tree.gravity());  // gravity as an upward acceleration of the world
-  std::array<double, kMaxTreeDof> moment{};
-  std::array<Vector2d, kMaxTreeDof> force{};
+  std::array<double, kMaxTreeDof> moment;  // entries [0, n) are written first
+  std::array<Vector2d, kMaxTreeDof> force;
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     const TreeBody& b = tree.body(i);
