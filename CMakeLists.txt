@@ -49,9 +49,10 @@ add_subdirectory(core)
 if(BIPED_BUILD_PYTHON)
   add_subdirectory(clients/python)
 endif()
-# the service: schema, server and clients build when their dependencies are present
+# the service: schema, recordings (MCAP, also biped-sim's --mcap), server and clients build
+# when their dependencies are present
 if(BIPED_BUILD_SERVICE)
-  foreach(dir proto server clients)
+  foreach(dir proto mcap server clients)
     if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
       add_subdirectory(${dir})
     endif()

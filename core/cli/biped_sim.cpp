@@ -5,7 +5,8 @@
 //   biped-sim params
 //   biped-sim run SCENARIO [--set key=value]... [--change T:key=value]... [--push T:FX,FZ,D]...
 //                          [--duration S]
-//                          [--model FILE] [--csv FILE] [--summary FILE] [--events] [--quiet]
+//                          [--model FILE] [--csv FILE] [--mcap FILE [--mcap-run-id ID]]
+//                          [--summary FILE] [--events] [--quiet]
 //   biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--describe]
 //   biped-sim orbit SCENARIO [--set key=value]... [--period N] [--json FILE] [--tolerance X]
 //                            [--warmup N] [--jacobian-step H] [--model FILE] [--quiet]
@@ -28,6 +29,9 @@
 #include "biped/io/model_json.hpp"
 #include "biped/io/orbit_json.hpp"
 #include "biped/io/run_record.hpp"
+#ifdef BIPED_WITH_MCAP
+#include "biped/mcap/run_recording.hpp"
+#endif
 #include "biped/io/sweep.hpp"
 #include "biped/orbit.hpp"
 #include "biped/push_limit.hpp"
@@ -54,7 +58,7 @@ const char* kUsage =
     "       biped-sim run SCENARIO [--set key=value]... [--change T:key=value]...\n"
     "                              [--push T:FX,FZ,DURATION]...\n"
     "                              [--duration S] [--model FILE] [--terrain FILE] [--csv FILE]\n"
-    "                              [--summary FILE]\n"
+    "                              [--mcap FILE [--mcap-run-id ID]] [--summary FILE]\n"
     "                              [--events] [--quiet]\n"
     "       biped-sim sweep FILE [--shard i/N] [--out FILE] [--jobs K] [--model FILE] [--quiet]\n"
     "                            [--describe]\n"
@@ -88,6 +92,10 @@ const char* kUsage =
     "    --model FILE      model parameters from a JSON file (default: Table I)\n"
     "    --terrain FILE    the ground as a profile: a JSON array of [x, z] vertices, m\n"
     "    --csv FILE        trajectory at 1 kHz\n"
+    "    --mcap FILE       the run as an MCAP recording for Foxglove and Lichtblick: state and\n"
+    "                      GRF at 1 kHz, steps, events, the scene at 30 Hz (docs/foxglove.md)\n"
+    "    --mcap-run-id ID  the run id in its topics (/runs/ID/state, ...; default 'sim'):\n"
+    "                      with the server's id, the bytes of the server's recording.mcap\n"
     "    --summary FILE    outcome and per-step metrics as JSON\n"
     "    --events          print every event (touchdown, liftoff, apex, ...) as it happens\n"
     "    --quiet           print nothing on success\n"
@@ -136,7 +144,8 @@ struct RunOptions {
   std::vector<std::pair<std::string, std::string>> sets;
   std::vector<biped::LiveChange> changes;
   double duration = -1.0;
-  std::string model_file, csv_file, summary_file, terrain_file;
+  std::string model_file, csv_file, summary_file, terrain_file, mcap_file;
+  std::string mcap_run_id = "sim";
   bool quiet = false;
   bool events = false;
 };
@@ -184,6 +193,16 @@ RunOptions parse_run(int argc, char** argv) {
       o.terrain_file = value("--terrain");
     } else if (a == "--csv") {
       o.csv_file = value("--csv");
+    } else if (a == "--mcap") {
+      o.mcap_file = value("--mcap");
+    } else if (a == "--mcap-run-id") {
+      o.mcap_run_id = value("--mcap-run-id");
+      const bool ok = !o.mcap_run_id.empty() && o.mcap_run_id.size() <= 64 &&
+                      o.mcap_run_id.find_first_not_of("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz"
+                                                      "0123456789_-") == std::string::npos;
+      if (!ok) {
+        throw UsageError("--mcap-run-id takes 1 to 64 of A-Z a-z 0-9 _ -, got '" + o.mcap_run_id + "'");
+      }
     } else if (a == "--summary") {
       o.summary_file = value("--summary");
     } else if (a == "--quiet") {
@@ -224,17 +243,54 @@ void print_events(const biped::Run& run) {
   }
 }
 
+#ifdef BIPED_WITH_MCAP
+// An MCAP recording written to a file as it is produced.
+class McapFile final : public biped::mcap::Output {
+ public:
+  McapFile(const std::string& path, const std::string& run_id)
+      : path_(path), out_(path, std::ios::binary), writer_(*this, biped::mcap::kLibrary), recording_(writer_, run_id) {
+    if (!out_) throw IoError("cannot write '" + path_ + "'");
+  }
+  void write(std::string_view bytes) override { out_.write(bytes.data(), static_cast<std::streamsize>(bytes.size())); }
+  void record(const biped::Run& run) { recording_.record(run); }
+  void finish() {
+    writer_.finish();
+    out_.flush();
+    if (!out_) throw IoError("failed writing '" + path_ + "'");
+  }
+
+ private:
+  std::string path_;
+  std::ofstream out_;
+  biped::mcap::Writer writer_;
+  biped::mcap::RunRecording recording_;
+};
+#else
+// This build has no MCAP writer (it comes with the service: protobuf and zstd).
+class McapFile {
+ public:
+  McapFile(const std::string&, const std::string&) {
+    throw UsageError("--mcap: this biped-sim was built without the service (BIPED_BUILD_SERVICE=OFF), "
+                     "which writes MCAP");
+  }
+  void record(const biped::Run&) {}
+  void finish() {}
+};
+#endif
+
 RunResult run_one(const std::shared_ptr<const biped::Model>& model, const biped::Scenario& sc,
                   const biped::RunConfig& config, const std::vector<biped::LiveChange>& changes,
-                  std::ostream* csv, bool events) {
+                  std::ostream* csv, McapFile* mcap, bool events) {
   biped::Run run(model, biped::make_run_spec(sc, config), changes);
   // the 1 kHz output grid: a row at every tick, the first and the last included
   if (csv != nullptr) *csv << biped::io::csv_header() << '\n';
   for (;;) {
     if (csv != nullptr) *csv << biped::io::csv_row(run.frame(), run.landing_leg()) << '\n';
+    if (mcap != nullptr) mcap->record(run);
     if (!run.tick()) break;
     if (events) print_events(run);
   }
+  if (mcap != nullptr) mcap->finish();
   RunResult r;
   r.summary = biped::io::summary_json(run);
   const biped::RunStats st = run.stats();
@@ -278,21 +334,25 @@ int cmd_run(int argc, char** argv) {
 
   std::vector<double> values = sc.study_values;
   if (values.empty()) values.push_back(biped::get_param(config, sc.study_key.empty() ? "eta" : sc.study_key));
-  if (!sc.study_key.empty() && !o.csv_file.empty()) {
-    throw UsageError("--csv writes one trajectory; for the '" + sc.name +
-                     "' study run 'steady' with --set " + sc.study_key + "=VALUE");
+  if (!sc.study_key.empty() && (!o.csv_file.empty() || !o.mcap_file.empty())) {
+    throw UsageError(std::string(o.csv_file.empty() ? "--mcap" : "--csv") + " writes one trajectory; for the '" +
+                     sc.name + "' study run 'steady' with --set " + sc.study_key + "=VALUE");
   }
   std::ofstream csv;
   if (!o.csv_file.empty()) {
     csv.open(o.csv_file);
     if (!csv) throw IoError("cannot write '" + o.csv_file + "'");
   }
+  std::unique_ptr<McapFile> mcap;
+  if (!o.mcap_file.empty()) {
+    mcap = std::make_unique<McapFile>(o.mcap_file, o.mcap_run_id);
+  }
   nlohmann::json study = nlohmann::json::array();
   RunResult last;
   for (double v : values) {
     biped::RunConfig c = config;
     if (!sc.study_key.empty()) biped::set_param(c, *model, sc.study_key, v);
-    last = run_one(model, sc, c, o.changes, o.csv_file.empty() ? nullptr : &csv, o.events);
+    last = run_one(model, sc, c, o.changes, o.csv_file.empty() ? nullptr : &csv, mcap.get(), o.events);
     if (!o.quiet) {
       if (!sc.study_key.empty()) std::cout << sc.study_key << "=" << v << "  ";
       std::cout << last.line << '\n';
