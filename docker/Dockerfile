@@ -48,7 +48,7 @@ RUN if [ -z "${PREBUILT}" ]; then \
       apt-get update \
       && apt-get install -y --no-install-recommends build-essential cmake pkg-config \
            libboost-dev libeigen3-dev nlohmann-json3-dev libprotobuf-dev protobuf-compiler \
-           libspdlog-dev libfmt-dev libgtest-dev libgmock-dev \
+           libspdlog-dev libfmt-dev libzstd-dev libgtest-dev libgmock-dev \
       && rm -rf /var/lib/apt/lists/*; \
     fi
 WORKDIR /src
@@ -85,7 +85,7 @@ RUN if [ -z "${PREBUILT}" ]; then \
 FROM ${BASE_IMAGE} AS runtime
 ENV DEBIAN_FRONTEND=noninteractive
 RUN apt-get update \
- && apt-get install -y --no-install-recommends libprotobuf32 libspdlog1.10 libfmt9 \
+ && apt-get install -y --no-install-recommends libprotobuf32 libspdlog1.10 libfmt9 libzstd1 \
  && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin /var/log/apt /var/log/dpkg.log \
  && groupadd --system --gid 10001 biped \
  && useradd --system --uid 10001 --gid biped --home-dir /data --no-create-home \

@@ -34,7 +34,7 @@ add_library(biped::server ALIAS biped_server)
 target_include_directories(biped_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(biped_server
   PUBLIC biped::proto biped::core biped::core_io
-  PRIVATE biped_server_net Threads::Threads biped_warnings)
+  PRIVATE biped::mcap biped_server_net Threads::Threads biped_warnings)
 
 # The sessions' headers (src/net) and what compiling against them takes: the session tests
 # instantiate the sessions on beast::test::stream with the same definitions as the server.

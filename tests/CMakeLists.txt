@@ -33,7 +33,7 @@ target_link_libraries(test_biped_sim_cli PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_biped_sim_cli PRIVATE BIPED_SIM_PATH="$<TARGET_FILE:biped-sim>")
 add_dependencies(test_biped_sim_cli biped-sim)
 
-foreach(dir server clients python browser)
+foreach(dir server mcap clients python browser)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
     add_subdirectory(${dir})
   endif()

@@ -15,6 +15,7 @@
 #include <google/protobuf/wire_format_lite.h>
 #include <nlohmann/json.hpp>
 
+#include "biped/mcap/channels.hpp"
 #include "biped/simulation.hpp"
 
 namespace biped::server {
@@ -783,30 +784,8 @@ bool decode(std::string_view data, Encoding encoding, pb::Message& out, std::str
   return status.ok();
 }
 
-void to_proto(const biped::Frame& f, std::string_view run_id, v1::Frame& out) {
-  auto vec = [](v1::Vec2* v, const Eigen::Vector2d& p) {
-    v->set_x(p.x());
-    v->set_z(p.y());
-  };
-  out.Clear();
-  out.set_run_id(std::string(run_id));
-  out.set_sim_time(f.t);
-  vec(out.mutable_cm(), f.cm);
-  vec(out.mutable_cm_velocity(), f.cm_velocity);
-  vec(out.mutable_grf(), f.grf);
-  vec(out.mutable_stance_foot(), f.stance_leg >= 0 ? f.foot[f.stance_leg] : Eigen::Vector2d::Zero());
-  out.set_phase(f.phase == biped::Phase::kStance ? v1::PHASE_STANCE : v1::PHASE_FLIGHT);
-  out.set_stance_leg(f.stance_leg);
-  vec(out.mutable_hip(), f.hip);
-  out.set_pitch(f.pitch);
-  out.add_leg_angle(f.leg_angle[0]);
-  out.add_leg_angle(f.leg_angle[1]);
-  out.add_leg_length(f.leg_length[0]);
-  out.add_leg_length(f.leg_length[1]);
-  out.set_eri(f.eri);
-  out.set_steps(static_cast<std::uint32_t>(f.steps));
-  out.set_slide(f.slide);
-}
+// as the recordings' state channel carries it (biped/mcap/channels.hpp)
+void to_proto(const biped::Frame& f, std::string_view run_id, v1::Frame& out) { mcap::to_proto(f, run_id, out); }
 
 std::string encode_frame_body(const biped::Frame& f, std::string_view run_id, Encoding encoding) {
   if (encoding == Encoding::kBinary) {

@@ -1142,8 +1142,12 @@ void Manager::download(const std::string& run_id, DownloadKind kind,
     return;
   }
   auto model = m.model;
-  m.downloads.post(sink, [&m, plan, model, kind](DownloadSink& out) {
+  m.downloads.post(sink, [&m, plan, model, kind, run_id](DownloadSink& out) {
     biped::Run replayed(model, plan->spec, plan->changes);
+    if (kind == DownloadKind::kRecordingMcap) {
+      stream_recording(replayed, plan->end_tick, run_id, out, m.downloads);
+      return;
+    }
     if (kind == DownloadKind::kSummaryJson) {
       replay(replayed, plan->end_tick, [&](long, const biped::Run&) {
         m.downloads.check_not_stopping();

@@ -1,13 +1,10 @@
 #include "biped/server/wire_step.hpp"
 
+#include "biped/mcap/channels.hpp"
+
 namespace biped::server {
 
-void step_to_proto(const StepMetrics& s, v1::StepMetrics& out) {
-#define BIPED_STEP_METRIC_TO_PROTO(type, name, proto_name, initial, unit, description) \
-  out.set_##proto_name(s.name);
-  BIPED_STEP_METRICS(BIPED_STEP_METRIC_TO_PROTO)
-#undef BIPED_STEP_METRIC_TO_PROTO
-}
+void step_to_proto(const StepMetrics& s, v1::StepMetrics& out) { mcap::to_proto(s, out); }
 
 void describe_step_metrics(v1::HelloReply& out) {
   const google::protobuf::Descriptor* message = v1::StepMetrics::descriptor();

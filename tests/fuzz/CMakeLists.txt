@@ -19,7 +19,7 @@ add_library(biped_fuzz_server_units STATIC
   ${PROJECT_SOURCE_DIR}/server/src/static_files.cpp)
 target_include_directories(biped_fuzz_server_units PUBLIC ${PROJECT_SOURCE_DIR}/server/include)
 target_link_libraries(biped_fuzz_server_units
-  PUBLIC biped::proto biped::core PRIVATE nlohmann_json::nlohmann_json biped_warnings)
+  PUBLIC biped::proto biped::core PRIVATE biped::mcap nlohmann_json::nlohmann_json biped_warnings)
 
 function(biped_fuzz_target name)
   add_executable(${name} ${name}.cpp)

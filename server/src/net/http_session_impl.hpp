@@ -191,7 +191,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
   }
 
   void download(Request req, const std::string& path) {
-    // /runs/{id}/trajectory.csv or /runs/{id}/summary.json
+    // /runs/{id}/trajectory.csv, /runs/{id}/summary.json or /runs/{id}/recording.mcap
     const std::string rest = path.substr(6);
     const auto slash = rest.find('/');
     const std::string id = rest.substr(0, slash);
@@ -201,9 +201,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
       kind = DownloadKind::kTrajectoryCsv;
     } else if (what == "summary.json") {
       kind = DownloadKind::kSummaryJson;
+    } else if (what == "recording.mcap") {
+      kind = DownloadKind::kRecordingMcap;
     } else {
       return send(text_response(req, http::status::not_found,
-                                "downloads are /runs/{id}/trajectory.csv and /runs/{id}/summary.json\n"));
+                                "downloads are /runs/{id}/trajectory.csv, /runs/{id}/summary.json and "
+                                "/runs/{id}/recording.mcap\n"));
     }
     busy_ = true;
     auto shared_req = std::make_shared<Request>(std::move(req));

@@ -226,8 +226,9 @@ std::uint64_t Archive::open(const std::filesystem::path& dir) {
   return next_run;
 }
 
-// Serves a download of an archived run from its file: the trajectory as recorded; the
-// summary by replaying the recorded request and changes, checked row by row against it.
+// Serves a download of an archived run from its file: the trajectory as recorded; the summary
+// and the MCAP recording by replaying the recorded request and changes, checked row by row
+// against it.
 void Archive::download(const std::string& id, const ArchivedRun& a, DownloadKind kind,
                        const std::shared_ptr<DownloadSink>& sink) {
   if (a.end_tick + 1 > static_cast<long>(config_.limits.max_csv_rows)) {
@@ -255,11 +256,34 @@ void Archive::download(const std::string& id, const ArchivedRun& a, DownloadKind
       }
       if (open && !piece.empty()) open = out.write(std::move(piece));
       out.end(open);
+    } else if (kind == DownloadKind::kRecordingMcap) {
+      replayed_recording(id, rec, out);
     } else {
       int status = 500;
       std::string body = replayed_summary(id, rec, status);
       out.complete({status, status == 200 ? "application/json" : "text/plain", std::move(body)});
     }
+  });
+}
+
+// The MCAP recording by a replay of the recorded request and changes, each tick checked
+// against its recorded row before it is recorded: a difference breaks the answer off.
+void Archive::replayed_recording(const std::string& id, const recording::Recording& rec, DownloadSink& out) const {
+  v1::CreateRunRequest req;
+  if (!request_of(rec.header, req)) {
+    out.complete({500, "text/plain", "the recording of run " + id + " holds no request to replay\n"});
+    return;
+  }
+  const Resolved resolved = resolve(req, *model_);
+  biped::Run run(model_, resolved.spec(), rec.changes);
+  stream_recording(run, end_tick_of(rec), id, out, downloads_, [&](long k, const biped::Run& at) {
+    const auto row = static_cast<size_t>(k);
+    if (row < rec.rows.size() && !(recording::Row::from(at.frame(), at.landing_leg()) == rec.rows[row])) {
+      spdlog::warn("run {}: the replay of its recording differs at tick {} (a recording of another "
+                   "build?); its recording.mcap is broken off there", id, k);
+      return false;
+    }
+    return true;
   });
 }
 

@@ -2,7 +2,8 @@
 // The archive: runs kept only as recordings in --data-dir, by an earlier server or by this one
 // after their retention. It locks the data folder (one server per folder), lists what it holds
 // at start, and serves their downloads from their files: the trajectory as recorded, the
-// summary by replaying the recorded request and changes, checked row by row against it.
+// summary and the MCAP recording by replaying the recorded request and changes, checked row by
+// row against it.
 
 #include <cstdint>
 #include <filesystem>
@@ -60,6 +61,7 @@ class Archive {
   ArchivedRun from_recording(const std::string& id, const std::filesystem::path& file,
                              const recording::Recording& rec) const;
   std::string replayed_summary(const std::string& id, const recording::Recording& rec, int& status) const;
+  void replayed_recording(const std::string& id, const recording::Recording& rec, DownloadSink& out) const;
 
   std::shared_ptr<const Model> model_;
   const Config& config_;

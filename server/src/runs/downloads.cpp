@@ -12,6 +12,7 @@
 #include "../thread_name.hpp"
 #include "../thread_priority.hpp"
 #include "biped/io/run_record.hpp"
+#include "biped/mcap/run_recording.hpp"
 
 namespace biped::server {
 namespace {
@@ -144,6 +145,52 @@ void stream_trajectory(biped::Run& run, long end_tick, DownloadSink& out, const 
   });
   if (open && !piece.empty()) open = out.write(std::move(piece));
   out.end(open);
+}
+
+namespace {
+// The writer's bytes gathered into pieces for the sink.
+class Pieces final : public mcap::Output {
+ public:
+  explicit Pieces(DownloadSink& out) : out_(out) {}
+  void write(std::string_view bytes) override {
+    if (!open_) return;
+    piece_ += bytes;
+    if (piece_.size() >= kDownloadPieceBytes) flush();
+  }
+  void flush() {
+    if (open_ && !piece_.empty()) open_ = out_.write(std::move(piece_));
+    piece_.clear();
+  }
+  bool open() const { return open_; }
+
+ private:
+  DownloadSink& out_;
+  std::string piece_;
+  bool open_ = true;
+};
+}  // namespace
+
+void stream_recording(biped::Run& run, long end_tick, const std::string& run_id, DownloadSink& out,
+                      const Downloads& downloads, const TickCheck& check) {
+  out.begin(kMcapContentType);
+  Pieces pieces(out);
+  mcap::Writer writer(pieces, mcap::kLibrary);
+  mcap::RunRecording recording(writer, run_id);
+  bool whole = true;
+  replay(run, end_tick, [&](long k, const biped::Run& at) {
+    downloads.check_not_stopping();
+    if (check && !check(k, at)) {
+      whole = false;
+      return false;
+    }
+    recording.record(at);
+    return pieces.open();
+  });
+  if (whole && pieces.open()) {
+    writer.finish();
+    pieces.flush();
+  }
+  out.end(whole && pieces.open());
 }
 
 }  // namespace biped::server

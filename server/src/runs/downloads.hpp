@@ -67,4 +67,14 @@ void replay(biped::Run& run, long end_tick, OnTick&& on_tick) {
 /// Replays `run` up to `end_tick` into `out` as the trajectory CSV, piece by piece.
 void stream_trajectory(biped::Run& run, long end_tick, DownloadSink& out, const Downloads& downloads);
 
+/// The content type of an MCAP recording.
+inline constexpr const char* kMcapContentType = "application/x-mcap";
+/// Sees each replayed tick before it is recorded; false breaks the answer off there.
+using TickCheck = std::function<bool(long tick, const biped::Run& run)>;
+/// Replays `run` up to `end_tick` into `out` as the MCAP recording of run `run_id`
+/// (biped/mcap/run_recording.hpp), piece by piece; a tick `check` refuses ends it without its
+/// summary and footer, broken off.
+void stream_recording(biped::Run& run, long end_tick, const std::string& run_id, DownloadSink& out,
+                      const Downloads& downloads, const TickCheck& check = {});
+
 }  // namespace biped::server

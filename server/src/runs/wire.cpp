@@ -2,58 +2,17 @@
 
 #include <complex>
 
+#include "biped/mcap/channels.hpp"
 #include "biped/server/request_error.hpp"
-#include "biped/server/wire_step.hpp"
 
 namespace biped::server {
 
-v1::EventType event_type(EventType t) {
-  switch (t) {
-    case EventType::kTouchdown:
-      return v1::EVENT_TYPE_TOUCHDOWN;
-    case EventType::kLiftoff:
-      return v1::EVENT_TYPE_LIFTOFF;
-    case EventType::kStepComplete:
-      return v1::EVENT_TYPE_STEP_COMPLETE;
-    case EventType::kApex:
-      return v1::EVENT_TYPE_APEX;
-    case EventType::kScuff:
-      return v1::EVENT_TYPE_SCUFF;
-    case EventType::kFall:
-      return v1::EVENT_TYPE_FALL;
-    case EventType::kParamChange:
-      return v1::EVENT_TYPE_PARAM_CHANGE;
-    case EventType::kFinished:
-      return v1::EVENT_TYPE_FINISHED;
-    case EventType::kSlipStart:
-      return v1::EVENT_TYPE_SLIP_START;
-    case EventType::kSlipEnd:
-      return v1::EVENT_TYPE_SLIP_END;
-    case EventType::kPushRecovered:
-      return v1::EVENT_TYPE_PUSH_RECOVERED;
-  }
-  return v1::EVENT_TYPE_UNSPECIFIED;
-}
+// frames, events and steps convert as the recordings' channels do (biped/mcap/channels.hpp)
+v1::EventType event_type(EventType t) { return mcap::event_type(t); }
 
-void to_proto(const StepMetrics& s, v1::StepMetrics& out) { step_to_proto(s, out); }
+void to_proto(const StepMetrics& s, v1::StepMetrics& out) { mcap::to_proto(s, out); }
 
-void to_proto(const Event& e, v1::Event& out) {
-  out.set_type(event_type(e.type));
-  out.set_sim_time(e.t);
-  out.set_leg(e.leg);
-  if (e.type == EventType::kFall) out.set_reason(to_string(e.reason));
-  if (e.type == EventType::kTouchdown || e.type == EventType::kLiftoff ||
-      e.type == EventType::kStepComplete) {
-    to_proto(e.step, *out.mutable_step());
-  }
-  if (e.type == EventType::kParamChange && e.key != nullptr) {
-    out.set_key(e.key);
-    out.set_value(e.value);
-  }
-  if (e.type == EventType::kSlipStart || e.type == EventType::kSlipEnd || e.type == EventType::kPushRecovered) {
-    out.set_value(e.value);
-  }
-}
+void to_proto(const Event& e, v1::Event& out) { mcap::to_proto(e, out); }
 
 ParamSetting setting_of(const v1::ParamValue& p, const std::string& path) {
   if (p.key().empty())

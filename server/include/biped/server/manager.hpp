@@ -89,7 +89,7 @@ class HandOverBatch {
   static void defer(void* key, void (*flush)(void*));
 };
 
-enum class DownloadKind { kTrajectoryCsv, kSummaryJson };
+enum class DownloadKind { kTrajectoryCsv, kSummaryJson, kRecordingMcap };
 
 struct Download {
   int status = 200;
