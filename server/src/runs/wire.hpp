@@ -1,7 +1,8 @@
 #pragma once
 // Wire conversion: every core value the protocol carries becomes its proto
-// message here, and every request value the core takes is read here. Nothing
-// else converts between the two.
+// message here, and every request value the core takes is read here. Frames,
+// events and step metrics convert as the recordings' channels do: these call
+// biped/mcap/channels.hpp, the one conversion of each.
 
 #include <string>
 
