@@ -55,6 +55,7 @@ WORKDIR /src
 COPY CMakeLists.txt CMakePresets.json ./
 COPY core/ core/
 COPY proto/ proto/
+COPY mcap/ mcap/
 COPY server/ server/
 COPY clients/ clients/
 COPY tests/ tests/
