@@ -76,6 +76,18 @@ double row_dot(const PointJacobian& j, int row, const VecQ& v) {
   return s;
 }
 
+// the contacts' rows for the tree's solves, in the order of `constraints`: the stance foot (x,
+// z), a trailing foot (z), the held knees
+TreeConstraints tree_rows(const ArticulatedModel& a, const ArticulatedContacts& contacts) {
+  TreeConstraints rows;
+  if (contacts.stance_leg >= 0) rows.add_point(a.foot[contacts.stance_leg], 0, 2);
+  if (contacts.trailing_leg >= 0) rows.add_point(a.foot[contacts.trailing_leg], 1, 1);
+  for (int i = 0; i < 2; ++i) {
+    if (contacts.knee_held[i]) rows.add_coordinate(tree_leg_index(i));
+  }
+  return rows;
+}
+
 TreeKinematics kinematics(const ArticulatedModel& a, const VecQ& q, const VecQ& qd) {
   return forward_kinematics(a.tree, TreeVec(q), TreeVec(qd));
 }
@@ -104,23 +116,17 @@ ArticulatedPose articulated_pose(const ArticulatedModel& a, const VecQ& q, const
 
 ArticulatedAccel articulated_dynamics(const ArticulatedModel& a, const TreeKinematics& k, const VecQ& tau,
                                       const ArticulatedContacts& contacts) {
-  const MatQ m = mass(a, k);
-  const VecQ rhs = tau - VecQ(bias_forces(a.tree, k));
-  const Eigen::LLT<MatQ> llt(m);
+  const ConstrainedAccel r = constrained_dynamics(a.tree, k, TreeVec(tau), tree_rows(a, contacts));
   ArticulatedAccel out;
-  out.qdd = llt.solve(rhs);
-  const Constraints c = constraints(a, k, contacts);
-  if (c.j.rows() == 0) return out;
-  // KKT by the Schur complement: lambda = W^-1 (-Jdot qd - J a0), W = J M^-1 J^T
-  const Cols y = llt.solve(Cols(c.j.transpose()));
-  const RowMat w = c.j * y;
-  const RowVec lambda = w.llt().solve(RowVec(-c.jdot_qd - c.j * out.qdd));
-  out.qdd += y * lambda;
-  if (c.foot_row >= 0) {
-    out.grf = c.foot_rows == 2 ? Vec2(lambda[c.foot_row], lambda[c.foot_row + 1]) : Vec2(0.0, lambda[c.foot_row]);
+  out.qdd = r.qdd;
+  std::size_t row = 0;
+  if (contacts.stance_leg >= 0) {
+    out.grf = Vec2(r.force[0], r.force[1]);
+    row = 2;
   }
+  if (contacts.trailing_leg >= 0) out.grf = Vec2(0.0, r.force[row++]);
   for (int i = 0; i < 2; ++i) {
-    if (c.knee_row[i] >= 0) out.knee_limit_torque[i] = lambda[c.knee_row[i]];
+    if (contacts.knee_held[i]) out.knee_limit_torque[i] = r.force[row++];
   }
   return out;
 }
@@ -228,28 +234,27 @@ ArticulatedImpact articulated_impact(const ArticulatedModel& a, const VecQ& q, c
 
 void articulated_project(const ArticulatedModel& a, const ArticulatedContacts& contacts, const Vec2& anchor,
                          VecQ& q, VecQ& qd) {
+  const TreeConstraints rows = tree_rows(a, contacts);
+  if (rows.count == 0) return;
   for (int i = 0; i < 2; ++i) {
     if (contacts.knee_held[i]) q[tree_leg_index(i)] = a.leg.min_knee_flexion;
   }
-  if (contacts.stance_leg >= 0) {
-    // the foot is affine in the hip's position: moving the hip removes its drift exactly
-    const TreeKinematics k0 = kinematics(a, q, qd);
-    const Vec2 e = point_position(a.tree, k0, a.foot[contacts.stance_leg]) - anchor;
+  TreeKinematics k = kinematics(a, q, qd);
+  // the feet are affine in the hip's position: moving the hip removes their drift exactly, and
+  // moves every body with it (the kinematics' positions shift, nothing else changes)
+  Vec2 e = Vec2::Zero();
+  if (contacts.stance_leg >= 0) e = point_position(a.tree, k, a.foot[contacts.stance_leg]) - anchor;
+  if (contacts.trailing_leg >= 0) e.y() = point_position(a.tree, k, a.foot[contacts.trailing_leg]).y();
+  if (!e.isZero()) {
     q[kTreeX] -= e.x();
     q[kTreeZ] -= e.y();
+    for (int i = 0; i < k.n; ++i) {
+      k.origin[static_cast<std::size_t>(i)] -= e;
+      k.com[static_cast<std::size_t>(i)] -= e;
+    }
   }
-  if (contacts.trailing_leg >= 0) {
-    const TreeKinematics k0 = kinematics(a, q, qd);
-    q[kTreeZ] -= point_position(a.tree, k0, a.foot[contacts.trailing_leg]).y();
-  }
-  const TreeKinematics k = kinematics(a, q, qd);
-  const Constraints c = constraints(a, k, contacts);
-  if (c.j.rows() == 0) return;
   // velocity: the kinetic-energy-metric projection onto J qd = 0
-  const Eigen::LLT<MatQ> llt(mass(a, k));
-  const Cols y = llt.solve(Cols(c.j.transpose()));
-  const RowMat w = c.j * y;
-  qd -= y * w.llt().solve(RowVec(c.j * qd));
+  qd += constrained_impulse(a.tree, k, TreeVec(qd), rows).qdd;
 }
 
 Vec2 articulated_cm(const ArticulatedModel& a, const VecQ& q) {

@@ -432,8 +432,8 @@ void Simulation::track_stance_forces(bool may_slide) {
   derivative(y, state_.t, dy, &grf);
   state_.grf = grf;
   const int s = state_.memory.stance_leg;
-  const double leg_angle =
-      art_ ? articulated_pose(*art_, state_.q, state_.qd).q_virtual[angle_index(s)] : state_.q[angle_index(s)];
+  // (the evaluation just made, or reused, at this state sensed the articulated model's legs)
+  const double leg_angle = art_ ? cache_sense_.leg_angle[s] : state_.q[angle_index(s)];
   current_step_.max_grf_leg_angle = std::max(current_step_.max_grf_leg_angle, grf_leg_angle(grf, leg_angle));
   const double f_n = normal_component(grf), f_t = tangential(grf);
   if (!(f_n > 0.0)) return;
@@ -1055,30 +1055,35 @@ void Simulation::derivative_articulated(const Y& y, double t, Y& dy) const {
   cache_grf_ = a.grf;
   cache_knee_torque_[0] = a.knee_limit_torque[0];
   cache_knee_torque_[1] = a.knee_limit_torque[1];
+  for (int i = 0; i < 2; ++i) {
+    cache_sense_.foot_height[i] = point_position(art_->tree, pose.k, art_->foot[i]).y();
+    cache_sense_.leg_angle[i] = pose.q_virtual[angle_index(i)];
+    cache_sense_.leg_length[i] = pose.q_virtual[length_index(i)];
+    cache_sense_.leg_length_rate[i] = pose.qd_virtual[length_index(i)];
+  }
+  cache_sense_.cm_vz = state_.phase == Phase::kFlight ? cm_velocity(art_->tree, pose.k).y() : 0.0;
 }
 
 void Simulation::event_values_articulated(const Y& y, double t, std::array<double, kEventSlots>& g) const {
   g.fill(kInactive);
   const VecQ q = y.q();
-  const VecQ qd = y.qd();
   const ModelParams& mp = model_->params();
   const ControllerMemory& m = state_.memory;
-  const ArticulatedPose pose = articulated_pose(*art_, q, qd);
+  // the evaluation at this state (the next step's first, when no event fires) senses it
+  Y dy;
+  derivative(y, t, dy, nullptr);
+  const ArticulatedSense& sense = cache_sense_;
   g[slot::kHipLow] = q[kZ] - config_.min_hip_height;
   g[slot::kPitchLimit] = config_.max_pitch - std::abs(q[kPitch]);
   for (int i = 0; i < 2; ++i) {
     // the virtual leg's length range, and the knee's range at the folded end
-    const double l = pose.q_virtual[length_index(i)];
+    const double l = sense.leg_length[i];
     g[slot::kLegLimit0 + i] = std::min({l - mp.min_leg_length, mp.max_leg_length - l,
                                         art_->leg.max_knee_flexion - q[tree_leg_index(i)]});
   }
   const bool stance = state_.phase == Phase::kStance;
-  if (constrained()) {
-    Y dy;
-    derivative(y, t, dy, nullptr);
-    if (stance) g[slot::kUnloaded] = cache_grf_.y();
-    if (!stance && state_.trailing_leg >= 0) g[slot::kTrailingUnloaded] = cache_grf_.y();
-  }
+  if (stance) g[slot::kUnloaded] = cache_grf_.y();
+  if (!stance && state_.trailing_leg >= 0) g[slot::kTrailingUnloaded] = cache_grf_.y();
   for (int i = 0; i < 2; ++i) {
     // a free knee reaches its limit; a held one is released when the limit would have to pull
     g[slot::kKneeLimit0 + i] = state_.knee_held[i] ? cache_knee_torque_[i]
@@ -1086,16 +1091,15 @@ void Simulation::event_values_articulated(const Y& y, double t, std::array<doubl
   }
   if (!stance) {
     for (int i = 0; i < 2; ++i) {
-      if (i != state_.trailing_leg) g[slot::kFoot0Ground + i] = point_position(art_->tree, pose.k, art_->foot[i]).y();
+      if (i != state_.trailing_leg) g[slot::kFoot0Ground + i] = sense.foot_height[i];
     }
-    if (!m.lead_extending) g[slot::kApex] = cm_velocity(art_->tree, pose.k).y();
+    if (!m.lead_extending) g[slot::kApex] = sense.cm_vz;
     if (!m.swing_done) g[slot::kSwingEnd] = m.swing_start + m.swing_duration - t;
     return;
   }
   const int s = m.stance_leg;
-  g[slot::kSwingFootGround] = point_position(art_->tree, pose.k, art_->foot[1 - s]).y();
-  g[slot::kRelease] = m.compression_done ? m.release_length - pose.q_virtual[length_index(s)]
-                                         : -pose.qd_virtual[length_index(s)];
+  g[slot::kSwingFootGround] = sense.foot_height[1 - s];
+  g[slot::kRelease] = m.compression_done ? m.release_length - sense.leg_length[s] : -sense.leg_length_rate[s];
 }
 
 double Simulation::constraint_force_now(int which_knee) {

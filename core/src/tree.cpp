@@ -1,5 +1,6 @@
 #include "biped/tree.hpp"
 
+#include <cassert>
 #include <cmath>
 #include <limits>
 #include <sstream>
@@ -63,6 +64,10 @@ Tree::Tree(std::vector<TreeBody> bodies, std::vector<TreePoint> points, double g
     d.inertia_about_origin = b.inertia + b.mass * b.com.squaredNorm();
   }
   if (!(total_mass_ > 0.0)) refuse("bodies", "the total mass must be positive");
+  biped_shape_ = dof() == 7;
+  for (int i = 0; i < dof() && biped_shape_; ++i) {
+    biped_shape_ = parents_[static_cast<std::size_t>(i)] == (i < 3 ? i - 1 : i < 5 ? 2 : i - 2);
+  }
   for (std::size_t i = 0; i < points_.size(); ++i) {
     const TreePoint& p = points_[i];
     if (p.body < 0 || p.body >= dof()) refuse("point " + p.name, "must be on one of the tree's bodies");
@@ -345,12 +350,29 @@ double angular_momentum_about_cm(const Tree& tree, const TreeKinematics& k) {
 
 namespace {
 
+// The shape of a tree the algorithms walk: its size and each body's parent. Both biped models
+// (telescoping and articulated) have one shape, a floating base (x, z, pitch) carrying two legs
+// of two bodies each; with that shape known when compiling, every walk towards the root unrolls
+// and its parents are constants (biped_shape below), any other tree is walked from its data.
+struct RuntimeShape {
+  const Tree* tree;
+  int size() const noexcept { return tree->dof(); }
+  int parent(int i) const noexcept { return tree->parent(i); }
+};
+
+constexpr std::array<int, 7> kBipedParents{-1, 0, 1, 2, 2, 3, 4};
+struct BipedShape {
+  static constexpr int size() noexcept { return 7; }
+  static constexpr int parent(int i) noexcept { return kBipedParents[static_cast<std::size_t>(i)]; }
+};
+
 // M = L^T D L in place, L unit lower triangular with the tree's sparsity (an entry (i, j) only
 // where j is i's ancestor, so no fill-in): Featherstone's LTDL factorisation, "Rigid Body
 // Dynamics Algorithms" (2008), Table 6.3. Keeps 1 / D. Returns false when a pivot is not
 // positive.
 // (the matrix is column-major with `stride` rows of storage: entry (r, c) at a[r + c * stride])
-bool factor_ltdl(const Tree& tree, int n, double* a, int stride, std::array<double, kMaxTreeDof>& pivot_inv) {
+template <class Shape>
+bool factor_ltdl(const Shape& tree, int n, double* a, int stride, std::array<double, kMaxTreeDof>& pivot_inv) {
   for (int k = n - 1; k >= 0; --k) {
     const double pivot = a[k + k * stride];
     if (!(pivot > 0.0)) return false;
@@ -366,8 +388,8 @@ bool factor_ltdl(const Tree& tree, int n, double* a, int stride, std::array<doub
 }
 
 // x_c = M^-1 x_c for `Columns` right-hand sides at once, from the factors
-template <int Columns>
-void solve_ltdl(const Tree& tree, int n, const double* a, int stride, const std::array<double, kMaxTreeDof>& pivot_inv,
+template <int Columns, class Shape>
+void solve_ltdl(const Shape& tree, int n, const double* a, int stride, const std::array<double, kMaxTreeDof>& pivot_inv,
                 std::array<std::array<double, kMaxTreeDof>, Columns>& x) {
   for (int i = n - 1; i >= 0; --i) {
     const auto ui = static_cast<std::size_t>(i);
@@ -462,66 +484,132 @@ PinnedAccel solve_pinned(const Tree& tree, const TreeMat& m, const TreeVec& rhs,
   return out;
 }
 
-PinnedAccel evaluate_dynamics(const Tree& tree, const TreeVec& q, const TreeVec& qd, const TreeVec& tau,
-                              int pinned_point) {
-  // One pass out for the kinematics and each body's own inertia and inertial force, one pass in
-  // for the composite bodies (CRBA) and the transmitted forces (RNEA) together, the columns of M
-  // towards the root, then the factorisation, all in scalar arrays with a fixed stride.
-  const int n = tree.dof();
-  constexpr int kS = kMaxTreeDof;
-  std::array<double, kS> c, s, ox, oz, px, pz, ux, uz;
-  std::array<double, kS> mass, inertia, hx, hz, fx, fz, moment;
-  std::array<double, kS> angle, omega, alpha, ax, az;
-  const double lift = tree.gravity();  // gravity as an upward acceleration of the world
-  {
+void TreeConstraints::add_point(int point, int first, int axes) noexcept {
+  for (int axis = first; axis < first + axes; ++axis) {
+    assert(count < kMaxTreeConstraintRows && (axis == 0 || axis == 1));
+    rows[static_cast<std::size_t>(count++)] = {point, axis, 0};
+  }
+}
+
+void TreeConstraints::add_coordinate(int coordinate) noexcept {
+  assert(count < kMaxTreeConstraintRows);
+  rows[static_cast<std::size_t>(count++)] = {-1, 0, coordinate};
+}
+
+namespace {
+
+using Column = std::array<double, kMaxTreeDof>;
+
+// x = M^-1 (rhs, J^T) in one sweep over the factors, then the rows' forces f = -W^-1 (J a0 +
+// Jdot qd), W = J M^-1 J^T (by Cholesky: W is symmetric positive definite for independent
+// rows), and qdd = a0 + M^-1 J^T f
+template <int Rows, class Shape>
+void solve_with_rows(const Shape& shape, int n, const double* a, const Column& pivot_inv, const Column& rhs,
+                     const std::array<Column, kMaxTreeConstraintRows>& j, const std::array<double, kMaxTreeConstraintRows>& jdot_qd,
+                     ConstrainedAccel& out) {
+  std::array<Column, 1 + Rows> x;
+  x[0] = rhs;
+  for (int r = 0; r < Rows; ++r) x[static_cast<std::size_t>(1 + r)] = j[static_cast<std::size_t>(r)];
+  solve_ltdl<1 + Rows>(shape, n, a, kMaxTreeDof, pivot_inv, x);
+  if constexpr (Rows == 0) {
+    for (int i = 0; i < n; ++i) out.qdd[i] = x[0][static_cast<std::size_t>(i)];
+  } else {
+    double w[Rows][Rows], b[Rows];
+    for (int r = 0; r < Rows; ++r) {
+      const Column& jr = j[static_cast<std::size_t>(r)];
+      double br = jdot_qd[static_cast<std::size_t>(r)];
+      for (int i = 0; i < n; ++i) br += jr[static_cast<std::size_t>(i)] * x[0][static_cast<std::size_t>(i)];
+      b[r] = -br;
+      for (int c = 0; c <= r; ++c) {
+        const Column& y = x[static_cast<std::size_t>(1 + c)];
+        double wrc = 0.0;
+        for (int i = 0; i < n; ++i) wrc += jr[static_cast<std::size_t>(i)] * y[static_cast<std::size_t>(i)];
+        w[r][c] = wrc;
+      }
+    }
+    // W = L L^T in place (lower triangle), then L L^T f = b
+    for (int c = 0; c < Rows; ++c) {
+      double d = w[c][c];
+      for (int k = 0; k < c; ++k) d -= w[c][k] * w[c][k];
+      if (!(d > 0.0)) {
+        for (int i = 0; i < n; ++i) out.qdd[i] = kNaN;
+        out.force.fill(kNaN);
+        return;
+      }
+      d = std::sqrt(d);
+      w[c][c] = d;
+      for (int r = c + 1; r < Rows; ++r) {
+        double v = w[r][c];
+        for (int k = 0; k < c; ++k) v -= w[r][k] * w[c][k];
+        w[r][c] = v / d;
+      }
+    }
+    double f[Rows];
+    for (int r = 0; r < Rows; ++r) {
+      double v = b[r];
+      for (int k = 0; k < r; ++k) v -= w[r][k] * f[k];
+      f[r] = v / w[r][r];
+    }
+    for (int r = Rows - 1; r >= 0; --r) {
+      double v = f[r];
+      for (int k = r + 1; k < Rows; ++k) v -= w[k][r] * f[k];
+      f[r] = v / w[r][r];
+    }
     for (int i = 0; i < n; ++i) {
-      const TreeBodyConstants& b = tree.constants(i);
-      const int parent = tree.parent(i);
       const auto ui = static_cast<std::size_t>(i);
-      double th = 0.0, ci = 1.0, si = 0.0, w = 0.0, al = 0.0, oxi = 0.0, ozi = 0.0, axi = 0.0, azi = lift;
-      if (parent >= 0) {
-        const auto up = static_cast<std::size_t>(parent);
-        th = angle[up], ci = c[up], si = s[up], w = omega[up], al = alpha[up];
-        oxi = ox[up], ozi = oz[up], axi = ax[up], azi = az[up];
-      }
-      double dx = ci * b.joint_x - si * b.joint_z;
-      double dz = si * b.joint_x + ci * b.joint_z;
-      double uxi = 0.0, uzi = 0.0;
-      if (b.revolute_sign != 0.0) {
-        axi += -al * dz - w * w * dx;
-        azi += al * dx - w * w * dz;
-        th += b.revolute_sign * q[i];
-        sin_cos(th, si, ci);
-        w += b.revolute_sign * qd[i];
-      } else {
-        uxi = ci * b.axis_x - si * b.axis_z;
-        uzi = si * b.axis_x + ci * b.axis_z;
-        dx += q[i] * uxi;
-        dz += q[i] * uzi;
-        const double coriolis = 2.0 * w * qd[i];
-        axi += -al * dz - w * w * dx - coriolis * uzi;
-        azi += al * dx - w * w * dz + coriolis * uxi;
-      }
-      angle[ui] = th, c[ui] = ci, s[ui] = si, omega[ui] = w, alpha[ui] = al;
-      ox[ui] = oxi + dx, oz[ui] = ozi + dz, px[ui] = dx, pz[ui] = dz;
-      ax[ui] = axi, az[ui] = azi, ux[ui] = uxi, uz[ui] = uzi;
-      // the body's own inertia about its origin, and its force and moment (as bias_forces; the
-      // origin's acceleration carries the lift)
-      const double hxi = ci * b.mass_com_x - si * b.mass_com_z;
-      const double hzi = si * b.mass_com_x + ci * b.mass_com_z;
-      mass[ui] = b.mass, inertia[ui] = b.inertia_about_origin, hx[ui] = hxi, hz[ui] = hzi;
-      fx[ui] = b.mass * axi - al * hzi - w * w * hxi;
-      fz[ui] = b.mass * azi + al * hxi - w * w * hzi;
-      moment[ui] = b.inertia_about_origin * al + (hxi * azi - hzi * axi);
+      double v = x[0][ui];
+      for (int r = 0; r < Rows; ++r) v += x[static_cast<std::size_t>(1 + r)][ui] * f[r];
+      out.qdd[i] = v;
+    }
+    for (int r = 0; r < Rows; ++r) out.force[static_cast<std::size_t>(r)] = f[r];
+  }
+}
+
+}  // namespace
+
+namespace {
+
+// The pass in and the KKT solve of constrained_dynamics (`velocity` null) or of
+// constrained_impulse (`velocity` the velocity before the impulse; tau unread): from the
+// kinematics' record each body's own inertia about its origin and its inertial force (as
+// bias_forces), then the composite bodies (CRBA) and the transmitted forces (RNEA) carried
+// towards the root together, M's lower triangle, its factorisation along the tree, and one sweep
+// for every right-hand side.
+template <class Shape>
+ConstrainedAccel kkt(const Tree& tree, const Shape& shape, const TreeKinematics& k, const TreeVec& tau, const TreeConstraints& constraints,
+                     const TreeVec* velocity) {
+  const int n = shape.size();
+  assert(n == k.n);
+  constexpr int kS = kMaxTreeDof;
+  const double lift = tree.gravity();  // gravity as an upward acceleration of the world
+  Column mass, inertia, hx, hz, fx, fz, moment, px, pz, rhs;
+  for (int i = 0; i < n; ++i) {
+    const TreeBodyConstants& b = tree.constants(i);
+    const auto ui = static_cast<std::size_t>(i);
+    const double c = k.cos_angle[ui], s = k.sin_angle[ui];
+    const double hxi = c * b.mass_com_x - s * b.mass_com_z;
+    const double hzi = s * b.mass_com_x + c * b.mass_com_z;
+    const double w2 = k.omega[ui] * k.omega[ui], al = k.alpha_bias[ui];
+    const double axi = k.accel_bias[ui].x(), azi = k.accel_bias[ui].y() + lift;
+    mass[ui] = b.mass, inertia[ui] = b.inertia_about_origin, hx[ui] = hxi, hz[ui] = hzi;
+    fx[ui] = b.mass * axi - al * hzi - w2 * hxi;
+    fz[ui] = b.mass * azi + al * hxi - w2 * hzi;
+    moment[ui] = b.inertia_about_origin * al + (hxi * azi - hzi * axi);
+    const int p = shape.parent(i);
+    if (p >= 0) {
+      const auto up = static_cast<std::size_t>(p);
+      px[ui] = k.origin[ui].x() - k.origin[up].x();
+      pz[ui] = k.origin[ui].y() - k.origin[up].y();
+    } else {
+      px[ui] = pz[ui] = 0.0;
     }
   }
-  PinnedAccel out;
-  out.qdd.resize(n);
-  std::array<std::array<double, kS>, 3> x;
   for (int i = n - 1; i >= 0; --i) {
     const auto ui = static_cast<std::size_t>(i);
-    x[0][ui] = tau[i] - (tree.constants(i).revolute_sign * moment[ui] + ux[ui] * fx[ui] + uz[ui] * fz[ui]);
-    const int p = tree.parent(i);
+    rhs[ui] = velocity != nullptr ? 0.0
+                                  : tau[i] - (tree.constants(i).revolute_sign * moment[ui] +
+                                              k.axis[ui].x() * fx[ui] + k.axis[ui].y() * fz[ui]);
+    const int p = shape.parent(i);
     if (p < 0) continue;
     const auto up = static_cast<std::size_t>(p);
     const double dx = px[ui], dz = pz[ui];
@@ -538,52 +626,100 @@ PinnedAccel evaluate_dynamics(const Tree& tree, const TreeVec& q, const TreeVec&
   for (int i = 0; i < n; ++i) {
     const auto ui = static_cast<std::size_t>(i);
     const double sign = tree.constants(i).revolute_sign;
-    double mom = sign * inertia[ui] + (hx[ui] * uz[ui] - hz[ui] * ux[ui]);
-    const double fxi = -sign * hz[ui] + mass[ui] * ux[ui];
-    const double fzi = sign * hx[ui] + mass[ui] * uz[ui];
-    a[ui + ui * kS] = sign * mom + ux[ui] * fxi + uz[ui] * fzi;
-    for (int j = i, p = tree.parent(i); p >= 0; j = p, p = tree.parent(p)) {
+    const double uxi = k.axis[ui].x(), uzi = k.axis[ui].y();
+    double mom = sign * inertia[ui] + (hx[ui] * uzi - hz[ui] * uxi);
+    const double fxi = -sign * hz[ui] + mass[ui] * uxi;
+    const double fzi = sign * hx[ui] + mass[ui] * uzi;
+    a[ui + ui * kS] = sign * mom + uxi * fxi + uzi * fzi;
+    for (int j = i, p = shape.parent(i); p >= 0; j = p, p = shape.parent(p)) {
       const auto uj = static_cast<std::size_t>(j), up = static_cast<std::size_t>(p);
       mom += px[uj] * fzi - pz[uj] * fxi;
-      a[ui + up * kS] = tree.constants(p).revolute_sign * mom + ux[up] * fxi + uz[up] * fzi;
+      a[ui + up * kS] = tree.constants(p).revolute_sign * mom + k.axis[up].x() * fxi + k.axis[up].y() * fzi;
     }
   }
-  std::array<double, kS> pivot_inv;
-  if (!factor_ltdl(tree, n, a.data(), kS, pivot_inv)) {
+  ConstrainedAccel out;
+  out.qdd.resize(n);
+  Column pivot_inv;
+  if (!factor_ltdl(shape, n, a.data(), kS, pivot_inv)) {
     out.qdd.setConstant(kNaN);
-    out.force.setConstant(pinned_point < 0 ? 0.0 : kNaN);
+    out.force.fill(kNaN);
     return out;
   }
-  if (pinned_point < 0) {
-    std::array<std::array<double, kS>, 1> x0;
-    x0[0] = x[0];
-    solve_ltdl<1>(tree, n, a.data(), kS, pivot_inv, x0);
-    for (int i = 0; i < n; ++i) out.qdd[i] = x0[0][static_cast<std::size_t>(i)];
-    return out;
+  // the rows: a point's Jacobian row and Jdot qd (as point_jacobian and
+  // point_bias_acceleration), or a coordinate's unit row
+  std::array<Column, kMaxTreeConstraintRows> j;
+  std::array<double, kMaxTreeConstraintRows> jdot_qd{};
+  const int rows = constraints.count;
+  assert(rows >= 0 && rows <= kMaxTreeConstraintRows);
+  for (int r = 0; r < rows; ++r) {
+    const TreeConstraintRow& row = constraints.rows[static_cast<std::size_t>(r)];
+    Column& jr = j[static_cast<std::size_t>(r)];
+    for (int i = 0; i < n; ++i) jr[static_cast<std::size_t>(i)] = 0.0;
+    if (row.point < 0) {
+      assert(row.coordinate >= 0 && row.coordinate < n);
+      jr[static_cast<std::size_t>(row.coordinate)] = 1.0;
+      continue;
+    }
+    const TreePoint& pt = tree.point(row.point);
+    const auto ub = static_cast<std::size_t>(pt.body);
+    const Vector2d d = rotate(k.cos_angle[ub], k.sin_angle[ub], pt.position);
+    const Vector2d pw = k.origin[ub] + d;
+    const double w2 = k.omega[ub] * k.omega[ub], al = k.alpha_bias[ub];
+    if (row.axis == 0) {
+      for (int b = pt.body; b >= 0; b = shape.parent(b)) {
+        const auto u = static_cast<std::size_t>(b);
+        jr[u] = -tree.constants(b).revolute_sign * (pw.y() - k.origin[u].y()) + k.axis[u].x();
+      }
+      jdot_qd[static_cast<std::size_t>(r)] = k.accel_bias[ub].x() - al * d.y() - w2 * d.x();
+    } else {
+      for (int b = pt.body; b >= 0; b = shape.parent(b)) {
+        const auto u = static_cast<std::size_t>(b);
+        jr[u] = tree.constants(b).revolute_sign * (pw.x() - k.origin[u].x()) + k.axis[u].y();
+      }
+      jdot_qd[static_cast<std::size_t>(r)] = k.accel_bias[ub].y() + al * d.x() - w2 * d.y();
+    }
   }
-  // the point's Jacobian and Jdot qd (as point_jacobian and point_bias_acceleration)
-  const TreePoint& pt = tree.point(pinned_point);
-  const auto ub = static_cast<std::size_t>(pt.body);
-  const double rx = c[ub] * pt.position.x() - s[ub] * pt.position.y();
-  const double rz = s[ub] * pt.position.x() + c[ub] * pt.position.y();
-  std::array<double, kS> j0{}, j1{};
-  for (int b = pt.body; b >= 0; b = tree.parent(b)) {
-    const auto u = static_cast<std::size_t>(b);
-    const double sign = tree.constants(b).revolute_sign;
-    j0[u] = -sign * ((oz[ub] + rz) - oz[u]) + ux[u];
-    j1[u] = sign * ((ox[ub] + rx) - ox[u]) + uz[u];
+  if (velocity != nullptr) {
+    // an impulse: the rows' velocities J v take the place of J a0 + Jdot qd
+    for (int r = 0; r < rows; ++r) {
+      const Column& jr = j[static_cast<std::size_t>(r)];
+      double v = 0.0;
+      for (int i = 0; i < n; ++i) v += jr[static_cast<std::size_t>(i)] * (*velocity)[i];
+      jdot_qd[static_cast<std::size_t>(r)] = v;
+    }
   }
-  for (int i = 0; i < n; ++i) {
-    const auto ui = static_cast<std::size_t>(i);
-    x[1][ui] = j0[ui];
-    x[2][ui] = j1[ui];
+  switch (rows) {
+    case 0: solve_with_rows<0>(shape, n, a.data(), pivot_inv, rhs, j, jdot_qd, out); break;
+    case 1: solve_with_rows<1>(shape, n, a.data(), pivot_inv, rhs, j, jdot_qd, out); break;
+    case 2: solve_with_rows<2>(shape, n, a.data(), pivot_inv, rhs, j, jdot_qd, out); break;
+    case 3: solve_with_rows<3>(shape, n, a.data(), pivot_inv, rhs, j, jdot_qd, out); break;
+    default: solve_with_rows<4>(shape, n, a.data(), pivot_inv, rhs, j, jdot_qd, out); break;
   }
-  solve_ltdl<3>(tree, n, a.data(), kS, pivot_inv, x);
-  // Jdot qd: the point's acceleration at qdd = 0 without gravity
-  const double w2 = omega[ub] * omega[ub];
-  const double jdot_x = ax[ub] - alpha[ub] * rz - w2 * rx;
-  const double jdot_z = (az[ub] - lift) + alpha[ub] * rx - w2 * rz;
-  pin(n, x, j0.data(), j1.data(), jdot_x, jdot_z, out);
+  return out;
+}
+
+}  // namespace
+
+ConstrainedAccel constrained_dynamics(const Tree& tree, const TreeKinematics& k, const TreeVec& tau,
+                                      const TreeConstraints& constraints) {
+  return tree.biped_shape() ? kkt(tree, BipedShape{}, k, tau, constraints, nullptr)
+                            : kkt(tree, RuntimeShape{&tree}, k, tau, constraints, nullptr);
+}
+
+ConstrainedAccel constrained_impulse(const Tree& tree, const TreeKinematics& k, const TreeVec& velocity,
+                                     const TreeConstraints& constraints) {
+  return tree.biped_shape() ? kkt(tree, BipedShape{}, k, velocity, constraints, &velocity)
+                            : kkt(tree, RuntimeShape{&tree}, k, velocity, constraints, &velocity);
+}
+
+PinnedAccel evaluate_dynamics(const Tree& tree, const TreeVec& q, const TreeVec& qd, const TreeVec& tau,
+                              int pinned_point) {
+  TreeConstraints rows;
+  if (pinned_point >= 0) rows.add_point(pinned_point);
+  const ConstrainedAccel a = constrained_dynamics(tree, forward_kinematics(tree, q, qd), tau, rows);
+  PinnedAccel out;
+  out.qdd = a.qdd;
+  if (pinned_point >= 0) out.force = Vector2d(a.force[0], a.force[1]);
   return out;
 }
 

@@ -1,6 +1,7 @@
 #include "biped/tree_models.hpp"
 
 #include <algorithm>
+#include <cassert>
 #include <cmath>
 #include <sstream>
 
@@ -143,14 +144,31 @@ double knee_flexion_for_length(const ArticulatedSegments& s, double length) {
 }
 
 VirtualLeg virtual_leg(const Tree& tree, const TreeKinematics& k, int hip, int foot) {
-  const Vector2d d = point_position(tree, k, foot) - point_position(tree, k, hip);
-  const PointJacobian jd = point_jacobian(tree, k, foot) - point_jacobian(tree, k, hip);
+  const Vector2d p_foot = point_position(tree, k, foot);
+  const Vector2d d = p_foot - point_position(tree, k, hip);
   VirtualLeg v;
   v.length = d.norm();
   v.angle = std::atan2(d.x(), -d.y());
-  v.jacobian.resize(2, k.n);
-  v.jacobian.row(0) = (-d.y() * jd.row(0) + d.x() * jd.row(1)) / (v.length * v.length);
-  v.jacobian.row(1) = (d.x() * jd.row(0) + d.y() * jd.row(1)) / v.length;
+  v.jacobian.setZero(2, k.n);
+  // d(foot - hip)/dq in one walk from the foot: a body that carries the hip too moves both
+  // points alike (a slide not at all, a hinge turns d with it), any other moves the foot alone
+  const int hip_body = tree.point(hip).body;
+  assert(tree.supports(hip_body, tree.point(foot).body));  // the hip's body carries the leg
+  const double inv_l = 1.0 / v.length, inv_l2 = inv_l * inv_l;
+  for (int b = tree.point(foot).body; b >= 0; b = tree.parent(b)) {
+    const auto ub = static_cast<std::size_t>(b);
+    const double sign = tree.constants(b).revolute_sign;
+    double jx = 0.0, jz = 0.0;
+    if (tree.supports(b, hip_body)) {
+      jx = -sign * d.y();
+      jz = sign * d.x();
+    } else {
+      jx = -sign * (p_foot.y() - k.origin[ub].y()) + k.axis[ub].x();
+      jz = sign * (p_foot.x() - k.origin[ub].x()) + k.axis[ub].y();
+    }
+    v.jacobian(0, b) = (-d.y() * jx + d.x() * jz) * inv_l2;
+    v.jacobian(1, b) = (d.x() * jx + d.y() * jz) * inv_l;
+  }
   return v;
 }
 

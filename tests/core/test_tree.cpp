@@ -85,6 +85,71 @@ TEST(Tree, EvaluateDynamicsEqualsTheSeparateFunctions) {
   }
 }
 
+// any few rows (a point's x and z, a point's z alone, coordinates held), against the KKT
+// conditions themselves: M qdd = tau - h + J^T f, J qdd + Jdot qd = 0; and the impulse that
+// brings the rows to rest, M dv = J^T p with J (v + dv) = 0, never adding kinetic energy
+TEST(Tree, ConstrainedDynamicsAndImpulsesMeetTheKktConditions) {
+  const Model model;
+  const Tree tree = articulated_tree(model);
+  ASSERT_TRUE(tree.biped_shape());
+  const int foot0 = tree.point_index(kFoot[0]), foot1 = tree.point_index(kFoot[1]);
+  std::mt19937_64 rng(5);
+  std::uniform_real_distribution<double> u(-100.0, 100.0);
+  for (int trial = 0; trial < 100; ++trial) {
+    TreeVec q, qd;
+    random_articulated(rng, q, qd);
+    TreeVec tau(tree.dof());
+    for (int i = 0; i < tree.dof(); ++i) tau[i] = u(rng);
+    const TreeKinematics k = forward_kinematics(tree, q, qd);
+    const TreeMat m = mass_matrix(tree, k);
+    const TreeVec rhs = tau - bias_forces(tree, k);
+    for (int set = 0; set < 4; ++set) {
+      TreeConstraints rows;
+      if (set == 1 || set == 3) rows.add_point(foot0);
+      if (set == 2) rows.add_point(foot1, 1, 1);
+      if (set >= 2) rows.add_coordinate(5);
+      if (set == 3) rows.add_coordinate(6);
+      // the rows as a matrix, and their Jdot qd
+      Eigen::MatrixXd j = Eigen::MatrixXd::Zero(rows.count, tree.dof());
+      Eigen::VectorXd jdot = Eigen::VectorXd::Zero(rows.count);
+      for (int r = 0; r < rows.count; ++r) {
+        const TreeConstraintRow& row = rows.rows[static_cast<std::size_t>(r)];
+        if (row.point < 0) {
+          j(r, row.coordinate) = 1.0;
+        } else {
+          j.row(r) = point_jacobian(tree, k, row.point).row(row.axis);
+          jdot[r] = point_bias_acceleration(tree, k, row.point)[row.axis];
+        }
+      }
+      const ConstrainedAccel a = constrained_dynamics(tree, k, tau, rows);
+      Eigen::VectorXd f(rows.count);
+      for (int r = 0; r < rows.count; ++r) f[r] = a.force[static_cast<std::size_t>(r)];
+      const Eigen::VectorXd residual = m * a.qdd - rhs - j.transpose() * f;
+      EXPECT_LT(residual.cwiseAbs().maxCoeff(), 1e-10 * std::max(1.0, rhs.cwiseAbs().maxCoeff())) << set;
+      if (rows.count > 0) {
+        EXPECT_LT((j * a.qdd + jdot).cwiseAbs().maxCoeff(), 1e-10) << set;
+      }
+      if (set == 0) {
+        EXPECT_LT(rel_max(a.qdd, solve_free(tree, m, rhs)), 1e-12);
+      }
+      if (set == 1) {
+        const PinnedAccel pinned =
+            solve_pinned(tree, m, rhs, point_jacobian(tree, k, foot0), point_bias_acceleration(tree, k, foot0));
+        EXPECT_LT(rel_max(a.qdd, pinned.qdd), 1e-12);
+      }
+      const ConstrainedAccel impulse = constrained_impulse(tree, k, qd, rows);
+      Eigen::VectorXd p(rows.count);
+      for (int r = 0; r < rows.count; ++r) p[r] = impulse.force[static_cast<std::size_t>(r)];
+      const Eigen::VectorXd v_plus = qd + impulse.qdd;
+      EXPECT_LT((m * impulse.qdd - j.transpose() * p).cwiseAbs().maxCoeff(), 1e-10) << set;
+      if (rows.count > 0) {
+        EXPECT_LT((j * v_plus).cwiseAbs().maxCoeff(), 1e-12) << set;
+      }
+      EXPECT_LE(v_plus.dot(m * v_plus), qd.dot(m * qd) * (1.0 + 1e-14)) << set;
+    }
+  }
+}
+
 TEST(Tree, TelescopingTreeEqualsTheClosedForm) {
   const Model model;
   const Tree tree = telescoping_tree(model);

@@ -308,6 +308,16 @@ class Simulation {
   mutable Eigen::Matrix<double, 2 * kDof + 2, 1> cache_y_, cache_dy_;
   mutable Vec2 cache_grf_ = Vec2::Zero();
   mutable double cache_knee_torque_[2] = {0.0, 0.0};
+  // the articulated model: what its events and the stance's force tracking read of the last
+  // evaluation's state (its virtual legs, feet and CM), so that they reuse its kinematics
+  struct ArticulatedSense {
+    double foot_height[2] = {0.0, 0.0};
+    double leg_angle[2] = {0.0, 0.0};
+    double leg_length[2] = {0.0, 0.0};
+    double leg_length_rate[2] = {0.0, 0.0};
+    double cm_vz = 0.0;
+  };
+  mutable ArticulatedSense cache_sense_;
   // the mass matrix of the last stance projection, keyed by the shape coordinates q[2..6] it
   // depends on (the projection moves only the hip): the event check that follows evaluates the
   // dynamics at that very shape

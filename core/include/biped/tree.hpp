@@ -19,7 +19,9 @@
 //                        centrifugal terms h(q, qd) of M qdd + h = tau + J^T lambda
 //   solve_free/_pinned   M qdd = rhs, free or with one point pinned, by a factorisation of M
 //                        that follows the tree (LTDL: no fill-in)
-//   evaluate_dynamics    all of the above in one call, sharing one pass out and one pass in
+//   constrained_dynamics M and h in one pass in, the factorisation and the KKT solve with any
+//                        few constraint rows (points held along x and z, coordinates held)
+//   evaluate_dynamics    all of the above in one call: forward_kinematics, constrained_dynamics
 //
 // The model is immutable once built; `TreeKinematics` is the per-evaluation scratch state.
 
@@ -129,6 +131,10 @@ class Tree {
   bool supports(int ancestor, int body) const noexcept;
   /// Body i's derived constants.
   const TreeBodyConstants& constants(int i) const noexcept { return constants_[static_cast<std::size_t>(i)]; }
+  /// True for the shape of both biped models: seven bodies, a chain of three (the floating
+  /// base: x, z, pitch) carrying two chains of two (the legs) on its last. The algorithms walk
+  /// this shape by code unrolled for it, any other from the parents' list.
+  bool biped_shape() const noexcept { return biped_shape_; }
 
  private:
   std::vector<TreeBody> bodies_;
@@ -137,6 +143,7 @@ class Tree {
   std::array<TreeBodyConstants, kMaxTreeDof> constants_{};
   double gravity_;
   double total_mass_ = 0.0;
+  bool biped_shape_ = false;
 };
 
 /// Positions, velocities and velocity-product accelerations of every body, in W. Only the first
@@ -201,6 +208,52 @@ struct PinnedAccel {
 /// second engine's matrices (with the tree's sparsity, as for `solve_free`).
 PinnedAccel solve_pinned(const Tree& tree, const TreeMat& m, const TreeVec& rhs, const PointJacobian& j,
                          const Eigen::Vector2d& jdot_qd);
+
+/// Largest number of constraint rows a constrained evaluation takes.
+inline constexpr int kMaxTreeConstraintRows = 4;
+
+/// One row of a constraint on the accelerations, J_r qdd + Jdot_r qd = 0: the world x (`axis`
+/// 0) or z (`axis` 1) acceleration of point `point`, or (`point` = -1) the acceleration of
+/// coordinate `coordinate`.
+struct TreeConstraintRow {
+  int point = -1;
+  int axis = 0;
+  int coordinate = 0;
+};
+
+/// The rows held in one evaluation, in order (at most kMaxTreeConstraintRows).
+struct TreeConstraints {
+  int count = 0;
+  std::array<TreeConstraintRow, kMaxTreeConstraintRows> rows{};
+  /// Adds the rows of point `point` from axis `first` (0: x, 1: z), `axes` of them (1 or 2).
+  void add_point(int point, int first = 0, int axes = 2) noexcept;
+  /// Adds a row holding coordinate `coordinate`.
+  void add_coordinate(int coordinate) noexcept;
+};
+
+/// Accelerations with constraint rows held, and the force of each row.
+struct ConstrainedAccel {
+  TreeVec qdd;
+  /// Per row: the force on the point along its axis in W, N, or the generalised force on the
+  /// coordinate (N for a slide, N m for a hinge); positive along the row's growing direction.
+  std::array<double, kMaxTreeConstraintRows> force{};
+};
+
+/// The pass in and the solve of an evaluation whose kinematics `k` are known (the caller has
+/// read points from them, e.g. to choose its torques): M and h from one pass in, M's
+/// factorisation along the tree, and the KKT solve of M qdd = tau - h + J^T f with
+/// J qdd + Jdot qd = 0 for `constraints`' rows (by the Schur complement J M^-1 J^T, all
+/// right-hand sides in one sweep over the factors). Rows must be independent. Allocates nothing.
+ConstrainedAccel constrained_dynamics(const Tree& tree, const TreeKinematics& k, const TreeVec& tau,
+                                      const TreeConstraints& constraints);
+
+/// The plastic impulse that brings `constraints`' rows to rest from `velocity` (the state of
+/// `k`; its velocities are not read): M dv = J^T p with J (velocity + dv) = 0. `qdd` holds the
+/// velocity change dv, `force` each row's impulse (N s, or N m s on a hinge's coordinate). With
+/// no impulse needed it is the projection of `velocity` onto the rows' tangent space in the
+/// kinetic-energy metric.
+ConstrainedAccel constrained_impulse(const Tree& tree, const TreeKinematics& k, const TreeVec& velocity,
+                                     const TreeConstraints& constraints);
 
 /// One dynamics evaluation in a single call: kinematics, M, h and the solve of M qdd = tau - h,
 /// free (`pinned_point` = -1, the force is zero) or with point `pinned_point` pinned

@@ -105,7 +105,8 @@ struct VirtualLeg {
   PointJacobian jacobian;
 };
 
-/// The virtual leg from point `hip` to point `foot` (indices into tree.points()).
+/// The virtual leg from point `hip` to point `foot` (indices into tree.points()); the hip's body
+/// must carry the foot's (lie on its path to the root).
 VirtualLeg virtual_leg(const Tree& tree, const TreeKinematics& k, int hip, int foot);
 
 /// A one-sided limit g(q) >= 0 and its constraint row dg/dq.
