@@ -8,8 +8,10 @@ add_library(biped_server
   src/access.cpp
   src/codec.cpp
   src/config.cpp
+  src/foxglove_protocol.cpp
   src/manager.cpp
   src/metrics.cpp
+  src/net/foxglove_session.cpp
   src/net/http_session.cpp
   src/net/lingering_close.cpp
   src/net/mailbox.cpp
@@ -40,7 +42,7 @@ target_link_libraries(biped_server
 # instantiate the sessions on beast::test::stream with the same definitions as the server.
 add_library(biped_server_net INTERFACE)
 target_include_directories(biped_server_net INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(biped_server_net INTERFACE Boost::headers spdlog::spdlog fmt::fmt)
+target_link_libraries(biped_server_net INTERFACE Boost::headers spdlog::spdlog fmt::fmt biped::mcap)
 target_compile_definitions(biped_server_net INTERFACE BOOST_BEAST_USE_STD_STRING_VIEW BOOST_ASIO_NO_DEPRECATED)
 
 add_executable(biped-server src/main.cpp)

@@ -106,6 +106,8 @@ const std::vector<Option>& options() {
   static const std::vector<Option> list = {
       string_option("bind", "address to listen on", &Config::bind_address),
       uint_option("port", "TCP port (0: any free port)", &Config::port, 0, 65535),
+      uint_option("foxglove-port", "a second TCP port for the Foxglove WebSocket protocol at any path (0: none)",
+                  &Config::foxglove_port, 0, 65535),
       string_option("web-root", "folder of the static viewer", &Config::web_root),
       uint_option("workers", "simulation worker threads (0: one per core)", &Config::workers, 0, 256),
       uint_option("io-threads", "network threads (0: max(2, cores / 2))", &Config::io_threads, 0, 64),

@@ -22,6 +22,7 @@
 
 #include <atomic>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <mutex>
 #include <optional>
@@ -175,8 +176,8 @@ struct Server::Impl final : net::SessionHost {
 
   // ---- listener and shutdown ----
 
-  void do_accept();
-  void on_accept(beast::error_code ec, tcp::socket socket);
+  void do_accept(tcp::acceptor& from);
+  void on_accept(tcp::acceptor& from, beast::error_code ec, tcp::socket socket);
   void begin_shutdown();
   void poll_shutdown();
 
@@ -208,17 +209,19 @@ struct Server::Impl final : net::SessionHost {
   asio::strand<asio::io_context::executor_type> listener_strand{asio::make_strand(ioc)};
   tcp::acceptor acceptor{listener_strand};
   std::uint16_t bound_port = 0;
+  // --foxglove-port: its connections upgrade to the Foxglove protocol at any path
+  tcp::acceptor foxglove_acceptor{listener_strand};
   asio::steady_timer shutdown_timer{listener_strand};
   std::chrono::steady_clock::time_point shutdown_deadline;
 };
 
-void Server::Impl::do_accept() {
+void Server::Impl::do_accept(tcp::acceptor& from) {
   const unsigned pick = next_context++ % (1 + static_cast<unsigned>(session_contexts.size()));
   asio::io_context& context = pick == 0 ? ioc : *session_contexts[pick - 1];
-  acceptor.async_accept(asio::make_strand(context), beast::bind_front_handler(&Impl::on_accept, this));
+  from.async_accept(asio::make_strand(context), beast::bind_front_handler(&Impl::on_accept, this, std::ref(from)));
 }
 
-void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
+void Server::Impl::on_accept(tcp::acceptor& from, beast::error_code ec, tcp::socket socket) {
   if (!accepting.load()) return;
   if (ec) {
     spdlog::warn("accept failed: {}", ec.message());
@@ -235,9 +238,9 @@ void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
     socket.set_option(tcp::no_delay(true), ignored);
     const auto remote = socket.remote_endpoint(ignored);
     spdlog::debug("connection {} from {}:{}", id, remote.address().to_string(), remote.port());
-    net::run_http_session(*this, id, beast::tcp_stream(std::move(socket)));
+    net::run_http_session(*this, id, beast::tcp_stream(std::move(socket)), &from == &foxglove_acceptor);
   }
-  do_accept();
+  do_accept(from);
 }
 
 void Server::Impl::begin_shutdown() {
@@ -247,6 +250,7 @@ void Server::Impl::begin_shutdown() {
     accepting = false;
     beast::error_code ignored;
     acceptor.close(ignored);
+    foxglove_acceptor.close(ignored);
     manager.stop();
     sweeps.stop();
     std::vector<std::shared_ptr<net::Closable>> open;
@@ -299,9 +303,21 @@ void Server::start() {
   s.acceptor.bind(endpoint);
   s.acceptor.listen(asio::socket_base::max_listen_connections);
   s.bound_port = s.acceptor.local_endpoint().port();
+  if (s.config.foxglove_port != 0) {
+    const tcp::endpoint foxglove(address, s.config.foxglove_port);
+    s.foxglove_acceptor.open(foxglove.protocol());
+    s.foxglove_acceptor.set_option(asio::socket_base::reuse_address(true));
+    s.foxglove_acceptor.bind(foxglove);
+    s.foxglove_acceptor.listen(asio::socket_base::max_listen_connections);
+  }
   s.manager.start();
   s.accepting = true;
-  s.do_accept();
+  s.do_accept(s.acceptor);
+  if (s.foxglove_acceptor.is_open()) {
+    s.do_accept(s.foxglove_acceptor);
+    spdlog::info("Foxglove WebSocket protocol on {}:{} (and at /foxglove on {})", s.config.bind_address,
+                 s.config.foxglove_port, port());
+  }
   spdlog::info("listening on {}:{} (web root {}, {} io threads; access token {}; WebSocket origins: {})",
                s.config.bind_address, port(), s.canonical_web_root.string(), s.config.io_threads,
                s.config.token.empty() ? "not required" : "required",

@@ -2,6 +2,7 @@
 #include "fake_session_host.hpp"
 
 #include "biped/server/access.hpp"
+#include "net/foxglove_session_impl.hpp"
 #include "net/http_session_impl.hpp"
 #include "net/ws_session_impl.hpp"
 
@@ -9,7 +10,9 @@ namespace biped::server::net {
 
 template void run_ws_session<beast::test::stream>(SessionHost&, std::uint64_t, beast::test::stream,
                                                   http::request<http::string_body>&&);
-template void run_http_session<beast::test::stream>(SessionHost&, std::uint64_t, beast::test::stream);
+template void run_http_session<beast::test::stream>(SessionHost&, std::uint64_t, beast::test::stream, bool);
+template void run_foxglove_session<beast::test::stream>(SessionHost&, std::uint64_t, beast::test::stream, std::string,
+                                                        http::request<http::string_body>&&);
 
 }  // namespace biped::server::net
 

@@ -31,7 +31,7 @@ extern template void run_ws_session<boost::beast::test::stream>(
     SessionHost&, std::uint64_t, boost::beast::test::stream,
     boost::beast::http::request<boost::beast::http::string_body>&&);
 extern template void run_http_session<boost::beast::test::stream>(SessionHost&, std::uint64_t,
-                                                                  boost::beast::test::stream);
+                                                                  boost::beast::test::stream, bool);
 
 }  // namespace biped::server::net
 

@@ -4,6 +4,6 @@
 
 namespace biped::server::net {
 
-template void run_http_session<beast::tcp_stream>(SessionHost&, std::uint64_t, beast::tcp_stream);
+template void run_http_session<beast::tcp_stream>(SessionHost&, std::uint64_t, beast::tcp_stream, bool);
 
 }  // namespace biped::server::net

@@ -14,12 +14,13 @@ namespace biped::server::net {
 class SessionHost;
 
 /// Serves HTTP on an accepted connection (static viewer, probes, metrics, downloads) until it
-/// closes or upgrades to the WebSocket at /ws. Registers with `host`; the connection was
-/// already counted in Metrics::connections, which the session gives back when it ends.
+/// closes or upgrades to the WebSocket at /ws (or the Foxglove protocol at /foxglove; at any
+/// path when `foxglove_port`). Registers with `host`; the connection was already counted in
+/// Metrics::connections, which the session gives back when it ends.
 template <class Stream>
-void run_http_session(SessionHost& host, std::uint64_t connection, Stream stream);
+void run_http_session(SessionHost& host, std::uint64_t connection, Stream stream, bool foxglove_port = false);
 
 extern template void run_http_session<boost::beast::tcp_stream>(SessionHost&, std::uint64_t,
-                                                                 boost::beast::tcp_stream);
+                                                                 boost::beast::tcp_stream, bool);
 
 }  // namespace biped::server::net

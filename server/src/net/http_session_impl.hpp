@@ -30,6 +30,7 @@
 #include "net/http_session.hpp"
 #include "net/session_host.hpp"
 #include "net/stream_ops.hpp"
+#include "net/foxglove_session.hpp"
 #include "net/ws_session.hpp"
 
 namespace biped::server::net {
@@ -42,8 +43,13 @@ inline bool starts_with(std::string_view s, std::string_view p) { return s.subst
 template <class Stream>
 class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, public Closable {
  public:
-  HttpSession(SessionHost& host, std::uint64_t id, Stream&& stream)
-      : host_(host), limits_(host.limits()), metrics_(host.metrics()), id_(id), stream_(std::move(stream)) {}
+  HttpSession(SessionHost& host, std::uint64_t id, Stream&& stream, bool foxglove_port)
+      : host_(host),
+        limits_(host.limits()),
+        metrics_(host.metrics()),
+        id_(id),
+        foxglove_port_(foxglove_port),
+        stream_(std::move(stream)) {}
 
   ~HttpSession() override {
     if (streaming_) streaming_->gone();
@@ -114,8 +120,11 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
     metrics_.http_requests_total.fetch_add(1, std::memory_order_relaxed);
     if (websocket::is_upgrade(req)) {
       const std::string_view target(req.target().data(), req.target().size());
-      if (target != "/ws" && !starts_with(target, "/ws?")) {
-        return send(text_response(req, http::status::not_found, "WebSocket is served at /ws\n"));
+      // the Foxglove protocol at /foxglove, and at any path on the --foxglove-port
+      const bool foxglove = foxglove_port_ || target == "/foxglove" || starts_with(target, "/foxglove?");
+      if (!foxglove && target != "/ws" && !starts_with(target, "/ws?")) {
+        return send(text_response(req, http::status::not_found,
+                                  "WebSocket is served at /ws (and the Foxglove protocol at /foxglove)\n"));
       }
       if (!authorized(req)) return refuse_unauthorized(req);
       const std::string_view origin = req[http::field::origin];
@@ -128,6 +137,20 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
                                      "' may not open a WebSocket here (allowed-origins)\n");
         res.keep_alive(false);
         return send(std::move(res));
+      }
+      if (foxglove) {
+        std::string subprotocol = foxglove_subprotocol(req[http::field::sec_websocket_protocol]);
+        if (subprotocol.empty()) {
+          auto res = text_response(req, http::status::bad_request,
+                                   "the Foxglove WebSocket protocol needs the subprotocol foxglove.websocket.v1 "
+                                   "or foxglove.sdk.v1 (Sec-WebSocket-Protocol)\n");
+          res.keep_alive(false);
+          return send(std::move(res));
+        }
+        expire_never(stream_);
+        handed_over_ = true;
+        run_foxglove_session(host_, id_, std::move(stream_), std::move(subprotocol), std::move(req));
+        return;
       }
       expire_never(stream_);
       handed_over_ = true;
@@ -397,6 +420,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
   const Limits& limits_;
   Metrics& metrics_;
   const std::uint64_t id_;
+  const bool foxglove_port_;  // every upgrade is to the Foxglove protocol (--foxglove-port)
   Stream stream_;
   beast::flat_buffer buffer_;
   std::optional<http::request_parser<http::string_body>> parser_;
@@ -412,8 +436,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>>, pu
 };
 
 template <class Stream>
-void run_http_session(SessionHost& host, std::uint64_t connection, Stream stream) {
-  auto session = std::make_shared<HttpSession<Stream>>(host, connection, std::move(stream));
+void run_http_session(SessionHost& host, std::uint64_t connection, Stream stream, bool foxglove_port) {
+  auto session = std::make_shared<HttpSession<Stream>>(host, connection, std::move(stream), foxglove_port);
   host.add_session(connection, session);
   session->run();
 }

@@ -31,6 +31,11 @@ const std::string& OutboundQueue::add_subscription(std::uint64_t id, std::string
   return s.id_text;
 }
 
+void OutboundQueue::add_raw_subscription(std::uint64_t id, std::string run_id, double rate_hz) {
+  add_subscription(id, std::move(run_id), Encoding::kBinary, rate_hz);
+  subs_[id].raw = true;
+}
+
 void OutboundQueue::give_back_all(Subscription& s) {
   if (!s.credit) return;
   for (const auto& f : s.frames) {
@@ -169,7 +174,7 @@ bool OutboundQueue::next(Message& out, std::size_t stream_room) {
       out.kind = Kind::kEvent;
     } else {
       const auto& f = s->frames.front();
-      std::string data = encode_frame_message(*f.body, s->encoding, s->id_text, f.seq, s->missed);
+      std::string data = s->raw ? *f.body : encode_frame_message(*f.body, s->encoding, s->id_text, f.seq, s->missed);
       if (data.size() > stream_room) {
         refused_bytes_ = data.size();
         return false;

@@ -64,6 +64,9 @@ class OutboundQueue {
   const std::string& add_subscription(std::uint64_t id, std::string run_id, Encoding encoding,
                                       double rate_hz = 0.0,
                                       std::shared_ptr<StreamCredit> credit = nullptr);
+  /// Registers subscription `id` whose frames are written as they were pushed (binary, no
+  /// per-subscription fields added: the Foxglove endpoint's messages, made whole by its session).
+  void add_raw_subscription(std::uint64_t id, std::string run_id, double rate_hz);
   /// Forgets a subscription and drops whatever it still had queued. Unknown ids are ignored.
   void remove_subscription(std::uint64_t id);
   /// The run of a subscription, or null when there is no such subscription (never was, was
@@ -130,6 +133,7 @@ class OutboundQueue {
     std::uint64_t next_order = 0;
     bool ready = false;  // in ready_
     bool ended = false;  // the run is gone: remove once drained
+    bool raw = false;    // frames are whole messages (add_raw_subscription)
   };
   struct Control {
     std::string data;

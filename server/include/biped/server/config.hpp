@@ -67,6 +67,10 @@ struct Config {
   std::string bind_address = "127.0.0.1";
   /// 0 picks a free port.
   std::uint16_t port = 8080;
+  /// A second port serving the Foxglove WebSocket protocol at any path (the Foxglove and
+  /// Lichtblick apps connect to ws://host:port with no path); 0: none (it is at /foxglove on
+  /// `port` either way).
+  std::uint16_t foxglove_port = 0;
   std::string web_root = "web";
   /// Simulation worker threads; 0 means one per core.
   unsigned workers = 0;
