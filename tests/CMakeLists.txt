@@ -53,7 +53,7 @@ add_dependencies(test_biped_sim_cli biped-sim)
 # Python module's, the module
 set(_biped_test_dirs)
 if(BIPED_BUILD_SERVICE)
-  list(APPEND _biped_test_dirs server mcap clients)
+  list(APPEND _biped_test_dirs server mcap foxglove clients)
 endif()
 list(APPEND _biped_test_dirs python)
 if(BIPED_BUILD_SERVICE)
