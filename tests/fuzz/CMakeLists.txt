@@ -1,5 +1,5 @@
 # libFuzzer targets, one per input the service parses from outside: client messages in both
-# encodings, parameter and scenario texts and sweep files, model files, HTTP request paths.
+# encodings, Foxglove client messages, parameter and scenario texts and sweep files, model files, HTTP request paths.
 # Built by tests/fuzz/run.sh with clang and BIPED_SANITIZE=fuzzer-no-link,address,undefined, so
 # the libraries they call are instrumented for coverage as well as checked.
 if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
@@ -16,6 +16,7 @@ add_custom_target(biped_fuzz)
 # biped::server: the fuzz build then needs neither Beast nor the session code.
 add_library(biped_fuzz_server_units STATIC
   ${PROJECT_SOURCE_DIR}/server/src/codec.cpp
+  ${PROJECT_SOURCE_DIR}/server/src/foxglove_protocol.cpp
   ${PROJECT_SOURCE_DIR}/server/src/static_files.cpp)
 target_include_directories(biped_fuzz_server_units PUBLIC ${PROJECT_SOURCE_DIR}/server/include)
 target_link_libraries(biped_fuzz_server_units
@@ -35,3 +36,4 @@ biped_fuzz_target(fuzz_codec_binary biped_fuzz_server_units)
 biped_fuzz_target(fuzz_params biped::core biped::core_io)
 biped_fuzz_target(fuzz_model_json biped::core biped::core_io)
 biped_fuzz_target(fuzz_static_path biped_fuzz_server_units)
+biped_fuzz_target(fuzz_foxglove biped_fuzz_server_units)

@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 seconds=${1:-30}
 jobs=${BIPED_JOBS:-2}
-read -ra targets <<<"${BIPED_FUZZ_TARGETS:-codec_json codec_binary params model_json static_path}"
+read -ra targets <<<"${BIPED_FUZZ_TARGETS:-codec_json codec_binary foxglove params model_json static_path}"
 build="build-fuzz"
 start=$SECONDS
 
