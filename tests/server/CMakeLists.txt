@@ -31,6 +31,7 @@ function(biped_server_test name)
 endfunction()
 
 biped_server_test(test_server_codec test_codec.cpp)
+biped_server_test(test_server_foxglove_protocol test_foxglove_protocol.cpp)
 biped_server_test(test_server_wire_step test_wire_step.cpp)
 biped_server_test(test_server_static test_static_files.cpp)
 biped_server_test(test_server_api test_api.cpp)
