@@ -146,6 +146,9 @@ void to_proto(const Frame& f, std::string_view run_id, v1::Frame& out) {
   out.set_eri(f.eri);
   out.set_steps(static_cast<std::uint32_t>(f.steps));
   out.set_slide(f.slide);
+  if (f.has_knees) {
+    for (const Vec2& k : f.knee) set(out.add_knee(), k);
+  }
 }
 
 void to_proto(const Frame& f, v1::GroundReaction& out) {
@@ -217,9 +220,19 @@ void scene(const Frame& f, const Model& model, const Terrain* terrain, foxglove:
   const double torso = 2.0 * model.params().torso_cm_distance;
   const Vec2 head = f.hip + torso * Vec2(-std::sin(f.pitch), std::cos(f.pitch));
   line(biped, {f.hip, head}, 0.05, kTorso);
-  for (int leg = 0; leg < 2; ++leg) line(biped, {f.hip, f.foot[leg]}, 0.025, kLeg[leg]);
+  for (int leg = 0; leg < 2; ++leg) {
+    // an articulated leg bends at its knee
+    if (f.has_knees) {
+      line(biped, {f.hip, f.knee[leg], f.foot[leg]}, 0.025, kLeg[leg]);
+    } else {
+      line(biped, {f.hip, f.foot[leg]}, 0.025, kLeg[leg]);
+    }
+  }
   sphere(biped, f.hip, 0.08, kTorso);
   for (int leg = 0; leg < 2; ++leg) sphere(biped, f.foot[leg], 0.05, kFoot);
+  if (f.has_knees) {
+    for (int leg = 0; leg < 2; ++leg) sphere(biped, f.knee[leg], 0.05, kLeg[leg]);
+  }
   sphere(biped, f.cm, 0.06, kCm);
   const double force = f.grf.norm();
   if (f.stance_leg >= 0 && force > 0.0) {

@@ -818,6 +818,19 @@ std::string encode_frame_body(const biped::Frame& f, std::string_view run_id, En
   w.number("eri", f.eri);
   w.integer("steps", f.steps);
   w.integer("slide", f.slide);
+  if (f.has_knees) {
+    w.key("knee");
+    out += '[';
+    for (int leg = 0; leg < 2; ++leg) {
+      if (leg > 0) out += ',';
+      out += '{';
+      JsonObjectWriter inner{out};
+      inner.number("x", f.knee[leg].x());
+      inner.number("z", f.knee[leg].y());
+      out += '}';
+    }
+    out += ']';
+  }
   return out;
 }
 

@@ -565,6 +565,35 @@ test("a paused run opened mid-way shows its past up to where it stands; stopped,
   await page.locator("#pane-b button.close").click();
 });
 
+test("an articulated run is drawn with its knees where the stream puts them; a telescoping one has none", async () => {
+  const created = await api.request("createRun", { scenario: "steady", durationS: 0, pacing: "PACING_REALTIME", params: [
+    { key: "model", text: "articulated" }, { key: "length_kp", number: 20000 }, { key: "length_kd", number: 600 },
+    { key: "touchdown_length", number: 0.78 }] });
+  const runId = created.runCreated.run.runId;
+  // the stream itself: every frame of an articulated run carries both knees
+  const sub = await api.subscribe(runId, FRAME_RATE_HZ);
+  const frame = await waitFor(() => sub.frames().find((f) => f.simTime > 0.2), { what: "a frame of the articulated run" });
+  assert.equal(frame.knee?.length, 2, "the frame carries two knees");
+  for (const k of frame.knee) {
+    // a knee sits between the hip and the ground, within a thigh's length of the hip
+    assert.ok(k.z < frame.hip.z && k.z > 0, `knee height ${k.z} m between the ground and the hip (${frame.hip.z} m)`);
+    assert.ok(Math.hypot(k.x - frame.hip.x, k.z - frame.hip.z) < 0.5, "within a thigh of the hip");
+  }
+  await api.request("unsubscribe", { subscriptionId: sub.id });
+  await waitFor(async () => (await page.locator(`#runs tr[data-run-id="${runId}"]`).count()) === 1, { what: "the run in the list" });
+  await page.locator(`#runs tr[data-run-id="${runId}"] button[data-open="b"]`).click();
+  await joined("b", runId);
+  const d = await waitFor(async () => { const x = await drawn("b"); return x?.kneesPx && x; }, { what: "knees drawn in pane b" });
+  for (const k of d.kneesPx) {
+    assert.ok(Number.isFinite(k.x) && Number.isFinite(k.y), "a knee drawn at a point of the canvas");
+    assert.ok(k.y > d.cmPx.y && k.y < d.groundY, `the knee drawn below the CM (${d.cmPx.y} px) and above the ground (${d.groundY} px): ${k.y} px`);
+  }
+  await snap(page.locator("#pane-b canvas.figure"), "07-articulated-knees");
+  assert.equal((await drawn("a")).kneesPx ?? null, null, "the telescoping demo in pane a has no knees");
+  await api.request("controlRun", { runId, action: "CONTROL_ACTION_STOP" });
+  await page.locator("#pane-b button.close").click();
+});
+
 test("two runs side by side each update (R = 1400 N against R = 1750 N)", async () => {
   for (const [force, target] of [["1400", "a"], ["1750", "b"]]) {
     await page.selectOption("#start-form select[name=scenario]", "steady");

@@ -34,6 +34,17 @@ std::vector<Frame> sample_frames() {
     if (k % 37 == 0) out.push_back(sim.frame());
     if (sim.done()) break;
   }
+  // and the articulated model's, with its knees
+  config.model = ModelKind::kArticulated;
+  config.control.length_kp = 20000.0;
+  config.control.length_kd = 600.0;
+  config.control.touchdown_length = 0.78;
+  Simulation articulated(model, config);
+  for (int k = 1; k <= 2000; ++k) {
+    articulated.advance_to(k * 1e-3);
+    if (k % 37 == 0) out.push_back(articulated.frame());
+    if (articulated.done()) break;
+  }
   return out;
 }
 
@@ -68,6 +79,30 @@ TEST(FrameEncoding, HandWrittenJsonIsTheProtobufMapping) {
   }
   EXPECT_GT(stance, 0);
   EXPECT_GT(flight, 0);
+}
+
+TEST(FrameEncoding, KneesOnlyForAModelWithKnees) {
+  int with = 0, without = 0;
+  for (const Frame& f : sample_frames()) {
+    v1::Frame m;
+    to_proto(f, "r42", m);
+    const std::string json = encode_frame_body(f, "r42", Encoding::kJson);
+    if (f.has_knees) {
+      ++with;
+      ASSERT_EQ(m.knee_size(), 2);
+      for (int leg = 0; leg < 2; ++leg) {
+        EXPECT_EQ(m.knee(leg).x(), f.knee[leg].x());
+        EXPECT_EQ(m.knee(leg).z(), f.knee[leg].y());
+      }
+      EXPECT_NE(json.find("\"knee\":[{"), std::string::npos) << json;
+    } else {
+      ++without;
+      EXPECT_EQ(m.knee_size(), 0);
+      EXPECT_EQ(json.find("knee"), std::string::npos) << json;
+    }
+  }
+  EXPECT_GT(with, 0);
+  EXPECT_GT(without, 0);
 }
 
 TEST(FrameEncoding, SplicedBinaryIsTheProtobufMessage) {

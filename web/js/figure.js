@@ -112,18 +112,33 @@ export class Figure {
       if (whole) ctx.fillText(`${Math.round(m)} m`, at.x, at.y + 21);
     }
 
-    // legs (the stance leg drawn last, on top) and feet
+    // legs (the stance leg drawn last, on top) and feet; an articulated leg (the frame has its
+    // knees) bends at its knee: thigh hip to knee, shank knee to foot
     const legs = [0, 1].map((i) => {
       const angle = frame.legAngle?.[i] ?? 0, length = frame.legLength?.[i] ?? 0;
-      return { i, foot: { x: hip.x + length * Math.sin(angle), z: hip.z - length * Math.cos(angle) } };
+      const knee = frame.knee?.length === 2 ? vec(frame.knee[i]) : null;
+      return { i, knee, foot: { x: hip.x + length * Math.sin(angle), z: hip.z - length * Math.cos(angle) } };
     });
     const stanceLeg = frame.phase === "PHASE_STANCE" ? (frame.stanceLeg ?? 0) : -1;
     legs.sort((a, b) => (a.i === stanceLeg) - (b.i === stanceLeg));
     ctx.lineCap = "round";
-    for (const { i, foot } of legs) {
+    ctx.lineJoin = "round";
+    const kneesPx = [null, null];
+    for (const { i, knee, foot } of legs) {
       ctx.strokeStyle = colours.leg[i];
       ctx.lineWidth = 7;
-      line(ctx, toPx(hip), toPx(foot));
+      if (knee) {
+        const k = toPx(knee);
+        ctx.beginPath();
+        const h = toPx(hip), f = toPx(foot);
+        ctx.moveTo(h.x, h.y); ctx.lineTo(k.x, k.y); ctx.lineTo(f.x, f.y);
+        ctx.stroke();
+        ctx.fillStyle = colours.leg[i];
+        dot(ctx, k, 5);
+        kneesPx[i] = k;
+      } else {
+        line(ctx, toPx(hip), toPx(foot));
+      }
       ctx.fillStyle = colours.foot;
       dot(ctx, toPx(foot), 4.5);
     }
@@ -189,6 +204,7 @@ export class Figure {
 
     this.drawn = { simTime: frame.simTime, seq: frame.seq ?? 0, cm, cmPx: c, scale, groundY, grfPx,
                    slipPx, cameraZ: this.cameraZ, terrainVertices: this.terrain.length,
+                   kneesPx: kneesPx[0] && kneesPx[1] ? kneesPx : null,
                    groundPx: toPx({ x: cm.x, z: this.cameraZ }),
                    cssWidth: width, cssHeight: height };
   }

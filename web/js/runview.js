@@ -582,7 +582,7 @@ export class RunView {
     const d = this.figure.drawn, frame = this.scrubbed ?? this.frame;
     if (!d || !frame) return null;
     return { simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, grfPx: d.grfPx, scale: d.scale, groundY: d.groundY,
-             slipPx: d.slipPx, cameraZ: d.cameraZ, terrainVertices: d.terrainVertices, groundPx: d.groundPx,
+             slipPx: d.slipPx, cameraZ: d.cameraZ, terrainVertices: d.terrainVertices, groundPx: d.groundPx, kneesPx: d.kneesPx,
              steps: frame.steps ?? 0, eriPoints: this.plots.eri.length, scrubbed: Boolean(this.scrubbed) };
   }
 

@@ -227,6 +227,7 @@ class Simulation:
         ("flight" or "stance"); stance_leg (-1 in flight); landing_leg (the leg that lands next);
         anchor (the stance foot's pin, m); cm, cm_velocity (whole-body CM, m and m/s); hip (m);
         pitch (rad); leg_angle, leg_length (per leg, rad and m); foot (2x2: a row per leg, m);
+        knee (2x2, a row per leg, m, for model=articulated; None for the telescoping model);
         grf (ground force on the stance foot, N); eri (of the latest touchdown); steps
         (touchdowns); energy, actuator_work, impact_loss, external_work, friction_loss (J);
         slide (the stance foot slides: +1 forward, -1 backward, 0 when it sticks or in flight);

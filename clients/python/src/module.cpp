@@ -473,6 +473,14 @@ class PySimulation {
     d["leg_angle"] = to_array(std::vector<double>{f.leg_angle[0], f.leg_angle[1]});
     d["leg_length"] = to_array(std::vector<double>{f.leg_length[0], f.leg_length[1]});
     d["foot"] = std::move(foot);
+    if (f.has_knees) {
+      py::array_t<double> knee =
+          to_array(std::vector<double>{f.knee[0].x(), f.knee[0].y(), f.knee[1].x(), f.knee[1].y()});
+      knee.resize({2, 2});
+      d["knee"] = std::move(knee);
+    } else {
+      d["knee"] = py::none();
+    }
     d["grf"] = vec(f.grf);
     d["eri"] = f.eri;
     d["steps"] = f.steps;
