@@ -434,7 +434,16 @@ void Simulation::track_stance_forces(bool may_slide) {
   const int s = state_.memory.stance_leg;
   // (the evaluation just made, or reused, at this state sensed the articulated model's legs)
   const double leg_angle = art_ ? cache_sense_.leg_angle[s] : state_.q[angle_index(s)];
-  current_step_.max_grf_leg_angle = std::max(current_step_.max_grf_leg_angle, grf_leg_angle(grf, leg_angle));
+  const double angle = grf_leg_angle(grf, leg_angle);
+  current_step_.max_grf_leg_angle = std::max(current_step_.max_grf_leg_angle, angle);
+  // the force at each step's start stands for the time since the last one
+  const double dt = state_.t - stance_grf_time_;
+  stance_grf_time_ = state_.t;
+  const double magnitude = grf.norm();
+  stance_grf_impulse_ += dt * magnitude;
+  stance_grf_across_ += dt * magnitude * std::sin(angle);
+  current_step_.grf_off_axis_share =
+      stance_grf_impulse_ > 0.0 ? stance_grf_across_ / stance_grf_impulse_ : std::nan("");
   const double f_n = normal_component(grf), f_t = tangential(grf);
   if (!(f_n > 0.0)) return;
   if (may_slide && state_.slide == 0 && std::abs(f_t) > config_.control.friction_coefficient * f_n) {
@@ -676,6 +685,8 @@ void Simulation::apply_event(int which) {
     current_step_ = st;
     stance_cm_x_ = cm_position(*model_, s.q).x();
     stance_friction_start_ = s.friction_loss;
+    stance_grf_time_ = s.t;
+    stance_grf_impulse_ = stance_grf_across_ = 0.0;
     if (s.slide != 0) {
       // the impact ended on the cone's edge: the stance begins sliding
       s.slide_origin = s.ground_tangent.dot(foot_position(s.q, leg));
@@ -1267,6 +1278,8 @@ void Simulation::apply_event_articulated(int which) {
     current_step_ = st;
     stance_cm_x_ = cm_of(s.q).x();
     stance_friction_start_ = s.friction_loss;
+    stance_grf_time_ = s.t;
+    stance_grf_impulse_ = stance_grf_across_ = 0.0;
     track_stance_forces(false);
     e.type = EventType::kTouchdown;
     e.step = current_step_;

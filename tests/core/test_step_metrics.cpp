@@ -121,7 +121,20 @@ TEST(StepMetrics, OldJsonWithoutEtaMeasuredReadsAsNaN) {
 
 struct Sample {
   double t, x, vx;
+  // the ground force's magnitude, N, and its angle to the stance leg's axis, rad (0 in flight)
+  double grf = 0.0, grf_angle = 0.0;
 };
+
+Sample sample_of(const Frame& f) {
+  Sample s{f.t, f.cm.x(), f.cm_velocity.x()};
+  if (f.stance_leg >= 0) {
+    const double a = f.leg_angle[f.stance_leg];
+    const Vec2 axis(-std::sin(a), std::cos(a));  // from the foot to the hip
+    s.grf = f.grf.norm();
+    s.grf_angle = std::abs(std::atan2(axis.x() * f.grf.y() - axis.y() * f.grf.x(), axis.dot(f.grf)));
+  }
+  return s;
+}
 
 // The steady run on the 1 kHz grid: every frame's CM x and vx, and every step.
 struct SteadyRun {
@@ -135,14 +148,12 @@ SteadyRun run_steady() {
   const Scenario& sc = find_scenario("steady");
   Run run(model, make_run_spec(sc, sc.config));
   SteadyRun out;
-  const Frame f0 = run.frame();
-  out.frames.push_back({f0.t, f0.cm.x(), f0.cm_velocity.x()});
+  out.frames.push_back(sample_of(run.frame()));
   while (run.tick()) {
     for (const Event& e : run.events()) {
       if (e.type == EventType::kTouchdown) out.touchdowns.push_back(e.step);
     }
-    const Frame f = run.frame();
-    out.frames.push_back({f.t, f.cm.x(), f.cm_velocity.x()});
+    out.frames.push_back(sample_of(run.frame()));
   }
   EXPECT_FALSE(run.sim().state().fallen);
   out.steps = run.steps();
@@ -197,6 +208,38 @@ TEST(StepMetrics, EtaMeasuredIsTheStanceMeanOfVxOverVxIAndUnknownUntilLiftoff) {
   }
   std::printf("steady run: eta_measured in [%.4f, %.4f] over %d steps; trapezoid within %.1e\n",
               lo, hi, checked, worst);
+}
+
+// Section II: gravity and the legs' inertia make "merely 5-10 %" of the impact force, so the
+// ground force points nearly along the leg. The share across the leg, from the step records,
+// against the same integral by the trapezoid rule on the 1 kHz frames.
+TEST(StepMetrics, GrfOffAxisShareIsTheForceAcrossTheLegOverTheForceAndSmallInTheSteadyRun) {
+  const SteadyRun run = run_steady();
+  double worst_gap = 0.0, largest = 0.0;
+  int checked = 0;
+  for (const StepMetrics& s : run.steps) {
+    if (!std::isfinite(s.t_contact) || s.index < 10) continue;
+    double across = 0.0, total = 0.0;
+    for (std::size_t i = 1; i < run.frames.size(); ++i) {
+      const Sample& a = run.frames[i - 1];
+      const Sample& b = run.frames[i];
+      if (a.t <= s.t_touchdown || b.t >= s.t_touchdown + s.t_contact) continue;
+      const double dt = b.t - a.t;
+      across += 0.5 * dt * (a.grf * std::sin(a.grf_angle) + b.grf * std::sin(b.grf_angle));
+      total += 0.5 * dt * (a.grf + b.grf);
+    }
+    ASSERT_GT(total, 0.0) << "step " << s.index;
+    const double share = across / total;
+    EXPECT_NEAR(s.grf_off_axis_share, share, 0.01) << "step " << s.index;
+    EXPECT_GT(s.grf_off_axis_share, 0.0) << "step " << s.index;
+    EXPECT_LT(s.grf_off_axis_share, 0.10) << "step " << s.index;
+    worst_gap = std::max(worst_gap, std::abs(s.grf_off_axis_share - share));
+    largest = std::max(largest, s.grf_off_axis_share);
+    ++checked;
+  }
+  EXPECT_GT(checked, 40);
+  std::printf("steady run: grf_off_axis_share up to %.4f over %d steps; trapezoid within %.1e\n", largest,
+              checked, worst_gap);
 }
 
 }  // namespace

@@ -291,6 +291,11 @@ class Simulation {
   bool slide_from_rest_ = false;
   // friction loss at the current stance's touchdown, for the step's share
   double stance_friction_start_ = 0.0;
+  // the stance's GRF so far, for grf_off_axis_share: the time of the last sample, s, and
+  // int |F| dt and int |F| sin(angle to the leg) dt, N s
+  double stance_grf_time_ = 0.0;
+  double stance_grf_impulse_ = 0.0;
+  double stance_grf_across_ = 0.0;
   std::vector<ScheduledChange> schedule_;
   size_t next_scheduled_ = 0;
   State state_;

@@ -43,6 +43,8 @@
   X(double, liftoff_length, liftoff_length, 0.0, "m", "stance-leg length at liftoff")              \
   X(double, max_grf_leg_angle, max_grf_leg_angle, 0.0, "rad",                                      \
     "largest angle between the GRF and the leg axis during the stance")                            \
+  X(double, grf_off_axis_share, grf_off_axis_share, 0.0, "",                                       \
+    "share of the stance's GRF across the leg axis, int |F| sin(angle) dt / int |F| dt")          \
   X(double, max_friction_ratio, max_friction_ratio, 0.0, "",                                       \
     "largest |F_x / F_z| the stance needed (the friction it assumes)")                             \
   X(double, impulse_x, impulse_x, 0.0, "N s", "forward touchdown impulse on the foot")             \
