@@ -589,7 +589,7 @@ test("an articulated run is drawn with its knees where the stream puts them; a t
     assert.ok(k.y > d.cmPx.y && k.y < d.groundY, `the knee drawn below the CM (${d.cmPx.y} px) and above the ground (${d.groundY} px): ${k.y} px`);
   }
   await snap(page.locator("#pane-b canvas.figure"), "07-articulated-knees");
-  assert.equal((await drawn("a")).kneesPx ?? null, null, "the telescoping demo in pane a has no knees");
+  assert.equal((await drawn("a"))?.kneesPx ?? null, null, "the telescoping run in pane a has no knees");
   await api.request("controlRun", { runId, action: "CONTROL_ACTION_STOP" });
   await page.locator("#pane-b button.close").click();
 });
