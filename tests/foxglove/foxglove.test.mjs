@@ -5,7 +5,7 @@
 // channels advertised, subscriptions decoded, the CM moving and the GRF equal to the run's CSV
 // at the messages' times, the server's time the run's simulated time, a parameter set and the
 // stance force changed from the next stance, parameter updates, the run deleted and its
-// channels unadvertised; bad input answered with status messages while another client's stream
+// channels unadvertised, an analysis through the analyze service; bad input answered with status messages while another client's stream
 // carries on; the same endpoint on --foxglove-port at any path; the token and origin rules.
 
 import { test, after } from "node:test";
@@ -410,6 +410,15 @@ test("--foxglove-port: the protocol at any path; foxglove.sdk.v1; the token and 
   assert.equal(viewer.ws.protocol, "foxglove.websocket.v1");
   const created = await viewer.call("createRun", paperRun());
   await viewer.until(() => viewer.channel(created.run.run_id, "scene"), "the new run advertised");
+  // the analyze service: answered with the analysis' result
+  const orbit = await viewer.call("analyze", { run: { scenario: "steady", params: [{ key: "controller", text: "regulated" }] },
+                                               kind: "ANALYSIS_KIND_ORBIT" });
+  assert.equal(orbit.failure, undefined, orbit.failure);
+  assert.equal(orbit.kind, "ANALYSIS_KIND_ORBIT");
+  assert.equal(orbit.orbits.length, 1);
+  assert.ok(orbit.orbits[0].converged, JSON.stringify(orbit.orbits[0]));
+  const unset = await viewer.call("analyze", { run: { scenario: "steady" } });
+  assert.match(unset.failure, /analyze\.kind/);
   viewer.close();
   // the newer subprotocol name
   const sdk = await Viewer.connect(`ws://127.0.0.1:${server.port}/foxglove`, { protocols: ["foxglove.sdk.v1"] });

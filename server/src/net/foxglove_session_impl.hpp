@@ -6,7 +6,7 @@
 //
 // What a client sees:
 // - serverInfo (capabilities parameters, parametersSubscribe, services, time), the services
-//   createRun and controlRun (biped.v1 request and reply messages, protobuf), and an advertise
+//   createRun, controlRun and analyze (biped.v1 request and reply messages, protobuf), and an advertise
 //   of each run's five channels (biped/mcap/channels.hpp: the same topics and schemas as an
 //   MCAP recording). The run list is looked at every kRunPoll: a new run is advertised, a
 //   removed one unadvertised (a run made by this connection's createRun at once).
@@ -182,10 +182,17 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
 
   void deliveries_done() override { maybe_write(); }
 
-  // SweepSink: a controlRun STEP answered from its worker.
+  // SweepSink: a controlRun STEP answered from its worker; an analysis' progress and result.
   void push_sweep(const v1::ServerMessage& message, Encoding) override {
     boost::asio::post(ws_.get_executor(), [self = this->shared_from_this(), message] {
       if (self->finished_) return;
+      if (message.has_analysis_result()) {
+        auto analysis = self->pending_analyses_.find(message.analysis_result().analysis_id());
+        if (analysis == self->pending_analyses_.end()) return;
+        const auto [service, call_id] = analysis->second;
+        self->pending_analyses_.erase(analysis);
+        return self->answer_call(service, call_id, message);
+      }
       auto call = self->pending_calls_.find(message.request_id());
       if (call == self->pending_calls_.end()) return;
       const auto [service, call_id] = call->second;
@@ -216,7 +223,7 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
     mcap::RunChannel channel = mcap::RunChannel::kState;
     std::uint64_t queue_id = 0;
   };
-  enum Service : std::uint32_t { kCreateRun = 1, kControlRun = 2 };
+  enum Service : std::uint32_t { kCreateRun = 1, kControlRun = 2, kAnalyze = 3 };
 
   void on_accept(beast_error ec) {
     if (ec) {
@@ -246,7 +253,8 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
     };
     return {service(kCreateRun, "createRun", *v1::CreateRunRequest::descriptor(), *v1::CreateRunReply::descriptor()),
             service(kControlRun, "controlRun", *v1::ControlRunRequest::descriptor(),
-                    *v1::ControlRunReply::descriptor())};
+                    *v1::ControlRunReply::descriptor()),
+            service(kAnalyze, "analyze", *v1::AnalyzeRequest::descriptor(), *v1::AnalysisResult::descriptor())};
   }
 
   void poll() {
@@ -691,7 +699,7 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
   // ---- services ----
 
   void call_service(const fox::ClientOp& op) {
-    if (op.service_id != kCreateRun && op.service_id != kControlRun) {
+    if (op.service_id != kCreateRun && op.service_id != kControlRun && op.service_id != kAnalyze) {
       return send_text(fox::service_call_failure(op.service_id, op.call_id,
                                                  "unknown service id " + std::to_string(op.service_id)));
     }
@@ -701,9 +709,12 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
     }
     v1::ClientMessage wrapped;
     wrapped.set_request_id("call-" + std::to_string(op.call_id));
-    google::protobuf::Message* body = op.service_id == kCreateRun
-                                          ? static_cast<google::protobuf::Message*>(wrapped.mutable_create_run())
-                                          : static_cast<google::protobuf::Message*>(wrapped.mutable_control_run());
+    google::protobuf::Message* body = nullptr;
+    switch (op.service_id) {
+      case kCreateRun: body = wrapped.mutable_create_run(); break;
+      case kControlRun: body = wrapped.mutable_control_run(); break;
+      default: body = wrapped.mutable_analyze(); break;
+    }
     if (!body->ParseFromString(op.payload)) {
       return send_text(fox::service_call_failure(op.service_id, op.call_id,
                                                  "the request does not parse as " + body->GetDescriptor()->full_name()));
@@ -728,6 +739,16 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
       pending_calls_[msg.request_id()] = {op.service_id, op.call_id};
       return;
     }
+    if (op.service_id == kAnalyze && reply->has_analysis_started()) {
+      // answered with its result, when it comes (its progress is not passed on)
+      if (pending_analyses_.size() >= kMaxPendingAnalyses) {
+        return send_text(fox::service_call_failure(op.service_id, op.call_id,
+                                                   "more than " + std::to_string(kMaxPendingAnalyses) +
+                                                       " analyses waiting on this connection"));
+      }
+      pending_analyses_[reply->analysis_started().analysis_id()] = {op.service_id, op.call_id};
+      return;
+    }
     if (op.service_id == kCreateRun) refresh_runs();  // its channels before its answer
     answer_call(op.service_id, op.call_id, *reply);
   }
@@ -739,6 +760,7 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
     std::string payload;
     if (service == kCreateRun && reply.has_run_created()) payload = reply.run_created().SerializeAsString();
     if (service == kControlRun && reply.has_controlled()) payload = reply.controlled().SerializeAsString();
+    if (service == kAnalyze && reply.has_analysis_result()) payload = reply.analysis_result().SerializeAsString();
     send_control(fox::service_call_response(service, call_id, "protobuf", payload), true);
   }
 
@@ -849,6 +871,7 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
   static constexpr std::chrono::milliseconds kRunPoll{100};
   static constexpr std::size_t kChannelsPerAdvertise = 50;
   static constexpr std::size_t kMaxWatchedParameters = 1000;
+  static constexpr std::size_t kMaxPendingAnalyses = 64;
   static constexpr std::uint64_t kTimeQueue = 0;  // the queue subscription of time messages
   static constexpr std::size_t kBatchMessages = 16;
   static constexpr std::size_t kBatchBytes = 64 * 1024;
@@ -896,6 +919,7 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession<Stre
   std::string watched_run_;  // the run whose simulated time is the server's time
   std::map<std::string, std::optional<fox::ParameterValue>> watched_params_;
   std::map<std::string, std::pair<std::uint32_t, std::uint32_t>> pending_calls_;  // request id -> service, call
+  std::map<std::string, std::pair<std::uint32_t, std::uint32_t>> pending_analyses_;  // analysis id -> service, call
 };
 
 /// Takes over an upgraded connection for the Foxglove protocol with the chosen `subprotocol`.
