@@ -3,8 +3,8 @@
 // the cost of one dynamics evaluation (the closed form, and the generic planar tree for the
 // telescoping and the articulated model: kinematics, M by CRBA, h by RNEA and the solve, as
 // separate calls and in one, biped::evaluate_dynamics), and
-// the fixed-step method's accuracy against a tight adaptive reference (reported as a counter,
-// in mm, on the RK4 benchmark).
+// the fixed-step method's accuracy against a tight adaptive reference in the same controller
+// mode (the counter cm_error_mm_at_20s, in mm, beside each RK4 speed).
 //
 //   build/bench/bench_core --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
 
@@ -69,38 +69,48 @@ void run_steady(benchmark::State& state, const biped::RunConfig& c) {
 }
 
 double cm_error_mm(const biped::RunConfig& c) {
-  // CM after 20 s against Dormand-Prince at rtol 1e-12
-  biped::RunConfig ref = steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated);
+  // CM after 20 s against Dormand-Prince at rtol 1e-12, in the same controller mode
+  biped::RunConfig ref = steady(IntegratorKind::kDopri5, c.control.mode);
   ref.rtol = 1e-12;
   ref.atol = 1e-14;
   return (final_cm(c) - final_cm(ref)).norm() * 1e3;
 }
 
-void BM_SteadyRk4_1msGrid(benchmark::State& state) {
-  const auto c = steady(IntegratorKind::kRk4, biped::ControllerMode::kRegulated);
+// RK4 with step dt (s) on the 1 ms output grid: steps longer than a tick serve the ticks inside
+// them from the step's dense output
+void rk4_steady(benchmark::State& state, biped::ControllerMode mode, double dt) {
+  auto c = steady(IntegratorKind::kRk4, mode);
+  c.dt = dt;
   run_steady(state, c);
   state.counters["cm_error_mm_at_20s"] = cm_error_mm(c);
+}
+
+void BM_SteadyRk4_1msGrid(benchmark::State& state) {
+  // the default step
+  rk4_steady(state, biped::ControllerMode::kRegulated, biped::RunConfig{}.dt);
 }
 BENCHMARK(BM_SteadyRk4_1msGrid)->Unit(benchmark::kMillisecond);
 
-// RK4 asked for 4 ms steps: it still stops at every 1 ms tick
-void BM_SteadyRk4_Dt4ms_1msGrid(benchmark::State& state) {
-  auto c = steady(IntegratorKind::kRk4, biped::ControllerMode::kRegulated);
-  c.dt = 0.004;
-  run_steady(state, c);
-  state.counters["cm_error_mm_at_20s"] = cm_error_mm(c);
+void BM_SteadyRk4PaperMode_1msGrid(benchmark::State& state) {
+  rk4_steady(state, biped::ControllerMode::kPaper, biped::RunConfig{}.dt);
 }
-BENCHMARK(BM_SteadyRk4_Dt4ms_1msGrid)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_SteadyRk4PaperMode_1msGrid)->Unit(benchmark::kMillisecond);
+
+// the step as a number of microseconds (1000: a step per tick; 4000: the sweeps' setting)
+void BM_SteadyRk4_Dt_1msGrid(benchmark::State& state) {
+  rk4_steady(state, biped::ControllerMode::kRegulated, static_cast<double>(state.range(0)) * 1e-6);
+}
+BENCHMARK(BM_SteadyRk4_Dt_1msGrid)->Arg(1000)->Arg(2000)->Arg(4000)->Unit(benchmark::kMillisecond);
+
+void BM_SteadyRk4PaperMode_Dt_1msGrid(benchmark::State& state) {
+  rk4_steady(state, biped::ControllerMode::kPaper, static_cast<double>(state.range(0)) * 1e-6);
+}
+BENCHMARK(BM_SteadyRk4PaperMode_Dt_1msGrid)->Arg(1000)->Arg(2000)->Arg(4000)->Unit(benchmark::kMillisecond);
 
 void BM_SteadyDopri5_1msGrid(benchmark::State& state) {
   run_steady(state, steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated));
 }
 BENCHMARK(BM_SteadyDopri5_1msGrid)->Unit(benchmark::kMillisecond);
-
-void BM_SteadyRk4PaperMode_1msGrid(benchmark::State& state) {
-  run_steady(state, steady(IntegratorKind::kRk4, biped::ControllerMode::kPaper));
-}
-BENCHMARK(BM_SteadyRk4PaperMode_1msGrid)->Unit(benchmark::kMillisecond);
 
 // the articulated model (the torque scheme, the articulated settings of docs/model.md)
 void BM_SteadyArticulatedRk4_1msGrid(benchmark::State& state) {

@@ -47,12 +47,6 @@ const char* to_string(EventType t) {
   return "unknown";
 }
 
-struct Simulation::Y {
-  Eigen::Matrix<double, 2 * kDof + 2, 1> v;
-  auto q() const { return v.head<kDof>(); }
-  auto qd() const { return v.segment<kDof>(kDof); }
-};
-
 namespace {
 
 // the torso's CM, where a push acts, m
@@ -419,6 +413,248 @@ void Simulation::take_step(double t_goal) {
     remaining = t_goal - state_.t;
   }
   if (fixed && !done() && !stopped_) state_.t = t_goal;
+}
+
+bool Simulation::dense() const { return config_.integrator == IntegratorKind::kRk4 && !art_; }
+
+double Simulation::fixed_step() const {
+  return art_ ? std::min(config_.dt, kArticulatedMaxStep) : config_.dt;
+}
+
+void Simulation::dense_state(const Piece& p, double theta, Y& y) const {
+  // the continuous extension of classic RK4 (third order, exact at theta 0 and, before the
+  // stance projection, at theta 1)
+  const double th2 = theta * theta, th3 = th2 * theta;
+  const double b1 = theta - 1.5 * th2 + (2.0 / 3.0) * th3;
+  const double b23 = th2 - (2.0 / 3.0) * th3;
+  const double b4 = -0.5 * th2 + (2.0 / 3.0) * th3;
+  y.v = p.y0.v + p.h * (b1 * p.k1.v + b23 * (p.k2.v + p.k3.v) + b4 * p.k4.v);
+}
+
+void Simulation::rk4_stages(Piece& p) const {
+  const double h = p.h, t0 = p.t0;
+  Y tmp;
+  derivative(p.y0, t0, p.k1, nullptr);
+  tmp.v = p.y0.v + 0.5 * h * p.k1.v;
+  derivative(tmp, t0 + 0.5 * h, p.k2, nullptr);
+  tmp.v = p.y0.v + 0.5 * h * p.k2.v;
+  derivative(tmp, t0 + 0.5 * h, p.k3, nullptr);
+  tmp.v = p.y0.v + h * p.k3.v;
+  derivative(tmp, t0 + h, p.k4, nullptr);
+  p.y1.v = p.y0.v + (h / 6.0) * (p.k1.v + 2.0 * p.k2.v + 2.0 * p.k3.v + p.k4.v);
+}
+
+void Simulation::compute_piece(double t_goal, bool on_grid) {
+  // stance forces at the node (the state the last piece ended in); a sticking foot whose needed
+  // friction left the cone slides
+  track_stance_forces();
+  if (done()) return;
+  if (art_) release_unpushed_constraints();
+  Piece& p = piece_;
+  p.t0 = state_.t;
+  p.h = t_goal - state_.t;
+  p.y0.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  rk4_stages(p);
+  const bool stance = state_.phase == Phase::kStance;
+  const bool held = stance || (art_ && constrained());
+  if (held) project_onto_stance(p.y1);
+  if (!g_start_valid_) event_values(p.y0, p.t0, g_start_);
+  const std::array<double, kEventSlots>& g0 = g_start_;
+  // a slide that begins from rest starts its speed's event at zero (see take_step)
+  const bool from_rest = slide_from_rest_ && stance && state_.slide != 0;
+  p.from_rest = slide_from_rest_;
+  slide_from_rest_ = false;
+  event_values(p.y1, t_goal, p.g1);
+  int which = -1;
+  double tau_event = p.h;
+  for (int k = 0; k < kSlots; ++k) {
+    const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
+    if (!((g0[k] > 0.0 || rest_start) && p.g1[k] <= 0.0)) continue;
+    // Illinois root finding on g_k along the step's dense output
+    double a = 0.0, fa = rest_start ? std::max(-p.g1[k], 1e-300) : g0[k], b = p.h, fb = p.g1[k];
+    int side = 0;
+    for (int iter = 0; iter < 80 && b - a > 1e-14 * std::max(1.0, state_.t); ++iter) {
+      const double c = b - fb * (b - a) / (fb - fa);
+      Y yc;
+      dense_state(p, c / p.h, yc);
+      std::array<double, kEventSlots> gc;
+      event_values(yc, p.t0 + c, gc);
+      const double fc = gc[k];
+      if (fc <= 0.0) {
+        b = c;
+        fb = fc;
+        if (side == -1) fa *= 0.5;
+        side = -1;
+      } else {
+        a = c;
+        fa = fc;
+        if (side == 1) fb *= 0.5;
+        side = 1;
+      }
+      if (std::abs(fc) < 1e-13) {
+        b = c;
+        break;
+      }
+    }
+    if (b < tau_event || which < 0) {
+      tau_event = b;
+      which = k;
+    }
+  }
+  if (which >= 0) {
+    // the dense output's root is within its own error of the step's: Illinois goes on from it
+    // on the integrator's own trajectory (each trial a real step from y0), so that the event
+    // lands where that trajectory crosses (the value there on the far side, or within 1e-13 of
+    // zero) in a few trials
+    const int k = which;
+    const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
+    const double f_start = rest_start ? std::max(-p.g1[k], 1e-300) : g0[k];
+    const auto real_g = [&](double c) {
+      Y yc;
+      integrate(p.y0, p.t0, c, yc, nullptr);
+      std::array<double, kEventSlots> gc;
+      event_values(yc, p.t0 + c, gc);
+      return gc[k];
+    };
+    double a = 0.0, fa = f_start, b = p.h, fb = p.g1[k];
+    const double fc = tau_event < p.h ? real_g(tau_event) : fb;
+    if (fc <= 0.0) {
+      b = tau_event;
+      fb = fc;
+    } else {
+      a = tau_event;
+      fa = fc;
+    }
+    int side = 0;
+    for (int iter = 0; iter < 80 && b - a > 1e-14 * std::max(1.0, state_.t) && std::abs(fb) >= 1e-13; ++iter) {
+      const double c = b - fb * (b - a) / (fb - fa);
+      const double f = real_g(c);
+      if (f <= 0.0) {
+        b = c;
+        fb = f;
+        if (side == -1) fa *= 0.5;
+        side = -1;
+      } else {
+        a = c;
+        fa = f;
+        if (side == 1) fb *= 0.5;
+        side = 1;
+      }
+      if (std::abs(f) < 1e-13) {
+        b = c;
+        break;
+      }
+    }
+    tau_event = b;
+  }
+  p.which = which;
+  p.t1 = t_goal;
+  p.on_grid = on_grid;
+  if (which >= 0 && tau_event < p.h) {
+    // the piece ends at the event: a real step to it, whose stages serve its dense output
+    p.h = tau_event;
+    rk4_stages(p);
+    if (held) project_onto_stance(p.y1);
+    p.t1 = p.t0 + tau_event;
+    p.on_grid = false;
+  }
+  piece_valid_ = true;
+}
+
+void Simulation::sample_piece(double t_upto) {
+  // speed samples at their own times, from the piece's dense output
+  const Piece& p = piece_;
+  while (static_cast<double>(speed_sample_count_) * kSpeedSampleDt <= t_upto + 1e-9) {
+    const double ts = static_cast<double>(speed_sample_count_) * kSpeedSampleDt;
+    Y y;
+    if (ts >= p.t1 - 1e-9) {
+      y = p.y1;
+    } else {
+      dense_state(p, std::max(0.0, ts - p.t0) / p.h, y);
+    }
+    cm_x_ring_[static_cast<size_t>(speed_sample_count_ % kSpeedSamples)] = cm_of(y.v.head<kDof>()).x();
+    ++speed_sample_count_;
+  }
+}
+
+void Simulation::present(double t) {
+  assert(piece_valid_ && t >= piece_.t0 && t < piece_.t1);
+  Y y;
+  dense_state(piece_, (t - piece_.t0) / piece_.h, y);
+  // the dense output leaves the constraints by its own error: the state shown holds them
+  if (state_.phase == Phase::kStance || (art_ && constrained())) {
+    if (art_) {
+      project_onto_stance(y);
+    } else {
+      project_shown(y);
+    }
+  }
+  sample_piece(t);
+  state_.q = y.q();
+  state_.qd = y.qd();
+  state_.actuator_work = y.v[kWork];
+  state_.friction_loss = y.v[kFriction];
+  state_.t = t;
+}
+
+void Simulation::project_shown(Y& y) const {
+  // the stance foot back onto its anchor (or its ground line, sliding) by moving the hip, and
+  // the velocity onto the constraint by the least-squares correction (not the kinetic-energy
+  // metric's: the correction is of the dense output's error and needs no mass matrix)
+  const int s = state_.memory.stance_leg;
+  VecQ q = y.q();
+  VecQ qd = y.qd();
+  if (state_.slide != 0) {
+    const Vec2& n = state_.ground_normal;
+    const double e = n.dot(foot_position(q, s) - state_.anchor);
+    q[kX] -= e * n.x();
+    q[kZ] -= e * n.y();
+    const Eigen::Matrix<double, 1, kDof> jn = n.transpose() * foot_jacobian(q, s, Trig(q));
+    qd -= jn.transpose() * ((jn * qd) / jn.squaredNorm());
+  } else {
+    const Vec2 e = foot_position(q, s) - state_.anchor;
+    q[kX] -= e.x();
+    q[kZ] -= e.y();
+    const FootJacobian j = foot_jacobian(q, s, Trig(q));
+    const Mat2 jjt = j * j.transpose();
+    qd -= j.transpose() * (jjt.inverse() * (j * qd));
+  }
+  y.v.head<kDof>() = q;
+  y.v.segment<kDof>(kDof) = qd;
+}
+
+void Simulation::commit_piece() {
+  piece_valid_ = false;
+  const Piece& p = piece_;
+  sample_piece(p.t1);
+  state_.q = p.y1.q();
+  state_.qd = p.y1.qd();
+  state_.actuator_work = p.y1.v[kWork];
+  state_.friction_loss = p.y1.v[kFriction];
+  state_.t = p.t1;
+  g_start_ = p.g1;
+  g_start_valid_ = p.which < 0;
+  if (!p.y1.v.allFinite()) {
+    fall(FallReason::kNumerical);
+    return;
+  }
+  if (p.on_grid) ++grid_index_;
+  if (p.which < 0) return;
+  // events that keep firing with no time in between cannot be integrated past
+  events_without_progress_ = p.h < 1e-12 ? events_without_progress_ + 1 : 0;
+  if (events_without_progress_ > kMaxEventsWithoutProgress) {
+    fall(FallReason::kEventChatter);
+    return;
+  }
+  apply_event(p.which);
+}
+
+void Simulation::drop_piece() {
+  if (!piece_valid_) return;
+  piece_valid_ = false;
+  // the next piece starts from the state shown now
+  if (state_.t == piece_.t0) slide_from_rest_ = piece_.from_rest;
+  invalidate_evaluations();
 }
 
 void Simulation::track_stance_forces(bool may_slide) {
@@ -839,6 +1075,7 @@ double Simulation::mean_speed(double window) const {
 void Simulation::apply_schedule() {
   while (next_scheduled_ < schedule_.size() && schedule_[next_scheduled_].t <= state_.t + 1e-12) {
     const ScheduledChange& c = schedule_[next_scheduled_++];
+    drop_piece();
     settle_push_work();
     biped::set_param(config_, *model_, c.key, c.value);
     invalidate_evaluations();
@@ -856,11 +1093,41 @@ void Simulation::advance_to(double t_target) {
     if (next_scheduled_ < schedule_.size()) {
       t_end = std::min(t_end, std::max(schedule_[next_scheduled_].t, state_.t));
     }
+    if (dense()) {
+      // the fixed step keeps its grid t_n = n dt whatever the targets: a target inside a step
+      // is served by the step's dense output, and how the caller chunks time never changes the
+      // steps taken
+      if (!piece_valid_) {
+        double goal = static_cast<double>(grid_index_ + 1) * config_.dt;
+        bool on_grid = true;
+        // a scheduled change ends the piece at its time
+        if (next_scheduled_ < schedule_.size()) {
+          const double t_change = std::max(schedule_[next_scheduled_].t, state_.t);
+          if (t_change < goal - 1e-9 * config_.dt) {
+            goal = t_change;
+            on_grid = false;
+          }
+        }
+        if (goal - state_.t <= 1e-13) {
+          state_.t = std::max(state_.t, goal);
+          if (on_grid) ++grid_index_;
+          continue;
+        }
+        compute_piece(goal, on_grid);
+        if (!piece_valid_) continue;
+      }
+      if (piece_.t1 <= t_end + 1e-9 * config_.dt) {
+        commit_piece();
+      } else {
+        present(t_end);
+      }
+      continue;
+    }
     if (config_.integrator == IntegratorKind::kRk4) {
       // the fixed step keeps a grid t_n = n dt computed from n, so how the caller chunks time
       // (and rounding in its targets) never changes the steps taken
-      const double grid_next = static_cast<double>(grid_index_ + 1) * config_.dt;
-      const bool on_grid = grid_next <= t_end + 1e-9 * config_.dt;
+      const double grid_next = static_cast<double>(grid_index_ + 1) * fixed_step();
+      const bool on_grid = grid_next <= t_end + 1e-9 * fixed_step();
       take_step(on_grid ? grid_next : t_end);
       if (on_grid && !done() && !stopped_) ++grid_index_;
       continue;
@@ -895,10 +1162,11 @@ bool Simulation::advance_to_event(EventType type, double t_target) {
 void Simulation::place(const State& state) {
   assert(state.q.allFinite() && state.qd.allFinite());
   state_ = state;
-  grid_index_ = static_cast<long>(std::floor(state.t / config_.dt + 1e-9));
+  grid_index_ = static_cast<long>(std::floor(state.t / fixed_step() + 1e-9));
   h_adaptive_ = std::min(config_.dt, 1e-3);
   shape_memo_.reset();
   invalidate_evaluations();
+  piece_valid_ = false;
   events_without_progress_ = 0;
 }
 
@@ -913,6 +1181,7 @@ double Simulation::set_param(std::string_view key, double value) {
   require_live(key);
   RunConfig trial = config_;
   biped::set_param(trial, *model_, key, value);
+  drop_piece();
   settle_push_work();
   config_ = std::move(trial);
   invalidate_evaluations();
@@ -923,6 +1192,7 @@ double Simulation::set_param(std::string_view key, std::string_view text) {
   require_live(key);
   RunConfig trial = config_;
   biped::set_param(trial, *model_, key, text);
+  drop_piece();
   settle_push_work();
   config_ = std::move(trial);
   invalidate_evaluations();
@@ -992,9 +1262,22 @@ Frame Simulation::frame() const {
   f.stance_leg = s.phase == Phase::kStance ? s.memory.stance_leg : -1;
   f.slide = s.phase == Phase::kStance ? s.slide : 0;
   if (s.phase == Phase::kStance) {
+    // the cached evaluation is the next step's first stage: keep it
+    const bool valid = cache_valid_;
+    const double t = cache_t_;
+    const Eigen::Matrix<double, 2 * kDof + 2, 1> cy = cache_y_, cdy = cache_dy_;
+    const Vec2 cgrf = cache_grf_;
+    const double knee_torque[2] = {cache_knee_torque_[0], cache_knee_torque_[1]};
     Y y, dy;
     y.v << s.q, s.qd, s.actuator_work, s.friction_loss;
     derivative(y, s.t, dy, &f.grf);
+    cache_knee_torque_[0] = knee_torque[0];
+    cache_knee_torque_[1] = knee_torque[1];
+    cache_valid_ = valid;
+    cache_t_ = t;
+    cache_y_ = cy;
+    cache_dy_ = cdy;
+    cache_grf_ = cgrf;
   }
   f.eri = current_step_.index >= 0 ? current_step_.eri : 0.0;
   f.steps = step_count_;

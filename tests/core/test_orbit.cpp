@@ -105,7 +105,10 @@ TEST(Orbit, AFixedPointIsItsOwnImageAndItsMultipliersDoNotDependOnTheStep) {
 
 TEST(Orbit, APerturbationInAPlainRunDecaysAtTheLargestMultiplier) {
   const auto model = table_one();
-  const biped::RunConfig c = regulated();
+  // RK4 at 1 ms: the perturbation's direction is held to 5 % of a 1e-4 perturbation, which a
+  // 2 ms step's truncation (16 times 1 ms's) exceeds after a few strides
+  biped::RunConfig c = regulated();
+  c.dt = 0.001;
   const biped::Orbit o = biped::find_orbit(model, c);
   ASSERT_TRUE(o.converged) << o.why;
   const biped::StrideMap map(model, c);

@@ -29,6 +29,8 @@ RunSpec spec(double duration, IntegratorKind integrator = IntegratorKind::kRk4) 
   c.control.mode = ControllerMode::kRegulated;
   c.duration = duration;
   c.integrator = integrator;
+  // the tolerances below are RK4's at a 1 ms step
+  c.dt = 0.001;
   if (integrator == IntegratorKind::kDopri5) {
     c.dt = 0.01;
     c.rtol = 1e-11;

@@ -172,6 +172,64 @@ TEST(Simulation, FixedStepResultDoesNotDependOnHowTheCallerChunksTime) {
   }
 }
 
+TEST(Simulation, DenseOutputDoesNotDependOnHowTheCallerChunksTime) {
+  // a 4 ms step serves 1 ms targets from its dense output: chunks of 1, 3 and 7 ms (targets on
+  // and off the step grid) meet the same states bit for bit, states inside steps included
+  for (const ControllerMode mode : {ControllerMode::kRegulated, ControllerMode::kPaper}) {
+    RunConfig c = regulated(2.0);
+    c.control.mode = mode;
+    c.dt = 0.004;
+    Simulation one(table_one(), c), three(table_one(), c), seven(table_one(), c);
+    for (int k = 1; k <= 2000 && !one.done(); ++k) {
+      one.advance_to(k * 1e-3);
+      if (k % 3 == 0) {
+        three.advance_to(k * 1e-3);
+        EXPECT_EQ(one.state().q, three.state().q) << k;
+        EXPECT_EQ(one.state().qd, three.state().qd) << k;
+      }
+      if (k % 7 == 0) {
+        seven.advance_to(k * 1e-3);
+        EXPECT_EQ(one.state().q, seven.state().q) << k;
+        EXPECT_EQ(one.state().qd, seven.state().qd) << k;
+        EXPECT_EQ(one.step_count(), seven.step_count()) << k;
+        EXPECT_EQ(one.mean_speed(1.0), seven.mean_speed(1.0)) << k;
+      }
+    }
+    EXPECT_FALSE(one.state().fallen);
+  }
+}
+
+TEST(Simulation, AStepLongerThanTheTickIsNotShortenedByIt) {
+  // RK4 at 4 ms on the 1 ms output grid: four evaluations per step and a few per event, not
+  // the four per tick a step cut at every tick would cost
+  RunConfig c = regulated(4.0);
+  c.dt = 0.004;
+  Simulation sim(table_one(), c);
+  run_ms(sim, 4.0, [](const Simulation&) {});
+  ASSERT_FALSE(sim.state().fallen);
+  EXPECT_LT(static_cast<double>(sim.evaluations()) / 4.0, 1600.0);
+}
+
+TEST(Simulation, StatesShownInsideAStanceStepHoldTheConstraint) {
+  // the dense output's states in stance are put back on the pinned foot, position and velocity
+  RunConfig c = regulated(3.0);
+  c.dt = 0.004;
+  Simulation sim(table_one(), c);
+  double drift = 0.0, foot_speed = 0.0;
+  int shown = 0;
+  run_ms(sim, 3.0, [&](const Simulation& s) {
+    const State& st = s.state();
+    if (s.done() || st.phase != Phase::kStance) return;
+    const int leg = st.memory.stance_leg;
+    drift = std::max(drift, (foot_position(st.q, leg) - st.anchor).norm());
+    foot_speed = std::max(foot_speed, foot_velocity(st.q, st.qd, leg).norm());
+    ++shown;
+  });
+  ASSERT_GT(shown, 100);
+  EXPECT_LT(drift, 1e-12);
+  EXPECT_LT(foot_speed, 1e-10);
+}
+
 // A fork (a copy of a run mid-way, how the server copies the demo for a visitor) goes on exactly
 // as the run it copies, and a replay of its spec and change log reproduces its past and present.
 TEST(Simulation, AForkGoesOnExactlyAsTheRunItCopies) {

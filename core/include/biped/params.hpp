@@ -118,8 +118,9 @@ struct ControlParams {
 struct RunConfig {
   ControlParams control;
   IntegratorKind integrator = IntegratorKind::kRk4;
-  /// Fixed step of RK4, or largest step of Dormand-Prince, s.
-  double dt = 0.001;
+  /// Fixed step of RK4, or largest step of Dormand-Prince, s. RK4 keeps its step whatever the
+  /// 1 ms output grid: ticks inside a step are served from the step's dense output.
+  double dt = 0.002;
   /// Relative and absolute tolerance of Dormand-Prince.
   double rtol = 1e-9;
   double atol = 1e-11;

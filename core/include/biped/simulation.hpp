@@ -4,9 +4,11 @@
 // A call to `advance_to(t)` integrates in stages — sense, control, integrate, locate events,
 // apply events — and collects the events that happened into a fixed-capacity buffer the caller
 // pulls with `events()`. Nothing in the loop allocates, logs or waits. Touchdown, liftoff, the
-// flight apex and falls are located in time by root finding on event functions (each trial is a
-// real integrator step from the start of the step), never snapped to the step grid. A fixed-step
-// run keeps its grid: after an event the rest of the step is taken.
+// flight apex and falls are located in time by root finding on event functions (first along the
+// step's dense output, then on real integrator steps from the start of the step), never snapped
+// to the step grid. A fixed-step run keeps its grid: after an event the rest of the step is
+// taken, and a target inside a step is served from the step's dense output (the step is never
+// shortened to meet it).
 //
 // Determinism: the result depends only on the Model, the RunConfig, the schedule and the times
 // and values of parameter changes; there is no global or random state.
@@ -167,6 +169,9 @@ struct Frame {
 class Simulation {
  public:
   static constexpr int kMaxEventsPerAdvance = 64;
+  /// RK4's largest step for the articulated model, s (its knee springs and limits are stiffer
+  /// than the telescoping legs: a longer dt is taken as this).
+  static constexpr double kArticulatedMaxStep = 1e-3;
   /// Event functions located in time (touchdowns, apex, release, unloading, the fall limits).
   static constexpr int kEventSlots = 14;
 
@@ -231,8 +236,46 @@ class Simulation {
   std::uint64_t evaluations() const { return evaluations_; }
 
  private:
-  struct Y;  // integration state: q, qd, actuator work
+  // integration state: q, qd, actuator work, friction loss
+  struct Y {
+    Eigen::Matrix<double, 2 * kDof + 2, 1> v;
+    auto q() const { return v.head<kDof>(); }
+    auto qd() const { return v.segment<kDof>(kDof); }
+  };
+  // RK4: one piece of a fixed step, from the last node to the step's end or to the first event
+  // inside it, computed before the output time it serves; its continuous extension gives the
+  // states inside it (output times, event location) without another step
+  struct Piece {
+    double t0 = 0.0, h = 0.0, t1 = 0.0;
+    Y y0, k1, k2, k3, k4;
+    // the state at t1 (projected in stance), before the event `which` (-1: none) is applied
+    Y y1;
+    std::array<double, kEventSlots> g1{};
+    int which = -1;
+    // the piece ends on the step grid
+    bool on_grid = false;
+    // the piece began a slide from rest
+    bool from_rest = false;
+  };
   void take_step(double t_goal);
+  // RK4 with dense output: the piece from the current state towards t_goal, then taking it
+  void compute_piece(double t_goal, bool on_grid);
+  void commit_piece();
+  void rk4_stages(Piece& p) const;
+  // speed samples up to t_upto from the piece in hand
+  void sample_piece(double t_upto);
+  // the state at t inside the piece in hand, shown as the current state (the piece is kept)
+  void present(double t);
+  // a shown state of the telescoping model onto the stance constraint
+  void project_shown(Y& y) const;
+  // the piece's continuous extension at t0 + theta h (third order, from its stages)
+  void dense_state(const Piece& p, double theta, Y& y) const;
+  // drops the piece in hand: the next step starts from the current (possibly presented) state
+  void drop_piece();
+  // the output grid is served by dense output (RK4, telescoping model)
+  bool dense() const;
+  // RK4's step: dt, at most kArticulatedMaxStep for the articulated model
+  double fixed_step() const;
   void integrate(const Y& y0, double t0, double h, Y& y1, double* err) const;
   void derivative(const Y& y, double t, Y& dy, Vec2* grf) const;
   // the articulated model's: its own kinematics, actuation and constraints
@@ -300,6 +343,8 @@ class Simulation {
   int step_count_ = 0;
   double h_adaptive_;
   long grid_index_ = 0;
+  Piece piece_;
+  bool piece_valid_ = false;
   mutable std::uint64_t evaluations_ = 0;
   // the last dynamics evaluation; invalidated whenever the controller's memory or the
   // parameters change
