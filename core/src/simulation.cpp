@@ -1268,11 +1268,13 @@ Frame Simulation::frame() const {
     const Eigen::Matrix<double, 2 * kDof + 2, 1> cy = cache_y_, cdy = cache_dy_;
     const Vec2 cgrf = cache_grf_;
     const double knee_torque[2] = {cache_knee_torque_[0], cache_knee_torque_[1]};
+    const ArticulatedSense sense = cache_sense_;
     Y y, dy;
     y.v << s.q, s.qd, s.actuator_work, s.friction_loss;
     derivative(y, s.t, dy, &f.grf);
     cache_knee_torque_[0] = knee_torque[0];
     cache_knee_torque_[1] = knee_torque[1];
+    cache_sense_ = sense;
     cache_valid_ = valid;
     cache_t_ = t;
     cache_y_ = cy;
