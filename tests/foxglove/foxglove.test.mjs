@@ -419,6 +419,20 @@ test("--foxglove-port: the protocol at any path; foxglove.sdk.v1; the token and 
   assert.ok(orbit.orbits[0].converged, JSON.stringify(orbit.orbits[0]));
   const unset = await viewer.call("analyze", { run: { scenario: "steady" } });
   assert.match(unset.failure, /analyze\.kind/);
+  // an articulated run's scene bends each leg at its knee, the thigh's length from the hip
+  const artic = await viewer.call("createRun", paperRun({ params: [{ key: "model", text: "articulated" }] }));
+  assert.equal(artic.failure, undefined, artic.failure);
+  await viewer.until(() => viewer.channel(artic.run.run_id, "scene"), "the articulated run advertised");
+  const articScene = viewer.subscribe(artic.run.run_id, "scene");
+  await viewer.until(() => viewer.received(articScene).length >= 3, "an articulated run's scenes");
+  const thighs = [];
+  for (const u of viewer.received(articScene)) {
+    const lines = u.value.entities[0].lines;
+    assert.deepEqual(lines.map((l) => l.points.length), [2, 3, 3], "the torso, and each leg through its knee");
+    for (const [hip, knee] of lines.slice(1).map((l) => l.points)) thighs.push(Math.hypot(knee.x - hip.x, knee.z - hip.z));
+  }
+  assert.ok(thighs[0] > 0.3 && thighs[0] < 0.5, `a thigh ${thighs[0]} m long`);
+  for (const l of thighs) assert.ok(Math.abs(l - thighs[0]) < 1e-6, `every thigh as long as the first: ${l} against ${thighs[0]}`);
   viewer.close();
   // the newer subprotocol name
   const sdk = await Viewer.connect(`ws://127.0.0.1:${server.port}/foxglove`, { protocols: ["foxglove.sdk.v1"] });

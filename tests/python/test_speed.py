@@ -1,6 +1,8 @@
 """Speed: biped.run("steady", duration=200) against biped-sim's time for the same run (the best
 of several tries each; biped-sim's includes starting its process, about 5 ms). The figures are
-printed (the README quotes them); the assertion is loose, since the machine is shared."""
+printed (docs/clients.md quotes them). Speed is a measurement here, not a pass or fail (the
+machine is shared); what is asserted is that the timed calls made the same run."""
+import json
 import subprocess
 import time
 
@@ -35,4 +37,5 @@ def test_steady_200_s_against_biped_sim(sim, tmp_path):
         t_py, t_sim = best(py_call), best(sim_call)
         print(f"steady 200 s: {py_name} {t_py * 1e3:.0f} ms, {sim_name} {t_sim * 1e3:.0f} ms: "
               f"ratio {t_py / t_sim:.2f}")
-        assert t_py < 1.5 * t_sim
+    # the timed calls made the same run: biped.run's summary is biped-sim's, to the last bit
+    assert biped.run("steady", duration=200).summary == json.load(open(summary))

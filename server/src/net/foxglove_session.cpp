@@ -32,6 +32,10 @@ biped::Frame core_frame(const v1::Frame& f) {
   out.phase = f.phase() == v1::PHASE_STANCE ? Phase::kStance : Phase::kFlight;
   out.stance_leg = f.stance_leg() == 0 || f.stance_leg() == 1 ? f.stance_leg() : -1;
   if (out.stance_leg >= 0) out.foot[out.stance_leg] = vec(f.stance_foot());
+  if (f.knee_size() == 2) {  // a model with knees: each leg drawn through its knee
+    out.has_knees = true;
+    for (int leg = 0; leg < 2; ++leg) out.knee[leg] = vec(f.knee(leg));
+  }
   out.grf = vec(f.grf());
   out.eri = f.eri();
   out.steps = static_cast<int>(f.steps());
