@@ -191,8 +191,8 @@ class Viewer {
   received(sub) { return this.messages.get(sub) ?? []; }
 
   async call(name, request) {
-    const s = this.services.get(name);
-    assert.ok(s, `service ${name} advertised`);
+    // a call right after connecting waits for the services' advertisement
+    const s = await this.until(() => this.services.get(name), `service ${name} advertised`);
     const callId = (this.nextCall = (this.nextCall ?? 0) + 1);
     const data = s.requestType.encode(s.requestType.fromObject(request)).finish();
     this.client.sendServiceCallRequest({ serviceId: s.id, callId, encoding: "protobuf", data });
