@@ -96,6 +96,33 @@ double grf_leg_angle(const Vec2& grf, double a) {
   return std::abs(std::atan2(cross, axis.dot(grf)));
 }
 
+/// Illinois root finding (regula falsi with the stale end's value halved) for the first time in
+/// (0, b] where g falls to zero: g(0) = fa > 0, g(b) = fb <= 0, at most 80 trials, until the
+/// bracket is narrower than `width`. Returns the bracket's right end, or a trial within 1e-13 of
+/// zero (close enough: taken on whichever side it fell).
+template <class G>
+double illinois_root(double fa, double b, double fb, double width, G&& g) {
+  double a = 0.0;
+  int side = 0;
+  for (int iter = 0; iter < 80 && b - a > width; ++iter) {
+    const double c = b - fb * (b - a) / (fb - fa);
+    const double fc = g(c);
+    if (fc <= 0.0) {
+      b = c;
+      fb = fc;
+      if (side == -1) fa *= 0.5;
+      side = -1;
+    } else {
+      a = c;
+      fa = fc;
+      if (side == 1) fb *= 0.5;
+      side = 1;
+    }
+    if (std::abs(fc) < 1e-13) return c;
+  }
+  return b;
+}
+
 }  // namespace
 
 Simulation::Simulation(std::shared_ptr<const Model> model, RunConfig config,
@@ -353,32 +380,15 @@ void Simulation::take_step(double t_goal) {
     for (int k = 0; k < kSlots; ++k) {
       const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
       if (!((g0[k] > 0.0 || rest_start) && g1[k] <= 0.0)) continue;
-      // Illinois root finding on g_k(step(y0, tau)), each trial a real step from y0
-      double a = 0.0, fa = rest_start ? std::max(-g1[k], 1e-300) : g0[k], b = step, fb = g1[k];
-      int side = 0;
-      for (int iter = 0; iter < 80 && b - a > 1e-14 * std::max(1.0, state_.t); ++iter) {
-        const double c = b - fb * (b - a) / (fb - fa);
-        Y yc;
-        integrate(y0, state_.t, c, yc, nullptr);
-        std::array<double, kEventSlots> gc;
-        event_values(yc, state_.t + c, gc);
-        const double fc = gc[k];
-        if (fc <= 0.0) {
-          b = c;
-          fb = fc;
-          if (side == -1) fa *= 0.5;
-          side = -1;
-        } else {
-          a = c;
-          fa = fc;
-          if (side == 1) fb *= 0.5;
-          side = 1;
-        }
-        if (std::abs(fc) < 1e-13) {
-          b = c;  // close enough: take this trial, on whichever side it fell
-          break;
-        }
-      }
+      // g_k(step(y0, tau)), each trial a real step from y0
+      const double b = illinois_root(rest_start ? std::max(-g1[k], 1e-300) : g0[k], step, g1[k],
+                                     1e-14 * std::max(1.0, state_.t), [&](double c) {
+                                       Y yc;
+                                       integrate(y0, state_.t, c, yc, nullptr);
+                                       std::array<double, kEventSlots> gc;
+                                       event_values(yc, state_.t + c, gc);
+                                       return gc[k];
+                                     });
       if (b < tau_event || which < 0) {
         tau_event = b;
         which = k;
@@ -470,32 +480,15 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
   for (int k = 0; k < kSlots; ++k) {
     const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
     if (!((g0[k] > 0.0 || rest_start) && p.g1[k] <= 0.0)) continue;
-    // Illinois root finding on g_k along the step's dense output
-    double a = 0.0, fa = rest_start ? std::max(-p.g1[k], 1e-300) : g0[k], b = p.h, fb = p.g1[k];
-    int side = 0;
-    for (int iter = 0; iter < 80 && b - a > 1e-14 * std::max(1.0, state_.t); ++iter) {
-      const double c = b - fb * (b - a) / (fb - fa);
-      Y yc;
-      dense_state(p, c / p.h, yc);
-      std::array<double, kEventSlots> gc;
-      event_values(yc, p.t0 + c, gc);
-      const double fc = gc[k];
-      if (fc <= 0.0) {
-        b = c;
-        fb = fc;
-        if (side == -1) fa *= 0.5;
-        side = -1;
-      } else {
-        a = c;
-        fa = fc;
-        if (side == 1) fb *= 0.5;
-        side = 1;
-      }
-      if (std::abs(fc) < 1e-13) {
-        b = c;
-        break;
-      }
-    }
+    // g_k along the step's dense output
+    const double b = illinois_root(rest_start ? std::max(-p.g1[k], 1e-300) : g0[k], p.h, p.g1[k],
+                                   1e-14 * std::max(1.0, state_.t), [&](double c) {
+                                     Y yc;
+                                     dense_state(p, c / p.h, yc);
+                                     std::array<double, kEventSlots> gc;
+                                     event_values(yc, p.t0 + c, gc);
+                                     return gc[k];
+                                   });
     if (b < tau_event || which < 0) {
       tau_event = b;
       which = k;
