@@ -1,34 +1,22 @@
 // Shared fixtures of the browser tests: a real biped-server process on a loopback port, a
 // WebSocket API client (to check what the page did, through the API), Debian's Chromium through
 // playwright-core, and screenshots kept as test artefacts.
-import { spawn } from "node:child_process";
-import { mkdtempSync, mkdirSync, readFileSync, existsSync, rmSync } from "node:fs";
+import { mkdtempSync, mkdirSync, existsSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join, resolve, dirname } from "node:path";
 import { fileURLToPath } from "node:url";
+import { serverPath, sleep, startServer as startBipedServer, waitFor as pollUntil, webRoot } from "../support/server.mjs";
 const { default: WebSocket } = await import("ws").catch(() => ({ default: null }));
 const { chromium } = await import("playwright-core").catch(() => ({ chromium: null }));
 
 const here = dirname(fileURLToPath(import.meta.url));
-export const serverPath = process.env.BIPED_SERVER_PATH || resolve(here, "../../build/server/biped-server");
-export const webRoot = process.env.BIPED_WEB_ROOT || resolve(here, "../../web");
+export { serverPath, webRoot, sleep };
 export const chromiumPath = process.env.BIPED_CHROMIUM || "/usr/bin/chromium";
 export const artifactDir = process.env.BIPED_BROWSER_ARTIFACTS || resolve(here, "artifacts");
 mkdirSync(artifactDir, { recursive: true });
 
-export const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
-
-/** Polls `probe` (async, returns a truthy value when done) until it succeeds or `timeoutMs` passes. */
-export async function waitFor(probe, { timeoutMs = 15000, intervalMs = 100, what = "condition" } = {}) {
-  const deadline = Date.now() + timeoutMs;
-  let last;
-  for (;;) {
-    try { last = await probe(); } catch (error) { last = error; }
-    if (last && !(last instanceof Error)) return last;
-    if (Date.now() > deadline) throw new Error(`timed out waiting for ${what}${last instanceof Error ? `: ${last.message}` : ""}`);
-    await sleep(intervalMs);
-  }
-}
+/** Polls `probe` until it returns a truthy value (../support/server.mjs), by default for 15 s. */
+export const waitFor = (probe, options = {}) => pollUntil(probe, { timeoutMs: 15000, intervalMs: 100, ...options });
 
 /** What must be installed before the suite can run, with the command that installs it. */
 export function checkPrerequisites() {
@@ -41,42 +29,8 @@ export function checkPrerequisites() {
   if (missing.length) throw new Error(missing.join("\n"));
 }
 
-/**
- * Starts biped-server; `port` 0 picks a free one; `args` are further flags (e.g. ["--token", t]).
- * The access settings come only from `args`, never from the environment. Resolves once it
- * answers /healthz.
- */
-export async function startServer({ port = 0, args = [] } = {}) {
-  if (!existsSync(serverPath)) throw new Error(`biped-server not found at ${serverPath} (set BIPED_SERVER_PATH)`);
-  const dir = mkdtempSync(join(tmpdir(), "biped-browser-"));
-  const portFile = join(dir, "port");
-  const env = { ...process.env };
-  for (const name of ["BIPED_TOKEN", "BIPED_TOKEN_FILE", "BIPED_ALLOWED_ORIGINS"]) delete env[name];
-  const child = spawn(serverPath, ["--port", String(port), "--port-file", portFile, "--web-root", webRoot,
-                                   "--demo-run", "true", "--log-level", "warn", "--shutdown-timeout", "2", ...args],
-                      { stdio: ["ignore", "inherit", "inherit"], env });
-  let exited = false;
-  child.on("exit", () => { exited = true; });
-  const bound = await waitFor(() => {
-    if (exited) throw new Error("biped-server exited during start-up");
-    return existsSync(portFile) && Number(readFileSync(portFile, "utf8").trim());
-  }, { what: "biped-server's port file" });
-  await waitFor(async () => (await fetch(`http://127.0.0.1:${bound}/healthz`)).ok, { what: "/healthz" });
-  return {
-    port: bound,
-    url: `http://127.0.0.1:${bound}/`,
-    async stop() {
-      if (exited) return;
-      const gone = new Promise((r) => child.once("exit", r));
-      child.kill("SIGTERM");
-      let timer;
-      await Promise.race([gone, new Promise((r) => { timer = setTimeout(r, 8000); })]);
-      clearTimeout(timer);
-      if (!exited) { child.kill("SIGKILL"); await gone; }
-      rmSync(dir, { recursive: true, force: true });
-    },
-  };
-}
+/** Starts biped-server with the demo run (../support/server.mjs); `args` are further flags. */
+export const startServer = ({ port = 0, args = [] } = {}) => startBipedServer({ port, demoRun: true, args });
 
 /** A JSON client of the WebSocket API, as a script would use it. */
 export class ApiClient {

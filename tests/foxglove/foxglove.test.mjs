@@ -10,8 +10,7 @@
 
 import { test, after } from "node:test";
 import assert from "node:assert/strict";
-import { spawn } from "node:child_process";
-import { existsSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
+import { mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import http from "node:http";
 import net from "node:net";
 import { tmpdir } from "node:os";
@@ -22,10 +21,10 @@ import protobuf from "protobufjs";
 import descriptor from "protobufjs/ext/descriptor/index.js";
 import WebSocket from "ws";
 
+import { startServer as startBipedServer, waitFor } from "../support/server.mjs";
+
 const { FoxgloveClient } = wsProtocol;
 
-const serverPath = process.env.BIPED_SERVER_PATH ?? "../../build/server/biped-server";
-const webRoot = process.env.BIPED_WEB_ROOT ?? "../../web";
 const work = mkdtempSync(join(tmpdir(), "biped-foxglove-"));
 const servers = [];
 after(async () => {
@@ -40,20 +39,6 @@ writeFileSync(tokenFile, `${token}\n`);
 // ---------------------------------------------------------------------------------------------
 // the server
 
-async function waitFor(probe, what, timeoutMs = 20000) {
-  const deadline = Date.now() + timeoutMs;
-  for (;;) {
-    try {
-      const v = await probe();
-      if (v) return v;
-    } catch (e) {
-      if (Date.now() > deadline) throw e;
-    }
-    if (Date.now() > deadline) throw new Error(`timed out waiting for ${what}`);
-    await new Promise((r) => setTimeout(r, 20));
-  }
-}
-
 async function freePort() {
   return new Promise((resolve, reject) => {
     const s = net.createServer();
@@ -65,33 +50,11 @@ async function freePort() {
   });
 }
 
-async function startServer(args = []) {
-  const dir = mkdtempSync(join(work, "server-"));
-  const portFile = join(dir, "port");
-  const env = { ...process.env };
-  for (const name of ["BIPED_TOKEN", "BIPED_TOKEN_FILE", "BIPED_ALLOWED_ORIGINS", "BIPED_DATA_DIR"]) delete env[name];
-  const child = spawn(serverPath, ["--port", "0", "--port-file", portFile, "--web-root", webRoot, "--demo-run", "false",
-                                   "--log-level", "warn", "--token-file", tokenFile, ...args],
-                      { stdio: ["ignore", "inherit", "inherit"], env });
-  let exited = false;
-  child.on("exit", () => { exited = true; });
-  const port = await waitFor(() => {
-    if (exited) throw new Error("biped-server exited during start-up");
-    return existsSync(portFile) && Number(readFileSync(portFile, "utf8").trim());
-  }, "the port file");
-  const server = {
-    port,
-    alive: () => !exited,
-    async stop() {
-      if (exited) return;
-      const gone = new Promise((r) => child.once("exit", r));
-      child.kill("SIGTERM");
-      await gone;
-    },
-  };
+const startServer = async (args = []) => {
+  const server = await startBipedServer({ args: ["--token-file", tokenFile, ...args] });
   servers.push(server);
   return server;
-}
+};
 
 function get(port, path) {
   return new Promise((resolve, reject) => {
@@ -172,7 +135,7 @@ class Viewer {
     return waitFor(() => {
       if (this.closed) throw new Error(`the connection closed while waiting for ${what}`);
       return probe();
-    }, what, timeoutMs);
+    }, { what, timeoutMs, intervalMs: 20 });
   }
 
   channel(runId, name) {

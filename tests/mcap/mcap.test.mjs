@@ -9,8 +9,8 @@
 
 import { test, after } from "node:test";
 import assert from "node:assert/strict";
-import { spawn, execFileSync } from "node:child_process";
-import { existsSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
+import { execFileSync } from "node:child_process";
+import { mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
 import http from "node:http";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
@@ -22,9 +22,9 @@ import protobuf from "protobufjs";
 import descriptor from "protobufjs/ext/descriptor/index.js";
 import WebSocket from "ws";
 
+import { startServer as startBipedServer, waitFor } from "../support/server.mjs";
+
 const simPath = process.env.BIPED_SIM_PATH ?? "../../build/core/biped-sim";
-const serverPath = process.env.BIPED_SERVER_PATH ?? "../../build/server/biped-server";
-const webRoot = process.env.BIPED_WEB_ROOT ?? "../../web";
 const work = mkdtempSync(join(tmpdir(), "biped-mcap-"));
 after(() => rmSync(work, { recursive: true, force: true }));
 const decompressHandlers = await loadDecompressHandlers();
@@ -185,43 +185,7 @@ function expectScene(byTopic, lastTick) {
 // ---------------------------------------------------------------------------------------------
 // the server
 
-async function waitFor(probe, what, timeoutMs = 20000) {
-  const deadline = Date.now() + timeoutMs;
-  for (;;) {
-    try {
-      const v = await probe();
-      if (v) return v;
-    } catch (e) {
-      if (Date.now() > deadline) throw e;
-    }
-    if (Date.now() > deadline) throw new Error(`timed out waiting for ${what}`);
-    await new Promise((r) => setTimeout(r, 50));
-  }
-}
-
-async function startServer(args) {
-  const dir = mkdtempSync(join(work, "server-"));
-  const portFile = join(dir, "port");
-  const env = { ...process.env };
-  for (const name of ["BIPED_TOKEN", "BIPED_TOKEN_FILE", "BIPED_ALLOWED_ORIGINS", "BIPED_DATA_DIR"]) delete env[name];
-  const child = spawn(serverPath, ["--port", "0", "--port-file", portFile, "--web-root", webRoot, "--demo-run", "false",
-                                   "--log-level", "warn", ...args], { stdio: ["ignore", "inherit", "inherit"], env });
-  let exited = false;
-  child.on("exit", () => { exited = true; });
-  const port = await waitFor(() => {
-    if (exited) throw new Error("biped-server exited during start-up");
-    return existsSync(portFile) && Number(readFileSync(portFile, "utf8").trim());
-  }, "the port file");
-  return {
-    port,
-    async kill9() {
-      if (exited) return;
-      const gone = new Promise((r) => child.once("exit", r));
-      child.kill("SIGKILL");
-      await gone;
-    },
-  };
-}
+const startServer = (args) => startBipedServer({ args });
 
 class Api {
   static async connect(port, token) {
@@ -280,7 +244,7 @@ async function finishedRun(api, extra = {}) {
   await waitFor(async () => {
     const r = (await api.request("getRun", { runId: id })).run.run;
     return r.status === "RUN_STATUS_FINISHED" || r.status === "RUN_STATUS_FALLEN";
-  }, `run ${id} to end`);
+  }, { what: `run ${id} to end` });
   return id;
 }
 
