@@ -283,7 +283,7 @@ RunResult run_one(const std::shared_ptr<const biped::Model>& model, const biped:
                   std::ostream* csv, McapFile* mcap, bool events) {
   biped::Run run(model, biped::make_run_spec(sc, config), changes);
   // the 1 kHz output grid: a row at every tick, the first and the last included
-  if (csv != nullptr) *csv << biped::io::csv_header() << '\n';
+  if (csv != nullptr) *csv << biped::io::csv_header(run.frame().has_knees) << '\n';
   for (;;) {
     if (csv != nullptr) *csv << biped::io::csv_row(run.frame(), run.landing_leg()) << '\n';
     if (mcap != nullptr) mcap->record(run);

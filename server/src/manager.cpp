@@ -139,7 +139,7 @@ struct Manager::Impl {
 
   void start_recording(LiveRun& r, const v1::CreateRunRequest& req) {
     nlohmann::json header = {
-        {"format", recording::kFormat},
+        {"format", recording::kFormatWithoutKnees},  // the writer raises it for rows with knees
         {"run_id", r.id},
         {"server_instance_id", instance_id},
         {"created_unix_s", unix_now()},

@@ -9,7 +9,9 @@
 #include <nmmintrin.h>
 #endif
 
+#include <algorithm>
 #include <bit>
+#include <cassert>
 #include <cerrno>
 #include <cmath>
 #include <cstring>
@@ -64,7 +66,7 @@ std::uint64_t get_u64(const char* p) {
   return v;
 }
 
-constexpr size_t kRowBytes = sizeof(double) * Row::kFields;
+constexpr size_t row_bytes(int fields) { return sizeof(double) * static_cast<size_t>(fields); }
 constexpr size_t kTrajectoryHead = 8 + 4;  // first tick, row count
 
 nlohmann::json number_or_null(double v) {
@@ -159,7 +161,13 @@ Row Row::from(const Frame& f, int landing_leg) {
          f.grf.y(),
          f.eri,
          f.hip.x(),
-         f.hip.y()};
+         f.hip.y(),
+         f.knee[0].x(),
+         f.knee[0].y(),
+         f.knee[1].x(),
+         f.knee[1].y()};
+  r.fields = f.has_knees ? kKneeFields : kFields;
+  if (!f.has_knees) std::fill(r.v.begin() + kFields, r.v.end(), 0.0);
   return r;
 }
 
@@ -179,6 +187,11 @@ Frame Row::frame() const {
   f.grf = Vec2(v[13], v[14]);
   f.eri = v[15];
   f.hip = Vec2(v[16], v[17]);
+  if (has_knees()) {
+    f.has_knees = true;
+    f.knee[0] = Vec2(v[18], v[19]);
+    f.knee[1] = Vec2(v[20], v[21]);
+  }
   return f;
 }
 
@@ -193,18 +206,26 @@ bool Row::plausible() const {
 
 bool Row::operator==(const Row& other) const {
   // bit for bit: a NaN equals the same NaN, and -0 differs from +0
-  return std::memcmp(v.data(), other.v.data(), kRowBytes) == 0;
+  return fields == other.fields && std::memcmp(v.data(), other.v.data(), row_bytes(fields)) == 0;
 }
 
 // ---- writer ----
 
 Writer::Writer(std::filesystem::path path, const nlohmann::json& header, const Frame& first,
                int landing_leg)
-    : path_(std::move(path)) {
+    : path_(std::move(path)), row_fields_(first.has_knees ? Row::kKneeFields : Row::kFields) {
   fd_ = ::open(path_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_APPEND | O_CLOEXEC, 0644);
   if (fd_ < 0) throw std::system_error(errno, std::generic_category(), "cannot create " + path_.string());
   out_.append(kMagic);
-  stage(RecordType::kHeader, header.dump());
+  if (row_fields_ == Row::kFields) {
+    stage(RecordType::kHeader, header.dump());
+  } else {
+    // rows with the knees: a reader learns their width from the header
+    nlohmann::json with_knees = header;
+    with_knees["format"] = kFormat;
+    with_knees["row_fields"] = row_fields_;
+    stage(RecordType::kHeader, with_knees.dump());
+  }
   row(first, landing_leg);
   stage_rows();
   write_staged();
@@ -285,14 +306,15 @@ void Writer::row(const Frame& frame, int landing_leg) {
   if (failed_ || (max_rows_ >= 0 && rows_ >= max_rows_)) return;
   if (batch_rows_ == 0) {
     // frame (length, crc) to fill in, type, first tick, row count to fill in
-    batch_.reserve(8 + 1 + kTrajectoryHead + kRowsPerRecord * kRowBytes);
+    batch_.reserve(8 + 1 + kTrajectoryHead + kRowsPerRecord * row_bytes(row_fields_));
     batch_.assign(8, '\0');
     batch_ += static_cast<char>(RecordType::kTrajectory);
     put_u64(batch_, static_cast<std::uint64_t>(batch_first_));
     put_u32(batch_, 0);
   }
   const Row r = Row::from(frame, landing_leg);
-  batch_.append(reinterpret_cast<const char*>(r.v.data()), kRowBytes);
+  assert(r.fields == row_fields_ && "a run's frames all have knees or none");
+  batch_.append(reinterpret_cast<const char*>(r.v.data()), row_bytes(row_fields_));
   ++batch_rows_;
   ++rows_;
   if (batch_rows_ >= kRowsPerRecord) {
@@ -454,6 +476,16 @@ class Parser {
                 std::to_string(kFormat) + ")";
           return false;
         }
+        // rows with the knees (format 3) say so; every older file has rows without
+        if (const auto fields = j.find("row_fields"); fields != j.end()) {
+          if (!fields->is_number_integer() ||
+              (fields->get<long>() != Row::kFields && fields->get<long>() != Row::kKneeFields)) {
+            why = "is a header with row_fields " + fields->dump() + " (this server reads " +
+                  std::to_string(Row::kFields) + " or " + std::to_string(Row::kKneeFields) + ")";
+            return false;
+          }
+          row_fields_ = static_cast<int>(fields->get<long>());
+        }
         out_.header = std::move(j);
         return true;
       }
@@ -511,7 +543,8 @@ class Parser {
     }
     const std::uint64_t first = get_u64(body.data());
     const std::uint32_t count = get_u32(body.data() + 8);
-    if (body.size() != kTrajectoryHead + static_cast<std::uint64_t>(count) * kRowBytes) {
+    const size_t bytes = row_bytes(row_fields_);
+    if (body.size() != kTrajectoryHead + static_cast<std::uint64_t>(count) * bytes) {
       why = "is a trajectory record whose size does not match its " + std::to_string(count) + " rows";
       return false;
     }
@@ -525,7 +558,8 @@ class Parser {
     }
     for (std::uint32_t i = 0; i < count; ++i) {
       Row r;
-      std::memcpy(r.v.data(), body.data() + kTrajectoryHead + i * kRowBytes, kRowBytes);
+      r.fields = row_fields_;
+      std::memcpy(r.v.data(), body.data() + kTrajectoryHead + i * bytes, bytes);
       if (!r.plausible()) {
         why = "holds an impossible row (tick " + std::to_string(first + i) + ")";
         return false;
@@ -556,6 +590,7 @@ class Parser {
   std::string_view bytes_;
   bool keep_rows_;
   Recording& out_;
+  int row_fields_ = Row::kFields;  // as the header says
   std::vector<Row> pending_;
   std::vector<double> ring_;  // CM x of the last kRing rows, by row % kRing
   std::vector<double> t_ring_;

@@ -268,6 +268,11 @@ test("the step table shows the last steps newest on top, headed with the server'
   assert.equal(await cell("eri"), step.eri.toFixed(3));
   assert.equal(await cell("t_contact"), step.tContact.toFixed(3));
   assert.equal(await cell("leg"), String(step.leg ?? 0));
+  // the share of the stance's ground force across the leg: a column of its own, as the stream has it
+  assert.equal(metric("grf_off_axis_share").jsonName, "grfOffAxisShare");
+  assert.equal(await table.locator('th[data-column="grf_off_axis_share"]').getAttribute("title"), metric("grf_off_axis_share").description);
+  assert.ok(step.grfOffAxisShare > 0 && step.grfOffAxisShare < 0.2, `off-axis share ${step.grfOffAxisShare}`);
+  assert.equal(await cell("grf_off_axis_share"), step.grfOffAxisShare.toFixed(3));
   assert.ok(step.etaMeasured > 0.7 && step.etaMeasured < 1.05, `eta measured ${step.etaMeasured}`);
   // newest on top, every step the pane has seen
   const indices = (await table.locator("tbody tr").evaluateAll((rows) => rows.map((r) => Number(r.dataset.index))));
@@ -1065,6 +1070,54 @@ describe("a past the server does not replay: a run too long for it, a run kept o
       assert.match(await pane.locator('[data-field="status"]').textContent(), /finished/);
       assert.equal(await pane.locator(`[data-step-table] tbody tr[data-index="${run.lastStep.index}"]`).count(), 1, "its last step in the table");
       await snap(pane, "14-recording");
+      assert.deepEqual(tab.consoleErrors, [], "no console errors");
+    } finally {
+      await tab.page.close();
+      recorderApi.close();
+      await recorder.stop();
+      rmSync(dataDir, { recursive: true, force: true });
+    }
+  });
+
+  test("an articulated run kept only as a recording keeps its knees: scrubbed back, the knees are the live run's", async () => {
+    const dataDir = mkdtempSync(join(tmpdir(), "biped-browser-data-"));
+    let recorder = await startServer({ args: ["--data-dir", dataDir] });
+    let recorderApi = await ApiClient.connect(recorder.port);
+    const tab = await viewer.newTab();
+    try {
+      const created = await recorderApi.request("createRun", { scenario: "steady", durationS: 2, pacing: "PACING_AS_FAST_AS_POSSIBLE", params: [
+        { key: "model", text: "articulated" }, { key: "length_kp", number: 20000 }, { key: "length_kd", number: 600 },
+        { key: "touchdown_length", number: 0.78 }] });
+      const runId = created.runCreated.run.runId;
+      await waitFor(async () => (await recorderApi.getRun(runId)).status === "RUN_STATUS_FINISHED", { what: "the 2 s run to finish" });
+      // the run's own frames, from its whole past as the server replays it
+      const sub = await recorderApi.subscribe(runId, 100, { fromSimTime: 0 });
+      const live = await waitFor(() => { const f = sub.frames(); return f.length >= 201 && f; }, { what: "the run's 201 frames" });
+      recorderApi.close();
+      await recorder.stop();
+      recorder = await startServer({ args: ["--data-dir", dataDir] });
+      recorderApi = await ApiClient.connect(recorder.port);
+      await tab.page.goto(`${recorder.url}?run=${runId}`);
+      const pane = tab.page.locator("#pane-a");
+      await waitFor(async () => (await pane.getAttribute("data-run-id")) === runId && (await pane.getAttribute("data-history")) === "recording",
+                    { what: "the recording shown" });
+      await waitFor(async () => { const v = await plotState("a", "velocity", tab.page); return v.last >= 2 - 1e-9 && v; }, { what: "the recording plotted" });
+      const scrubber = pane.locator("input[data-scrub]");
+      await waitFor(async () => !(await scrubber.isDisabled()), { what: "the scrubber usable" });
+      for (const t of [0.37, 1.23, 1.81]) {
+        await scrubber.evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event("input", { bubbles: true })); }, t);
+        const at = await waitFor(async () => { const d = await drawn("a", tab.page); return d?.scrubbed && Math.abs(d.simTime - t) < 0.006 && d; },
+                                 { what: `the runner drawn at ${t} s` });
+        const want = live.find((f) => Math.abs(f.simTime - at.simTime) < 1e-9);
+        assert.ok(want, `a live frame at ${at.simTime} s`);
+        assert.equal(at.knees?.length, 2, `both knees at ${at.simTime} s`);
+        assert.ok(at.kneesPx?.[0] && at.kneesPx?.[1], "both knees drawn");
+        for (let leg = 0; leg < 2; ++leg) {
+          // the CSV's nine significant digits
+          assert.ok(Math.abs(at.knees[leg].x - want.knee[leg].x) < 1e-6 && Math.abs(at.knees[leg].z - want.knee[leg].z) < 1e-6,
+                    `knee ${leg} at ${at.simTime} s: ${JSON.stringify(at.knees[leg])} against the live ${JSON.stringify(want.knee[leg])}`);
+        }
+      }
       assert.deepEqual(tab.consoleErrors, [], "no console errors");
     } finally {
       await tab.page.close();

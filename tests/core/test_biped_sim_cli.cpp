@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <array>
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <sstream>
@@ -88,6 +89,49 @@ TEST(BipedSimCli, RunWritesCsvAndSummary) {
                           "t_flight", "max_grf_leg_angle"}) {
     EXPECT_TRUE(j["steps"][0].contains(key)) << key;
   }
+}
+
+// A model with knees writes the knees' four columns after the others, each knee a thigh's length
+// from the hip and a shank's from its foot; a telescoping run's header is the 20 columns as ever.
+TEST(BipedSimCli, AnArticulatedRunsCsvHasItsKnees) {
+  const std::string plain = testing::TempDir() + "/plain.csv";
+  ASSERT_EQ(run("run steady --duration 0.2 --csv " + plain).code, 0);
+  std::string header;
+  std::istringstream plain_rows(slurp(plain));
+  std::getline(plain_rows, header);
+  EXPECT_EQ(header, "t,x,z,vx,vz,pitch,phase,stance_leg,leg_angle,leg_length,grf_x,grf_z,eri,"
+                    "hip_x,hip_z,angle_0,angle_1,length_0,length_1,slide");
+  const std::string csv = testing::TempDir() + "/articulated.csv";
+  const Result r = run("run steady --duration 1.5 --set model=articulated --set length_kp=20000 "
+                       "--set length_kd=600 --set touchdown_length=0.78 --csv " + csv);
+  ASSERT_EQ(r.code, 0) << r.output;
+  std::istringstream rows(slurp(csv));
+  std::getline(rows, header);
+  EXPECT_EQ(header, "t,x,z,vx,vz,pitch,phase,stance_leg,leg_angle,leg_length,grf_x,grf_z,eri,"
+                    "hip_x,hip_z,angle_0,angle_1,length_0,length_1,slide,knee_x_0,knee_z_0,knee_x_1,knee_z_1");
+  // Table I's leg split by Winter's ratios (docs/model.md)
+  const double thigh = 0.4054, shank = 0.4070;
+  std::string line;
+  int count = 0, stance = 0;
+  while (std::getline(rows, line)) {
+    std::vector<std::string> v;
+    std::istringstream cells(line);
+    for (std::string c; std::getline(cells, c, ',');) v.push_back(c);
+    ASSERT_EQ(v.size(), 24u) << line;
+    const double hx = std::stod(v[13]), hz = std::stod(v[14]);
+    for (int leg = 0; leg < 2; ++leg) {
+      const double angle = std::stod(v[15 + static_cast<size_t>(leg)]);
+      const double length = std::stod(v[17 + static_cast<size_t>(leg)]);
+      const double kx = std::stod(v[20 + 2 * static_cast<size_t>(leg)]), kz = std::stod(v[21 + 2 * static_cast<size_t>(leg)]);
+      const double fx = hx + length * std::sin(angle), fz = hz - length * std::cos(angle);
+      ASSERT_NEAR(std::hypot(kx - hx, kz - hz), thigh, 1e-4) << line;
+      ASSERT_NEAR(std::hypot(fx - kx, fz - kz), shank, 1e-4) << line;
+    }
+    stance += v[6] == "stance";
+    ++count;
+  }
+  EXPECT_EQ(count, 1501);
+  EXPECT_GT(stance, 100);
 }
 
 TEST(BipedSimCli, APushIsTwoChangesAndItsWorkIsInTheEnergy) {

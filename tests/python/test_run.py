@@ -61,6 +61,24 @@ def test_scenario_schedule_and_push_equal_biped_sim(sim, tmp_path):
     assert_same_run(r, csv_bytes, summary)
 
 
+def test_articulated_run_has_its_knees_and_equals_biped_sim(sim, tmp_path):
+    # a model with knees: the knees' four columns after the others, as biped-sim writes them
+    knobs = {"length_kp": 20000, "length_kd": 600, "touchdown_length": 0.78}
+    flags = [a for k, v in knobs.items() for a in ("--set", f"{k}={v}")]
+    csv_bytes, summary = sim_run(sim, tmp_path, "steady", "--duration", "2", "--set", "model=articulated", *flags)
+    r = biped.run("steady", duration=2, model="articulated", **knobs)
+    assert_same_run(r, csv_bytes, summary)
+    names = list(r.trajectory)
+    assert names[-5:] == ["slide", "knee_x_0", "knee_z_0", "knee_x_1", "knee_z_1"]
+    # each knee is a thigh's length from the hip (Table I's leg split by Winter's ratios)
+    for leg in (0, 1):
+        thigh = np.hypot(r.trajectory[f"knee_x_{leg}"] - r.trajectory["hip_x"],
+                         r.trajectory[f"knee_z_{leg}"] - r.trajectory["hip_z"])
+        np.testing.assert_allclose(thigh, 0.4054, atol=1e-4)
+    # a telescoping run keeps its 20 columns
+    assert len(biped.run("steady", duration=0.1).trajectory) == 20
+
+
 def test_scenario_default_duration(sim, tmp_path):
     csv_bytes, summary = sim_run(sim, tmp_path, "no-extension")
     r = biped.run("no-extension")

@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <map>
 #include <sstream>
 #include <string>
@@ -133,6 +134,63 @@ TEST(History, ThePastThenTheLiveStreamWithNoGapNoDuplicateAndAsDownloaded) {
   owner.request(control("x", run, v1::CONTROL_ACTION_PAUSE), Encoding::kJson);
   const std::vector<std::string> rows = csv_rows(server.port(), run);
   expect_frames_are_rows(s.frames, rows);
+}
+
+// A model with knees: the past replayed to a late subscriber has, frame for frame, the knees the
+// live frames had, and the trajectory download ends each row with the same knees.
+TEST(History, AnArticulatedRunsPastHasTheKneesOfItsLiveFrames) {
+  RunningServer server;
+  WsClient owner(server.port());
+  v1::ClientMessage create = create_run("c", 0.0, v1::PACING_REALTIME);
+  const std::vector<std::pair<const char*, double>> numbers = {
+      {"length_kp", 20000.0}, {"length_kd", 600.0}, {"touchdown_length", 0.78}};
+  auto* model = create.mutable_create_run()->add_params();
+  model->set_key("model");
+  model->set_text("articulated");
+  for (const auto& [key, value] : numbers) {
+    auto* p = create.mutable_create_run()->add_params();
+    p->set_key(key);
+    p->set_number(value);
+  }
+  const v1::ServerMessage created = owner.request(create, Encoding::kJson);
+  ASSERT_TRUE(created.has_run_created()) << created.DebugString();
+  const std::string run = created.run_created().run().run_id();
+  WsClient live(server.port());
+  ASSERT_TRUE(live.request(subscribe("l", run, 100.0), Encoding::kBinary).has_subscribed());
+  Stream now;
+  read_into(live, now, 30s, [](const Stream& x) { return !x.frames.empty() && x.frames.back().sim_time() > 1.2; });
+  WsClient late(server.port());
+  ASSERT_TRUE(late.request(subscribe_past("s", run, 100.0, 0.0), Encoding::kBinary).has_subscribed());
+  Stream past;
+  read_into(late, past, 60s, [](const Stream& x) { return x.history_end_at >= 0; });
+  ASSERT_GE(past.history_end_at, 0) << "no HISTORY_END";
+  owner.request(control("x", run, v1::CONTROL_ACTION_PAUSE), Encoding::kJson);
+  std::map<std::uint32_t, const v1::Frame*> by_seq;
+  for (const v1::Frame& f : now.frames) by_seq[f.seq()] = &f;
+  const std::vector<std::string> rows = csv_rows(server.port(), run);
+  int compared = 0;
+  for (int i = 0; i < past.history_end_at; ++i) {
+    const v1::Frame& f = past.frames[static_cast<std::size_t>(i)];
+    ASSERT_EQ(f.knee_size(), 2) << "a past frame at t = " << f.sim_time() << " without its knees";
+    // the download's row at this tick ends with these knees
+    const std::size_t tick = static_cast<std::size_t>(std::lround(f.sim_time() * 1000.0));
+    ASSERT_LT(tick, rows.size());
+    char knees[200];
+    std::snprintf(knees, sizeof knees, ",%.9g,%.9g,%.9g,%.9g", f.knee(0).x(), f.knee(0).z(), f.knee(1).x(), f.knee(1).z());
+    const std::string& row = rows[tick];
+    ASSERT_GE(row.size(), std::strlen(knees));
+    ASSERT_EQ(row.substr(row.size() - std::strlen(knees)), knees) << "at t = " << f.sim_time();
+    const auto at = by_seq.find(f.seq());
+    if (at == by_seq.end()) continue;
+    const v1::Frame& l = *at->second;
+    ASSERT_EQ(l.knee_size(), 2);
+    for (int leg = 0; leg < 2; ++leg) {
+      ASSERT_EQ(f.knee(leg).x(), l.knee(leg).x()) << "knee " << leg << " at t = " << f.sim_time();
+      ASSERT_EQ(f.knee(leg).z(), l.knee(leg).z()) << "knee " << leg << " at t = " << f.sim_time();
+    }
+    ++compared;
+  }
+  EXPECT_GT(compared, 100) << "past frames that the live subscriber also had";
 }
 
 TEST(History, AFinishedRunIsReviewedWholeFromAnyTime) {

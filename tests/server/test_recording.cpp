@@ -8,6 +8,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -143,6 +144,76 @@ TEST(Recording, WriterAndReaderRoundTrip) {
   EXPECT_GT(r.mean_speed, 2.0);
   // the writer refuses to overwrite a recording
   EXPECT_THROW({ rec::Writer again(file, nlohmann::json::object(), s.rows[0].frame(), 0); }, std::system_error);
+}
+
+// A model with knees: its rows carry both knees (format 3, row_fields 22), and the frames and CSV
+// rows rebuilt from the file have the knees the run had, bit for bit; a telescoping run's file
+// keeps format 2 and 18 numbers a row.
+TEST(Recording, ARunWithKneesKeepsItsKneesInEveryRow) {
+  TempDir dir("recording-knees");
+  auto model = std::make_shared<const Model>();
+  RunConfig config = find_scenario("steady").config;
+  config.model = ModelKind::kArticulated;
+  config.control.length_kp = 20000.0;
+  config.control.length_kd = 600.0;
+  config.control.touchdown_length = 0.78;
+  config.duration = 0.0;
+  Simulation sim(model, config, scenario_schedule(find_scenario("steady"), config));
+  ASSERT_TRUE(sim.frame().has_knees);
+  const fs::path file = dir.path / "r3.bipedrun";
+  std::vector<Frame> live = {sim.frame()};
+  std::vector<int> legs = {sim.state().memory.lead_leg};
+  {
+    rec::Writer w(file, {{"format", rec::kFormatWithoutKnees}, {"run_id", "r3"}}, sim.frame(), legs[0]);
+    for (long k = 1; k <= 1200; ++k) {
+      sim.advance_to(static_cast<double>(k) * 1e-3);
+      live.push_back(sim.frame());
+      legs.push_back(sim.state().memory.lead_leg);
+      w.row(sim.frame(), legs.back());
+    }
+  }
+  const rec::Recording r = rec::read(file, true);
+  ASSERT_EQ(r.damage, "");
+  EXPECT_EQ(r.header.at("format"), rec::kFormat);
+  EXPECT_EQ(r.header.at("row_fields"), rec::Row::kKneeFields);
+  ASSERT_EQ(r.rows.size(), live.size());
+  int stances = 0;
+  for (size_t k = 0; k < live.size(); ++k) {
+    const Frame f = r.rows[k].frame();
+    ASSERT_TRUE(f.has_knees) << "row " << k;
+    for (int leg = 0; leg < 2; ++leg) {
+      ASSERT_EQ(f.knee[leg].x(), live[k].knee[leg].x()) << "row " << k << " knee " << leg;
+      ASSERT_EQ(f.knee[leg].y(), live[k].knee[leg].y()) << "row " << k << " knee " << leg;
+    }
+    ASSERT_EQ(r.rows[k].csv(), io::csv_row(live[k], legs[k])) << "row " << k;
+    stances += live[k].phase == Phase::kStance;
+  }
+  EXPECT_GT(stances, 100) << "the rows span stances";
+  // the knees differ from frame to frame: they are the run's, not a constant
+  EXPECT_NE(r.rows[0].v[18], r.rows[600].v[18]);
+  // a row's CSV has the knees' four columns after the others
+  const std::string row = r.rows[600].csv();
+  EXPECT_EQ(std::count(row.begin(), row.end(), ','), static_cast<long>(io::kCsvKneeColumns) - 1);
+
+  // a telescoping run's file is as before: format 2, no row_fields, 18 numbers a row
+  RunConfig telescoping = find_scenario("steady").config;
+  telescoping.duration = 0.0;
+  Simulation plain(model, telescoping, scenario_schedule(find_scenario("steady"), telescoping));
+  ASSERT_FALSE(plain.frame().has_knees);
+  { rec::Writer w(dir.path / "r4.bipedrun", {{"format", rec::kFormatWithoutKnees}, {"run_id", "r4"}}, plain.frame(), 0); }
+  const rec::Recording p = rec::read(dir.path / "r4.bipedrun", true);
+  ASSERT_EQ(p.damage, "");
+  EXPECT_EQ(p.header.at("format"), 2);
+  EXPECT_FALSE(p.header.contains("row_fields"));
+  EXPECT_EQ(p.good_bytes, rec::kMagic.size() + (8 + p.header.dump().size() + 1) + (8 + 1 + 12 + 18 * 8));
+  ASSERT_EQ(p.rows.size(), 1u);
+  EXPECT_FALSE(p.rows[0].frame().has_knees);
+
+  // a header with another row width is damage, not a misread
+  { rec::Writer w(dir.path / "r5.bipedrun", {{"format", rec::kFormat}, {"run_id", "r5"}, {"row_fields", 19}}, plain.frame(), 0); }
+  const rec::Recording odd = rec::read(dir.path / "r5.bipedrun", true);
+  EXPECT_TRUE(odd.header.is_null());
+  EXPECT_NE(odd.damage.find("row_fields 19"), std::string::npos) << odd.damage;
 }
 
 // What is in the file (so survives a kill) at each moment: the header and first row at once, a

@@ -529,7 +529,7 @@ export class RunView {
       const num = (name) => Number(v[col[name]]);
       const t = num("t");
       if (t < from - 1e-9 || (Math.round(t / this.tickS) % every && i !== rows.length - 1)) return;
-      this.onFrame(frameOfRow(num, v[col.phase] === "stance", t / (every * this.tickS)));
+      this.onFrame(frameOfRow(num, v[col.phase] === "stance", t / (every * this.tickS), "knee_x_0" in col));
     });
     if (this.frame) this.frame.steps = run.stepCount ?? 0;
     return null;
@@ -583,7 +583,7 @@ export class RunView {
     if (!d || !frame) return null;
     return { simTime: d.simTime, seq: d.seq, cm: d.cm, cmPx: d.cmPx, grfPx: d.grfPx, scale: d.scale, groundY: d.groundY,
              slipPx: d.slipPx, cameraZ: d.cameraZ, terrainVertices: d.terrainVertices, groundPx: d.groundPx, kneesPx: d.kneesPx,
-             steps: frame.steps ?? 0, eriPoints: this.plots.eri.length, scrubbed: Boolean(this.scrubbed) };
+             knees: frame.knee ?? null, steps: frame.steps ?? 0, eriPoints: this.plots.eri.length, scrubbed: Boolean(this.scrubbed) };
   }
 
   /** Called from requestAnimationFrame. */
@@ -639,13 +639,17 @@ class FrameHistory {
   }
 }
 
-/** A frame as the stream has it, from a row of the trajectory CSV (`num` reads a column). */
-function frameOfRow(num, stance, seq) {
+/**
+ * A frame as the stream has it, from a row of the trajectory CSV (`num` reads a column); with
+ * the knees when the CSV has their columns (a model with knees).
+ */
+function frameOfRow(num, stance, seq, knees) {
   const hip = { x: num("hip_x"), z: num("hip_z") };
   const legAngle = [num("angle_0"), num("angle_1")], legLength = [num("length_0"), num("length_1")];
   const leg = stance ? num("stance_leg") : -1;
   const foot = stance ? { x: hip.x + legLength[leg] * Math.sin(legAngle[leg]), z: hip.z - legLength[leg] * Math.cos(legAngle[leg]) } : {};
   return { simTime: num("t"), seq: Math.ceil(seq - 1e-9), cm: { x: num("x"), z: num("z") }, cmVelocity: { x: num("vx"), z: num("vz") },
            pitch: num("pitch"), phase: stance ? "PHASE_STANCE" : "PHASE_FLIGHT", stanceLeg: leg, hip, legAngle, legLength,
-           grf: { x: num("grf_x"), z: num("grf_z") }, stanceFoot: foot, eri: num("eri") };
+           grf: { x: num("grf_x"), z: num("grf_z") }, stanceFoot: foot, eri: num("eri"),
+           ...(knees ? { knee: [{ x: num("knee_x_0"), z: num("knee_z_0") }, { x: num("knee_x_1"), z: num("knee_z_1") }] } : {}) };
 }

@@ -19,6 +19,7 @@ const SHOWN = [
   { name: "t_contact", label: "t contact", digits: 3 },
   { name: "t_flight", label: "t flight", digits: 3 },
   { name: "max_grf_leg_angle", label: "max GRF–leg ∠", digits: 3 },
+  { name: "grf_off_axis_share", label: "GRF off-axis share", digits: 3 },
 ];
 
 // what a server too old to list its step metrics sends, by the same names
@@ -28,6 +29,7 @@ const FALLBACK = {
   theta_o: { jsonName: "thetaO", unit: "rad" }, eri: { jsonName: "eri", unit: "" },
   eta_measured: { jsonName: "etaMeasured", unit: "" }, t_contact: { jsonName: "tContact", unit: "s" },
   t_flight: { jsonName: "tFlight", unit: "s" }, max_grf_leg_angle: { jsonName: "maxGrfLegAngle", unit: "rad" },
+  grf_off_axis_share: { jsonName: "grfOffAxisShare", unit: "" },
 };
 
 export class StepTable {

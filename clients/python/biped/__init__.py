@@ -89,7 +89,8 @@ class Result:
     flight), leg_angle (rad from the vertical, positive ahead of the hip) and leg_length (m) of the
     stance leg (the landing leg in flight), grf_x, grf_z (ground force on the stance foot, N), eri
     (of the latest touchdown), hip_x, hip_z (m), angle_0, angle_1 (rad), length_0, length_1 (m),
-    slide (the stance foot slides: +1 forward, -1 backward, 0 when it sticks or in flight).
+    slide (the stance foot slides: +1 forward, -1 backward, 0 when it sticks or in flight), and
+    for a model with knees (model=articulated) knee_x_0, knee_z_0, knee_x_1, knee_z_1 (m).
     stance_leg and slide are integer arrays.
     Empty when the run was made with ``trajectory=False``.
 
@@ -156,6 +157,16 @@ class Result:
                 f"{s['step_count']} steps, mean vx {s['stats']['mean_vx']} m/s>")
 
 
+def _model_kind(model, overrides):
+    """A model kind's name given as ``model`` (``model="articulated"``) is the ``model`` parameter,
+    not a model file: (the model for the core, the parameter overrides)."""
+    if isinstance(model, str):
+        kinds = next(p["choices"] for p in _core.params() if p["key"] == "model")
+        if model in kinds:
+            return None, {**overrides, "model": model}
+    return model, overrides
+
+
 def run(scenario="steady", duration=None, changes=(), *, model=None, trajectory=True, **params):
     """Runs a scenario to its end and returns a :class:`Result`.
 
@@ -163,8 +174,9 @@ def run(scenario="steady", duration=None, changes=(), *, model=None, trajectory=
         :func:`sweep`). duration: simulated seconds (> 0); None takes the scenario's own (30 s for
         "steady"). changes: live changes ``(t, key, value)`` at simulated times t (s, on the 1 ms
         grid, before the end), as ``biped-sim run --change T:KEY=VALUE`` and a client's setParams
-        make them. model: None (Table I), a dict of model parameters, or the path of a model file
-        (``biped-sim --model``). trajectory: False keeps no trajectory (faster, for fits and large
+        make them. model: None (Table I), a dict of model parameters, the path of a model file
+        (``biped-sim --model``), or a model kind's name ("telescoping", "articulated": the
+        ``model`` parameter, ``--set model=articulated``). trajectory: False keeps no trajectory (faster, for fits and large
         studies). params: parameter overrides by key (:func:`params`), numbers in their units or a
         choice's name, e.g. ``controller="regulated", stance_force=1500, integrator="dopri5"``.
         ``terrain`` takes a kind's name ("flat", "grade", "step", "rough") or a profile: its
@@ -174,6 +186,7 @@ def run(scenario="steady", duration=None, changes=(), *, model=None, trajectory=
     Raises :class:`InvalidParameter` naming the key and its range for an unknown scenario or key,
     a value out of range, a change off the grid or after the end, a bad terrain vertex.
     """
+    model, params = _model_kind(model, params)
     return Result(_core.run(scenario, duration, list(changes or ()), params, model, trajectory))
 
 
@@ -187,6 +200,7 @@ class Simulation:
     """
 
     def __init__(self, scenario="steady", duration=0.0, *, model=None, **params):
+        model, params = _model_kind(model, params)
         self._sim = _core.Simulation(scenario, duration, params, model)
 
     def advance(self, dt):

@@ -22,6 +22,7 @@
 #include <cstdio>
 #include <memory>
 #include <mutex>
+#include <span>
 #include <string>
 #include <utility>
 #include <vector>
@@ -319,13 +320,18 @@ py::dict run(const std::string& scenario_name, const py::object& duration, const
                                                   " s with trajectory=False");
   }
 
-  std::array<std::vector<double>, biped::io::kCsvColumns> columns;
+  std::array<std::vector<double>, biped::io::kCsvKneeColumns> storage;
+  std::span<std::vector<double>> columns;
   std::vector<biped::Event> events;
   std::string summary;
   std::vector<biped::StepMetrics> steps;
+  bool knees = false;
   {
     py::gil_scoped_release release;
     biped::Run r(model, biped::make_run_spec(sc, config), live);
+    // the knees' columns for a model with knees, as the CSV has them
+    knees = r.frame().has_knees;
+    columns = std::span(storage).first(knees ? biped::io::kCsvKneeColumns : biped::io::kCsvColumns);
     if (trajectory) {
       for (auto& c : columns) c.reserve(static_cast<size_t>(rows));
     }
@@ -333,7 +339,7 @@ py::dict run(const std::string& scenario_name, const py::object& duration, const
     for (;;) {
       if (trajectory) {
         const biped::io::CsvValues v = biped::io::csv_values(r.frame(), r.landing_leg());
-        for (size_t i = 0; i < v.size(); ++i) columns[i].push_back(v[i]);
+        for (size_t i = 0; i < columns.size(); ++i) columns[i].push_back(v[i]);
       }
       if (!r.tick()) break;
       events.insert(events.end(), r.events().begin(), r.events().end());
@@ -345,7 +351,7 @@ py::dict run(const std::string& scenario_name, const py::object& duration, const
   py::list names;
   py::list arrays;
   if (trajectory) {
-    const std::string& header = biped::io::csv_header();
+    const std::string& header = biped::io::csv_header(knees);
     size_t from = 0;
     for (auto& c : columns) {
       const size_t comma = header.find(',', from);
@@ -366,21 +372,23 @@ py::dict run(const std::string& scenario_name, const py::object& duration, const
 
 // The CSV text of trajectory columns (csv_header() order), as biped-sim --csv writes it.
 std::string trajectory_csv(const std::vector<py::array_t<double, py::array::c_style | py::array::forcecast>>& cols) {
-  if (cols.size() != biped::io::kCsvColumns) {
-    throw biped::InvalidParameter("columns", "a trajectory has " + std::to_string(biped::io::kCsvColumns) + " columns");
+  if (cols.size() != biped::io::kCsvColumns && cols.size() != biped::io::kCsvKneeColumns) {
+    throw biped::InvalidParameter("columns", "a trajectory has " + std::to_string(biped::io::kCsvColumns) + " columns (" +
+                                                 std::to_string(biped::io::kCsvKneeColumns) + " with knees)");
   }
+  const bool knees = cols.size() == biped::io::kCsvKneeColumns;
   const py::ssize_t n = cols[0].size();
-  std::array<const double*, biped::io::kCsvColumns> p{};
+  std::array<const double*, biped::io::kCsvKneeColumns> p{};
   for (size_t i = 0; i < cols.size(); ++i) {
     if (cols[i].ndim() != 1 || cols[i].size() != n) throw biped::InvalidParameter("columns", "columns of one length");
     p[i] = cols[i].data();
   }
-  std::string out = biped::io::csv_header() + "\n";
+  std::string out = biped::io::csv_header(knees) + "\n";
   out.reserve(static_cast<size_t>(n) * 160);
   for (py::ssize_t r = 0; r < n; ++r) {
-    biped::io::CsvValues v;
-    for (size_t i = 0; i < v.size(); ++i) v[i] = p[i][r];
-    out += biped::io::csv_row(v);
+    biped::io::CsvValues v{};
+    for (size_t i = 0; i < cols.size(); ++i) v[i] = p[i][r];
+    out += biped::io::csv_row(v, knees);
     out += '\n';
   }
   return out;

@@ -5,11 +5,12 @@
 
 namespace biped::io {
 
-const std::string& csv_header() {
+const std::string& csv_header(bool knees) {
   static const std::string header =
       "t,x,z,vx,vz,pitch,phase,stance_leg,leg_angle,leg_length,grf_x,grf_z,eri,"
       "hip_x,hip_z,angle_0,angle_1,length_0,length_1,slide";
-  return header;
+  static const std::string with_knees = header + ",knee_x_0,knee_z_0,knee_x_1,knee_z_1";
+  return knees ? with_knees : header;
 }
 
 CsvValues csv_values(const Frame& f, int landing_leg) {
@@ -33,10 +34,14 @@ CsvValues csv_values(const Frame& f, int landing_leg) {
           f.leg_angle[1],
           f.leg_length[0],
           f.leg_length[1],
-          static_cast<double>(f.slide)};
+          static_cast<double>(f.slide),
+          f.knee[0].x(),
+          f.knee[0].y(),
+          f.knee[1].x(),
+          f.knee[1].y()};
 }
 
-std::string csv_row(const CsvValues& v) {
+std::string csv_row(const CsvValues& v, bool knees) {
   const Phase phase = v[kCsvPhaseColumn] == 0.0 ? Phase::kFlight : Phase::kStance;
   char buf[512];
   std::snprintf(buf, sizeof buf,
@@ -45,10 +50,17 @@ std::string csv_row(const CsvValues& v) {
                 v[0], v[1], v[2], v[3], v[4], v[5], to_string(phase),
                 static_cast<int>(v[kCsvStanceLegColumn]), v[8], v[9], v[10], v[11], v[12], v[13],
                 v[14], v[15], v[16], v[17], v[18], static_cast<int>(v[kCsvSlideColumn]));
-  return buf;
+  std::string row = buf;
+  if (knees) {
+    std::snprintf(buf, sizeof buf, ",%.9g,%.9g,%.9g,%.9g", v[20], v[21], v[22], v[23]);
+    row += buf;
+  }
+  return row;
 }
 
-std::string csv_row(const Frame& f, int landing_leg) { return csv_row(csv_values(f, landing_leg)); }
+std::string csv_row(const Frame& f, int landing_leg) {
+  return csv_row(csv_values(f, landing_leg), f.has_knees);
+}
 
 namespace {
 nlohmann::json number(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }

@@ -243,7 +243,7 @@ void Archive::download(const std::string& id, const ArchivedRun& a, DownloadKind
       out.complete({500, "text/plain", "the recording of run " + id + " cannot be read: " + rec.damage + "\n"});
     } else if (kind == DownloadKind::kTrajectoryCsv) {
       out.begin("text/csv");
-      std::string piece = io::csv_header() + "\n";
+      std::string piece = io::csv_header(!rec.rows.empty() && rec.rows.front().has_knees()) + "\n";
       bool open = true;
       for (const recording::Row& row : rec.rows) {
         piece += row.csv();

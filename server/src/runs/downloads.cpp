@@ -131,7 +131,7 @@ void Downloads::post(const std::shared_ptr<DownloadSink>& sink, std::function<vo
 
 void stream_trajectory(biped::Run& run, long end_tick, DownloadSink& out, const Downloads& downloads) {
   out.begin("text/csv");
-  std::string piece = io::csv_header() + "\n";
+  std::string piece = io::csv_header(run.frame().has_knees) + "\n";
   bool open = true;
   replay(run, end_tick, [&](long, const biped::Run& at) {
     downloads.check_not_stopping();

@@ -7,7 +7,8 @@
 //   u32 length | u32 crc | length bytes of payload       (little-endian)
 // where the payload is a type byte and a body, and crc is the CRC-32C of the four length
 // bytes followed by the payload. Bodies are JSON text, except a trajectory record's: u64 first
-// tick, u32 row count, then per row kRowFields doubles. Every record reaches the kernel with
+// tick, u32 row count, then per row Row::kFields doubles (Row::kKneeFields for a model with
+// knees, as the header's row_fields says). Every record reaches the kernel with
 // one write(2); the writer stages trajectory rows and writes them kRowsPerRecord at a time,
 // step records with the rows before them when the caller flushes (the manager does at the end
 // of the tick that had the step), and every other record at once. A reader stops at the first
@@ -33,9 +34,13 @@ namespace biped::server::recording {
 
 /// The first bytes of every recording.
 inline constexpr std::string_view kMagic = "BIPEDRUN";
-/// The header's `format` (2: a row's phase also says whether the stance foot slides); a reader
-/// takes every format up to it and refuses another.
-inline constexpr int kFormat = 2;
+/// The header's `format`, the newest a reader takes (it takes every format up to it and refuses
+/// another): 2, a row's phase also says whether the stance foot slides; 3, the header may give
+/// `row_fields` 22, rows that end with the knees' positions (a model with knees).
+inline constexpr int kFormat = 3;
+/// The format of a recording whose rows have no knees: what a server that reads up to format 2
+/// still reads. A writer raises it to kFormat for a run with knees.
+inline constexpr int kFormatWithoutKnees = 2;
 /// Trajectory rows per record: at most 100 ms of simulated time is staged in memory.
 inline constexpr std::uint32_t kRowsPerRecord = 100;
 /// Largest payload a reader accepts, bytes (a record this long is damage, not data).
@@ -60,13 +65,20 @@ std::uint32_t crc32c_portable(std::string_view data, std::uint32_t crc = 0);
 
 /// One trajectory row: what io::csv_row prints, bit for bit.
 struct Row {
+  /// Numbers in a row of a model without knees.
   static constexpr int kFields = 18;
-  std::array<double, kFields> v{};
+  /// Numbers in a row of a model with knees: the knees' x and z (m, leg 0 then 1) after the others.
+  static constexpr int kKneeFields = kFields + 4;
+  std::array<double, kKneeFields> v{};
+  /// kFields or kKneeFields: how many of `v` the row holds.
+  int fields = kFields;
 
+  /// The row of a frame: with the knees when the frame has them.
   static Row from(const Frame& frame, int landing_leg);
   /// The frame fields the CSV row reads (the others are zero) and the landing leg.
   Frame frame() const;
   int landing_leg() const;
+  bool has_knees() const { return fields == kKneeFields; }
   double t() const { return v[0]; }
   double cm_x() const { return v[1]; }
   /// The CSV row of io::csv_row (no newline).
@@ -84,7 +96,8 @@ using RecordedChange = LiveChange;
 class Writer {
  public:
   /// Creates `path` (refusing an existing file), writes the magic and the header record and
-  /// the first row. Throws std::system_error.
+  /// the first row. The rows have the knees when `first` has them: the header then says so
+  /// (`row_fields` 22, `format` kFormat). Throws std::system_error.
   Writer(std::filesystem::path path, const nlohmann::json& header, const Frame& first,
          int landing_leg);
   ~Writer();
@@ -125,7 +138,8 @@ class Writer {
   long max_rows_ = -1;      // -1: no bound
   long batch_first_ = 0;    // tick of the first staged row
   std::uint32_t batch_rows_ = 0;
-  std::string batch_;       // the trajectory record being filled, kFields doubles per row
+  int row_fields_ = Row::kFields;  // numbers per row, the same for every row of the file
+  std::string batch_;       // the trajectory record being filled, row_fields_ doubles per row
   std::string out_;         // whole records waiting for one write(2)
 };
 
