@@ -20,3 +20,7 @@ if(BIPED_BUILD_TESTS)
                    ${CMAKE_CURRENT_SOURCE_DIR}/run-load.sh ${PROJECT_BINARY_DIR})
   set_tests_properties(load_generator_repeat PROPERTIES LABELS "server" TIMEOUT 60)
 endif()
+
+find_package(spdlog REQUIRED)
+add_executable(bench_pacer pacer_bench.cpp)
+target_link_libraries(bench_pacer PRIVATE biped::server spdlog::spdlog Threads::Threads biped_warnings)

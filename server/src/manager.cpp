@@ -471,7 +471,7 @@ struct Manager::Impl {
   // The paced runs behind their wall-clock target, marked scheduled.
   void collect_due(std::vector<std::shared_ptr<LiveRun>>& due) {
     std::lock_guard lock(table_mu);
-    for (auto& [id, run] : table.runs()) {
+    for (const std::shared_ptr<LiveRun>& run : table.list()) {
       if (run->paced_running.load(std::memory_order_relaxed) && !run->scheduled.exchange(true)) {
         due.push_back(run);
       }

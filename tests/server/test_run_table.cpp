@@ -4,8 +4,10 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <chrono>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -89,6 +91,49 @@ TEST_F(RunTableTest, FindsWhatItHoldsAndForgetsWhatItErases) {
   EXPECT_FALSE(table.erase(*a));
   EXPECT_EQ(table.find(a->id), nullptr);
   EXPECT_EQ(table.size(), 0u);
+}
+
+// The pacer's list holds exactly the map's runs, whatever order they come and go in.
+TEST_F(RunTableTest, ThePacersListIsTheTablesRunsThroughInsertsErasesAndEvictions) {
+  using Ids = std::set<std::string>;
+  auto listed = [&] {
+    Ids v;
+    for (const auto& run : table.list()) EXPECT_TRUE(v.insert(run->id).second) << run->id << " twice";
+    return v;
+  };
+  auto held = [&] {
+    Ids v;
+    for (const auto& [id, run] : table.runs()) {
+      EXPECT_EQ(run->id, id);
+      v.insert(id);
+    }
+    return v;
+  };
+  auto a = add("alice");
+  auto b = add("bob");
+  auto c = add("carol");
+  EXPECT_EQ(listed(), (Ids{"r1", "r2", "r3"}));
+  EXPECT_TRUE(table.erase(*a));  // the first: the last takes its place
+  EXPECT_EQ(listed(), held());
+  EXPECT_EQ(listed(), (Ids{"r2", "r3"}));
+  EXPECT_FALSE(table.erase(*a));
+  EXPECT_EQ(listed(), held());
+  auto d = add("dave");
+  end(*b, t0);
+  EXPECT_EQ(table.make_room(), b);  // full: the ended run goes
+  EXPECT_EQ(listed(), (Ids{"r3", "r4"}));
+  EXPECT_EQ(listed(), held());
+  // a run inserted again under its id replaces the one it held, once in the list
+  auto again = std::make_shared<LiveRun>(metrics);
+  again->id = c->id;
+  again->owner = "carol";
+  table.insert(again);
+  EXPECT_EQ(listed(), (Ids{"r3", "r4"}));
+  EXPECT_EQ(std::count(table.list().begin(), table.list().end(), again), 1);
+  EXPECT_EQ(std::count(table.list().begin(), table.list().end(), c), 0);
+  EXPECT_TRUE(table.erase(*d));
+  EXPECT_TRUE(table.erase(*again));
+  EXPECT_TRUE(table.list().empty());
 }
 
 TEST_F(RunTableTest, AnOwnerIsRefusedAtItsLimitOfUnfinishedRuns) {

@@ -3,6 +3,7 @@
 #include <google/protobuf/util/message_differencer.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <chrono>
 #include <mutex>
 
@@ -70,12 +71,23 @@ std::shared_ptr<LiveRun> RunTable::make_room() {
 }
 
 void RunTable::insert(const std::shared_ptr<LiveRun>& run) {
-  runs_[run->id] = run;
+  std::shared_ptr<LiveRun>& slot = runs_[run->id];
+  if (slot) std::erase(list_, slot);
+  slot = run;
+  list_.push_back(run);
   if (!run->client_key.empty()) client_keys_[{run->owner, run->client_key}] = run->id;
 }
 
 bool RunTable::erase(const LiveRun& run) {
-  if (runs_.erase(run.id) == 0) return false;
+  const auto at = runs_.find(run.id);
+  if (at == runs_.end()) return false;
+  // swap the last run into its place: the list has no order to keep
+  const auto in_list = std::find(list_.begin(), list_.end(), at->second);
+  if (in_list != list_.end()) {
+    *in_list = std::move(list_.back());
+    list_.pop_back();
+  }
+  runs_.erase(at);
   if (!run.client_key.empty()) client_keys_.erase({run.owner, run.client_key});
   return true;
 }

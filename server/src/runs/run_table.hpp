@@ -37,6 +37,9 @@ class RunTable {
   /// The live runs by id (in the order of their ids as text: "r10" before "r2").
   const Runs& runs() const { return runs_; }
   std::size_t size() const { return runs_.size(); }
+  /// The same runs in one contiguous array, in no particular order: what the pacer scans every
+  /// period (a walk of the map's nodes costs a cache miss a run).
+  const std::vector<std::shared_ptr<LiveRun>>& list() const { return list_; }
   /// Run `id`, or null when the table does not hold it.
   std::shared_ptr<LiveRun> find(const std::string& id) const;
   /// The run `owner` created with client key `key` (not empty), or null.
@@ -48,7 +51,12 @@ class RunTable {
   /// Run ids are "r<N>"; the next one gets N = `number` (after an archive's recorded runs).
   void set_next_number(std::uint64_t number) { next_number_ = number; }
   /// The id of the next run, "r<N>", counted up from 1.
-  std::string issue_id() { return "r" + std::to_string(next_number_++); }
+  std::string issue_id() {
+    // appended rather than "r" + text: GCC 12 warns falsely (-Wrestrict) on the operator+ inlined
+    std::string id = "r";
+    id += std::to_string(next_number_++);
+    return id;
+  }
 
   /// Refuses a run of `owner` (too_many_runs) when it has max_runs_per_connection unfinished
   /// runs already.
@@ -86,6 +94,7 @@ class RunTable {
  private:
   const Limits& limits_;
   Runs runs_;
+  std::vector<std::shared_ptr<LiveRun>> list_;  // runs_'s values
   // (owner token, client key) -> run id
   std::map<std::pair<std::string, std::string>, std::string> client_keys_;
   std::uint64_t next_number_ = 1;
