@@ -1,7 +1,8 @@
 // What a streamed frame costs to encode, per encoding: the hand-written JSON the server uses,
 // protobuf's own JSON printer, nlohmann-json, and binary protobuf; and what a step event (a
 // touchdown with its step metrics) costs in the server's JSON writer, protobuf's printer and
-// binary. Bytes per message are reported as the counter "bytes".
+// binary; and the binary frame body written by hand against through a v1::Frame message. Bytes
+// per message are reported as the counter "bytes".
 
 #include <benchmark/benchmark.h>
 #include <google/protobuf/util/json_util.h>
@@ -99,6 +100,24 @@ void Binary(benchmark::State& state) {
   state.counters["bytes"] = static_cast<double>(bytes);
 }
 
+// The shared binary body alone: written by hand (what the server sends) against building the
+// v1::Frame message and serializing it (the same bytes).
+void BinaryBody(benchmark::State& state) {
+  for (auto _ : state) {
+    const std::string body = biped::server::encode_frame_body(sample(), "r123", Encoding::kBinary);
+    benchmark::DoNotOptimize(body.data());
+  }
+}
+
+void BinaryBodyThroughProtobuf(benchmark::State& state) {
+  for (auto _ : state) {
+    biped::v1::Frame m;
+    biped::server::to_proto(sample(), "r123", m);
+    const std::string body = m.SerializeAsString();
+    benchmark::DoNotOptimize(body.data());
+  }
+}
+
 // A touchdown event with its step metrics, as a subscriber receives it.
 biped::v1::ServerMessage touchdown_event() {
   auto model = std::make_shared<const biped::Model>();
@@ -167,6 +186,8 @@ BENCHMARK(HandJsonPerReaderOnly);
 BENCHMARK(ProtobufJsonPrinter);
 BENCHMARK(Nlohmann);
 BENCHMARK(Binary);
+BENCHMARK(BinaryBody);
+BENCHMARK(BinaryBodyThroughProtobuf);
 BENCHMARK(EventServerJson);
 BENCHMARK(EventProtobufJsonPrinter);
 BENCHMARK(EventBinary);

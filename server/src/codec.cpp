@@ -1,6 +1,7 @@
 #include "biped/server/codec.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <charconv>
 #include <cmath>
 #include <cstdlib>
@@ -432,12 +433,101 @@ struct JsonObjectWriter {
   }
 };
 
-void put_varint(std::string& out, std::uint64_t v) {
-  while (v >= 0x80) {
-    out += static_cast<char>((v & 0x7f) | 0x80);
-    v >>= 7;
+// The protobuf wire format written by hand, as the generated serializer writes it: fields in
+// number order, a proto3 scalar left out when it is zero (a double when its bits are all zero, so
+// -0.0 is written), a present message always written, packed repeated doubles. Written through
+// a pointer into a buffer sized for the longest body, then cut to length: no per-byte checks.
+static_assert(std::endian::native == std::endian::little, "fixed64 is written as the host's bytes");
+
+class WireWriter {
+ public:
+  enum Type : std::uint32_t { kVarint = 0, kFixed64 = 1, kLengthDelimited = 2 };
+  explicit WireWriter(char* at) : p_(at) {}
+  char* end() const { return p_; }
+
+  void varint(std::uint64_t v) {
+    while (v >= 0x80) {
+      *p_++ = static_cast<char>((v & 0x7f) | 0x80);
+      v >>= 7;
+    }
+    *p_++ = static_cast<char>(v);
   }
-  out += static_cast<char>(v);
+  void tag(std::uint32_t field, Type type) { varint((field << 3) | type); }
+  void fixed64(double v) {
+    const std::uint64_t bits = std::bit_cast<std::uint64_t>(v);
+    std::memcpy(p_, &bits, sizeof bits);
+    p_ += sizeof bits;
+  }
+  void double_field(std::uint32_t field, double v) {
+    if (std::bit_cast<std::uint64_t>(v) == 0) return;
+    tag(field, kFixed64);
+    fixed64(v);
+  }
+  // int32 and enum: a negative value is its 64-bit two's complement, ten bytes
+  void int32_field(std::uint32_t field, std::int32_t v) {
+    if (v == 0) return;
+    tag(field, kVarint);
+    varint(static_cast<std::uint64_t>(static_cast<std::int64_t>(v)));
+  }
+  void uint32_field(std::uint32_t field, std::uint32_t v) {
+    if (v == 0) return;
+    tag(field, kVarint);
+    varint(v);
+  }
+  // a Vec2 message: x = 1, z = 2
+  void vec2_field(std::uint32_t field, const Eigen::Vector2d& v) {
+    tag(field, kLengthDelimited);
+    *p_++ = static_cast<char>((std::bit_cast<std::uint64_t>(v.x()) != 0 ? 9 : 0) +
+                              (std::bit_cast<std::uint64_t>(v.y()) != 0 ? 9 : 0));
+    double_field(1, v.x());
+    double_field(2, v.y());
+  }
+  void packed_pair(std::uint32_t field, const double (&v)[2]) {
+    tag(field, kLengthDelimited);
+    *p_++ = static_cast<char>(2 * sizeof(double));
+    fixed64(v[0]);
+    fixed64(v[1]);
+  }
+  void bytes_field(std::uint32_t field, std::string_view v) {
+    if (v.empty()) return;
+    tag(field, kLengthDelimited);
+    varint(v.size());
+    std::memcpy(p_, v.data(), v.size());
+    p_ += v.size();
+  }
+
+ private:
+  char* p_;
+};
+
+// The longest body, bytes, besides the run id: tags of up to 2 bytes, varints of up to 10,
+// seven Vec2s of up to 21 (two of them knees), five doubles, two packed pairs.
+constexpr std::size_t kMaxBinaryBodyBytes = (2 + 10) + 5 * (2 + 8) + 7 * (2 + 1 + 18) + 2 * (2 + 1 + 16) + 3 * (2 + 10);
+
+// v1::Frame without its per-subscription fields (1, 3, 4), as to_proto fills it.
+std::string encode_binary_frame_body(const biped::Frame& f, std::string_view run_id) {
+  std::string out(kMaxBinaryBodyBytes + run_id.size(), '\0');
+  WireWriter w(out.data());
+  w.bytes_field(2, run_id);
+  w.double_field(5, f.t);
+  w.vec2_field(6, f.cm);
+  w.vec2_field(7, f.cm_velocity);
+  w.vec2_field(8, f.grf);
+  w.vec2_field(9, f.stance_leg >= 0 ? f.foot[f.stance_leg] : Eigen::Vector2d::Zero());
+  w.int32_field(10, f.phase == biped::Phase::kStance ? v1::PHASE_STANCE : v1::PHASE_FLIGHT);
+  w.int32_field(11, f.stance_leg);
+  w.vec2_field(12, f.hip);
+  w.double_field(13, f.pitch);
+  w.packed_pair(14, f.leg_angle);
+  w.packed_pair(15, f.leg_length);
+  w.double_field(16, f.eri);
+  w.uint32_field(17, static_cast<std::uint32_t>(f.steps));
+  w.int32_field(18, f.slide);
+  if (f.has_knees) {
+    for (const Eigen::Vector2d& k : f.knee) w.vec2_field(19, k);
+  }
+  out.resize(static_cast<std::size_t>(w.end() - out.data()));
+  return out;
 }
 
 }  // namespace
@@ -788,11 +878,8 @@ bool decode(std::string_view data, Encoding encoding, pb::Message& out, std::str
 void to_proto(const biped::Frame& f, std::string_view run_id, v1::Frame& out) { mcap::to_proto(f, run_id, out); }
 
 std::string encode_frame_body(const biped::Frame& f, std::string_view run_id, Encoding encoding) {
-  if (encoding == Encoding::kBinary) {
-    v1::Frame m;
-    to_proto(f, run_id, m);
-    return m.SerializeAsString();
-  }
+  // the bytes of to_proto's message serialized, without building it (tests/server/test_codec.cpp)
+  if (encoding == Encoding::kBinary) return encode_binary_frame_body(f, run_id);
   // The members after the per-subscription ones, in field-number order, without braces.
   std::string out;
   out.reserve(420);
@@ -840,23 +927,26 @@ std::string encode_frame_message(const std::string& body, Encoding encoding,
   std::string out;
   if (encoding == Encoding::kBinary) {
     // Frame fields 1, 3, 4 followed by the shared body; protobuf fields may come in any order.
-    std::string head;
-    head += static_cast<char>(0x0a);  // field 1, length-delimited
-    put_varint(head, subscription_id.size());
-    head.append(subscription_id);
-    if (seq != 0) {
-      head += static_cast<char>(0x18);  // field 3, varint
-      put_varint(head, seq);
-    }
-    if (missed != 0) {
-      head += static_cast<char>(0x20);  // field 4, varint
-      put_varint(head, missed);
-    }
-    out.reserve(body.size() + head.size() + 6);
-    out += static_cast<char>(0x5a);  // ServerMessage field 11 (frame), length-delimited
-    put_varint(out, head.size() + body.size());
-    out += head;
-    out += body;
+    auto varint_bytes = [](std::uint64_t v) {
+      std::size_t n = 1;
+      for (; v >= 0x80; v >>= 7) ++n;
+      return n;
+    };
+    const std::size_t head = 1 + varint_bytes(subscription_id.size()) + subscription_id.size() +
+                             (seq != 0 ? 1 + varint_bytes(seq) : 0) + (missed != 0 ? 1 + varint_bytes(missed) : 0);
+    const std::size_t length = head + body.size();
+    out.resize(1 + varint_bytes(length) + length);
+    WireWriter w(out.data());
+    w.tag(11, WireWriter::kLengthDelimited);  // ServerMessage.frame
+    w.varint(length);
+    w.tag(1, WireWriter::kLengthDelimited);  // written even when empty, as ever
+    w.varint(subscription_id.size());
+    char* at = w.end();
+    std::memcpy(at, subscription_id.data(), subscription_id.size());
+    WireWriter rest(at + subscription_id.size());
+    rest.uint32_field(3, seq);
+    rest.uint32_field(4, missed);
+    std::memcpy(rest.end(), body.data(), body.size());
     return out;
   }
   out.reserve(body.size() + subscription_id.size() + 64);

@@ -106,13 +106,73 @@ TEST(FrameEncoding, KneesOnlyForAModelWithKnees) {
 }
 
 TEST(FrameEncoding, SplicedBinaryIsTheProtobufMessage) {
+  struct Reader {
+    std::string sub;
+    std::uint32_t seq, missed;
+  };
+  // zeros left out, one- to five-byte varints, an id long enough for a two-byte length
+  const std::vector<Reader> readers = {{"s12345", 300, 2}, {"s1", 0, 0}, {"s7", 1, 0}, {"s8", 0, 127},
+                                       {"s9", 0xffffffffu, 0xffffffffu}, {std::string(200, 's'), 128, 16384}};
   for (const Frame& f : sample_frames()) {
     const std::string body = encode_frame_body(f, "r42", Encoding::kBinary);
-    const std::string bytes = encode_frame_message(body, Encoding::kBinary, "s12345", 300, 2);
-    v1::ServerMessage parsed;
-    ASSERT_TRUE(parsed.ParseFromString(bytes));
-    EXPECT_TRUE(pb::util::MessageDifferencer::Equals(parsed, expected_frame(f, "s12345", 300, 2)));
+    for (const Reader& r : readers) {
+      const std::string bytes = encode_frame_message(body, Encoding::kBinary, r.sub, r.seq, r.missed);
+      v1::ServerMessage parsed;
+      ASSERT_TRUE(parsed.ParseFromString(bytes));
+      EXPECT_TRUE(pb::util::MessageDifferencer::Equals(parsed, expected_frame(f, r.sub, r.seq, r.missed)));
+      // the fields of the message ahead of the body are protobuf's own bytes too
+      v1::ServerMessage head;
+      head.mutable_frame()->set_subscription_id(r.sub);
+      head.mutable_frame()->set_seq(r.seq);
+      head.mutable_frame()->set_missed(r.missed);
+      const std::string head_bytes = head.frame().SerializeAsString();
+      EXPECT_EQ(bytes.substr(bytes.size() - body.size() - head_bytes.size(), head_bytes.size()), head_bytes);
+      EXPECT_EQ(bytes.substr(bytes.size() - body.size()), body);
+    }
   }
+}
+
+// The binary body is written by hand: byte for byte what protobuf serializes of to_proto's
+// message, for frames of real runs and for the values at the edges of proto3's rules (zeros left
+// out, -0.0 kept, NaN and infinities, negative int32s as ten-byte varints, empty run id).
+TEST(FrameEncoding, HandWrittenBinaryIsWhatProtobufSerializes) {
+  auto protobufs = [](const Frame& f, std::string_view run_id) {
+    v1::Frame m;
+    to_proto(f, run_id, m);
+    return m.SerializeAsString();
+  };
+  std::vector<Frame> frames = sample_frames();
+  Frame zero;  // everything zero: flight, no stance leg, no knees
+  frames.push_back(zero);
+  Frame edges = frames[frames.size() / 2];
+  edges.t = -0.0;
+  edges.cm = Vec2(0.0, -0.0);
+  edges.cm_velocity = Vec2(std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity());
+  edges.grf = Vec2(-std::numeric_limits<double>::infinity(), std::numeric_limits<double>::denorm_min());
+  edges.pitch = -1e-300;
+  edges.eri = std::numeric_limits<double>::max();
+  edges.leg_angle[0] = 0.0;
+  edges.leg_length[1] = -0.0;
+  edges.steps = std::numeric_limits<int>::max();
+  edges.slide = -1;
+  edges.stance_leg = -1;
+  frames.push_back(edges);
+  edges.stance_leg = 1;
+  edges.phase = Phase::kStance;
+  edges.has_knees = true;
+  edges.knee[0] = Vec2::Zero();
+  edges.knee[1] = Vec2(-0.0, 1.0);
+  frames.push_back(edges);
+  int with_knees = 0;
+  for (const Frame& f : frames) {
+    with_knees += f.has_knees ? 1 : 0;
+    for (const std::string_view run_id : {std::string_view("r42"), std::string_view(""),
+                                          std::string_view("r1234567890123456789")}) {
+      const std::string body = encode_frame_body(f, run_id, Encoding::kBinary);
+      ASSERT_EQ(body, protobufs(f, run_id)) << "t = " << f.t << ", run id '" << run_id << "'";
+    }
+  }
+  EXPECT_GT(with_knees, 1);
 }
 
 TEST(FrameEncoding, NonFiniteValuesUseTheJsonMappingsStrings) {
