@@ -37,8 +37,20 @@ BodyCm closed_form_cm(const Model& model, const VecQ& q, const VecQ& qd) {
   return {cm_position(model, q), cm_velocity(model, q, qd)};
 }
 
-Actuation control(const Model& model, const ControlParams& p, const ControllerMemory& m,
-                  double t, const VecQ& q, const VecQ& qd) {
+namespace {
+
+// sin and cos of leg i's angle: from the evaluation's Trig when it has one (the same bits)
+void leg_sin_cos(const Trig* trig, const VecQ& q, int leg, double& s, double& c) {
+  if (trig != nullptr) {
+    s = trig->s[leg];
+    c = trig->c[leg];
+    return;
+  }
+  sin_cos(q[angle_index(leg)], s, c);
+}
+
+Actuation control_with(const Model& model, const ControlParams& p, const ControllerMemory& m,
+                       double t, const VecQ& q, const VecQ& qd, const Trig* trig) {
   Actuation u;
   // rule 1: the torque the torso must feel to stay upright
   const double torso_torque = -p.torso_kp * q[kPitch] - p.torso_kd * qd[kPitch];
@@ -56,7 +68,7 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
     if (p.mode == ControllerMode::kRegulated) {
       // ground clearance: shorten the swing leg when the hip sinks
       double sw = 0.0, cw = 0.0;
-      sin_cos(q[angle_index(w)], sw, cw);
+      leg_sin_cos(trig, q, w, sw, cw);
       const double c = std::max(cw, 0.2);
       const double clear_length = (q[kZ] - m.ground_height - p.ground_clearance) / c;
       swing_length = std::clamp(clear_length, model.params().min_leg_length + 0.02,
@@ -65,7 +77,7 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
         // friction-aware: the stance hip torque's share of the ground force (about tau / l
         // across the leg, with R along it) is held inside the planned cone
         double ss = 0.0, cs = 0.0;
-        sin_cos(q[angle_index(s)], ss, cs);
+        leg_sin_cos(trig, q, s, ss, cs);
         const double mu = p.friction_share * p.friction_coefficient;
         const double l = q[length_index(s)];
         const double lo = -p.stance_force * (mu * cs + ss) / std::max(cs - mu * ss, 1e-3);
@@ -110,6 +122,18 @@ Actuation control(const Model& model, const ControlParams& p, const ControllerMe
   u.length_target[lead] = lead_length;
   u.length_target[trail] = p.retract_length;
   return u;
+}
+
+}  // namespace
+
+Actuation control(const Model& model, const ControlParams& p, const ControllerMemory& m,
+                  double t, const VecQ& q, const VecQ& qd) {
+  return control_with(model, p, m, t, q, qd, nullptr);
+}
+
+Actuation control(const Model& model, const ControlParams& p, const ControllerMemory& m,
+                  double t, const VecQ& q, const VecQ& qd, const Trig& trig) {
+  return control_with(model, p, m, t, q, qd, &trig);
 }
 
 double plan_touchdown_angle(const Model& model, const ControlParams& p, ControllerMemory& m,

@@ -46,6 +46,13 @@ inline double kernel_cos(double x) {
     c = std::cos(x);
     return;
   }
+  if (std::fabs(x) < 0.785) {
+    // inside pi/4 the reduction below gives n = 0 and r = x exactly (signed zeros included):
+    // the kernels at once, the same bits
+    s = kernel_sin(x);
+    c = kernel_cos(x);
+    return;
+  }
   // x = n pi/2 + r, |r| <= pi/4: Cody-Waite reduction (fdlibm's e_rem_pio2.c, medium case)
   // with pi/2 split in 33-bit pieces, so that n times a piece is exact for |n| < 2^20 and r
   // keeps its relative accuracy next to the zeros

@@ -173,7 +173,7 @@ void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
   // the last evaluation is kept: a step's first stage is the state the previous step's event
   // check evaluated, and the stance forces are read at that state too
   if (cache_valid_ && t == cache_t_ && y.v == cache_y_) {
-    dy.v = cache_dy_;
+    std::memcpy(dy.v.data(), cache_dy_.data(), sizeof(dy.v));
     if (grf != nullptr) *grf = cache_grf_;
     return;
   }
@@ -187,10 +187,10 @@ void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
   const VecQ qd = y.qd();
   const bool memo = shape_memo_ && std::memcmp(shape_memo_->shape.data(), q.data() + kPitch,
                                                sizeof(shape_memo_->shape)) == 0;
-  const Trig trig = memo ? shape_memo_->trig : Trig(q);
+  const Trig trig = memo ? shape_memo_->trig : trig_of(q);
   const MassMatrix m = memo ? shape_memo_->m : mass_matrix(*model_, q, trig);
   const VecQ tau =
-      control(*model_, config_.control, state_.memory, t, q, qd).generalized();
+      control(*model_, config_.control, state_.memory, t, q, qd, trig).generalized();
   const int leg = state_.phase == Phase::kStance ? state_.memory.stance_leg : -1;
   VecQ rhs = tau - bias_forces(*model_, q, qd, trig);
   if (config_.push_force_x != 0.0 || config_.push_force_z != 0.0) {
@@ -205,8 +205,8 @@ void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
                              : solve_sliding_dynamics(m, q, qd, rhs, trig, leg, state_.ground_normal,
                                                       state_.ground_tangent,
                                                       config_.control.friction_coefficient * slide);
-  dy.v.head<kDof>() = qd;
-  dy.v.segment<kDof>(kDof) = a.qdd;
+  dy.set_q(qd);
+  dy.set_qd(a.qdd);
   dy.v[kWork] = tau.dot(qd);
   // friction's power is -mu F_n |v_t|: what it takes out, >= 0
   dy.v[kFriction] =
@@ -216,8 +216,8 @@ void Simulation::derivative(const Y& y, double t, Y& dy, Vec2* grf) const {
   if (grf != nullptr) *grf = a.grf;
   cache_valid_ = true;
   cache_t_ = t;
-  cache_y_ = y.v;
-  cache_dy_ = dy.v;
+  std::memcpy(cache_y_.data(), y.v.data(), sizeof(cache_y_));
+  std::memcpy(cache_dy_.data(), dy.v.data(), sizeof(cache_dy_));
   cache_grf_ = a.grf;
 }
 
@@ -266,7 +266,26 @@ void Simulation::integrate(const Y& y0, double t0, double h, Y& y1, double* err)
   *err = worst;
 }
 
-void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlots>& g) const {
+const Trig& Simulation::trig_of(const VecQ& q) const {
+  // keyed by the bits (not ==: sin(-0) and sin(+0) differ)
+  TrigMemo& memo = trig_memo_;
+  if (memo.valid && std::memcmp(memo.angles.data(), q.data() + kPitch, sizeof(memo.angles)) == 0) return memo.trig;
+  memo.trig = Trig(q);
+  std::memcpy(memo.angles.data(), q.data() + kPitch, sizeof(memo.angles));
+  memo.valid = true;
+  return memo.trig;
+}
+
+Simulation::Y Simulation::state_y() const {
+  Y y;
+  y.set_q(state_.q);
+  y.set_qd(state_.qd);
+  y.v[kWork] = state_.actuator_work;
+  y.v[kFriction] = state_.friction_loss;
+  return y;
+}
+
+void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlots>& g, int only) const {
   // every event fires when its value goes from > 0 to <= 0
   if (art_) {
     event_values_articulated(y, t, g);
@@ -285,8 +304,8 @@ void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlo
     const double l = q[length_index(i)];
     g[slot::kLegLimit0 + i] = std::min(l - mp.min_leg_length, mp.max_leg_length - l);
   }
+  const Trig trig = trig_of(q);
   if (state_.phase == Phase::kFlight) {
-    const Trig trig(q);
     for (int i = 0; i < 2; ++i) {
       const Vec2 f = foot_position(q, i, trig);
       g[slot::kFoot0Ground + i] = terrain_ ? f.y() - terrain_->height(f.x()) : f.y();
@@ -297,22 +316,29 @@ void Simulation::event_values(const Y& y, double t, std::array<double, kEventSlo
     return;
   }
   const int s = m.stance_leg;
-  const Vec2 swing_foot = foot_position(q, 1 - s);
+  const Vec2 swing_foot = foot_position(q, 1 - s, trig);
   g[slot::kSwingFootGround] =
       terrain_ ? swing_foot.y() - terrain_->height(swing_foot.x()) : swing_foot.y();
   g[slot::kRelease] = m.compression_done ? m.release_length - q[length_index(s)] : -qd[length_index(s)];
-  Y dy;
-  Vec2 grf;
-  derivative(y, t, dy, &grf);
-  g[slot::kUnloaded] = normal_component(grf);
-  if (std::isinf(config_.control.friction_coefficient)) return;
-  if (state_.slide == 0) {
-    g[slot::kFriction] = config_.control.friction_coefficient * normal_component(grf) - std::abs(tangential(grf));
+  const bool friction = !std::isinf(config_.control.friction_coefficient);
+  const bool sliding = state_.slide != 0;
+  // the ground force needs an evaluation: only for the slots that read it
+  if (only < 0 || only == slot::kUnloaded || (friction && !sliding && only == slot::kFriction)) {
+    Y dy;
+    Vec2 grf;
+    derivative(y, t, dy, &grf);
+    g[slot::kUnloaded] = normal_component(grf);
+    if (!friction) return;
+    if (!sliding) {
+      g[slot::kFriction] = config_.control.friction_coefficient * normal_component(grf) - std::abs(tangential(grf));
+      return;
+    }
+  } else if (!(friction && sliding)) {
     return;
   }
-  const Vec2 foot = foot_position(q, s);
+  const Vec2 foot = foot_position(q, s, trig);
   const Vec2& tangent = state_.ground_tangent;
-  const double slide_speed = state_.slide * tangent.dot(foot_jacobian(q, s) * qd);
+  const double slide_speed = state_.slide * tangent.dot(foot_jacobian(q, s, trig) * qd);
   g[slot::kFriction] = slide_speed;
   const double slid = current_step_.slip_distance + state_.slide * (tangent.dot(foot) - state_.slide_origin);
   g[slot::kSlideLimit] = config_.max_slip - slid;
@@ -341,7 +367,7 @@ void Simulation::take_step(double t_goal) {
     track_stance_forces();
     if (done()) return;
     if (art_) release_unpushed_constraints();
-    y0.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+    y0 = state_y();
     Y y1;
     double step = remaining;
     if (fixed) {
@@ -386,7 +412,7 @@ void Simulation::take_step(double t_goal) {
                                        Y yc;
                                        integrate(y0, state_.t, c, yc, nullptr);
                                        std::array<double, kEventSlots> gc;
-                                       event_values(yc, state_.t + c, gc);
+                                       event_values(yc, state_.t + c, gc, k);
                                        return gc[k];
                                      });
       if (b < tau_event || which < 0) {
@@ -441,10 +467,10 @@ void Simulation::dense_state(const Piece& p, double theta, Y& y) const {
   y.v = p.y0.v + p.h * (b1 * p.k1.v + b23 * (p.k2.v + p.k3.v) + b4 * p.k4.v);
 }
 
-void Simulation::rk4_stages(Piece& p) const {
+void Simulation::rk4_stages(Piece& p, bool have_k1) const {
   const double h = p.h, t0 = p.t0;
   Y tmp;
-  derivative(p.y0, t0, p.k1, nullptr);
+  if (!have_k1) derivative(p.y0, t0, p.k1, nullptr);
   tmp.v = p.y0.v + 0.5 * h * p.k1.v;
   derivative(tmp, t0 + 0.5 * h, p.k2, nullptr);
   tmp.v = p.y0.v + 0.5 * h * p.k2.v;
@@ -463,7 +489,7 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
   Piece& p = piece_;
   p.t0 = state_.t;
   p.h = t_goal - state_.t;
-  p.y0.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  p.y0 = state_y();
   rk4_stages(p);
   const bool stance = state_.phase == Phase::kStance;
   const bool held = stance || (art_ && constrained());
@@ -477,6 +503,12 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
   event_values(p.y1, t_goal, p.g1);
   int which = -1;
   double tau_event = p.h;
+  Piece trial, at_b;
+  bool trial_at_b = false;
+  const auto keep_trial = [&] {
+    at_b = trial;
+    trial_at_b = true;
+  };
   for (int k = 0; k < kSlots; ++k) {
     const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
     if (!((g0[k] > 0.0 || rest_start) && p.g1[k] <= 0.0)) continue;
@@ -486,7 +518,7 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
                                      Y yc;
                                      dense_state(p, c / p.h, yc);
                                      std::array<double, kEventSlots> gc;
-                                     event_values(yc, p.t0 + c, gc);
+                                     event_values(yc, p.t0 + c, gc, k);
                                      return gc[k];
                                    });
     if (b < tau_event || which < 0) {
@@ -502,18 +534,25 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
     const int k = which;
     const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
     const double f_start = rest_start ? std::max(-p.g1[k], 1e-300) : g0[k];
+    // each trial a step from y0 with the piece's own first stage; the trial at the bracket's
+    // right end is kept, whose stages then serve the piece to the event
     const auto real_g = [&](double c) {
-      Y yc;
-      integrate(p.y0, p.t0, c, yc, nullptr);
+      trial.h = c;
+      rk4_stages(trial, true);
       std::array<double, kEventSlots> gc;
-      event_values(yc, p.t0 + c, gc);
+      event_values(trial.y1, p.t0 + c, gc, k);
       return gc[k];
     };
+    trial.t0 = p.t0;
+    trial.y0 = p.y0;
+    trial.k1 = p.k1;
+    trial_at_b = false;
     double a = 0.0, fa = f_start, b = p.h, fb = p.g1[k];
     const double fc = tau_event < p.h ? real_g(tau_event) : fb;
     if (fc <= 0.0) {
       b = tau_event;
       fb = fc;
+      if (tau_event < p.h) keep_trial();
     } else {
       a = tau_event;
       fa = fc;
@@ -525,6 +564,7 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
       if (f <= 0.0) {
         b = c;
         fb = f;
+        keep_trial();
         if (side == -1) fa *= 0.5;
         side = -1;
       } else {
@@ -535,6 +575,7 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
       }
       if (std::abs(f) < 1e-13) {
         b = c;
+        keep_trial();
         break;
       }
     }
@@ -544,9 +585,17 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
   p.t1 = t_goal;
   p.on_grid = on_grid;
   if (which >= 0 && tau_event < p.h) {
-    // the piece ends at the event: a real step to it, whose stages serve its dense output
+    // the piece ends at the event: a real step to it, whose stages serve its dense output (the
+    // trial's at that very step when there was one, the same bits)
     p.h = tau_event;
-    rk4_stages(p);
+    if (trial_at_b && at_b.h == tau_event) {
+      p.k2 = at_b.k2;
+      p.k3 = at_b.k3;
+      p.k4 = at_b.k4;
+      p.y1 = at_b.y1;
+    } else {
+      rk4_stages(p, true);
+    }
     if (held) project_onto_stance(p.y1);
     p.t1 = p.t0 + tau_event;
     p.on_grid = false;
@@ -565,7 +614,7 @@ void Simulation::sample_piece(double t_upto) {
     } else {
       dense_state(p, std::max(0.0, ts - p.t0) / p.h, y);
     }
-    cm_x_ring_[static_cast<size_t>(speed_sample_count_ % kSpeedSamples)] = cm_of(y.v.head<kDof>()).x();
+    cm_x_ring_[static_cast<size_t>(speed_sample_count_ % kSpeedSamples)] = cm_of(y.q()).x();
     ++speed_sample_count_;
   }
 }
@@ -597,23 +646,25 @@ void Simulation::project_shown(Y& y) const {
   const int s = state_.memory.stance_leg;
   VecQ q = y.q();
   VecQ qd = y.qd();
+  // (the shift moves the hip only: the angles' sines and cosines hold throughout)
+  const Trig trig = trig_of(q);
   if (state_.slide != 0) {
     const Vec2& n = state_.ground_normal;
-    const double e = n.dot(foot_position(q, s) - state_.anchor);
+    const double e = n.dot(foot_position(q, s, trig) - state_.anchor);
     q[kX] -= e * n.x();
     q[kZ] -= e * n.y();
-    const Eigen::Matrix<double, 1, kDof> jn = n.transpose() * foot_jacobian(q, s, Trig(q));
+    const Eigen::Matrix<double, 1, kDof> jn = n.transpose() * foot_jacobian(q, s, trig);
     qd -= jn.transpose() * ((jn * qd) / jn.squaredNorm());
   } else {
-    const Vec2 e = foot_position(q, s) - state_.anchor;
+    const Vec2 e = foot_position(q, s, trig) - state_.anchor;
     q[kX] -= e.x();
     q[kZ] -= e.y();
-    const FootJacobian j = foot_jacobian(q, s, Trig(q));
+    const FootJacobian j = foot_jacobian(q, s, trig);
     const Mat2 jjt = j * j.transpose();
     qd -= j.transpose() * (jjt.inverse() * (j * qd));
   }
-  y.v.head<kDof>() = q;
-  y.v.segment<kDof>(kDof) = qd;
+  y.set_q(q);
+  y.set_qd(qd);
 }
 
 void Simulation::commit_piece() {
@@ -656,7 +707,7 @@ void Simulation::track_stance_forces(bool may_slide) {
     return;
   }
   Y y, dy;
-  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  y = state_y();
   Vec2 grf;
   derivative(y, state_.t, dy, &grf);
   state_.grf = grf;
@@ -699,7 +750,7 @@ int Simulation::slide_direction(int preferred) {
     state_.slide = s;
     invalidate_evaluations();
     Y y, dy;
-    y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+    y = state_y();
     derivative(y, state_.t, dy, nullptr);
     const Vec2 foot_acc = foot_jacobian(state_.q, leg) * VecQ(dy.v.segment<kDof>(kDof)) +
                           foot_bias_acceleration(state_.q, state_.qd, leg);
@@ -728,7 +779,7 @@ void Simulation::start_slide(int s) {
   emit(e);
   // the foot's normal constraint only from here: nothing to project
   Y y, dy;
-  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  y = state_y();
   derivative(y, state_.t, dy, &state_.grf);
 }
 
@@ -752,7 +803,7 @@ Vec2 Simulation::pinned_grf() {
   state_.slide = 0;
   invalidate_evaluations();
   Y y, dy;
-  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  y = state_y();
   Vec2 grf;
   derivative(y, state_.t, dy, &grf);
   state_.slide = slide;
@@ -762,7 +813,7 @@ Vec2 Simulation::pinned_grf() {
 
 void Simulation::project_stance() {
   Y y;
-  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  y = state_y();
   project_onto_stance(y);
   state_.q = y.q();
   state_.qd = y.qd();
@@ -777,35 +828,35 @@ void Simulation::project_onto_stance(Y& y) const {
     c.knee_held[0] = state_.knee_held[0];
     c.knee_held[1] = state_.knee_held[1];
     articulated_project(*art_, c, state_.anchor, q, qd);
-    y.v.head<kDof>() = q;
-    y.v.segment<kDof>(kDof) = qd;
+    y.set_q(q);
+    y.set_qd(qd);
     return;
   }
   // position: the foot is affine in the hip position, so shifting the hip removes drift exactly
   const int s = state_.memory.stance_leg;
   VecQ q = y.q();
+  // the shift below moves the hip only: the angles are those of y
+  const Trig trig = trig_of(q);
   if (state_.slide != 0) {
     // sliding: only the foot's height over the ground line is held
     const Vec2& n = state_.ground_normal;
-    const double e = n.dot(foot_position(q, s) - state_.anchor);
+    const double e = n.dot(foot_position(q, s, trig) - state_.anchor);
     q[kX] -= e * n.x();
     q[kZ] -= e * n.y();
-    const Trig trig(q);
     const MassMatrix m = mass_matrix(*model_, q, trig);
     shape_memo_.emplace(ShapeMemo{{}, trig, m});
     std::memcpy(shape_memo_->shape.data(), q.data() + kPitch, sizeof(shape_memo_->shape));
     const Eigen::Matrix<double, 1, kDof> jn = n.transpose() * foot_jacobian(q, s, trig);
     const VecQ w_inv_jt = m.solve(VecQ(jn.transpose()));
     const VecQ qd = y.qd();
-    y.v.head<kDof>() = q;
-    y.v.segment<kDof>(kDof) = qd - w_inv_jt * ((jn * qd) / (jn * w_inv_jt));
+    y.set_q(q);
+    y.set_qd(VecQ(qd - w_inv_jt * ((jn * qd) / (jn * w_inv_jt))));
     return;
   }
-  const Vec2 e = foot_position(q, s) - state_.anchor;
+  const Vec2 e = foot_position(q, s, trig) - state_.anchor;
   q[kX] -= e.x();
   q[kZ] -= e.y();
   // velocity: the kinetic-energy-metric projection onto J qd = 0
-  const Trig trig(q);  // the shift moved the hip only: the angles are those of y
   const MassMatrix m = mass_matrix(*model_, q, trig);
   shape_memo_.emplace(ShapeMemo{{}, trig, m});
   std::memcpy(shape_memo_->shape.data(), q.data() + kPitch, sizeof(shape_memo_->shape));
@@ -813,8 +864,8 @@ void Simulation::project_onto_stance(Y& y) const {
   const Eigen::Matrix<double, kDof, 2> w_inv_jt = m.solve(Eigen::Matrix<double, kDof, 2>(j.transpose()));
   const Mat2 w = j * w_inv_jt;
   const VecQ qd = y.qd();
-  y.v.head<kDof>() = q;
-  y.v.segment<kDof>(kDof) = qd - w_inv_jt * (w.inverse() * (j * qd));
+  y.set_q(q);
+  y.set_qd(VecQ(qd - w_inv_jt * (w.inverse() * (j * qd))));
 }
 
 void Simulation::apply_event(int which) {
@@ -1332,8 +1383,8 @@ void Simulation::derivative_articulated(const Y& y, double t, Y& dy) const {
     f[kPitch] += -d * (std::cos(q[kPitch]) * config_.push_force_x + std::sin(q[kPitch]) * config_.push_force_z);
   }
   const ArticulatedAccel a = articulated_dynamics(*art_, pose.k, f, c);
-  dy.v.head<kDof>() = qd;
-  dy.v.segment<kDof>(kDof) = a.qdd;
+  dy.set_q(qd);
+  dy.set_qd(a.qdd);
   // every joint torque's work, the knee springs' and dampers' included
   dy.v[kWork] = tau.dot(qd);
   dy.v[kFriction] = 0.0;
@@ -1394,7 +1445,7 @@ void Simulation::event_values_articulated(const Y& y, double t, std::array<doubl
 double Simulation::constraint_force_now(int which_knee) {
   invalidate_evaluations();
   Y y, dy;
-  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  y = state_y();
   derivative(y, state_.t, dy, nullptr);
   const double f = which_knee >= 0 ? cache_knee_torque_[which_knee] : cache_grf_.y();
   invalidate_evaluations();
@@ -1409,7 +1460,7 @@ void Simulation::release_unpushed_constraints() {
     return;
   }
   Y y, dy;
-  y.v << state_.q, state_.qd, state_.actuator_work, state_.friction_loss;
+  y = state_y();
   derivative(y, state_.t, dy, nullptr);
   bool changed = false;
   for (int i = 0; i < 2; ++i) {

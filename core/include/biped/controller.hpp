@@ -75,6 +75,9 @@ BodyCm closed_form_cm(const Model& model, const VecQ& q, const VecQ& qd);
 /// Joint efforts for the current state.
 Actuation control(const Model& model, const ControlParams& params, const ControllerMemory& memory,
                   double t, const VecQ& q, const VecQ& qd);
+/// The same with the body angles' sines and cosines of `q` already computed (bit for bit).
+Actuation control(const Model& model, const ControlParams& params, const ControllerMemory& memory,
+                  double t, const VecQ& q, const VecQ& qd, const Trig& trig);
 
 /// Downward CM speed at touchdown of the equilibrium gait at the target speed and the nominal
 /// touchdown angle: eq. (10) solved for v_zi, m/s.

@@ -76,6 +76,7 @@ void sin_cos(double x, double& s, double& c) noexcept;
 
 /// Sines and cosines of the three body angles, computed once per evaluation.
 struct Trig {
+  Trig() = default;
   explicit Trig(const VecQ& q);
   double s_pitch, c_pitch;
   double s[2], c[2];

@@ -15,6 +15,7 @@
 
 #include <array>
 #include <cstdint>
+#include <cstring>
 #include <memory>
 #include <optional>
 #include <string>
@@ -237,11 +238,25 @@ class Simulation {
 
  private:
   // integration state: q, qd, actuator work, friction loss
+  // (q and qd are copied in and out whole: Eigen's copy of a segment of a longer vector was a
+  // call per copy, a tenth of a step's time)
   struct Y {
     Eigen::Matrix<double, 2 * kDof + 2, 1> v;
-    auto q() const { return v.head<kDof>(); }
-    auto qd() const { return v.segment<kDof>(kDof); }
+    VecQ q() const {
+      VecQ r;
+      std::memcpy(r.data(), v.data(), sizeof(double) * kDof);
+      return r;
+    }
+    VecQ qd() const {
+      VecQ r;
+      std::memcpy(r.data(), v.data() + kDof, sizeof(double) * kDof);
+      return r;
+    }
+    void set_q(const VecQ& q) { std::memcpy(v.data(), q.data(), sizeof(double) * kDof); }
+    void set_qd(const VecQ& qd) { std::memcpy(v.data() + kDof, qd.data(), sizeof(double) * kDof); }
   };
+  // the integration state of state_
+  Y state_y() const;
   // RK4: one piece of a fixed step, from the last node to the step's end or to the first event
   // inside it, computed before the output time it serves; its continuous extension gives the
   // states inside it (output times, event location) without another step
@@ -261,7 +276,8 @@ class Simulation {
   // RK4 with dense output: the piece from the current state towards t_goal, then taking it
   void compute_piece(double t_goal, bool on_grid);
   void commit_piece();
-  void rk4_stages(Piece& p) const;
+  // (its k1 already computed when `have_k1`: the same bits as computing it again)
+  void rk4_stages(Piece& p, bool have_k1 = false) const;
   // speed samples up to t_upto from the piece in hand
   void sample_piece(double t_upto);
   // the state at t inside the piece in hand, shown as the current state (the piece is kept)
@@ -295,7 +311,10 @@ class Simulation {
   // the held knee's limit torque (which_knee >= 0) or the ground's normal force now
   double constraint_force_now(int which_knee);
   ArticulatedContacts contacts_now() const;
-  void event_values(const Y& y, double t, std::array<double, kEventSlots>& g) const;
+  // (`only` >= 0: only that slot's value is needed; the others may be left inactive)
+  void event_values(const Y& y, double t, std::array<double, kEventSlots>& g, int only = -1) const;
+  // the sines and cosines of q's body angles, kept for the next state with the same angles
+  const Trig& trig_of(const VecQ& q) const;
   void apply_event(int which);
   void project_stance();
   void project_onto_stance(Y& y) const;
@@ -377,6 +396,13 @@ class Simulation {
     MassMatrix m;
   };
   mutable std::optional<ShapeMemo> shape_memo_;
+  // the last Trig computed, keyed by the angles' bits (q[2..4])
+  struct TrigMemo {
+    bool valid = false;
+    std::array<double, 3> angles{};
+    Trig trig;
+  };
+  mutable TrigMemo trig_memo_;
   // event values at the start of the next step (those the last step ended with)
   std::array<double, kEventSlots> g_start_{};
   bool g_start_valid_ = false;
