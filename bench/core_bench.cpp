@@ -96,16 +96,17 @@ void BM_SteadyRk4PaperMode_1msGrid(benchmark::State& state) {
 }
 BENCHMARK(BM_SteadyRk4PaperMode_1msGrid)->Unit(benchmark::kMillisecond);
 
-// the step as a number of microseconds (1000: a step per tick; 4000: the sweeps' setting)
+// the step as a number of microseconds (1000: a step per tick; 2500 and 3000: longer steps on the
+// same grid, their error beside them; 4000: the sweeps' setting)
 void BM_SteadyRk4_Dt_1msGrid(benchmark::State& state) {
   rk4_steady(state, biped::ControllerMode::kRegulated, static_cast<double>(state.range(0)) * 1e-6);
 }
-BENCHMARK(BM_SteadyRk4_Dt_1msGrid)->Arg(1000)->Arg(2000)->Arg(4000)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_SteadyRk4_Dt_1msGrid)->Arg(1000)->Arg(2000)->Arg(2500)->Arg(3000)->Arg(4000)->Unit(benchmark::kMillisecond);
 
 void BM_SteadyRk4PaperMode_Dt_1msGrid(benchmark::State& state) {
   rk4_steady(state, biped::ControllerMode::kPaper, static_cast<double>(state.range(0)) * 1e-6);
 }
-BENCHMARK(BM_SteadyRk4PaperMode_Dt_1msGrid)->Arg(1000)->Arg(2000)->Arg(4000)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_SteadyRk4PaperMode_Dt_1msGrid)->Arg(1000)->Arg(2000)->Arg(2500)->Arg(3000)->Arg(4000)->Unit(benchmark::kMillisecond);
 
 void BM_SteadyDopri5_1msGrid(benchmark::State& state) {
   run_steady(state, steady(IntegratorKind::kDopri5, biped::ControllerMode::kRegulated));
