@@ -165,8 +165,11 @@ TEST(History, AnArticulatedRunsPastHasTheKneesOfItsLiveFrames) {
   read_into(late, past, 60s, [](const Stream& x) { return x.history_end_at >= 0; });
   ASSERT_GE(past.history_end_at, 0) << "no HISTORY_END";
   owner.request(control("x", run, v1::CONTROL_ACTION_PAUSE), Encoding::kJson);
-  std::map<std::uint32_t, const v1::Frame*> by_seq;
-  for (const v1::Frame& f : now.frames) by_seq[f.seq()] = &f;
+  // the live frames by tick: a subscriber's first frame is the run's state when it subscribed,
+  // whatever tick that was, so a sequence number alone does not name a tick
+  auto tick_of = [](const v1::Frame& f) { return std::lround(f.sim_time() * 1000.0); };
+  std::map<long, const v1::Frame*> by_tick;
+  for (const v1::Frame& f : now.frames) by_tick[tick_of(f)] = &f;
   const std::vector<std::string> rows = csv_rows(server.port(), run);
   int compared = 0;
   for (int i = 0; i < past.history_end_at; ++i) {
@@ -180,8 +183,8 @@ TEST(History, AnArticulatedRunsPastHasTheKneesOfItsLiveFrames) {
     const std::string& row = rows[tick];
     ASSERT_GE(row.size(), std::strlen(knees));
     ASSERT_EQ(row.substr(row.size() - std::strlen(knees)), knees) << "at t = " << f.sim_time();
-    const auto at = by_seq.find(f.seq());
-    if (at == by_seq.end()) continue;
+    const auto at = by_tick.find(tick_of(f));
+    if (at == by_tick.end()) continue;
     const v1::Frame& l = *at->second;
     ASSERT_EQ(l.knee_size(), 2);
     for (int leg = 0; leg < 2; ++leg) {
