@@ -39,16 +39,10 @@ struct Options {
   int repeat = 3;
 };
 
-double cpu_seconds() {
+// CPU time, s, of the whole process (RUSAGE_SELF) or of the calling thread (RUSAGE_THREAD).
+double cpu_seconds(int who = RUSAGE_SELF) {
   rusage u{};
-  getrusage(RUSAGE_SELF, &u);
-  auto s = [](const timeval& t) { return static_cast<double>(t.tv_sec) + static_cast<double>(t.tv_usec) * 1e-6; };
-  return s(u.ru_utime) + s(u.ru_stime);
-}
-
-double thread_cpu_seconds() {
-  rusage u{};
-  getrusage(RUSAGE_THREAD, &u);
+  getrusage(who, &u);
   auto s = [](const timeval& t) { return static_cast<double>(t.tv_sec) + static_cast<double>(t.tv_usec) * 1e-6; };
   return s(u.ru_utime) + s(u.ru_stime);
 }
@@ -107,13 +101,13 @@ double alone(double seconds) {
   biped::RunConfig config = sc.config;
   config.duration = 0.0;
   biped::Run run(model, biped::make_run_spec(sc, config), {});
-  const double cpu0 = thread_cpu_seconds();
+  const double cpu0 = cpu_seconds(RUSAGE_THREAD);
   long ticks = 0;
-  while (thread_cpu_seconds() - cpu0 < seconds) {
+  while (cpu_seconds(RUSAGE_THREAD) - cpu0 < seconds) {
     for (int i = 0; i < 1000; ++i) run.tick();
     ticks += 1000;
   }
-  return static_cast<double>(ticks) / (thread_cpu_seconds() - cpu0);
+  return static_cast<double>(ticks) / (cpu_seconds(RUSAGE_THREAD) - cpu0);
 }
 
 Options parse(int argc, char** argv) {
