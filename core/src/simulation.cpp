@@ -97,19 +97,22 @@ double grf_leg_angle(const Vec2& grf, double a) {
 }
 
 /// Illinois root finding (regula falsi with the stale end's value halved) for the first time in
-/// (0, b] where g falls to zero: g(0) = fa > 0, g(b) = fb <= 0, at most 80 trials, until the
-/// bracket is narrower than `width`. Returns the bracket's right end, or a trial within 1e-13 of
-/// zero (close enough: taken on whichever side it fell).
-template <class G>
-double illinois_root(double fa, double b, double fb, double width, G&& g) {
-  double a = 0.0;
+/// (a, b] where g falls to zero: g(a) = fa > 0, g(b) = fb <= 0, at most 80 trials, until the
+/// bracket is narrower than `width` (and, with `stop_at_small_end`, until |g(b)| < 1e-13).
+/// Returns the bracket's right end, or a trial within 1e-13 of zero (close enough: taken on
+/// whichever side it fell). `kept()` is called right after each trial that becomes the right end,
+/// and after the trial within 1e-13 of zero.
+template <class G, class Kept>
+double illinois_root(double a, double fa, double b, double fb, double width, bool stop_at_small_end, G&& g,
+                     Kept&& kept) {
   int side = 0;
-  for (int iter = 0; iter < 80 && b - a > width; ++iter) {
+  for (int iter = 0; iter < 80 && b - a > width && !(stop_at_small_end && std::abs(fb) < 1e-13); ++iter) {
     const double c = b - fb * (b - a) / (fb - fa);
     const double fc = g(c);
     if (fc <= 0.0) {
       b = c;
       fb = fc;
+      kept();
       if (side == -1) fa *= 0.5;
       side = -1;
     } else {
@@ -118,7 +121,10 @@ double illinois_root(double fa, double b, double fb, double width, G&& g) {
       if (side == 1) fb *= 0.5;
       side = 1;
     }
-    if (std::abs(fc) < 1e-13) return c;
+    if (std::abs(fc) < 1e-13) {
+      kept();
+      return c;
+    }
   }
   return b;
 }
@@ -407,14 +413,14 @@ void Simulation::take_step(double t_goal) {
       const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
       if (!((g0[k] > 0.0 || rest_start) && g1[k] <= 0.0)) continue;
       // g_k(step(y0, tau)), each trial a real step from y0
-      const double b = illinois_root(rest_start ? std::max(-g1[k], 1e-300) : g0[k], step, g1[k],
-                                     1e-14 * std::max(1.0, state_.t), [&](double c) {
+      const double b = illinois_root(0.0, rest_start ? std::max(-g1[k], 1e-300) : g0[k], step, g1[k],
+                                     1e-14 * std::max(1.0, state_.t), false, [&](double c) {
                                        Y yc;
                                        integrate(y0, state_.t, c, yc, nullptr);
                                        std::array<double, kEventSlots> gc;
                                        event_values(yc, state_.t + c, gc, k);
                                        return gc[k];
-                                     });
+                                     }, [] {});
       if (b < tau_event || which < 0) {
         tau_event = b;
         which = k;
@@ -513,14 +519,14 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
     const bool rest_start = from_rest && k == slot::kFriction && !(g0[k] > 0.0);
     if (!((g0[k] > 0.0 || rest_start) && p.g1[k] <= 0.0)) continue;
     // g_k along the step's dense output
-    const double b = illinois_root(rest_start ? std::max(-p.g1[k], 1e-300) : g0[k], p.h, p.g1[k],
-                                   1e-14 * std::max(1.0, state_.t), [&](double c) {
+    const double b = illinois_root(0.0, rest_start ? std::max(-p.g1[k], 1e-300) : g0[k], p.h, p.g1[k],
+                                   1e-14 * std::max(1.0, state_.t), false, [&](double c) {
                                      Y yc;
                                      dense_state(p, c / p.h, yc);
                                      std::array<double, kEventSlots> gc;
                                      event_values(yc, p.t0 + c, gc, k);
                                      return gc[k];
-                                   });
+                                   }, [] {});
     if (b < tau_event || which < 0) {
       tau_event = b;
       which = k;
@@ -557,29 +563,7 @@ void Simulation::compute_piece(double t_goal, bool on_grid) {
       a = tau_event;
       fa = fc;
     }
-    int side = 0;
-    for (int iter = 0; iter < 80 && b - a > 1e-14 * std::max(1.0, state_.t) && std::abs(fb) >= 1e-13; ++iter) {
-      const double c = b - fb * (b - a) / (fb - fa);
-      const double f = real_g(c);
-      if (f <= 0.0) {
-        b = c;
-        fb = f;
-        keep_trial();
-        if (side == -1) fa *= 0.5;
-        side = -1;
-      } else {
-        a = c;
-        fa = f;
-        if (side == 1) fb *= 0.5;
-        side = 1;
-      }
-      if (std::abs(f) < 1e-13) {
-        b = c;
-        keep_trial();
-        break;
-      }
-    }
-    tau_event = b;
+    tau_event = illinois_root(a, fa, b, fb, 1e-14 * std::max(1.0, state_.t), true, real_g, keep_trial);
   }
   p.which = which;
   p.t1 = t_goal;
